@@ -432,12 +432,6 @@ def validate_with_pgmpy(spec: NetworkSpec) -> None:
 
 # --------------------------------------------------------------------------- compiled inference
 
-#: Largest index space (product of cardinalities of all variables involved) for which the
-#: compiler fuses several elimination steps into one ``np.einsum`` call.  A call costs about
-#: a microsecond of fixed overhead, the same as a few thousand multiply-adds, so fusing
-#: tiny steps pays; past this size the separate, smaller steps are cheaper.
-FUSE_LIMIT = 4096
-
 #: Largest joint table :meth:`CompiledNetwork.posterior_all` builds instead of one
 #: elimination per node.
 JOINT_LIMIT = 4096
@@ -677,11 +671,28 @@ class CompiledNetwork:
                 return e
             return _Expr(e.out, [emit(e.terms, e.out)])
 
+        def step_cost(terms: list[_Term], out: tuple[str, ...]) -> float:
+            dyns = [vs for r, vs in terms if isinstance(r, int)]
+            if not dyns:
+                return 0.0  # computed at compile time
+            live = {v for vs in dyns for v in vs} | set(out)
+            nop = len(dyns) + any(not isinstance(r, int) for r, _ in terms)
+            return _einsum_cost(nop, space(live))
+
         def combine(group: list[_Expr], out: tuple[str, ...]) -> _Expr:
-            terms = [t for e in group for t in e.terms]
-            if space(all_vars(terms)) > FUSE_LIMIT:
-                group = [materialise(e) for e in group]
-                terms = [t for e in group for t in e.terms]
+            # Fuse each composite member into this step, or materialise it as its own
+            # step, whichever the cost model says is cheaper (greedy, largest first).
+            terms = [t for e in group if len(e.terms) == 1 and e.terms[0][1] == e.out for t in e.terms]
+            composites = [e for e in group if not (len(e.terms) == 1 and e.terms[0][1] == e.out)]
+            composites.sort(key=lambda e: -space(all_vars(e.terms)))
+            for i, e in enumerate(composites):
+                rest = [t for c in composites[i + 1 :] for t in c.terms]
+                fused = step_cost(terms + e.terms + rest, out)
+                separate = step_cost(e.terms, e.out) + step_cost(terms + [(0, e.out)] + rest, out)
+                if e.is_const() or fused <= separate:
+                    terms += e.terms
+                else:
+                    terms += materialise(e).terms
             e = _Expr(out, terms)
             if e.is_const():
                 e = _Expr(out, [emit(terms, out)])
@@ -715,6 +726,15 @@ class CompiledNetwork:
         if not (len(final.terms) == 1 and final.terms[0] == (n_slots - 1, output) and steps):
             emit(final.terms, output)
         return _Plan(output, evidence, tuple(cards[v] for v in evidence), tuple(steps), None)
+
+
+def _einsum_cost(nop: int, space: int) -> float:
+    """Rough cost in microseconds of one ``np.einsum`` call (numpy 2.x, measured): a fixed
+    overhead, plus a per-element cost that is much higher past three operands, where numpy
+    leaves its specialised kernels for the generic one."""
+    if nop <= 3:
+        return 1.4 + 0.0016 * space
+    return 1.4 + 0.3 * (nop - 3) + 0.008 * space
 
 
 def _contract(terms: list[_Term], out: tuple[str, ...]) -> np.ndarray:

@@ -11,6 +11,7 @@ union of at most (#constrained fields) disjoint boxes.
 
 from __future__ import annotations
 
+import itertools
 import math
 import operator
 from bisect import bisect_right
@@ -171,6 +172,28 @@ class _Boxes:
             boxes = out
         return boxes
 
+    def any_left(self, boxes: Sequence[_Box], others: Sequence[_Box], what: str) -> bool:
+        """Whether ``∪ boxes \\ ∪ others`` is non-empty, depth first so that the usual
+        answer (yes) comes after a single path instead of the whole difference."""
+        others = sorted(others, key=self.count, reverse=True)  # big boxes first: less splitting
+        stack: list[tuple[_Box, int]] = [(b, 0) for b in boxes]
+        made = 0
+        while stack:
+            box, k = stack.pop()
+            while k < len(others) and not self.meets(box, others[k]):
+                k += 1
+            if k == len(others):
+                return True
+            pieces = self.subtract(box, others[k])
+            made += len(pieces)
+            if made > self.max_boxes:
+                raise StateSpaceError(
+                    f"{what}: more than {self.max_boxes} boxes needed to analyse the forms exactly;"
+                    " simplify the forms or raise max_boxes"
+                )
+            stack.extend((p, k + 1) for p in pieces)
+        return False
+
     def count(self, box: _Box) -> int:
         n = self.total
         for f, vs in box.items():
@@ -203,7 +226,7 @@ class StateSpace:
         "ambiguous",
         "_boxes",
         "_algebra",
-        "_current",
+        "_rank",
         "_strides",
         "_masks",
         "_field_sizes",
@@ -306,38 +329,23 @@ class StateSpace:
         self.coverage = tuple(coverage)
         self.order = tuple(sorted(range(len(self.forms)), key=lambda i: (coverage[i], i)))
 
-        # where each form is current: its boxes minus those of every form earlier in order
-        current: list[list[_Box]] = [[] for _ in self.forms]
-        earlier: list[_Box] = []
-        for i in self.order:
-            current[i] = algebra.subtract_all(
-                [dict(b) for b in all_boxes[i]], earlier, f"shadowing of {self.forms[i].name}"
-            )
-            earlier.extend(all_boxes[i])
-        self._current = tuple(current)
-        self.shadowed = tuple(i for i in range(len(self.forms)) if not current[i])
+        # a form is current where it holds and no form earlier in order does
+        self._rank = tuple(sorted(range(len(self.forms)), key=self.order.__getitem__))
+        self.shadowed = tuple(
+            i
+            for i in range(len(self.forms))
+            if not algebra.any_left(all_boxes[i], self._before(i), f"shadowing of {self.forms[i].name}")
+        )
 
         # ties: two forms of equal coverage that overlap outside every smaller form
         ambiguous: list[tuple[int, int]] = []
-        pos = 0
-        while pos < len(self.order):
-            end = pos
-            while end < len(self.order) and coverage[self.order[end]] == coverage[self.order[pos]]:
-                end += 1
-            group = sorted(self.order[pos:end])
-            if len(group) > 1:
-                smaller = [b for i in self.order[:pos] for b in all_boxes[i]]
-                rest = {
-                    i: algebra.subtract_all(
-                        [dict(b) for b in all_boxes[i]], smaller, f"ties of {self.forms[i].name}"
-                    )
-                    for i in group
-                }
-                for a_idx, i in enumerate(group):
-                    for j in group[a_idx + 1 :]:
-                        if any(algebra.meets(p, q) for p in rest[i] for q in all_boxes[j]):
-                            ambiguous.append((i, j))
-            pos = end
+        for i, j in itertools.combinations(range(len(self.forms)), 2):
+            if coverage[i] != coverage[j]:
+                continue
+            meet = [m for p in all_boxes[i] for q in all_boxes[j] if (m := algebra.intersect(p, q)) is not None]
+            smaller = [b for k in self.order if coverage[k] < coverage[i] for b in all_boxes[k]]
+            if meet and algebra.any_left(meet, smaller, f"tie of {self.forms[i].name} and {self.forms[j].name}"):
+                ambiguous.append((i, j))
         self.ambiguous = tuple(ambiguous)
 
         # classification masks: per form, per term, (field, bool mask over its values)
@@ -363,13 +371,12 @@ class StateSpace:
         """Whether form ``i`` is the most specific at some assignment outside form ``avoid``
         (``None``: anywhere) -- e.g. a current non-goal form must allow some act."""
         self._check_form(i)
-        if avoid is None:
-            return bool(self._current[i])
-        self._check_form(avoid)
-        left = self._algebra.subtract_all(
-            list(self._current[i]), self._boxes[avoid], f"{self.forms[i].name} outside {self.forms[avoid].name}"
-        )
-        return bool(left)
+        others = self._before(i)
+        if avoid is not None:
+            self._check_form(avoid)
+            others = others + list(self._boxes[avoid])
+        what = f"{self.forms[i].name} outside {'nothing' if avoid is None else self.forms[avoid].name}"
+        return self._algebra.any_left(self._boxes[i], others, what)
 
     def encode(self, form: int, bindings: Sequence[int]) -> int:
         """State id of ``form`` with its bound fields set to ``bindings``."""
@@ -484,6 +491,10 @@ class StateSpace:
             if not 0 <= v < s:
                 raise ValueError(f"value {v} out of range for field {fs.name!r}")
         return a
+
+    def _before(self, i: int) -> list[_Box]:
+        """Boxes of the forms ahead of ``i`` in ``order``: where ``i`` cannot be current."""
+        return [b for k in self.order[: self._rank[i]] for b in self._boxes[k]]
 
     def _holds(self, form: int, a: tuple[int, ...]) -> bool:
         for term in self._masks[form]:

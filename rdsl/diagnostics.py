@@ -1,0 +1,86 @@
+"""Diagnostics: what is wrong with a game file, where, and how to fix it.
+
+Every user mistake becomes a `Diagnostic` rendered as
+`FILE:LINE:COL: error: MESSAGE`, the source line and a caret, never a traceback.
+"""
+
+from __future__ import annotations
+
+import difflib
+from dataclasses import dataclass, field
+from typing import Iterable
+
+from rdsl.syntax.ast import NOWHERE, Span
+
+
+@dataclass(frozen=True)
+class Diagnostic:
+    severity: str  # "error" | "warning"
+    message: str
+    span: Span = NOWHERE
+    hint: str | None = None
+    code: str = ""
+
+    @property
+    def is_error(self) -> bool:
+        return self.severity == "error"
+
+    def to_json(self) -> dict:
+        return {
+            "severity": self.severity,
+            "code": self.code,
+            "message": self.message,
+            "file": self.span.file,
+            "line": self.span.line,
+            "column": self.span.column,
+            "hint": self.hint,
+        }
+
+
+class RdslError(Exception):
+    """Raised with the diagnostics that stopped a stage; at least one is an error."""
+
+    def __init__(self, diagnostics: Iterable[Diagnostic]):
+        self.diagnostics = list(diagnostics)
+        first = next((d for d in self.diagnostics if d.is_error), None)
+        super().__init__(f"{first.span}: {first.message}" if first else "rdsl error")
+
+
+@dataclass
+class Sources:
+    """The text of every file read, so diagnostics can quote their line."""
+
+    texts: dict[str, str] = field(default_factory=dict)
+
+    def line(self, file: str, number: int) -> str | None:
+        text = self.texts.get(file)
+        if text is None or number < 1:
+            return None
+        lines = text.splitlines()
+        return lines[number - 1] if number <= len(lines) else None
+
+
+def suggest(name: str, candidates: Iterable[str]) -> str | None:
+    """A `did you mean` hint for a misspelt name."""
+    close = difflib.get_close_matches(name, list(candidates), n=1, cutoff=0.6)
+    return f"did you mean '{close[0]}'?" if close else None
+
+
+def render(diag: Diagnostic, sources: Sources | None = None) -> str:
+    s = diag.span
+    where = f"{s.file}:{s.line}:{s.column}: " if s.line else (f"{s.file}: " if s.file != NOWHERE.file else "")
+    out = [f"{where}{diag.severity}: {diag.message}"]
+    src = sources.line(s.file, s.line) if sources else None
+    if src is not None:
+        src = src.replace("\t", " ")
+        width = s.end_column - s.column if s.end_line == s.line and s.end_column > s.column else 1
+        width = max(1, min(width, len(src) - s.column + 1)) if len(src) >= s.column else 1
+        out.append(f"    {src}")
+        out.append("    " + " " * (s.column - 1) + "^" * width)
+    if diag.hint:
+        out.append(f"    hint: {diag.hint}")
+    return "\n".join(out)
+
+
+def render_all(diags: Iterable[Diagnostic], sources: Sources | None = None) -> str:
+    return "\n".join(render(d, sources) for d in diags)

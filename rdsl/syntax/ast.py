@@ -1,0 +1,566 @@
+"""The abstract syntax of rdsl: frozen dataclasses, each carrying its source span.
+
+Spans are excluded from equality so that a formatted file parses back to an
+equal tree.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Union
+
+
+@dataclass(frozen=True)
+class Span:
+    file: str
+    line: int
+    column: int
+    end_line: int
+    end_column: int
+
+    def __str__(self) -> str:
+        return f"{self.file}:{self.line}:{self.column}"
+
+
+NOWHERE = Span("<none>", 0, 0, 0, 0)
+
+
+def _span() -> Span:
+    return field(default=NOWHERE, compare=False, repr=False)
+
+
+# ---------------------------------------------------------------- domains
+@dataclass(frozen=True)
+class EnumDomain:
+    values: tuple[str, ...]
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class RangeDomain:
+    low: int | float
+    high: int | float
+    step: int | float | None = None
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class SeqDomain:
+    element: "DomainExpr"
+    min_length: int
+    max_length: int
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class DomainRef:
+    name: str
+    span: Span = _span()
+
+
+DomainExpr = Union[EnumDomain, RangeDomain, SeqDomain, DomainRef]
+
+
+# ------------------------------------------------------------ declarations
+@dataclass(frozen=True)
+class GameDecl:
+    name: str
+    title: str | None
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class ImportDecl:
+    path: str
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class DomainDecl:
+    name: str
+    domain: DomainExpr
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class FieldDecl:
+    name: str
+    domain: DomainExpr
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class PredicateDecl:
+    name: str
+    fields: tuple[FieldDecl, ...]
+    single: bool  # written `predicate P = {…}`: one field, named `value`
+    span: Span = _span()
+
+
+# ------------------------------------------------------------ formulas
+@dataclass(frozen=True)
+class ArgName:
+    """A value of the field's domain, or the field's own name (which binds it)."""
+
+    name: str
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class ArgFree:
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class ArgNumber:
+    value: int | float
+    span: Span = _span()
+
+
+LiteralArg = Union[ArgName, ArgFree, ArgNumber]
+
+
+@dataclass(frozen=True)
+class Literal:
+    predicate: str
+    args: tuple[LiteralArg, ...]
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class FormRef:
+    name: str
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class And:
+    parts: tuple["Formula", ...]
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class Or:
+    parts: tuple["Formula", ...]
+    span: Span = _span()
+
+
+Formula = Union[Literal, FormRef, And, Or]
+
+
+@dataclass(frozen=True)
+class FormDecl:
+    name: str
+    formula: Formula
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class GoalDecl:
+    form: str
+    span: Span = _span()
+
+
+# ----------------------------------------------------------------- acts
+@dataclass(frozen=True)
+class ParamConst:
+    value: str
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class ParamTyped:
+    name: str
+    domain: DomainRef
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class ActDecl:
+    side: str  # "system" | "user"
+    name: str
+    params: tuple[ParamConst | ParamTyped, ...]
+    template: str | None
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class PatName:
+    """A constant argument, or a variable that binds the act's argument."""
+
+    name: str
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class PatAny:
+    domain: DomainRef | None = None
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class PatTyped:
+    name: str
+    domain: DomainRef
+    span: Span = _span()
+
+
+PatternArg = Union[PatName, PatAny, PatTyped]
+
+
+@dataclass(frozen=True)
+class ActPattern:
+    name: str
+    args: tuple[PatternArg, ...]
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class AllowDecl:
+    forms: tuple[str, ...]
+    acts: tuple[ActPattern, ...]
+    span: Span = _span()
+    form_spans: tuple[Span, ...] = field(default=(), compare=False, repr=False)
+
+
+# ------------------------------------------------------------ expressions
+@dataclass(frozen=True)
+class Num:
+    value: int | float
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class Str:
+    value: str
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class Name:
+    id: str
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class Call:
+    func: str
+    args: tuple["Expr", ...]
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class ListExpr:
+    items: tuple["Expr", ...]
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class TupleExpr:
+    items: tuple["Expr", ...]
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class Index:
+    obj: "Expr"
+    index: "Expr"
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class Slice:
+    obj: "Expr"
+    low: "Expr | None"
+    high: "Expr | None"
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class Attr:
+    obj: "Expr"
+    name: str
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class Unary:
+    op: str  # "-" | "not"
+    operand: "Expr"
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class Binary:
+    op: str  # + - * / % == != < <= > >= and or
+    left: "Expr"
+    right: "Expr"
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class IfExpr:
+    cond: "Expr"
+    then: "Expr"
+    orelse: "Expr"
+    span: Span = _span()
+
+
+Expr = Union[Num, Str, Name, Call, ListExpr, TupleExpr, Index, Slice, Attr, Unary, Binary, IfExpr]
+
+
+@dataclass(frozen=True)
+class ConstDecl:
+    name: str
+    value: Expr
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class VarDecl:
+    name: str
+    domain: DomainExpr
+    init: Expr
+    span: Span = _span()
+
+
+# ------------------------------------------------------------- statements
+@dataclass(frozen=True)
+class Assign:
+    target: str
+    field: str | None
+    value: Expr
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class If:
+    cond: Expr
+    then: tuple["Stmt", ...]
+    orelse: tuple["Stmt", ...]
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class Choice:
+    probability: Expr
+    body: tuple["Stmt", ...]
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class Choose:
+    choices: tuple[Choice, ...]
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class For:
+    var: str
+    iterable: Expr
+    body: tuple["Stmt", ...]
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class Say:
+    act: str
+    args: tuple[Expr, ...]
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class Reset:
+    belief: str
+    span: Span = _span()
+
+
+Stmt = Union[Assign, If, Choose, For, Say, Reset]
+
+
+@dataclass(frozen=True)
+class TriggerAct:
+    side: str
+    patterns: tuple[ActPattern, ...]
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class TriggerTurn:
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class TriggerStart:
+    span: Span = _span()
+
+
+Trigger = Union[TriggerAct, TriggerTurn, TriggerStart]
+
+
+@dataclass(frozen=True)
+class RuleDecl:
+    trigger: Trigger
+    when: Expr | None
+    body: tuple[Stmt, ...]
+    span: Span = _span()
+
+
+# ------------------------------------------------------------ the user
+@dataclass(frozen=True)
+class Respond:
+    patterns: tuple[ActPattern, ...]
+    when: Expr | None
+    body: tuple[Stmt, ...]
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class UserModel:
+    coherence: float | None
+    silence: ActPattern | None
+    responses: tuple[Respond, ...]
+    otherwise: tuple[Stmt, ...] | None
+    on_start: tuple[Stmt, ...]
+    span: Span = _span()
+    coherence_span: Span = _span()
+
+
+# ------------------------------------------------------------- channels
+@dataclass(frozen=True)
+class Distribution:
+    name: str
+    params: tuple[float, ...]
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class ChannelDecl:
+    name: str
+    error: float | None
+    right: Distribution | None
+    wrong: Distribution | None
+    carries: tuple[ActPattern, ...]
+    span: Span = _span()
+    error_span: Span = _span()
+
+
+# -------------------------------------------------------------- beliefs
+@dataclass(frozen=True)
+class CptVector:
+    values: tuple[float, ...]
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class CptRow:
+    parents: tuple[str, ...]
+    values: tuple[float, ...]
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class CptTable:
+    rows: tuple[CptRow, ...]
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class CptUniform:
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class CptCall:
+    func: str
+    arg: float
+    span: Span = _span()
+
+
+Cpt = Union[CptVector, CptTable, CptUniform, CptCall]
+
+
+@dataclass(frozen=True)
+class BeliefNode:
+    name: str
+    domain: DomainRef
+    parents: tuple[str, ...]
+    cpt: Cpt
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class Observe:
+    node: str
+    channel: str
+    pattern: ActPattern
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class ChainDecl:
+    node: str
+    parent: str
+    cpt: Cpt
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class BeliefDecl:
+    name: str
+    domain: DomainRef
+    slots: Expr | None
+    start: Expr | None
+    nodes: tuple[BeliefNode, ...]
+    observes: tuple[Observe, ...]
+    estimate: str | None
+    chains: tuple[ChainDecl, ...]
+    span: Span = _span()
+    estimate_span: Span = _span()
+
+
+# ------------------------------------------------------- reward, learning
+@dataclass(frozen=True)
+class RewardAct:
+    side: str
+    patterns: tuple[ActPattern, ...]
+    value: Expr
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class RewardDecl:
+    turn: Expr | None
+    goal: Expr | None
+    acts: tuple[RewardAct, ...]
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class Setting:
+    name: str
+    value: int | float
+    decay: int | float | None
+    minimum: int | float | None
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class LearningDecl:
+    settings: tuple[Setting, ...]
+    span: Span = _span()
+
+
+Item = Union[
+    GameDecl, ImportDecl, DomainDecl, PredicateDecl, FormDecl, GoalDecl, ActDecl,
+    AllowDecl, ConstDecl, VarDecl, RuleDecl, UserModel, ChannelDecl, BeliefDecl,
+    RewardDecl, LearningDecl,
+]
+
+
+@dataclass(frozen=True)
+class Module:
+    """One .rdl file as written, before its imports are resolved."""
+
+    path: str
+    items: tuple[Item, ...]

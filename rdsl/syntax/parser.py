@@ -1,0 +1,633 @@
+"""Text to AST: the one Lark parser over grammar/rdsl.lark, and import resolution."""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from pathlib import Path
+
+from lark import Lark, Token, Transformer, v_args
+from lark.exceptions import UnexpectedCharacters, UnexpectedEOF, UnexpectedInput, UnexpectedToken, VisitError
+
+from rdsl.diagnostics import Diagnostic, RdslError, Sources
+from rdsl.syntax import ast as A
+
+MAX_FILE_BYTES = 4 * 1024 * 1024
+MAX_IMPORTS = 64
+
+# Words for the terminals lark names in "expected" sets.
+_TERMINAL_WORDS = {
+    "NAME": "a name",
+    "INT": "a whole number",
+    "DECIMAL": "a decimal number",
+    "STRING": 'a string ("…")',
+    "AND": "'∧' (or '&')",
+    "OR": "'∨' (or '|')",
+    "NOT": "'not'",
+    "COMPARE": "a comparison (==, !=, <, <=, >, >=)",
+    "PLUS": "'+'",
+    "MINUS": "'-'",
+    "MULOP": "'*', '/' or '%'",
+    "$END": "the end of the file",
+}
+
+
+def grammar_path() -> Path:
+    """The grammar: inside the installed package, or at the top of a source checkout."""
+    here = Path(__file__).resolve().parent.parent
+    for candidate in (here / "_grammar" / "rdsl.lark", here.parent / "grammar" / "rdsl.lark"):
+        if candidate.is_file():
+            return candidate
+    raise FileNotFoundError("rdsl grammar not found (expected rdsl/_grammar/rdsl.lark or grammar/rdsl.lark)")
+
+
+@functools.cache
+def _lark() -> Lark:
+    return Lark(
+        grammar_path().read_text(encoding="utf-8"),
+        parser="lalr",
+        propagate_positions=True,
+        maybe_placeholders=False,
+    )
+
+
+def _describe_terminal(name: str) -> str:
+    if name in _TERMINAL_WORDS:
+        return _TERMINAL_WORDS[name]
+    try:
+        pattern = _lark().get_terminal(name).pattern
+    except KeyError:
+        return name.lower()
+    if pattern.type == "str":
+        return f"'{pattern.value}'"
+    return name.lower()
+
+
+def _expected_words(expected: set[str]) -> str:
+    words = sorted({_describe_terminal(t) for t in expected if not t.startswith("__")})
+    if not words:
+        return ""
+    if len(words) > 8:
+        words = words[:8] + ["…"]
+    return ", ".join(words)
+
+
+def _syntax_diagnostic(err: UnexpectedInput, path: str, text: str) -> Diagnostic:
+    line, column = max(1, err.line), max(1, err.column)
+    if isinstance(err, UnexpectedToken) and err.token.type == "$END":
+        lines = text.splitlines() or [""]
+        line, column = len(lines), len(lines[-1]) + 1
+    span = A.Span(path, line, column, line, column + 1)
+    if isinstance(err, UnexpectedCharacters):
+        char = text[err.pos_in_stream] if 0 <= err.pos_in_stream < len(text) else "?"
+        msg = f"unexpected character {char!r}"
+        exp = _expected_words(set(err.allowed or ()))
+    elif isinstance(err, UnexpectedToken):
+        tok = err.token
+        if tok.type == "$END":
+            msg = "unexpected end of file"
+        else:
+            msg = f"unexpected {_describe_terminal(tok.type) if tok.type != 'NAME' else 'name'} {str(tok)!r}"
+            span = A.Span(path, line, column, line, column + max(1, len(str(tok))))
+        exp = _expected_words(set(err.expected or ()))
+    elif isinstance(err, UnexpectedEOF):
+        msg = "unexpected end of file"
+        exp = _expected_words(set(err.expected or ()))
+    else:  # pragma: no cover - lark has no other kinds today
+        msg, exp = "syntax error", ""
+    return Diagnostic("error", msg, span, f"expected {exp}" if exp else None, code="syntax")
+
+
+def decode_source(data: bytes, path: str) -> str:
+    """UTF-8 text, or a diagnostic at the first byte that is not."""
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        before = data[: e.start].decode("utf-8", errors="replace")
+        line = before.count("\n") + 1
+        column = len(before) - (before.rfind("\n") + 1) + 1
+        raise RdslError(
+            [Diagnostic("error", f"the file is not UTF-8 text (byte 0x{data[e.start]:02x})",
+                        A.Span(path, line, column, line, column + 1), code="encoding")]
+        ) from None
+
+
+def parse_text(text: str, path: str = "<string>") -> A.Module:
+    """Parse one file's text (imports are not followed)."""
+    if len(text.encode("utf-8", errors="replace")) > MAX_FILE_BYTES:
+        raise RdslError([Diagnostic("error", f"the file is larger than the limit of {MAX_FILE_BYTES // (1024 * 1024)} MiB",
+                                    A.Span(path, 1, 1, 1, 2), code="limit")])
+    try:
+        tree = _lark().parse(text)
+    except UnexpectedInput as e:
+        raise RdslError([_syntax_diagnostic(e, path, text)]) from None
+    except RecursionError:
+        raise RdslError([Diagnostic("error", "the file nests too deeply to parse", A.Span(path, 1, 1, 1, 2), code="limit")]) from None
+    try:
+        items = _ToAst(path).transform(tree)
+    except VisitError as e:
+        if isinstance(e.orig_exc, RdslError):
+            raise e.orig_exc from None
+        raise
+    except RecursionError:
+        raise RdslError([Diagnostic("error", "the file nests too deeply to parse", A.Span(path, 1, 1, 1, 2), code="limit")]) from None
+    return A.Module(path, tuple(items))
+
+
+@dataclass(frozen=True)
+class Program:
+    """A game file with its imports resolved: every item in order, imports first."""
+
+    path: str
+    items: tuple[A.Item, ...]
+    sources: Sources
+
+
+def load_program(path: str | Path, text: str | None = None) -> Program:
+    """Read a game file and the files it imports, depth first, each once."""
+    sources = Sources()
+    items: list[A.Item] = []
+    done: set[Path] = set()
+
+    def visit(file: Path, display: str, stack: tuple[Path, ...], given: str | None, at: A.Span | None) -> None:
+        if file in stack:
+            chain = " -> ".join(p.name for p in stack + (file,))
+            raise RdslError([Diagnostic("error", f"import cycle: {chain}", at or A.NOWHERE, code="import-cycle")])
+        if file in done:
+            return
+        if len(done) >= MAX_IMPORTS:
+            raise RdslError([Diagnostic("error", f"more than {MAX_IMPORTS} imported files", at or A.NOWHERE, code="limit")])
+        if given is None:
+            try:
+                if file.stat().st_size > MAX_FILE_BYTES:
+                    raise RdslError([Diagnostic("error", f"the file is larger than the limit of {MAX_FILE_BYTES // (1024 * 1024)} MiB",
+                                                A.Span(display, 1, 1, 1, 2), code="limit")])
+                data = file.read_bytes()
+            except OSError as e:
+                reason = e.strerror or str(e)
+                if at is None:
+                    raise RdslError([Diagnostic("error", f"cannot read {display}: {reason}", A.Span(display, 0, 0, 0, 0), code="io")]) from None
+                raise RdslError([Diagnostic("error", f"cannot import {display!r}: {reason}", at, code="import-missing")]) from None
+            text_ = decode_source(data, display)
+        else:
+            text_ = given
+        sources.texts[display] = text_
+        module = parse_text(text_, display)
+        for item in module.items:
+            if isinstance(item, A.ImportDecl):
+                target = (file.parent / item.path).resolve()
+                visit(target, _display(target, item.path, display), stack + (file,), None, item.span)
+        done.add(file)
+        items.extend(i for i in module.items if not isinstance(i, A.ImportDecl))
+
+    root = Path(path)
+    visit(root.resolve(), str(path), (), text, None)
+    return Program(str(path), tuple(items), sources)
+
+
+def _display(target: Path, written: str, importer: str) -> str:
+    try:
+        return str(target.relative_to(Path.cwd()))
+    except ValueError:
+        return str(target)
+
+
+# ---------------------------------------------------------------- transformer
+def _span(path: str, meta) -> A.Span:
+    if getattr(meta, "empty", True):
+        return A.NOWHERE
+    return A.Span(path, meta.line, meta.column, meta.end_line, meta.end_column)
+
+
+def _tok_span(path: str, tok: Token) -> A.Span:
+    return A.Span(path, tok.line, tok.column, tok.end_line or tok.line, tok.end_column or tok.column + len(tok))
+
+
+def _unquote(tok: str) -> str:
+    body = tok[1:-1]
+    return body.replace('\\"', '"').replace("\\n", "\n").replace("\\\\", "\\")
+
+
+@v_args(meta=True)
+class _ToAst(Transformer):
+    def __init__(self, path: str):
+        super().__init__()
+        self.path = path
+
+    def _s(self, meta) -> A.Span:
+        return _span(self.path, meta)
+
+    # -- top level
+    def start(self, meta, items):
+        return items
+
+    def game_decl(self, meta, c):
+        return A.GameDecl(str(c[0]), _unquote(c[1]) if len(c) > 1 else None, self._s(meta))
+
+    def import_decl(self, meta, c):
+        return A.ImportDecl(_unquote(c[0]), self._s(meta))
+
+    # -- numbers
+    def number(self, meta, c):
+        tok = c[0]
+        return int(tok) if tok.type == "INT" else float(tok)
+
+    def signed(self, meta, c):
+        if len(c) == 2:
+            return -c[1]
+        return c[0]
+
+    # -- domains
+    def domain_decl(self, meta, c):
+        return A.DomainDecl(str(c[0]), c[1], self._s(meta))
+
+    def enum_domain(self, meta, c):
+        return A.EnumDomain(tuple(c[0]), self._s(meta))
+
+    def name_list(self, meta, c):
+        return [str(t) for t in c]
+
+    def range_domain(self, meta, c):
+        return A.RangeDomain(c[0], c[1], c[2] if len(c) > 2 else None, self._s(meta))
+
+    def seq_domain(self, meta, c):
+        lo, hi = c[1]
+        return A.SeqDomain(c[0], lo, hi, self._s(meta))
+
+    def seq_exact(self, meta, c):
+        return (int(c[0]), int(c[0]))
+
+    def seq_upto(self, meta, c):
+        return (0, int(c[0]))
+
+    def seq_between(self, meta, c):
+        return (int(c[0]), int(c[1]))
+
+    def domain_ref(self, meta, c):
+        return A.DomainRef(str(c[0]), self._s(meta))
+
+    # -- predicates
+    def predicate_single(self, meta, c):
+        return A.PredicateDecl(str(c[0]), (A.FieldDecl("value", c[1], self._s(meta)),), True, self._s(meta))
+
+    def predicate_fields(self, meta, c):
+        return A.PredicateDecl(str(c[0]), tuple(c[1:]), False, self._s(meta))
+
+    def field(self, meta, c):
+        return A.FieldDecl(str(c[0]), c[1], self._s(meta))
+
+    # -- forms
+    def form_decl(self, meta, c):
+        return A.FormDecl(str(c[0]), c[1], self._s(meta))
+
+    def goal_decl(self, meta, c):
+        return A.GoalDecl(str(c[0]), _tok_span(self.path, c[0]))
+
+    def disjunction(self, meta, c):
+        parts = [p for p in c if not isinstance(p, Token)]
+        return A.Or(tuple(parts), self._s(meta))
+
+    def conjunction(self, meta, c):
+        parts = [p for p in c if not isinstance(p, Token)]
+        return A.And(tuple(parts), self._s(meta))
+
+    def form_ref(self, meta, c):
+        return A.FormRef(str(c[0]), self._s(meta))
+
+    def literal(self, meta, c):
+        return A.Literal(str(c[0]), tuple(c[1:]), _tok_span(self.path, c[0]))
+
+    def arg_name(self, meta, c):
+        return A.ArgName(str(c[0]), self._s(meta))
+
+    def arg_free(self, meta, c):
+        return A.ArgFree(self._s(meta))
+
+    def arg_number(self, meta, c):
+        return A.ArgNumber(c[0], self._s(meta))
+
+    # -- acts
+    def system_side(self, meta, c):
+        return "system"
+
+    def user_side(self, meta, c):
+        return "user"
+
+    def act_decl(self, meta, c):
+        side, name = c[0], c[1]
+        params: tuple = ()
+        template = None
+        for x in c[2:]:
+            if isinstance(x, Token) and x.type == "STRING":
+                template = _unquote(x)
+            elif isinstance(x, list):
+                params = tuple(x)
+        return A.ActDecl(side, str(name), params, template, self._s(meta))
+
+    def act_params(self, meta, c):
+        return list(c)
+
+    def param_const(self, meta, c):
+        return A.ParamConst(str(c[0]), self._s(meta))
+
+    def param_typed(self, meta, c):
+        return A.ParamTyped(str(c[0]), c[1], self._s(meta))
+
+    def act_pattern(self, meta, c):
+        args = tuple(c[1]) if len(c) > 1 else ()
+        return A.ActPattern(str(c[0]), args, self._s(meta))
+
+    def pattern_args(self, meta, c):
+        return list(c)
+
+    def pat_name(self, meta, c):
+        return A.PatName(str(c[0]), self._s(meta))
+
+    def pat_any(self, meta, c):
+        return A.PatAny(None, self._s(meta))
+
+    def pat_typed(self, meta, c):
+        return A.PatTyped(str(c[0]), c[1], self._s(meta))
+
+    def pat_any_typed(self, meta, c):
+        return A.PatAny(c[0], self._s(meta))
+
+    def act_patterns(self, meta, c):
+        return tuple(p for p in c if not isinstance(p, Token))
+
+    def act_list(self, meta, c):
+        return tuple(c)
+
+    def allow_decl(self, meta, c):
+        forms = [t for t in c if isinstance(t, Token)]
+        return A.AllowDecl(tuple(str(f) for f in forms), c[-1], self._s(meta),
+                           tuple(_tok_span(self.path, f) for f in forms))
+
+    # -- variables
+    def const_decl(self, meta, c):
+        return A.ConstDecl(str(c[0]), c[1], self._s(meta))
+
+    def var_decl(self, meta, c):
+        return A.VarDecl(str(c[0]), c[1], c[2], self._s(meta))
+
+    # -- rules and statements
+    def rule_decl(self, meta, c):
+        trigger, rest = c[0], c[1:]
+        when = rest[0] if len(rest) == 2 else None
+        return A.RuleDecl(trigger, when, rest[-1], self._s(meta))
+
+    def trigger_act(self, meta, c):
+        return A.TriggerAct(c[0], c[1], self._s(meta))
+
+    def trigger_turn(self, meta, c):
+        return A.TriggerTurn(self._s(meta))
+
+    def trigger_start(self, meta, c):
+        return A.TriggerStart(self._s(meta))
+
+    def block(self, meta, c):
+        return tuple(c)
+
+    def assign(self, meta, c):
+        target, field = c[0]
+        return A.Assign(target, field, c[1], self._s(meta))
+
+    def target(self, meta, c):
+        return (str(c[0]), str(c[1]) if len(c) > 1 else None)
+
+    def if_stmt(self, meta, c):
+        orelse: tuple = ()
+        if len(c) > 2:
+            orelse = c[2] if isinstance(c[2], tuple) else (c[2],)
+        return A.If(c[0], c[1], orelse, self._s(meta))
+
+    def choose_stmt(self, meta, c):
+        return A.Choose(tuple(c), self._s(meta))
+
+    def choice(self, meta, c):
+        body = c[1] if isinstance(c[1], tuple) else (c[1],)
+        return A.Choice(c[0], body, self._s(meta))
+
+    def for_stmt(self, meta, c):
+        return A.For(str(c[0]), c[1], c[2], self._s(meta))
+
+    def say_stmt(self, meta, c):
+        name, args = c[0]
+        return A.Say(name, args, self._s(meta))
+
+    def act_call(self, meta, c):
+        return (str(c[0]), tuple(c[1:]))
+
+    def reset_stmt(self, meta, c):
+        return A.Reset(str(c[0]), self._s(meta))
+
+    # -- expressions
+    def _fold(self, meta, c):
+        left = c[0]
+        for i in range(1, len(c), 2):
+            op = str(c[i])
+            op = {"∧": "and", "&": "and", "∨": "or", "|": "or"}.get(op, op)
+            left = A.Binary(op, left, c[i + 1], self._s(meta))
+        return left
+
+    or_expr = and_expr = comparison = sum = product = _fold
+
+    def if_expr(self, meta, c):
+        return A.IfExpr(c[0], c[1], c[2], self._s(meta))
+
+    def not_op(self, meta, c):
+        return A.Unary("not", c[1], self._s(meta))
+
+    def neg(self, meta, c):
+        return A.Unary("-", c[1], self._s(meta))
+
+    def index(self, meta, c):
+        return A.Index(c[0], c[1], self._s(meta))
+
+    def slice_both(self, meta, c):
+        return A.Slice(c[0], c[1], c[2], self._s(meta))
+
+    def slice_high(self, meta, c):
+        return A.Slice(c[0], None, c[1], self._s(meta))
+
+    def slice_low(self, meta, c):
+        return A.Slice(c[0], c[1], None, self._s(meta))
+
+    def num(self, meta, c):
+        return A.Num(c[0], self._s(meta))
+
+    def attr(self, meta, c):
+        return A.Attr(c[0], str(c[1]), self._s(meta))
+
+    def string(self, meta, c):
+        return A.Str(_unquote(c[0]), self._s(meta))
+
+    def name(self, meta, c):
+        return A.Name(str(c[0]), self._s(meta))
+
+    def call(self, meta, c):
+        return A.Call(str(c[0]), tuple(c[1:]), self._s(meta))
+
+    def list(self, meta, c):
+        return A.ListExpr(tuple(c), self._s(meta))
+
+    def tuple(self, meta, c):
+        return A.TupleExpr(tuple(c), self._s(meta))
+
+    # -- user model
+    def user_decl(self, meta, c):
+        coherence = silence = otherwise = None
+        coherence_span = A.NOWHERE
+        responses, on_start = [], ()
+        for kind, value, span in c:
+            if kind == "coherence":
+                coherence, coherence_span = value, span
+            elif kind == "silence":
+                silence = value
+            elif kind == "respond":
+                responses.append(value)
+            elif kind == "otherwise":
+                otherwise = value
+            elif kind == "start":
+                on_start = value
+        return A.UserModel(coherence, silence, tuple(responses), otherwise, on_start, self._s(meta), coherence_span)
+
+    def coherence(self, meta, c):
+        return ("coherence", c[0], self._s(meta))
+
+    def silence(self, meta, c):
+        return ("silence", c[0], self._s(meta))
+
+    def respond(self, meta, c):
+        when = c[1] if len(c) == 3 else None
+        return ("respond", A.Respond(c[0], when, c[-1], self._s(meta)), self._s(meta))
+
+    def otherwise(self, meta, c):
+        return ("otherwise", c[0], self._s(meta))
+
+    def user_start(self, meta, c):
+        return ("start", c[0], self._s(meta))
+
+    # -- channels
+    def channel_decl(self, meta, c):
+        error = right = wrong = None
+        error_span = A.NOWHERE
+        carries: tuple = ()
+        for kind, value, span in c[1:]:
+            if kind == "error":
+                error, error_span = value, span
+            elif kind == "confidence":
+                right, wrong = value
+            else:
+                carries = carries + tuple(value)
+        return A.ChannelDecl(str(c[0]), error, right, wrong, carries, self._s(meta), error_span)
+
+    def channel_error(self, meta, c):
+        return ("error", c[0], self._s(meta))
+
+    def channel_confidence(self, meta, c):
+        return ("confidence", (c[0], c[1]), self._s(meta))
+
+    def channel_carries(self, meta, c):
+        return ("carries", c[0], self._s(meta))
+
+    def distribution(self, meta, c):
+        return A.Distribution(str(c[0]), tuple(float(x) for x in c[1:]), self._s(meta))
+
+    # -- beliefs
+    def belief_decl(self, meta, c):
+        slots = start = estimate = None
+        estimate_span = A.NOWHERE
+        nodes, observes, chains = [], [], []
+        for kind, value, span in c[2:]:
+            if kind == "slots":
+                slots = value
+            elif kind == "start":
+                start = value
+            elif kind == "node":
+                nodes.append(value)
+            elif kind == "observe":
+                observes.append(value)
+            elif kind == "estimate":
+                estimate, estimate_span = value, span
+            elif kind == "chain":
+                chains.append(value)
+        return A.BeliefDecl(str(c[0]), c[1], slots, start, tuple(nodes), tuple(observes), estimate,
+                            tuple(chains), self._s(meta), estimate_span)
+
+    def belief_slots(self, meta, c):
+        return ("slots", c[0], self._s(meta))
+
+    def belief_start(self, meta, c):
+        return ("start", c[0], self._s(meta))
+
+    def belief_node(self, meta, c):
+        name, domain, rest = c[0], c[1], c[2:]
+        parents = tuple(str(t) for t in rest[:-1])
+        return ("node", A.BeliefNode(str(name), domain, parents, rest[-1], self._s(meta)), self._s(meta))
+
+    def belief_observe(self, meta, c):
+        return ("observe", A.Observe(str(c[0]), str(c[1]), c[2], self._s(meta)), self._s(meta))
+
+    def belief_estimate(self, meta, c):
+        return ("estimate", str(c[0]), _tok_span(self.path, c[0]))
+
+    def belief_chain(self, meta, c):
+        return ("chain", A.ChainDecl(str(c[0]), str(c[1]), c[2], self._s(meta)), self._s(meta))
+
+    def cpt_vector(self, meta, c):
+        return A.CptVector(tuple(float(x) for x in c), self._s(meta))
+
+    def cpt_table(self, meta, c):
+        return A.CptTable(tuple(c), self._s(meta))
+
+    def cpt_row(self, meta, c):
+        names = tuple(str(t) for t in c if isinstance(t, Token))
+        values = tuple(float(x) for x in c if not isinstance(x, Token))
+        return A.CptRow(names, values, self._s(meta))
+
+    def cpt_uniform(self, meta, c):
+        return A.CptUniform(self._s(meta))
+
+    def cpt_call(self, meta, c):
+        return A.CptCall(str(c[0]), float(c[1]), self._s(meta))
+
+    # -- reward and learning
+    def reward_decl(self, meta, c):
+        turn = goal = None
+        acts = []
+        for kind, value in c:
+            if kind == "turn":
+                turn = value
+            elif kind == "goal":
+                goal = value
+            else:
+                acts.append(value)
+        return A.RewardDecl(turn, goal, tuple(acts), self._s(meta))
+
+    def reward_turn(self, meta, c):
+        return ("turn", c[0])
+
+    def reward_goal(self, meta, c):
+        return ("goal", c[0])
+
+    def reward_act(self, meta, c):
+        return ("act", A.RewardAct(c[0], c[1], c[2], self._s(meta)))
+
+    def learning_decl(self, meta, c):
+        return A.LearningDecl(tuple(c), self._s(meta))
+
+    def setting(self, meta, c):
+        decay = minimum = None
+        for kind, v in c[2:]:
+            if kind == "decay":
+                decay = v
+            else:
+                minimum = v
+        return A.Setting(str(c[0]), c[1], decay, minimum, self._s(meta))
+
+    def setting_decay(self, meta, c):
+        return ("decay", c[0])
+
+    def setting_min(self, meta, c):
+        return ("min", c[0])
