@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from rdsl.compiler.statespace import (
@@ -16,6 +16,7 @@ from rdsl.compiler.statespace import (
     StateSpace,
     StateSpaceError,
     StateSpaceTooLarge,
+    _Boxes,
 )
 
 # ----------------------------------------------------------------- brute force (test only)
@@ -126,6 +127,13 @@ HAND_SETS = {
         F("repeat", {}, bound=(1,)),
         FormSpec("dup field", (((1, (0, 1)), (1, (1, 2)), (2, (0,))),), (0,)),  # B ∈ {1}
     ],
+    "all-but sets cut again": [  # top is shadowed; needs "B not in {1,2}" ∩ "B in {0,1}" = {0}
+        F("x0", {1: (0, 1), 2: (0, 2)}),
+        F("x1", {1: (1, 2)}),
+        F("x2", {0: (1,)}),
+        F("x3", {0: (0,), 1: (0,)}),
+        F("top", {}),
+    ],
     "nothing holds somewhere": [
         F("a1", {0: (1,)}, bound=(1, 2)),
         F("b2c3", {1: (2,), 2: (3,)}),
@@ -193,6 +201,51 @@ def test_random_forms_match_brute_force(space) -> None:
     fields, forms = space
     sp = check_against_brute(fields, forms)
     assert sp.n_states == sum(math.prod(fields[b].size for b in fm.bound) for fm in forms)
+
+
+# ----------------------------------------------------------------- the box algebra itself
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.data())
+def test_box_differences_are_exact_and_disjoint(data) -> None:
+    """Chained differences produce "all but" sets; check them against brute force."""
+    sizes = data.draw(st.lists(st.integers(1, 4), min_size=1, max_size=4))
+    alg = _Boxes(sizes, 10_000)
+
+    def box():
+        term = [
+            (f, frozenset(data.draw(st.sets(st.integers(0, sizes[f] - 1), min_size=1))))
+            for f in data.draw(st.lists(st.integers(0, len(sizes) - 1), max_size=len(sizes)))
+        ]
+        return alg.from_term(term)
+
+    def inside(b, a):
+        return all((a[f] in vals) != neg for f, (neg, vals) in b.items())
+
+    start = box()
+    others = [b for _ in range(data.draw(st.integers(0, 5))) if (b := box()) is not None]
+    assume(start is not None)  # a repeated field can intersect to nothing
+    pieces = alg.subtract_all([start], others, "test")
+    points = list(itertools.product(*(range(s) for s in sizes)))
+    want = [a for a in points if inside(start, a) and not any(inside(o, a) for o in others)]
+    got = [a for a in points for p in pieces if inside(p, a)]
+    assert sorted(got) == want  # each point of the difference in exactly one piece
+    assert sum(alg.count(p) for p in pieces) == len(want)
+    assert alg.any_left([start], others, "test") == bool(want)
+
+
+def test_box_difference_recuts_an_all_but_set() -> None:
+    alg = _Boxes([4, 2], 100)
+    a0b0 = {0: (False, frozenset({0})), 1: (False, frozenset({0}))}
+    a01b1 = {0: (False, frozenset({0, 1})), 1: (False, frozenset({1}))}
+    pieces = alg.subtract_all([{}], [a0b0, a01b1], "test")
+    # left: A in {2,3} (any B), and A = 1, B = 0; not A = 0, B = 0
+    assert sum(alg.count(p) for p in pieces) == 5
+    assert sorted(pieces, key=len) == [
+        {0: (True, frozenset({0, 1}))},
+        {0: (False, frozenset({1})), 1: (True, frozenset({1}))},
+    ]
 
 
 # ----------------------------------------------------------------- encode / decode
@@ -280,6 +333,11 @@ def test_box_cap_raises_clear_error() -> None:
     StateSpace.build(TINY, forms, max_boxes=3)
     with pytest.raises(StateSpaceError, match="boxes"):
         StateSpace.build(TINY, forms, max_boxes=2)
+    # the same split inside one form, while making its terms disjoint for the coverage
+    one = [F("corner or all", {0: (0,), 1: (0,), 2: (0,)}, {})]
+    assert StateSpace.build(TINY, one, max_boxes=3).coverage == (24,)
+    with pytest.raises(StateSpaceError, match="coverage"):
+        StateSpace.build(TINY, one, max_boxes=2)
 
 
 # ----------------------------------------------------------------- the paper-sized space

@@ -1,0 +1,298 @@
+"""Expressions and statements: AST to the IR the runtime executes.
+
+The IR is tuples: ("const", v), ("sym", name), ("var", name), ("local", name),
+("field", i), ("belief", name), ("belief_score", name), ("draw", domain),
+("call", fn, *args), ("bin", op, l, r), ("not", e), ("neg", e), ("if", c, t, e),
+("index", o, i), ("slice", o, lo, hi), ("list", *items), ("tuple", *items).
+Statements: ("assign_var", name, e), ("assign_fields", (i, ...), e), ("if", c, then, else),
+("choose", ((p, body), ...)), ("for", name, e, body), ("say", act, (args)), ("reset", belief).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+from rdsl.diagnostics import suggest
+from rdsl.semantics import domains as D
+from rdsl.syntax import ast as A
+
+if TYPE_CHECKING:
+    from rdsl.semantics.check import Checker
+
+FUNCTIONS = {"len": (1, 1), "min": (2, 8), "max": (2, 8), "abs": (1, 1), "draw": (1, 1), "belief": (1, 1)}
+_ARITH = {"+", "-", "*", "/", "%"}
+
+
+def eval_const(e: A.Expr, consts: dict[str, Any]) -> Any:
+    """The value of an expression made of literals and constants only."""
+    if isinstance(e, A.Num):
+        return e.value
+    if isinstance(e, A.Str):
+        return e.value
+    if isinstance(e, A.Name):
+        if e.id in consts:
+            return consts[e.id]
+        return e.id  # an enumeration value; its domain decides whether it is one
+    if isinstance(e, A.ListExpr):
+        return tuple(eval_const(x, consts) for x in e.items)
+    if isinstance(e, A.TupleExpr):
+        return tuple(eval_const(x, consts) for x in e.items)
+    if isinstance(e, A.Unary) and e.op == "-":
+        v = eval_const(e.operand, consts)
+        if isinstance(v, (int, float)):
+            return -v
+    if isinstance(e, A.Binary) and e.op in _ARITH:
+        a, b = eval_const(e.left, consts), eval_const(e.right, consts)
+        if isinstance(a, (int, float)) and isinstance(b, (int, float)):
+            if e.op in "/%" and b == 0:
+                raise ValueError("division by zero in a constant")
+            return {"+": a + b, "-": a - b, "*": a * b, "/": a / b if isinstance(a, float) or isinstance(b, float) or a % b else a // b, "%": a % b}[e.op]
+        if e.op == "+" and isinstance(a, tuple) and isinstance(b, tuple):
+            return a + b
+    raise ValueError("expected a constant expression (numbers, lists, constants)")
+
+
+class Scope:
+    """What a bare name means, outside of local variables."""
+
+    def __init__(self, checker: "Checker"):
+        self.c = checker
+        self.symbols: set[str] = set()
+        for dom in checker.domains.values():
+            self._add_symbols(dom)
+        for f in checker.fields:
+            self._add_symbols(f.domain)
+        for v in checker.variables.values():
+            self._add_symbols(v.domain)
+        for side in ("system", "user"):
+            for act in checker.acts[side]:
+                self.symbols.update(a for a in act.args if isinstance(a, str))
+
+    def _add_symbols(self, dom: D.Domain) -> None:
+        if isinstance(dom, D.EnumDomain):
+            self.symbols.update(dom.values)
+        elif isinstance(dom, D.SeqDomain):
+            self._add_symbols(dom.element)
+
+    def names(self) -> list[str]:
+        c = self.c
+        return list(c.consts) + list(c.variables) + list(c.predicates) + c.belief_names + sorted(self.symbols)
+
+
+class StmtChecker:
+    def __init__(self, checker: "Checker", scope: Scope):
+        self.c = checker
+        self.scope = scope
+
+    # ------------------------------------------------------------ expressions
+    def domain_of(self, ir: tuple) -> D.Domain | None:
+        if ir[0] == "field":
+            return self.c.fields[ir[1]].domain
+        if ir[0] == "var":
+            return self.c.variables[ir[1]].domain
+        return None
+
+    def expect(self, ir: tuple, dom: D.Domain | None, span: A.Span, what: str) -> None:
+        """Report an enumeration value that the expected domain does not have."""
+        if dom is None:
+            return
+        if ir[0] == "if":
+            self.expect(ir[2], dom, span, what)
+            self.expect(ir[3], dom, span, what)
+        elif ir[0] == "sym" and isinstance(dom, D.EnumDomain) and not dom.contains(ir[1]):
+            hint = suggest(ir[1], dom.values) or f"the values are {', '.join(dom.values)}"
+            self.c.error(span, f"'{ir[1]}' is not a value of {what}", hint, code="unknown-value")
+        elif ir[0] == "const" and not isinstance(ir[1], str) and not dom.contains(_tuple(ir[1])) and not isinstance(dom, D.RangeDomain):
+            self.c.error(span, f"{ir[1]!r} is outside the domain of {what}", code="out-of-domain")
+        elif ir[0] == "const" and isinstance(dom, D.RangeDomain) and isinstance(ir[1], (int, float)) and not dom.low <= ir[1] <= dom.high:
+            self.c.error(span, f"{ir[1]!r} is outside the domain of {what} ({dom.describe()})", code="out-of-domain")
+
+    def expr(self, e: A.Expr, local: set[str]) -> tuple:
+        c = self.c
+        if isinstance(e, A.Num):
+            return ("const", e.value)
+        if isinstance(e, A.Str):
+            return ("const", e.value)
+        if isinstance(e, A.Name):
+            n = e.id
+            if n in local:
+                return ("local", n)
+            if n in c.consts:
+                v = c.consts[n]
+                return ("const", v)
+            if n in c.variables:
+                return ("var", n)
+            if n in c.belief_names:
+                return ("belief", n)
+            if n in c.predicates:
+                return ("field", c.predicates[n].fields[0])
+            if n in self.scope.symbols:
+                return ("sym", n)
+            if n in c.forms:
+                c.error(e.span, f"'{n}' is a form; expressions read predicates and variables", code="unknown-name")
+                return ("const", 0)
+            hint = suggest(n, self.scope.names() + sorted(local))
+            if "-" in n and hint is None:
+                hint = "write spaces around '-' to subtract"
+            c.error(e.span, f"unknown name '{n}'", hint, code="unknown-name")
+            return ("const", 0)
+        if isinstance(e, A.Attr):
+            if isinstance(e.obj, A.Name) and e.obj.id in c.predicates and e.obj.id not in local:
+                pred = c.predicates[e.obj.id]
+                for fi in pred.fields:
+                    if c.fields[fi].name == e.name:
+                        return ("field", fi)
+                names = [c.fields[fi].name for fi in pred.fields]
+                c.error(e.span, f"predicate '{pred.name}' has no field '{e.name}'", suggest(e.name, names), code="unknown-field")
+                return ("const", 0)
+            c.error(e.span, "only a predicate has fields ('Predicate.field')", code="unknown-field")
+            return ("const", 0)
+        if isinstance(e, A.Call):
+            return self._call(e, local)
+        if isinstance(e, A.ListExpr):
+            return ("list",) + tuple(self.expr(x, local) for x in e.items)
+        if isinstance(e, A.TupleExpr):
+            return ("tuple",) + tuple(self.expr(x, local) for x in e.items)
+        if isinstance(e, A.Index):
+            return ("index", self.expr(e.obj, local), self.expr(e.index, local))
+        if isinstance(e, A.Slice):
+            lo = self.expr(e.low, local) if e.low is not None else None
+            hi = self.expr(e.high, local) if e.high is not None else None
+            return ("slice", self.expr(e.obj, local), lo, hi)
+        if isinstance(e, A.Unary):
+            inner = self.expr(e.operand, local)
+            return ("not", inner) if e.op == "not" else ("neg", inner)
+        if isinstance(e, A.Binary):
+            left, right = self.expr(e.left, local), self.expr(e.right, local)
+            if e.op in ("==", "!="):
+                self.expect(right, self.domain_of(left), e.right.span, self._what(left))
+                self.expect(left, self.domain_of(right), e.left.span, self._what(right))
+            return ("bin", e.op, left, right)
+        if isinstance(e, A.IfExpr):
+            return ("if", self.expr(e.cond, local), self.expr(e.then, local), self.expr(e.orelse, local))
+        raise AssertionError(e)
+
+    def _what(self, ir: tuple) -> str:
+        if ir[0] == "field":
+            return f"'{self.c.fields[ir[1]].label}'"
+        if ir[0] == "var":
+            return f"'{ir[1]}'"
+        return "it"
+
+    def _call(self, e: A.Call, local: set[str]) -> tuple:
+        c = self.c
+        if e.func not in FUNCTIONS:
+            c.error(e.span, f"unknown function '{e.func}'", suggest(e.func, list(FUNCTIONS)) or f"the functions are {', '.join(FUNCTIONS)}", code="unknown-function")
+            return ("const", 0)
+        lo, hi = FUNCTIONS[e.func]
+        if not lo <= len(e.args) <= hi:
+            want = str(lo) if lo == hi else f"{lo} to {hi}"
+            c.error(e.span, f"{e.func}() takes {want} argument(s), not {len(e.args)}", code="arity")
+            return ("const", 0)
+        if e.func == "draw":
+            arg = e.args[0]
+            if not isinstance(arg, A.Name) or arg.id not in c.domains:
+                c.error(arg.span, "draw() takes the name of a domain", suggest(getattr(arg, "id", ""), list(c.domains)), code="unknown-domain")
+                return ("const", 0)
+            return ("draw", arg.id)
+        if e.func == "belief":
+            arg = e.args[0]
+            if not isinstance(arg, A.Name) or arg.id not in c.belief_names:
+                c.error(arg.span, "belief() takes the name of a belief", suggest(getattr(arg, "id", ""), c.belief_names), code="unknown-name")
+                return ("const", 0)
+            return ("belief_score", arg.id)
+        return ("call", e.func) + tuple(self.expr(a, local) for a in e.args)
+
+    # ------------------------------------------------------------ statements
+    def block(self, stmts: tuple[A.Stmt, ...], local: set[str], side: str) -> tuple:
+        return tuple(s for s in (self.stmt(x, local, side) for x in stmts) if s is not None)
+
+    def stmt(self, s: A.Stmt, local: set[str], side: str) -> tuple | None:
+        c = self.c
+        if isinstance(s, A.Assign):
+            return self._assign(s, local)
+        if isinstance(s, A.If):
+            return ("if", self.expr(s.cond, local), self.block(s.then, local, side), self.block(s.orelse, local, side))
+        if isinstance(s, A.Choose):
+            choices, total, constant = [], 0.0, True
+            for ch in s.choices:
+                p = self.expr(ch.probability, local)
+                if p[0] == "const" and isinstance(p[1], (int, float)):
+                    if not 0.0 <= p[1] <= 1.0:
+                        c.error(ch.probability.span, f"the probability {p[1]} must lie in [0, 1]", code="probability")
+                    total += p[1]
+                else:
+                    constant = False
+                choices.append((p, self.block(ch.body, local, side)))
+            if constant and abs(total - 1.0) > 1e-9:
+                c.error(s.span, f"the probabilities of 'choose' sum to {total:g}, not 1", code="probability")
+            return ("choose", tuple(choices))
+        if isinstance(s, A.For):
+            return ("for", s.var, self.expr(s.iterable, local), self.block(s.body, local | {s.var}, side))
+        if isinstance(s, A.Say):
+            if side != "user":
+                c.error(s.span, "'say' belongs in the user model's responses", code="say")
+                return None
+            acts = [a for a in c.acts["user"] if a.name == s.act]
+            if not acts:
+                names = sorted({a.name for a in c.acts["user"]})
+                c.error(s.span, f"unknown user act '{s.act}'", suggest(s.act, names), code="unknown-act")
+                return None
+            if not any(len(a.args) == len(s.args) for a in acts):
+                c.error(s.span, f"user act '{s.act}' takes {len(acts[0].args)} argument(s), not {len(s.args)}", code="arity")
+                return None
+            args = tuple(self.expr(a, local) for a in s.args)
+            for arg, node in zip(args, s.args):
+                if arg[0] == "sym" and not any(a.args and arg[1] in a.args for a in acts):
+                    labels = [a.label for a in acts]
+                    c.error(node.span, f"no user act '{s.act}({arg[1]})'", suggest(f"{s.act}({arg[1]})", labels), code="unknown-act")
+            return ("say", s.act, args)
+        if isinstance(s, A.Reset):
+            if s.belief not in c.belief_names:
+                c.error(s.span, f"unknown belief '{s.belief}'", suggest(s.belief, c.belief_names), code="unknown-name")
+                return None
+            return ("reset", s.belief)
+        raise AssertionError(s)
+
+    def _assign(self, s: A.Assign, local: set[str]) -> tuple | None:
+        c = self.c
+        value = self.expr(s.value, local)
+        if s.target in c.variables and s.field is None:
+            var = c.variables[s.target]
+            self.expect(value, var.domain, s.value.span, f"'{var.name}'")
+            return ("assign_var", s.target, value)
+        if s.target in c.predicates:
+            pred = c.predicates[s.target]
+            if s.field is not None:
+                fis = [fi for fi in pred.fields if c.fields[fi].name == s.field]
+                if not fis:
+                    names = [c.fields[fi].name for fi in pred.fields]
+                    c.error(s.span, f"predicate '{pred.name}' has no field '{s.field}'", suggest(s.field, names), code="unknown-field")
+                    return None
+                self.expect(value, c.fields[fis[0]].domain, s.value.span, f"'{c.fields[fis[0]].label}'")
+                return ("assign_fields", (fis[0],), value)
+            if value[0] == "tuple":
+                items = value[1:]
+                if len(items) > len(pred.fields):
+                    c.error(s.value.span, f"'{pred.name}' has {len(pred.fields)} field(s), not {len(items)}", code="arity")
+                    return None
+                for item, fi, node in zip(items, pred.fields, s.value.items):
+                    self.expect(item, c.fields[fi].domain, node.span, f"'{c.fields[fi].label}'")
+                return ("assign_fields", tuple(pred.fields[: len(items)]), value)
+            fi = pred.fields[0]
+            self.expect(value, c.fields[fi].domain, s.value.span, f"'{c.fields[fi].label}'")
+            return ("assign_fields", (fi,), value)
+        if s.target in c.consts:
+            c.error(s.span, f"'{s.target}' is a constant and cannot be assigned", code="assign")
+        elif s.target in c.belief_names:
+            c.error(s.span, f"'{s.target}' is a belief: it changes only with observations ('reset {s.target}' clears it)", code="assign")
+        elif s.target in local:
+            c.error(s.span, f"'{s.target}' is bound by the pattern and cannot be assigned", code="assign")
+        else:
+            hint = suggest(s.target, list(c.variables) + list(c.predicates))
+            c.error(s.span, f"unknown variable or predicate '{s.target}'", hint or "declare it with 'var NAME: DOMAIN = VALUE'", code="unknown-name")
+        return None
+
+
+def _tuple(v: Any) -> Any:
+    return tuple(v) if isinstance(v, list) else v

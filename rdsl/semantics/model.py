@@ -1,0 +1,148 @@
+"""The checked model: every name resolved, every value an index or a constant.
+
+Expressions and statements are small trees of tuples (see docs/architecture.md,
+"Expression IR") that the runtime turns into closures once; nothing is `eval`ed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from rdsl.semantics.domains import Domain
+from rdsl.syntax.ast import NOWHERE, Span
+
+IR = tuple  # ("op", ...) trees; see docs/architecture.md
+
+
+@dataclass(frozen=True)
+class Field:
+    predicate: str
+    name: str
+    domain: Domain
+
+    @property
+    def label(self) -> str:
+        return self.predicate if self.name == "value" else f"{self.predicate}.{self.name}"
+
+
+@dataclass(frozen=True)
+class Predicate:
+    name: str
+    fields: tuple[int, ...]
+    single: bool
+
+
+@dataclass(frozen=True)
+class Act:
+    side: str
+    name: str
+    args: tuple[Any, ...]
+    params: tuple[str | None, ...]  # the parameter name of each argument, for templates
+    template: str | None
+
+    @property
+    def label(self) -> str:
+        return f"{self.name}({', '.join(str(a) for a in self.args)})"
+
+
+@dataclass(frozen=True)
+class Form:
+    name: str
+    terms: tuple[tuple[tuple[int, tuple[int, ...]], ...], ...]  # DNF over fields
+    bound: tuple[int, ...]
+    span: Span = field(default=NOWHERE, compare=False)
+
+
+@dataclass(frozen=True)
+class Variable:
+    name: str
+    domain: Domain
+    init: Any
+
+
+@dataclass(frozen=True)
+class Rule:
+    trigger: str  # "system" | "user" | "turn" | "start"
+    acts: tuple[int, ...]  # indices into system_acts or user_acts
+    binds: tuple[tuple[tuple[str, Any], ...], ...]  # per matched act: pattern variable -> value
+    when: IR | None
+    body: tuple[IR, ...]
+
+
+@dataclass(frozen=True)
+class UserSpec:
+    coherence: float
+    silence: int | None  # user act perceived when nothing is recognised
+    responses: tuple[Rule, ...]  # trigger "system"
+    otherwise: tuple[IR, ...]
+    on_start: tuple[IR, ...]
+
+
+@dataclass(frozen=True)
+class ChannelSpec:
+    name: str
+    error: float
+    right: tuple[str, tuple[float, ...]]
+    wrong: tuple[str, tuple[float, ...]]
+    carries: tuple[int, ...]  # user act indices
+
+
+@dataclass(frozen=True)
+class ObserveSpec:
+    node: str
+    channel: int
+    acts: tuple[int, ...]
+    values: tuple[int, ...]  # for each act, the index of its argument among the node's states
+
+
+@dataclass(frozen=True)
+class NodeDef:
+    name: str
+    states: tuple[str, ...]
+    parents: tuple[str, ...]
+    cpt: tuple[tuple[float, ...], ...]  # rows: child state; columns: parent combinations
+
+
+@dataclass(frozen=True)
+class BeliefSpec:
+    name: str
+    element: Domain
+    slots: int
+    start: IR | None
+    nodes: tuple[NodeDef, ...]
+    observes: tuple[ObserveSpec, ...]
+    estimate: str
+    to_element: tuple[int, ...]  # estimate node state -> element value index, -1 when dropped
+    chains: tuple[tuple[str, str, tuple[tuple[float, ...], ...]], ...]
+
+
+@dataclass(frozen=True)
+class RewardSpec:
+    turn: IR | None
+    goal: IR | None
+    acts: tuple[tuple[str, tuple[int, ...], IR], ...]
+
+
+@dataclass(frozen=True)
+class Model:
+    name: str
+    title: str
+    domains: tuple[Domain, ...]
+    fields: tuple[Field, ...]
+    predicates: tuple[Predicate, ...]
+    forms: tuple[Form, ...]
+    goal: int | None
+    system_acts: tuple[Act, ...]
+    user_acts: tuple[Act, ...]
+    allowed: tuple[tuple[int, ...], ...]  # per form: system act indices
+    consts: tuple[tuple[str, Any], ...]
+    variables: tuple[Variable, ...]
+    rules: tuple[Rule, ...]
+    user: UserSpec
+    channels: tuple[ChannelSpec, ...]
+    beliefs: tuple[BeliefSpec, ...]
+    reward: RewardSpec
+    learning: tuple[tuple[str, tuple[float, float | None, float | None]], ...]
+    act_spans: tuple[Span, ...] = field(default=(), compare=False)  # system acts, for warnings
+    goal_span: Span = field(default=NOWHERE, compare=False)

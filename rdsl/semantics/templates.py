@@ -1,0 +1,49 @@
+"""Utterance templates: jinja2 in a sandbox, checked when the game is compiled.
+
+A game file runs no code: templates render in `SandboxedEnvironment` with
+`StrictUndefined`, and any reach for attributes or items (the way out of a
+sandbox starts with `''.__class__`) is refused before anything renders.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, Iterable
+
+from rdsl.diagnostics import suggest
+
+
+@functools.cache
+def environment():
+    from jinja2 import StrictUndefined
+    from jinja2.sandbox import SandboxedEnvironment
+
+    return SandboxedEnvironment(undefined=StrictUndefined, autoescape=False)
+
+
+def check_template(text: str, names: Iterable[str]) -> list[tuple[str, str | None]]:
+    """Problems with a template: syntax, undefined names, attribute access."""
+    from jinja2 import TemplateSyntaxError, meta, nodes
+
+    env = environment()
+    known = set(names)
+    try:
+        tree = env.parse(text)
+    except TemplateSyntaxError as e:
+        return [(f"the utterance template does not parse: {e.message}", None)]
+    problems: list[tuple[str, str | None]] = []
+    for node in tree.find_all((nodes.Getattr, nodes.Getitem)):
+        attr = getattr(node, "attr", None)
+        what = f"'.{attr}'" if attr else "indexing"
+        problems.append((f"the utterance template reaches into a value ({what}); templates may only name values",
+                         "write {{ name }} with a constant, variable, predicate or act parameter"))
+    for node in tree.find_all((nodes.Call, nodes.Filter, nodes.Test)):
+        problems.append(("the utterance template calls a function or filter; templates may only name values", None))
+        break
+    for name in sorted(meta.find_undeclared_variables(tree) - known):
+        problems.append((f"the utterance template uses the undefined name '{name}'", suggest(name, known)))
+    return problems
+
+
+def render(text: str, values: dict[str, Any]) -> str:
+    return environment().from_string(text).render(**values)
