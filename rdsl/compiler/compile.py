@@ -1,0 +1,108 @@
+"""Lowering: a checked Model to a CompiledGame, with the checks that need the state space."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+
+from rdsl.compiler.game import CompiledGame, build_space
+from rdsl.compiler.statespace import StateSpaceError, StateSpaceTooLarge
+from rdsl.diagnostics import Diagnostic, RdslError
+from rdsl.semantics.check import check_program
+from rdsl.semantics.model import BeliefSpec, Model
+from rdsl.syntax.ast import NOWHERE, Span
+from rdsl.syntax.parser import Program, load_program
+
+DEFAULT_STATE_BUDGET = 10_000_000
+
+
+def compile_file(path: str | Path, *, budget: int = DEFAULT_STATE_BUDGET, verify_networks: bool = False,
+                 text: str | None = None) -> tuple[CompiledGame, list[Diagnostic], Program]:
+    """Parse, check and lower a game file. Raises RdslError with every error found."""
+    program = load_program(path, text)
+    try:
+        game, diags = compile_program(program, budget=budget, verify_networks=verify_networks)
+    except RdslError as e:
+        e.sources = program.sources  # type: ignore[attr-defined]
+        raise
+    return game, diags, program
+
+
+def compile_program(program: Program, *, budget: int = DEFAULT_STATE_BUDGET,
+                    verify_networks: bool = False) -> tuple[CompiledGame, list[Diagnostic]]:
+    model, diags = check_program(program)
+    file_span = Span(program.path, 0, 0, 0, 0)
+    try:
+        space = build_space(model, budget)
+    except StateSpaceTooLarge as e:
+        raise RdslError(diags + [Diagnostic(
+            "error", f"the relational state space has {e.count:,} states, over the budget of {e.budget:,}",
+            model.forms[0].span if model.forms else file_span,
+            "unbind an argument with '_', or raise the budget with --max-states", code="state-budget")]) from None
+    except StateSpaceError as e:
+        raise RdslError(diags + [Diagnostic("error", str(e), file_span, code="state-space")]) from None
+
+    out = list(diags)
+    forms = model.forms
+    for i in space.shadowed:
+        if i == model.goal:  # the goal ends the dialogue when it holds; it need not be current
+            continue
+        out.append(Diagnostic("warning", f"form '{forms[i].name}' is never the most specific form: it is never the current state",
+                              forms[i].span, "a more specific form holds wherever it does", code="shadowed"))
+    for i, j in space.ambiguous:
+        out.append(Diagnostic("error", f"forms '{forms[i].name}' and '{forms[j].name}' cover the same number of states and can hold together: the current state would be ambiguous",
+                              forms[j].span, f"make one more specific than the other (both cover {space.coverage[i]:,} states)", code="ambiguous"))
+    mask = np.zeros((len(forms), len(model.system_acts)), dtype=bool)
+    for i, acts in enumerate(model.allowed):
+        mask[i, list(acts)] = True
+    for i, f in enumerate(forms):
+        if i == model.goal or mask[i].any():
+            continue
+        if space.current_outside(i, model.goal):
+            out.append(Diagnostic("error", f"form '{f.name}' can be the current state, is not the goal, and allows no act",
+                                  f.span, f"add 'allow {f.name}: ACT, …'", code="no-act"))
+    spans = model.act_spans or (NOWHERE,) * len(model.system_acts)
+    for a, act in enumerate(model.system_acts):
+        if not mask[:, a].any():
+            out.append(Diagnostic("warning", f"system act '{act.label}' is allowed in no form: it can never be taken",
+                                  spans[a], code="act-unused"))
+    if verify_networks:
+        out += _verify_networks(model, file_span)
+    if any(d.is_error for d in out):
+        raise RdslError(out)
+    mask.setflags(write=False)
+    game = CompiledGame(model, source_hash(program), mask, tuple(d.to_json() for d in out if not d.is_error))
+    object.__setattr__(game, "_space", space)
+    return game, out
+
+
+def source_hash(program: Program) -> str:
+    """The content hash that policies carry: every source text, in import order."""
+    h = hashlib.sha256()
+    for name in sorted(program.sources.texts):
+        h.update(program.sources.texts[name].encode("utf-8"))
+        h.update(b"\0")
+    return h.hexdigest()
+
+
+def network_specs(belief: BeliefSpec):
+    """The per-slot template and, where the belief chains its slots, the whole chain."""
+    from rdsl.compiler.networks import NetworkSpec, NodeSpec
+
+    nodes = tuple(NodeSpec(n.name, n.states, n.parents, np.array(n.cpt, dtype=float)) for n in belief.nodes)
+    return NetworkSpec(belief.name, nodes)
+
+
+def _verify_networks(model: Model, span: Span) -> list[Diagnostic]:
+    """pgmpy's own check_model on every network template (imports pgmpy: slow)."""
+    from rdsl.compiler.networks import NetworkError, validate_with_pgmpy
+
+    out = []
+    for b in model.beliefs:
+        try:
+            validate_with_pgmpy(network_specs(b))
+        except NetworkError as e:
+            out.append(Diagnostic("error", f"belief '{b.name}': pgmpy rejects the network: {e}", span, code="network"))
+    return out

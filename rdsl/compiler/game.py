@@ -1,0 +1,188 @@
+"""`CompiledGame`: the compiler's output, plain data the runtime executes.
+
+Saved as `game.json` (the model, as tagged JSON) beside `game.npz` (the arrays),
+loaded with `allow_pickle=False`: nothing a user receives is a pickle.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rdsl.compiler.statespace import FieldSpec, FormSpec, StateSpace
+from rdsl.semantics import domains as D
+from rdsl.semantics import model as M
+
+FORMAT = "rdsl-compiled-game"
+FORMAT_VERSION = 1
+
+# Only these types may be rebuilt from a file: loading never instantiates anything else.
+_TYPES = {cls.__name__: cls for cls in (
+    M.Field, M.Predicate, M.Act, M.Form, M.Variable, M.Rule, M.UserSpec, M.ChannelSpec,
+    M.ObserveSpec, M.NodeDef, M.BeliefSpec, M.RewardSpec, M.Model,
+    D.EnumDomain, D.RangeDomain, D.SeqDomain,
+)}
+
+
+class GameFileError(Exception):
+    """A compiled game that cannot be loaded; the message names the file."""
+
+
+@dataclass(frozen=True, eq=False)
+class CompiledGame:
+    model: M.Model
+    source_hash: str
+    mask: np.ndarray  # bool [n_forms, n_system_acts]
+    warnings: tuple[dict, ...]
+
+    # -- derived, rebuilt on load (cheap)
+    @property
+    def space(self) -> StateSpace:
+        cached = self.__dict__.get("_space")
+        if cached is None:
+            cached = build_space(self.model, budget=None)
+            object.__setattr__(self, "_space", cached)
+        return cached
+
+    @property
+    def name(self) -> str:
+        return self.model.name
+
+    @property
+    def form_names(self) -> tuple[str, ...]:
+        return tuple(f.name for f in self.model.forms)
+
+    @property
+    def system_acts(self) -> tuple[str, ...]:
+        return tuple(a.label for a in self.model.system_acts)
+
+    @property
+    def user_acts(self) -> tuple[str, ...]:
+        return tuple(a.label for a in self.model.user_acts)
+
+    @property
+    def relational_states(self) -> int:
+        return self.space.n_states
+
+    @property
+    def propositional_states(self) -> int:
+        return self.space.propositional
+
+    def __eq__(self, other: object) -> bool:
+        return (isinstance(other, CompiledGame) and self.model == other.model
+                and self.source_hash == other.source_hash and self.warnings == other.warnings
+                and np.array_equal(self.mask, other.mask))
+
+    __hash__ = None  # type: ignore[assignment]
+
+    # -- persistence
+    def save(self, directory: str | Path) -> Path:
+        out = Path(directory)
+        out.mkdir(parents=True, exist_ok=True)
+        doc = {
+            "format": FORMAT, "version": FORMAT_VERSION, "game": self.model.name,
+            "source_hash": self.source_hash, "warnings": list(self.warnings), "model": to_json(self.model),
+        }
+        _atomic_write(out / "game.json", json.dumps(doc, indent=1, sort_keys=True).encode("utf-8"))
+        buf = _npz_bytes(mask=self.mask, source_hash=np.array(self.source_hash))
+        _atomic_write(out / "game.npz", buf)
+        return out
+
+    @classmethod
+    def load(cls, directory: str | Path) -> "CompiledGame":
+        d = Path(directory)
+        jpath, npath = d / "game.json", d / "game.npz"
+        try:
+            doc = json.loads(jpath.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise GameFileError(f"{jpath}: no compiled game here (run 'rdsl compile FILE -o {d}')") from None
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise GameFileError(f"{jpath}: not a readable compiled game ({e})") from None
+        if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+            raise GameFileError(f"{jpath}: not an rdsl compiled game")
+        if doc.get("version") != FORMAT_VERSION:
+            raise GameFileError(f"{jpath}: format version {doc.get('version')} is not {FORMAT_VERSION}; recompile the game")
+        try:
+            with np.load(npath, allow_pickle=False) as z:
+                mask = np.array(z["mask"], dtype=bool)
+                arrays_hash = str(z["source_hash"])
+        except FileNotFoundError:
+            raise GameFileError(f"{npath}: missing") from None
+        except Exception as e:  # zipfile, KeyError, ValueError: a damaged file
+            raise GameFileError(f"{npath}: damaged ({e})") from None
+        if arrays_hash != doc.get("source_hash"):
+            raise GameFileError(f"{npath}: belongs to another compilation than {jpath.name}")
+        try:
+            model = from_json(doc["model"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise GameFileError(f"{jpath}: damaged model ({e})") from None
+        if not isinstance(model, M.Model) or mask.shape != (len(model.forms), len(model.system_acts)):
+            raise GameFileError(f"{jpath}: damaged model")
+        mask.setflags(write=False)
+        return cls(model, doc["source_hash"], mask, tuple(doc.get("warnings", ())))
+
+
+def build_space(model: M.Model, budget: int | None) -> StateSpace:
+    fields = tuple(FieldSpec(f.label, f.domain.size) for f in model.fields)
+    forms = tuple(FormSpec(f.name, f.terms, f.bound) for f in model.forms)
+    return StateSpace.build(fields, forms, goal=model.goal, budget=budget if budget is not None else 2**62)
+
+
+# ------------------------------------------------------------- tagged JSON
+def to_json(x: Any) -> Any:
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        out = {"@": type(x).__name__}
+        for f in dataclasses.fields(x):
+            if f.compare:
+                out[f.name] = to_json(getattr(x, f.name))
+        return out
+    if isinstance(x, (tuple, list)):
+        return [to_json(v) for v in x]
+    if isinstance(x, dict):
+        raise TypeError("dicts are not part of the model")
+    if isinstance(x, float) and not np.isfinite(x):
+        raise ValueError("non-finite number in the model")
+    return x
+
+
+def from_json(x: Any) -> Any:
+    if isinstance(x, dict):
+        tag = x.get("@")
+        cls = _TYPES.get(tag)
+        if cls is None:
+            raise ValueError(f"unknown type {tag!r}")
+        kwargs = {k: from_json(v) for k, v in x.items() if k != "@"}
+        return cls(**kwargs)
+    if isinstance(x, list):
+        return tuple(from_json(v) for v in x)
+    return x
+
+
+# ------------------------------------------------------------- atomic files
+def _npz_bytes(**arrays: np.ndarray) -> bytes:
+    import io
+
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return buf.getvalue()
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    """Write to a temporary file in the same folder, then rename: never a half-written file."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
