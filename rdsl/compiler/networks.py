@@ -26,7 +26,6 @@ evidence).  Its scale does not matter.  Hard evidence ``X = x`` is the one-hot v
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -442,11 +441,9 @@ PLAN_CACHE_SIZE = 4096
 _LETTERS = "abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ"
 
 
-@dataclass(frozen=True)
-class _Step:
-    subscripts: str
-    dyn: tuple[int, ...]  # indices into the work list, first in the subscripts
-    consts: tuple[np.ndarray, ...]  # constant operands, after the dynamic ones
+# One step: (einsum subscripts, indices into the work list of the dynamic operands, which
+# come first in the subscripts, constant operands).
+_Step = tuple[str, tuple[int, ...], tuple[np.ndarray, ...]]
 
 
 @dataclass(frozen=True)
@@ -458,6 +455,7 @@ class _Plan:
     cards: tuple[int, ...]  # expected length of each likelihood
     steps: tuple[_Step, ...]
     constant: np.ndarray | None  # set when the result does not depend on evidence at all
+    direct: bool = False  # a single step whose dynamic operands are the likelihoods in order
 
 
 # A term of a symbolic factor: (ref, vars).  ref is an int (index into the work list) or a
@@ -585,21 +583,24 @@ class CompiledNetwork:
     def _run(self, plan: _Plan, likelihoods: Mapping[str, np.ndarray]) -> np.ndarray:
         if plan.constant is not None:
             return plan.constant.copy()
-        work = [likelihoods[nm] for nm in plan.evidence]
-        for k, card in enumerate(plan.cards):
-            if getattr(work[k], "shape", None) != (card,):
-                arr = np.asarray(work[k], dtype=np.float64)
-                if arr.shape != (card,):
-                    raise NetworkError(
-                        f"likelihood for {plan.evidence[k]!r} has shape {arr.shape}, expected ({card},)"
-                    )
-                work[k] = arr
-        einsum = np.einsum
-        for step in plan.steps:
-            work.append(einsum(step.subscripts, *[work[i] for i in step.dyn], *step.consts))
-        res = work[-1]
+        try:
+            work = [likelihoods[nm] for nm in plan.evidence]
+            for x, card in zip(work, plan.cards):
+                if len(x) != card:  # einsum would broadcast a length-1 vector silently
+                    raise ValueError
+            if plan.direct:  # one step over all the likelihoods in order
+                subs, _, consts = plan.steps[0]
+                res = np.einsum(subs, *work, *consts)
+            else:
+                einsum = np.einsum
+                for subs, dyn, consts in plan.steps:
+                    work.append(einsum(subs, *[work[i] for i in dyn], *consts))
+                res = work[-1]
+        except (ValueError, TypeError):
+            self.check_likelihoods(likelihoods)  # raises with a precise message
+            raise
         z = res.sum()
-        if not z > 0.0 or not math.isfinite(z):
+        if not 0.0 < z < math.inf:
             raise NetworkError(
                 f"evidence on {', '.join(plan.evidence)} has probability {z} in network "
                 f"{self.spec.name!r}; likelihoods must be non-negative and not all-zero on "
@@ -662,7 +663,7 @@ class CompiledNetwork:
             letters = {v: _LETTERS[i] for i, v in enumerate(sorted(all_vars(dyns + consts), key=self.index.__getitem__))}
             subs = ",".join("".join(letters[v] for v in vs) for _, vs in dyns + consts)
             subs += "->" + "".join(letters[v] for v in out)
-            steps.append(_Step(subs, tuple(r for r, _ in dyns), tuple(np.ascontiguousarray(r) for r, _ in consts)))
+            steps.append((subs, tuple(r for r, _ in dyns), tuple(np.ascontiguousarray(r) for r, _ in consts)))
             n_slots += 1
             return n_slots - 1, out
 
@@ -725,7 +726,8 @@ class CompiledNetwork:
             return _Plan(output, evidence, tuple(cards[v] for v in evidence), (), const)
         if not (len(final.terms) == 1 and final.terms[0] == (n_slots - 1, output) and steps):
             emit(final.terms, output)
-        return _Plan(output, evidence, tuple(cards[v] for v in evidence), tuple(steps), None)
+        direct = len(steps) == 1 and steps[0][1] == tuple(range(len(evidence)))
+        return _Plan(output, evidence, tuple(cards[v] for v in evidence), tuple(steps), None, direct)
 
 
 def _einsum_cost(nop: int, space: int) -> float:
