@@ -1,0 +1,77 @@
+"""What `rdsl compile` reports about a compiled game: one dict, and its text form."""
+
+from __future__ import annotations
+
+from rdsl.compiler.game import CompiledGame
+from rdsl.semantics import domains as D
+
+
+def _domain_text(dom: D.Domain) -> str:
+    if isinstance(dom, D.EnumDomain):
+        return "{" + ", ".join(dom.values) + "}"
+    if isinstance(dom, D.RangeDomain):
+        return dom.describe()
+    lengths = f"{dom.max_length}" if dom.min_length == dom.max_length else f"{dom.min_length}..{dom.max_length}" if dom.min_length else f"..{dom.max_length}"
+    return f"{dom.element.name}[{lengths}]"
+
+
+def summary(game: CompiledGame) -> dict:
+    m, space = game.model, game.space
+    shadowed = set(space.shadowed) - {m.goal}
+    predicates = [
+        {"name": p.name, "fields": [
+            {"name": m.fields[i].name, "domain": _domain_text(m.fields[i].domain), "size": m.fields[i].domain.size}
+            for i in p.fields]}
+        for p in m.predicates
+    ]
+    forms = [
+        {"name": f.name, "coverage": space.coverage[i], "states": space.sizes[i], "first_state": space.offsets[i],
+         "bound": [m.fields[b].label for b in f.bound], "allowed": [m.system_acts[a].label for a in m.allowed[i]],
+         "shadowed": i in shadowed, "goal": i == m.goal}
+        for i, f in enumerate(m.forms)
+    ]
+    networks = [
+        {"belief": b.name, "slots": b.slots, "estimate": b.estimate,
+         "nodes": [{"name": n.name, "states": list(n.states), "parents": list(n.parents)} for n in b.nodes],
+         "observes": [{"node": o.node, "channel": m.channels[o.channel].name, "acts": len(o.acts)} for o in b.observes]}
+        for b in m.beliefs
+    ]
+    return {
+        "game": m.name,
+        "title": m.title,
+        "source_hash": game.source_hash,
+        "predicates": predicates,
+        "forms": forms,
+        "goal": m.forms[m.goal].name if m.goal is not None else None,
+        "system_acts": list(game.system_acts),
+        "user_acts": list(game.user_acts),
+        "channels": [{"name": c.name, "error": c.error, "carries": len(c.carries)} for c in m.channels],
+        "networks": networks,
+        "relational_states": space.n_states,
+        "propositional_states": space.propositional,
+        "counts": {"predicates": len(m.predicates), "forms": len(m.forms), "system_acts": len(m.system_acts),
+                   "user_acts": len(m.user_acts), "shadowed_forms": len(shadowed)},
+        "warnings": [f"{w['file']}:{w['line']}:{w['column']}: {w['message']}" for w in game.warnings],
+    }
+
+
+def summary_text(info: dict) -> str:
+    c = info["counts"]
+    lines = [
+        f"game {info['game']}: {info['title']}",
+        f"  predicates          {c['predicates']}",
+        f"  logical forms       {c['forms']} (goal {info['goal']}; {c['shadowed_forms']} never current)",
+        f"  system acts         {c['system_acts']}",
+        f"  user acts           {c['user_acts']}",
+        f"  channels            {', '.join(ch['name'] for ch in info['channels']) or 'none'}",
+        f"  belief networks     {', '.join(n['belief'] + ' ×' + str(n['slots']) for n in info['networks']) or 'none'}",
+        f"  relational states   {info['relational_states']:,}",
+        f"  propositional states {info['propositional_states']:,}",
+    ]
+    if info["relational_states"] and info["propositional_states"]:
+        share = 100.0 * info["relational_states"] / info["propositional_states"]
+        lines.append(f"  relational/propositional {share:.4f}%")
+    lines.append(f"  warnings            {len(info['warnings'])}")
+    for w in info.get("written", []):
+        lines.append(f"  wrote {w}")
+    return "\n".join(lines)
