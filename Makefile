@@ -1,0 +1,28 @@
+# Everything a fresh machine with Python 3.11+ needs: `make demo`, `make test`.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+.PHONY: demo test bench clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+# The main job: compile the paper's arm imitation game and write its report.
+demo: $(STAMP)
+	$(BIN)/rdsl compile games/arm_imitation.rdl -o out/arm_imitation
+
+# The test suite; pytest exits non-zero when a test fails or none is collected.
+test: $(STAMP)
+	$(BIN)/python -m pytest
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/bench_compile.py
+	$(BIN)/python benchmarks/bench_beliefs.py
+
+clean:
+	rm -rf $(VENV) out .pytest_cache
