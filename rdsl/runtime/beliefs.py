@@ -1,0 +1,106 @@
+"""Beliefs at run time: one network per slot (or one chain over all slots), fed by channels.
+
+A recognised act with confidence c enters as virtual evidence on its observation
+node: c on the recognised value, (1-c)/(k-1) on each other (see
+`rdsl.compiler.networks.virtual_evidence`). Repeated observations of one node in
+one slot (the user repeats the sequence) multiply their likelihoods, so evidence
+accumulates until the game says `reset`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from rdsl.compiler.networks import CompiledNetwork, NetworkSpec, NodeSpec, chain
+from rdsl.semantics.model import BeliefSpec
+
+
+def template_spec(spec: BeliefSpec) -> NetworkSpec:
+    nodes = tuple(NodeSpec(n.name, n.states, n.parents, np.array(n.cpt, dtype=float)) for n in spec.nodes)
+    return NetworkSpec(spec.name, nodes)
+
+
+def chained_spec(spec: BeliefSpec) -> NetworkSpec:
+    link = {child: parent for child, parent, _ in spec.chains}
+    transition = {child: np.array(cpt, dtype=float) for child, _, cpt in spec.chains}
+    return chain(template_spec(spec), spec.slots, link, transition)
+
+
+class BeliefTracker:
+    """The belief over one sequence: per-slot evidence, posteriors, the estimate and its score."""
+
+    def __init__(self, spec: BeliefSpec, enabled_channels: frozenset[int]):
+        self.spec = spec
+        self.slots = spec.slots
+        self.chained = bool(spec.chains)
+        self.net = CompiledNetwork.from_spec(chained_spec(spec) if self.chained else template_spec(spec))
+        self.cards = {n.name: len(n.states) for n in spec.nodes}
+        self.to_element = spec.to_element
+        self.element_values = spec.element.values
+        # act index -> [(node, value index)] per channel, for the enabled channels only
+        self.routes: dict[int, dict[int, tuple[str, int]]] = {}
+        for o in spec.observes:
+            if o.channel not in enabled_channels:
+                continue
+            for act, value in zip(o.acts, o.values):
+                self.routes.setdefault(o.channel, {})[act] = (o.node, value)
+        self.reset()
+
+    def reset(self) -> None:
+        self.evidence: list[dict[str, np.ndarray]] = [{} for _ in range(self.slots)]
+        self._cache: tuple | None = None
+
+    def observes(self, channel: int, act: int) -> bool:
+        return act in self.routes.get(channel, {})
+
+    def observe(self, slot: int, channel: int, act: int, confidence: float) -> bool:
+        """Enter one recognition as virtual evidence; False when it does not concern this belief."""
+        route = self.routes.get(channel, {}).get(act)
+        if route is None or not 0 <= slot < self.slots:
+            return False
+        node, value = route
+        k = self.cards[node]
+        lik = np.full(k, (1.0 - confidence) / (k - 1) if k > 1 else 1.0)
+        lik[value] = confidence
+        ev = self.evidence[slot]
+        ev[node] = ev[node] * lik if node in ev else lik
+        self._cache = None
+        return True
+
+    def posteriors(self) -> list[np.ndarray | None]:
+        """The estimate node's posterior in every slot that has evidence (None elsewhere)."""
+        if self._cache is not None:
+            return self._cache[0]
+        q = self.spec.estimate
+        out: list[np.ndarray | None] = []
+        if self.chained:
+            evidence = {f"{node}[{i}]": lik for i, ev in enumerate(self.evidence) for node, lik in ev.items()}
+            for i, ev in enumerate(self.evidence):
+                out.append(self.net.posterior(f"{q}[{i}]", evidence) if ev else None)
+        else:
+            for ev in self.evidence:
+                out.append(self.net.posterior(q, ev) if ev else None)
+        values, probs = [], []
+        for post in out:
+            if post is None:
+                continue
+            best = int(np.argmax(post))
+            element = self.to_element[best]
+            if element >= 0:
+                values.append(self.element_values[element])
+                probs.append(float(post[best]))
+        score = math.prod(probs) if probs else 0.0
+        self._cache = (out, tuple(values), score)
+        return out
+
+    def estimate(self) -> tuple:
+        """The most probable value of each observed slot, dropping values outside the element domain."""
+        self.posteriors()
+        return self._cache[1]
+
+    def score(self) -> float:
+        """b(s) = ∏ p(X_i = estimate_i) over the estimated slots (the paper's belief, unnormalised over s)."""
+        self.posteriors()
+        return self._cache[2]

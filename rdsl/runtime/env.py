@@ -1,0 +1,283 @@
+"""The environment core: one dialogue of any compiled game, `reset(seed)` then `step(act)`.
+
+A turn: the system act's reward and effects; the simulated user's response (a
+sequence of user acts, coherent with the game's probability, otherwise one random
+user act); every act through each channel that carries it (mis-recognised with
+the channel's error rate, a confidence drawn from its right/wrong distribution);
+the beliefs updated from the channels the run enables; the perceived acts' effects;
+the end-of-turn effects; then the new relational state. Every draw comes from one
+numpy Generator seeded at `reset`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from rdsl.compiler.game import CompiledGame
+from rdsl.runtime.beliefs import BeliefTracker
+from rdsl.runtime.evaluate import Compiler, Context, GameRuntimeError
+
+
+@dataclass(frozen=True)
+class Recognition:
+    channel: int
+    said: int  # the user act performed
+    heard: int  # the user act recognised
+    confidence: float
+    position: int  # index of the act within the user's turn
+
+
+@dataclass
+class TurnRecord:
+    """What happened in one turn, for traces and Table-2-style printing."""
+
+    state: int
+    form: int
+    act: int
+    said: list[int] = field(default_factory=list)
+    recognitions: list[Recognition] = field(default_factory=list)
+    perceived: list[int] = field(default_factory=list)
+    reward: float = 0.0
+
+
+def parse_channels(game: CompiledGame, spec: str | None) -> frozenset[int]:
+    """`joint` (every channel), a channel name, or a comma-separated subset."""
+    names = [c.name for c in game.model.channels]
+    if spec in (None, "", "joint", "all"):
+        return frozenset(range(len(names)))
+    chosen = set()
+    for part in spec.split(","):
+        part = part.strip()
+        if part not in names:
+            raise ValueError(f"unknown channel {part!r}; the game's channels are {', '.join(names) or 'none'} (or 'joint')")
+        chosen.add(names.index(part))
+    return frozenset(chosen)
+
+
+class DialogueEnv:
+    """One simulated dialogue at a time over a compiled game.
+
+    `reset(seed)` returns the initial state id; `step(act)` takes a system act index
+    allowed in the current state and returns `(state, reward, done)`. `mask` is the
+    allowed-act row of the current state; `truncated` tells a dialogue cut at `max_turns`.
+    """
+
+    def __init__(self, game: CompiledGame, channels: str | frozenset[int] | None = None, max_turns: int | None = None):
+        self.game = game
+        m = game.model
+        self.model = m
+        self.space = game.space
+        self.mask_table = game.mask
+        self.channels = channels if isinstance(channels, frozenset) else parse_channels(game, channels)
+        learning = dict(m.learning)
+        self.max_turns = int(max_turns or (learning["max_turns"][0] if "max_turns" in learning else 100))
+        c = Compiler(m)
+        n_sys, n_user = len(m.system_acts), len(m.user_acts)
+
+        def rules(trigger: str, n: int):
+            table: list[list] = [[] for _ in range(n)]
+            for r in m.rules:
+                if r.trigger == trigger:
+                    when = c.expr(r.when) if r.when is not None else None
+                    body = c.block(r.body)
+                    for act, binds in zip(r.acts, r.binds):
+                        table[act].append((dict(binds), when, body))
+            return table
+
+        self.on_system = rules("system", n_sys)
+        self.on_user = rules("user", n_user)
+        self.on_turn = [(c.expr(r.when) if r.when is not None else None, c.block(r.body)) for r in m.rules if r.trigger == "turn"]
+        self.on_start = [c.block(r.body) for r in m.rules if r.trigger == "start"]
+        self.responses: list[list] = [[] for _ in range(n_sys)]
+        for r in m.user.responses:
+            when = c.expr(r.when) if r.when is not None else None
+            body = c.block(r.body)
+            for act, binds in zip(r.acts, r.binds):
+                self.responses[act].append((dict(binds), when, body))
+        self.otherwise = c.block(m.user.otherwise)
+        self.user_start = c.block(m.user.on_start)
+        self.coherence = m.user.coherence
+        self.silence = m.user.silence
+        self.turn_reward = c.expr(m.reward.turn) if m.reward.turn is not None else None
+        self.goal_reward = c.expr(m.reward.goal) if m.reward.goal is not None else None
+        self.act_rewards: dict[tuple[str, int], list] = {}
+        for side, acts, value in m.reward.acts:
+            f = c.expr(value)
+            for a in acts:
+                self.act_rewards.setdefault((side, a), []).append(f)
+        self.belief_start = {b.name: (c.expr(b.start) if b.start is not None else None) for b in m.beliefs}
+        # channels: which carry each user act, and what each act may be mistaken for
+        self.carriers: list[list[int]] = [[] for _ in range(n_user)]
+        self.confusions: dict[tuple[int, int], list[int]] = {}
+        for ci, ch in enumerate(m.channels):
+            carried = list(ch.carries)
+            for u in carried:
+                self.carriers[u].append(ci)
+                same = [v for v in carried if v != u and m.user_acts[v].name == m.user_acts[u].name]
+                self.confusions[(ci, u)] = same or [v for v in carried if v != u]
+        self.goal = m.goal
+        self.rng = np.random.default_rng(0)
+        self.ctx: Context | None = None
+        self.history: list[TurnRecord] = []
+
+    # ------------------------------------------------------------ the API
+    def reset(self, seed: int | np.random.Generator | None = None) -> int:
+        if isinstance(seed, np.random.Generator):
+            self.rng = seed
+        elif seed is not None:
+            self.rng = np.random.default_rng(seed)
+        ctx = Context(len(self.model.fields))
+        ctx.rng = self.rng
+        ctx.vars = {v.name: v.init for v in self.model.variables}
+        ctx.beliefs = {b.name: BeliefTracker(b, self.channels) for b in self.model.beliefs}
+        self.ctx = ctx
+        for body in self.on_start:
+            body(ctx)
+        self.user_start(ctx)
+        self.turns = 0
+        self.done = False
+        self.truncated = False
+        self.history = []
+        self._locate()
+        return self.state
+
+    @property
+    def mask(self) -> np.ndarray:
+        return self.mask_table[self.form]
+
+    def allowed(self) -> np.ndarray:
+        return np.flatnonzero(self.mask_table[self.form])
+
+    def step(self, act: int) -> tuple[int, float, bool]:
+        if self.ctx is None or self.done:
+            raise RuntimeError("call reset() before step(), and again after a dialogue ends")
+        if not 0 <= act < self.mask_table.shape[1] or not self.mask_table[self.form, act]:
+            raise ValueError(f"act {act} is not allowed in form {self.model.forms[self.form].name}")
+        ctx = self.ctx
+        rec = TurnRecord(self.state, self.form, act)
+        reward = 0.0
+        if self.turn_reward is not None:
+            reward += self.turn_reward(ctx)
+        for f in self.act_rewards.get(("system", act), ()):
+            reward += f(ctx)
+        self._fire(self.on_system[act], act)
+        said = self._respond(act)
+        rec.said = said
+        perceived = self._perceive(said, rec)
+        for u in perceived:
+            for f in self.act_rewards.get(("user", u), ()):
+                reward += f(ctx)
+            self._fire(self.on_user[u], u)
+        for when, body in self.on_turn:
+            ctx.locals = {}
+            if when is None or when(ctx):
+                body(ctx)
+        self.turns += 1
+        self._locate()
+        if self.goal is not None and self.space.holds(self.goal, ctx.fields):
+            self.done = True
+            if self.goal_reward is not None:
+                reward += self.goal_reward(ctx)
+        elif self.turns >= self.max_turns:
+            self.done = self.truncated = True
+        rec.reward = float(reward)
+        self.history.append(rec)
+        return self.state, float(reward), self.done
+
+    # ------------------------------------------------------------ the turn
+    def _fire(self, rules: list, act: int) -> None:
+        ctx = self.ctx
+        for binds, when, body in rules:
+            ctx.locals = dict(binds)
+            if when is None or when(ctx):
+                body(ctx)
+        ctx.locals = {}
+
+    def _respond(self, act: int) -> list[int]:
+        ctx, rng = self.ctx, self.rng
+        ctx.said = []
+        if rng.random() < self.coherence:
+            for binds, when, body in self.responses[act]:
+                ctx.locals = dict(binds)
+                if when is None or when(ctx):
+                    body(ctx)
+                    break
+            else:
+                ctx.locals = {}
+                self.otherwise(ctx)
+        else:
+            ctx.said.append(int(rng.integers(len(self.model.user_acts))))
+        ctx.locals = {}
+        said, ctx.said = ctx.said, None
+        return said
+
+    def _perceive(self, said: list[int], rec: TurnRecord) -> list[int]:
+        ctx, rng, channels = self.ctx, self.rng, self.model.channels
+        if not said:
+            return [self.silence] if self.silence is not None else []
+        starts = {}
+        for name, tracker in ctx.beliefs.items():
+            f = self.belief_start[name]
+            starts[name] = int(f(ctx)) if f is not None else 0
+        counters: dict[tuple[str, int], int] = {}
+        perceived = []
+        for pos, u in enumerate(said):
+            best, best_conf = u, -1.0
+            for ci in self.carriers[u]:
+                ch = channels[ci]
+                wrong = rng.random() < ch.error
+                heard = u
+                if wrong:
+                    options = self.confusions[(ci, u)]
+                    if options:
+                        heard = options[int(rng.integers(len(options)))]
+                    else:
+                        wrong = False
+                conf = _draw(rng, ch.wrong if wrong else ch.right)
+                rec.recognitions.append(Recognition(ci, u, heard, conf, pos))
+                for name, tracker in ctx.beliefs.items():
+                    if tracker.observes(ci, heard):
+                        k = counters.get((name, ci), 0)
+                        tracker.observe(starts[name] + k, ci, heard, conf)
+                        counters[(name, ci)] = k + 1
+                if conf > best_conf:
+                    best, best_conf = heard, conf
+            perceived.append(best)
+        rec.perceived = perceived
+        return perceived
+
+    def _locate(self) -> None:
+        form, state = self.space.classify(self.ctx.fields)
+        if form < 0:
+            raise GameRuntimeError("no logical form holds in the state " + self.describe_fields())
+        self.form, self.state = form, state
+
+    # ------------------------------------------------------------ reading
+    def describe_fields(self) -> str:
+        m, ctx = self.model, self.ctx
+        parts = []
+        for p in m.predicates:
+            values = [m.fields[i].domain.value(ctx.fields[i]) for i in p.fields]
+            parts.append(f"{p.name}({', '.join(_short(v) for v in values)})")
+        return " ∧ ".join(parts)
+
+    def variables(self) -> dict[str, Any]:
+        return dict(self.ctx.vars)
+
+
+def _short(v: Any) -> str:
+    if isinstance(v, tuple):
+        return "[" + " ".join(map(str, v)) + "]"
+    return str(v)
+
+
+def _draw(rng: np.random.Generator, dist: tuple[str, tuple[float, ...]]) -> float:
+    name, params = dist
+    if name == "Beta":
+        return float(rng.beta(params[0], params[1]))
+    if name == "Uniform":
+        return float(rng.uniform(params[0], params[1]))
+    return float(params[0])

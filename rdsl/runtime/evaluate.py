@@ -1,0 +1,268 @@
+"""The expression IR turned into closures, once per game: the runtime never walks the IR per turn.
+
+Values: enumeration values are strings, numbers are numbers, sequences are tuples.
+Predicate fields hold value indices; reading one decodes it, assigning encodes it
+(a number assigned to a range field snaps to the nearest step, clamped: counters
+saturate rather than crash a long run).
+"""
+
+from __future__ import annotations
+
+import operator
+from typing import Any, Callable
+
+from rdsl.semantics import domains as D
+from rdsl.semantics.model import Model
+
+
+class GameRuntimeError(RuntimeError):
+    """A game that does something impossible at run time (an index out of range, no form holds, …)."""
+
+
+class Context:
+    """The mutable state of one dialogue that expressions read and statements write."""
+
+    __slots__ = ("fields", "vars", "beliefs", "locals", "rng", "said")
+
+    def __init__(self, n_fields: int):
+        self.fields: list[int] = [0] * n_fields
+        self.vars: dict[str, Any] = {}
+        self.beliefs: dict[str, Any] = {}
+        self.locals: dict[str, Any] = {}
+        self.rng = None
+        self.said: list[int] | None = None
+
+
+Fn = Callable[[Context], Any]
+Proc = Callable[[Context], None]
+
+_BIN: dict[str, Callable[[Any, Any], Any]] = {
+    "*": operator.mul, "%": operator.mod,
+    "==": operator.eq, "!=": operator.ne, "<": operator.lt, "<=": operator.le, ">": operator.gt, ">=": operator.ge,
+}
+
+
+def _add(a, b):
+    if isinstance(a, tuple) or isinstance(b, tuple):
+        return (a if isinstance(a, tuple) else (a,)) + (b if isinstance(b, tuple) else (b,))
+    return a + b
+
+
+def _div(a, b):
+    if b == 0:
+        raise GameRuntimeError("division by zero")
+    return a / b
+
+
+def _freeze(v: Any) -> Any:
+    return tuple(_freeze(x) for x in v) if isinstance(v, (list, tuple)) else v
+
+
+def _reader(dom: D.Domain) -> Callable[[int], Any]:
+    if isinstance(dom, D.EnumDomain):
+        return dom.values.__getitem__
+    return dom.value
+
+
+def _writer(dom: D.Domain, label: str) -> Callable[[Any], int]:
+    if isinstance(dom, D.RangeDomain):
+        def write(v):
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise GameRuntimeError(f"{label}: {v!r} is not a number")
+            return dom.snap(v)
+        return write
+
+    def write(v):
+        try:
+            return dom.index(v)
+        except D.DomainError as e:
+            raise GameRuntimeError(f"{label}: {e}") from None
+    return write
+
+
+class Compiler:
+    """Builds closures for a model's expressions and statements."""
+
+    def __init__(self, model: Model):
+        self.model = model
+        self.readers = [_reader(f.domain) for f in model.fields]
+        self.writers = [_writer(f.domain, f.label) for f in model.fields]
+        self.var_domains = {v.name: v.domain for v in model.variables}
+        self.domains = {d.name: d for d in model.domains}
+        self.user_act_index = {(a.name, a.args): i for i, a in enumerate(model.user_acts)}
+
+    # ------------------------------------------------------------ expressions
+    def expr(self, ir: tuple) -> Fn:
+        op = ir[0]
+        if op in ("const", "sym"):
+            v = _freeze(ir[1])
+            return lambda ctx: v
+        if op == "var":
+            name = ir[1]
+            return lambda ctx: ctx.vars[name]
+        if op == "local":
+            name = ir[1]
+            return lambda ctx: ctx.locals[name]
+        if op == "field":
+            i, read = ir[1], self.readers[ir[1]]
+            return lambda ctx: read(ctx.fields[i])
+        if op == "belief":
+            name = ir[1]
+            return lambda ctx: ctx.beliefs[name].estimate()
+        if op == "belief_score":
+            name = ir[1]
+            return lambda ctx: ctx.beliefs[name].score()
+        if op == "draw":
+            dom = self.domains[ir[1]]
+            size, value = dom.size, dom.value
+            return lambda ctx: value(int(ctx.rng.integers(size)))
+        if op == "call":
+            return self._call(ir[1], [self.expr(a) for a in ir[2:]])
+        if op == "bin":
+            return self._bin(ir[1], self.expr(ir[2]), self.expr(ir[3]))
+        if op == "not":
+            f = self.expr(ir[1])
+            return lambda ctx: not f(ctx)
+        if op == "neg":
+            f = self.expr(ir[1])
+            return lambda ctx: -f(ctx)
+        if op == "if":
+            c, t, e = self.expr(ir[1]), self.expr(ir[2]), self.expr(ir[3])
+            return lambda ctx: t(ctx) if c(ctx) else e(ctx)
+        if op == "index":
+            o, i = self.expr(ir[1]), self.expr(ir[2])
+
+            def index(ctx):
+                seq, k = o(ctx), i(ctx)
+                try:
+                    return seq[k]
+                except (IndexError, TypeError):
+                    raise GameRuntimeError(f"index {k!r} outside a sequence of length {len(seq) if hasattr(seq, '__len__') else '?'}") from None
+            return index
+        if op == "slice":
+            o = self.expr(ir[1])
+            lo = self.expr(ir[2]) if ir[2] is not None else (lambda ctx: None)
+            hi = self.expr(ir[3]) if ir[3] is not None else (lambda ctx: None)
+            return lambda ctx: o(ctx)[lo(ctx):hi(ctx)]
+        if op in ("list", "tuple"):
+            items = [self.expr(x) for x in ir[1:]]
+            return lambda ctx: tuple(f(ctx) for f in items)
+        raise AssertionError(f"unknown IR {op!r}")
+
+    def _bin(self, op: str, a: Fn, b: Fn) -> Fn:
+        if op == "and":
+            return lambda ctx: a(ctx) and b(ctx)
+        if op == "or":
+            return lambda ctx: a(ctx) or b(ctx)
+        if op == "+":
+            return lambda ctx: _add(a(ctx), b(ctx))
+        if op == "-":
+            return lambda ctx: a(ctx) - b(ctx)
+        if op == "/":
+            return lambda ctx: _div(a(ctx), b(ctx))
+        f = _BIN[op]
+        return lambda ctx: f(a(ctx), b(ctx))
+
+    def _call(self, fn: str, args: list[Fn]) -> Fn:
+        if fn == "len":
+            (a,) = args
+            return lambda ctx: len(a(ctx))
+        if fn == "abs":
+            (a,) = args
+            return lambda ctx: abs(a(ctx))
+        g = {"min": min, "max": max}[fn]
+        return lambda ctx: g(*(f(ctx) for f in args))
+
+    # ------------------------------------------------------------ statements
+    def block(self, stmts: tuple) -> Proc:
+        procs = [self.stmt(s) for s in stmts]
+        if not procs:
+            return lambda ctx: None
+        if len(procs) == 1:
+            return procs[0]
+
+        def run(ctx):
+            for p in procs:
+                p(ctx)
+        return run
+
+    def stmt(self, s: tuple) -> Proc:
+        op = s[0]
+        if op == "assign_var":
+            name, f = s[1], self.expr(s[2])
+            write = _writer(self.var_domains[name], name)
+            dom = self.var_domains[name]
+
+            def assign_var(ctx):
+                v = f(ctx)
+                idx = write(v)
+                ctx.vars[name] = dom.value(idx) if isinstance(dom, D.RangeDomain) else v
+            return assign_var
+        if op == "assign_fields":
+            fields, f = s[1], self.expr(s[2])
+            writers = [self.writers[i] for i in fields]
+            if len(fields) == 1:
+                (i,), (w,) = fields, writers
+
+                def assign_one(ctx):
+                    ctx.fields[i] = w(f(ctx))
+                return assign_one
+
+            def assign_many(ctx):
+                values = f(ctx)
+                for i, w, v in zip(fields, writers, values):
+                    ctx.fields[i] = w(v)
+            return assign_many
+        if op == "if":
+            c, t, e = self.expr(s[1]), self.block(s[2]), self.block(s[3])
+
+            def if_(ctx):
+                if c(ctx):
+                    t(ctx)
+                else:
+                    e(ctx)
+            return if_
+        if op == "choose":
+            probs = [self.expr(p) for p, _ in s[1]]
+            bodies = [self.block(b) for _, b in s[1]]
+
+            def choose(ctx):
+                u, acc = ctx.rng.random(), 0.0
+                for p, body in zip(probs, bodies):
+                    acc += p(ctx)
+                    if u < acc:
+                        body(ctx)
+                        return
+                bodies[-1](ctx)
+            return choose
+        if op == "for":
+            name, it, body = s[1], self.expr(s[2]), self.block(s[3])
+
+            def for_(ctx):
+                saved = ctx.locals.get(name, _MISSING)
+                for v in it(ctx):
+                    ctx.locals[name] = v
+                    body(ctx)
+                if saved is _MISSING:
+                    ctx.locals.pop(name, None)
+                else:
+                    ctx.locals[name] = saved
+            return for_
+        if op == "say":
+            name, args = s[1], [self.expr(a) for a in s[2]]
+            table = self.user_act_index
+
+            def say(ctx):
+                key = (name, tuple(f(ctx) for f in args))
+                try:
+                    ctx.said.append(table[key])
+                except KeyError:
+                    raise GameRuntimeError(f"the user says {name}({', '.join(map(str, key[1]))}), which is not a user act") from None
+            return say
+        if op == "reset":
+            name = s[1]
+            return lambda ctx: ctx.beliefs[name].reset()
+        raise AssertionError(f"unknown statement {op!r}")
+
+
+_MISSING = object()
