@@ -28,14 +28,18 @@ def chained_spec(spec: BeliefSpec) -> NetworkSpec:
     return chain(template_spec(spec), spec.slots, link, transition)
 
 
+def compile_network(spec: BeliefSpec) -> CompiledNetwork:
+    return CompiledNetwork.from_spec(chained_spec(spec) if spec.chains else template_spec(spec))
+
+
 class BeliefTracker:
     """The belief over one sequence: per-slot evidence, posteriors, the estimate and its score."""
 
-    def __init__(self, spec: BeliefSpec, enabled_channels: frozenset[int]):
+    def __init__(self, spec: BeliefSpec, enabled_channels: frozenset[int], net: CompiledNetwork | None = None):
         self.spec = spec
         self.slots = spec.slots
         self.chained = bool(spec.chains)
-        self.net = CompiledNetwork.from_spec(chained_spec(spec) if self.chained else template_spec(spec))
+        self.net = net or compile_network(spec)
         self.cards = {n.name: len(n.states) for n in spec.nodes}
         self.to_element = spec.to_element
         self.element_values = spec.element.values

@@ -119,6 +119,8 @@ class DialogueEnv:
                 same = [v for v in carried if v != u and m.user_acts[v].name == m.user_acts[u].name]
                 self.confusions[(ci, u)] = same or [v for v in carried if v != u]
         self.goal = m.goal
+        self._index_forms()
+        self.trackers = {b.name: BeliefTracker(b, self.channels) for b in m.beliefs}
         self.rng = np.random.default_rng(0)
         self.ctx: Context | None = None
         self.history: list[TurnRecord] = []
@@ -132,7 +134,9 @@ class DialogueEnv:
         ctx = Context(len(self.model.fields))
         ctx.rng = self.rng
         ctx.vars = {v.name: v.init for v in self.model.variables}
-        ctx.beliefs = {b.name: BeliefTracker(b, self.channels) for b in self.model.beliefs}
+        for tracker in self.trackers.values():
+            tracker.reset()
+        ctx.beliefs = dict(self.trackers)
         self.ctx = ctx
         for body in self.on_start:
             body(ctx)
@@ -177,7 +181,7 @@ class DialogueEnv:
                 body(ctx)
         self.turns += 1
         self._locate()
-        if self.goal is not None and self.space.holds(self.goal, ctx.fields):
+        if self.goal is not None and self._holds(self.goal, ctx.fields):
             self.done = True
             if self.goal_reward is not None:
                 reward += self.goal_reward(ctx)
@@ -249,11 +253,36 @@ class DialogueEnv:
         rec.perceived = perceived
         return perceived
 
+    def _index_forms(self) -> None:
+        """The most specific form depends only on the constrained fields: cache it by their values."""
+        forms = self.model.forms
+        self.constrained = tuple(sorted({f for form in forms for term in form.terms for f, _ in term}))
+        self.form_terms = [[[(f, frozenset(v)) for f, v in term] for term in form.terms] for form in forms]
+        self.form_cache: dict[tuple[int, ...], int] = {}
+        sizes = [f.domain.size for f in self.model.fields]
+        self.radix = []
+        for i, form in enumerate(forms):
+            weights, w = [], 1
+            for f in reversed(form.bound):
+                weights.append((f, w))
+                w *= sizes[f]
+            self.radix.append((self.space.offsets[i], tuple(reversed(weights))))
+
+    def _holds(self, form: int, fields: list[int]) -> bool:
+        return any(all(fields[f] in allowed for f, allowed in term) for term in self.form_terms[form])
+
     def _locate(self) -> None:
-        form, state = self.space.classify(self.ctx.fields)
-        if form < 0:
-            raise GameRuntimeError("no logical form holds in the state " + self.describe_fields())
-        self.form, self.state = form, state
+        fields = self.ctx.fields
+        key = tuple(fields[f] for f in self.constrained)
+        form = self.form_cache.get(key)
+        if form is None:
+            form = next((i for i in self.space.order if self._holds(i, fields)), -1)
+            if form < 0:
+                raise GameRuntimeError("no logical form holds in the state " + self.describe_fields())
+            self.form_cache[key] = form
+        offset, weights = self.radix[form]
+        self.form = form
+        self.state = offset + sum(fields[f] * w for f, w in weights)
 
     # ------------------------------------------------------------ reading
     def describe_fields(self) -> str:

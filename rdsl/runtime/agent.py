@@ -1,0 +1,122 @@
+"""Masked tabular Q-learning over relational states.
+
+Only states with two or more allowed acts are decisions; their values live in a
+dict (the relational space may have a million states, of which a run visits few).
+A run of forced states in between is one step of a semi-Markov decision: its
+rewards are summed with discounting and the update bootstraps from the next
+decision state, so no value is ever stored for a state without a choice.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from rdsl.compiler.game import CompiledGame
+
+
+@dataclass(frozen=True)
+class Settings:
+    dialogues: int = 10_000
+    max_turns: int = 100
+    alpha: float = 0.1
+    alpha_decay: float = 1.0
+    alpha_min: float = 0.0
+    gamma: float = 0.99
+    epsilon: float = 0.3
+    epsilon_decay: float = 1.0
+    epsilon_min: float = 0.0
+
+    @classmethod
+    def from_game(cls, game: CompiledGame, **overrides) -> "Settings":
+        s = cls()
+        values = {}
+        for name, (value, decay, minimum) in game.model.learning:
+            if name in ("dialogues", "max_turns"):
+                values[name] = int(value)
+            elif name in ("alpha", "epsilon", "gamma"):
+                values[name] = float(value)
+                if decay is not None:
+                    values[f"{name}_decay"] = float(decay)
+                if minimum is not None:
+                    values[f"{name}_min"] = float(minimum)
+        s = replace(s, **values)
+        return replace(s, **{k: v for k, v in overrides.items() if v is not None})
+
+    def schedule(self, start: float, decay: float, minimum: float, episode: int) -> float:
+        return max(minimum, start * decay**episode)
+
+
+class QAgent:
+    def __init__(self, game: CompiledGame, settings: Settings):
+        self.settings = settings
+        self.mask = game.mask
+        self.allowed = [np.flatnonzero(row) for row in game.mask]
+        self.q: dict[int, np.ndarray] = {}
+        self.epsilon = settings.epsilon
+        self.alpha = settings.alpha
+        self._pending: tuple | None = None
+
+    def begin(self, episode: int) -> None:
+        s = self.settings
+        self.epsilon = s.schedule(s.epsilon, s.epsilon_decay, s.epsilon_min, episode)
+        self.alpha = s.schedule(s.alpha, s.alpha_decay, s.alpha_min, episode)
+        self._pending = None
+        self._acc = 0.0
+        self._k = 0
+
+    def values(self, state: int, form: int) -> np.ndarray:
+        v = self.q.get(state)
+        if v is None:
+            v = self.q[state] = np.zeros(len(self.allowed[form]))
+        return v
+
+    def choose(self, state: int, form: int, rng: np.random.Generator, explore: bool = True) -> int:
+        acts = self.allowed[form]
+        if len(acts) == 1:
+            return int(acts[0])
+        if explore and rng.random() < self.epsilon:
+            return int(acts[int(rng.integers(len(acts)))])
+        v = self.q.get(state)
+        return int(acts[int(np.argmax(v))]) if v is not None else int(acts[0])
+
+    def observe(self, state: int, form: int, act: int, reward: float, next_state: int, next_form: int, done: bool) -> None:
+        """One environment step: start a decision, accumulate a forced step, or close a decision."""
+        gamma = self.settings.gamma
+        if len(self.allowed[form]) > 1:
+            self._close(state, form)  # a new decision starts here
+            self._pending = (state, form, int(np.searchsorted(self.allowed[form], act)))
+            self._acc, self._k = 0.0, 0
+        if self._pending is not None:
+            self._acc += gamma**self._k * reward
+            self._k += 1
+        if done:
+            self._close(None, None)
+
+    def _close(self, state: int | None, form: int | None) -> None:
+        if self._pending is None:
+            return
+        s, f, a = self._pending
+        target = self._acc
+        if state is not None:
+            target += self.settings.gamma**self._k * float(np.max(self.values(state, form)))
+        v = self.values(s, f)
+        v[a] += self.alpha * (target - v[a])
+        self._pending = None
+
+    # -- persistence
+    def table(self, game: CompiledGame) -> tuple[np.ndarray, np.ndarray]:
+        """(state ids, Q [n × n_system_acts] with NaN for masked acts), sorted by state id."""
+        states = np.array(sorted(self.q), dtype=np.int64)
+        table = np.full((len(states), game.mask.shape[1]), np.nan)
+        for row, sid in enumerate(states):
+            form = game.space.decode(int(sid))[0]
+            table[row, self.allowed[form]] = self.q[int(sid)]
+        return states, table
+
+    def load_table(self, game: CompiledGame, states: np.ndarray, table: np.ndarray) -> None:
+        self.q = {}
+        for sid, row in zip(states.tolist(), table):
+            form = game.space.decode(sid)[0]
+            self.q[sid] = np.array(row[self.allowed[form]], dtype=float)
