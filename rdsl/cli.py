@@ -41,7 +41,55 @@ def _parser() -> argparse.ArgumentParser:
     k.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     k.add_argument("--max-states", type=int, default=None, metavar="N", help="relational state budget (default 10,000,000)")
     k.add_argument("--verify-networks", action="store_true", help="also run pgmpy's check_model on every network (slower)")
+
+    t = sub.add_parser("train", help="learn a policy by simulated dialogues", epilog=EPILOG,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    t.add_argument("file", metavar="FILE")
+    _learning_flags(t)
+    t.add_argument("--seed", type=int, default=0, help="the one seed every random draw flows from (default 0)")
+    t.add_argument("--channels", default="joint", metavar="C",
+                   help="channels that feed the beliefs: joint (all), or names such as speech or speech,gesture")
+    t.add_argument("--window", type=int, default=1000, metavar="W", help="dialogues in the first and last windows (default 1000)")
+    t.add_argument("--out", metavar="DIR", help="write policy.npz, curve.csv and summary.json to DIR")
+    t.add_argument("--json", action="store_true", help="print the summary as one JSON object (no progress bar)")
+
+    s = sub.add_parser("simulate", help="print simulated dialogues in the style of the paper's Table 2", epilog=EPILOG,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    s.add_argument("file", metavar="FILE")
+    s.add_argument("--policy", metavar="P", help="a policy.npz from rdsl train (default: random among the allowed acts)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("-n", type=int, default=1, metavar="N", help="number of dialogues (default 1)")
+    s.add_argument("--channels", default="joint", metavar="C")
+    s.add_argument("--max-turns", type=int, default=None, metavar="N")
+    s.add_argument("--unbind", action="append", default=[], metavar="FIELD")
+    s.add_argument("--json", action="store_true", help="print the dialogues as JSON")
+
+    e = sub.add_parser("experiment", help="the paper's Section 4.3: joint, speech-only and gesture-only beliefs over seeds",
+                       epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    e.add_argument("file", metavar="FILE")
+    _learning_flags(e)
+    e.add_argument("--seeds", type=int, default=10, metavar="N", help="seeds 0..N-1 for every condition (default 10)")
+    e.add_argument("--window", type=int, default=1000, metavar="W")
+    e.add_argument("--conditions", default="joint,speech,gesture", metavar="C,…",
+                   help="comma-separated channel conditions (default joint,speech,gesture)")
+    e.add_argument("--jobs", type=int, default=None, metavar="N", help="parallel processes (default: the number of cores)")
+    e.add_argument("--out", metavar="DIR", default=None, help="write results.json, results.csv and learning_curves.png (default out/experiment)")
+    e.add_argument("--json", action="store_true", help="print the results as one JSON object (no progress bar)")
     return p
+
+
+def _learning_flags(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("learning settings (default: the game's learning block)")
+    g.add_argument("--dialogues", type=int, default=None, metavar="N")
+    g.add_argument("--max-turns", type=int, default=None, metavar="N")
+    g.add_argument("--alpha", type=float, default=None)
+    g.add_argument("--alpha-decay", type=float, default=None)
+    g.add_argument("--gamma", type=float, default=None)
+    g.add_argument("--epsilon", type=float, default=None)
+    g.add_argument("--epsilon-decay", type=float, default=None)
+    g.add_argument("--epsilon-min", type=float, default=None)
+    g.add_argument("--unbind", action="append", default=[], metavar="FIELD",
+                   help="leave FIELD (e.g. Gestures.sequence) unbound in every form; repeatable")
 
 
 def _version() -> str:
@@ -56,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
         _parser().print_help()
         return EXIT_USAGE
     try:
-        return {"check": cmd_check, "compile": cmd_compile}[args.command](args)
+        return COMMANDS[args.command](args)
     except KeyboardInterrupt:
         print("rdsl: interrupted", file=sys.stderr)
         return 130
@@ -67,8 +115,30 @@ def main(argv: list[str] | None = None) -> int:
 def _compile(path: str, args):
     from rdsl.compiler.compile import DEFAULT_STATE_BUDGET, compile_file
 
-    budget = args.max_states if args.max_states is not None else DEFAULT_STATE_BUDGET
-    return compile_file(path, budget=budget, verify_networks=args.verify_networks)
+    budget = getattr(args, "max_states", None)
+    budget = budget if budget is not None else DEFAULT_STATE_BUDGET
+    return compile_file(path, budget=budget, verify_networks=getattr(args, "verify_networks", False),
+                        unbind=tuple(getattr(args, "unbind", ()) or ()))
+
+
+def _game(args):
+    """The compiled game of a runtime command, or None after printing its diagnostics."""
+    from rdsl.diagnostics import RdslError
+
+    try:
+        game, diags, program = _compile(args.file, args)
+    except RdslError as e:
+        _print_diagnostics(e.diagnostics, getattr(e, "sources", None))
+        return None
+    return game
+
+
+def _settings(game, args):
+    from rdsl.runtime.agent import Settings
+
+    return Settings.from_game(game, dialogues=args.dialogues, max_turns=args.max_turns, alpha=args.alpha,
+                              alpha_decay=args.alpha_decay, gamma=args.gamma, epsilon=args.epsilon,
+                              epsilon_decay=args.epsilon_decay, epsilon_min=args.epsilon_min)
 
 
 def _print_diagnostics(diags, sources) -> None:
@@ -131,6 +201,136 @@ def cmd_compile(args) -> int:
         _print_diagnostics([d for d in diags if not d.is_error], program.sources)
         print(summary_text(info))
     return EXIT_OK
+
+
+def _bar(total: int, label: str, enabled: bool):
+    """A rich progress bar on a terminal; a no-op elsewhere."""
+    import contextlib
+
+    if not enabled or not sys.stderr.isatty():
+        return contextlib.nullcontext(lambda n=1: None)
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    @contextlib.contextmanager
+    def bar():
+        with Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                      transient=True) as progress:
+            task = progress.add_task(label, total=total)
+            yield lambda n=1: progress.advance(task, n)
+    return bar()
+
+
+def _check_channels(game, spec: str) -> bool:
+    from rdsl.runtime.env import parse_channels
+
+    try:
+        parse_channels(game, spec)
+        return True
+    except ValueError as e:
+        print(f"rdsl: --channels: {e}", file=sys.stderr)
+        return False
+
+
+def cmd_train(args) -> int:
+    from rdsl.runtime.train import summary, train, write_outputs
+
+    game = _game(args)
+    if game is None:
+        return EXIT_ERROR
+    if not _check_channels(game, args.channels):
+        return EXIT_USAGE
+    settings = _settings(game, args)
+    with _bar(settings.dialogues, "training", not args.json) as advance:
+        result = train(game, settings, seed=args.seed, channels=args.channels, progress=lambda i: advance())
+    if args.out:
+        try:
+            info = write_outputs(Path(args.out), game, result, args.window)
+        except OSError as e:
+            print(f"rdsl: cannot write {args.out}: {e}", file=sys.stderr)
+            return EXIT_ERROR
+    else:
+        info = summary(result, args.window, game)
+    if args.json:
+        print(json.dumps(info, indent=2))
+    else:
+        print(f"{info['game']}: {info['dialogues']:,} dialogues, seed {info['seed']}, beliefs from {info['channels']}")
+        print(f"  first {info['window']:,}: mean reward {info['first_mean']:.2f}")
+        print(f"  last  {info['window']:,}: mean reward {info['last_mean']:.2f}")
+        print(f"  {info['turns']:,} turns in {info['seconds']:.1f} s ({info['turns_per_second']:,.0f} turns/s); "
+              f"{info['learned_states']:,} states with values")
+        if args.out:
+            print(f"  wrote {args.out}/policy.npz, curve.csv, summary.json")
+    return EXIT_OK
+
+
+def cmd_simulate(args) -> int:
+    from rdsl.runtime.simulate import dialogue_rows, format_rows
+    from rdsl.runtime.train import PolicyError, load_policy
+
+    game = _game(args)
+    if game is None:
+        return EXIT_ERROR
+    if not _check_channels(game, args.channels):
+        return EXIT_USAGE
+    agent = None
+    if args.policy:
+        try:
+            agent, _ = load_policy(Path(args.policy), game)
+        except PolicyError as e:
+            print(f"rdsl: {e}", file=sys.stderr)
+            return EXIT_ERROR
+    dialogues = []
+    for i in range(args.n):
+        rows = dialogue_rows(game, agent, args.seed + i, args.channels, args.max_turns)
+        if args.json:
+            dialogues.append(list(rows))
+        else:
+            print(f"== dialogue {i + 1} (seed {args.seed + i}) ==")
+            for line in format_rows(rows):
+                print(line)
+    if args.json:
+        print(json.dumps({"game": game.name, "dialogues": dialogues}, indent=2))
+    return EXIT_OK
+
+
+def cmd_experiment(args) -> int:
+    import os
+
+    from rdsl.runtime import experiment as X
+
+    game = _game(args)
+    if game is None:
+        return EXIT_ERROR
+    conditions = tuple(c.strip() for c in args.conditions.split(";" if ";" in args.conditions else ","))
+    if ";" not in args.conditions and all(c in {ch.name for ch in game.model.channels} | {"joint"} for c in conditions):
+        pass
+    for c in conditions:
+        if not _check_channels(game, c):
+            return EXIT_USAGE
+    settings = _settings(game, args)
+    seeds = list(range(args.seeds))
+    jobs = args.jobs or os.cpu_count() or 1
+    out = Path(args.out or "out/experiment")
+    with _bar(len(seeds) * len(conditions), "runs", not args.json) as advance:
+        raw = X.run(game, settings, seeds, conditions, jobs=jobs, progress=lambda t: advance())
+    results = X.analyse(raw, args.window, settings.dialogues, seeds, conditions)
+    results["game"] = game.name
+    results["settings"] = {k: v for k, v in vars(settings).items()}
+    try:
+        paths = X.write_outputs(out, raw, results, f"{game.model.title}")
+    except OSError as e:
+        print(f"rdsl: cannot write {out}: {e}", file=sys.stderr)
+        return EXIT_ERROR
+    if args.json:
+        print(json.dumps(results, indent=2))
+    else:
+        print(X.table_text(results))
+        print("wrote " + ", ".join(str(p) for p in paths))
+    return EXIT_OK
+
+
+COMMANDS = {"check": cmd_check, "compile": cmd_compile, "train": cmd_train, "simulate": cmd_simulate,
+            "experiment": cmd_experiment}
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -19,21 +20,23 @@ DEFAULT_STATE_BUDGET = 10_000_000
 
 
 def compile_file(path: str | Path, *, budget: int = DEFAULT_STATE_BUDGET, verify_networks: bool = False,
-                 text: str | None = None) -> tuple[CompiledGame, list[Diagnostic], Program]:
+                 text: str | None = None, unbind: tuple[str, ...] = ()) -> tuple[CompiledGame, list[Diagnostic], Program]:
     """Parse, check and lower a game file. Raises RdslError with every error found."""
     program = load_program(path, text)
     try:
-        game, diags = compile_program(program, budget=budget, verify_networks=verify_networks)
+        game, diags = compile_program(program, budget=budget, verify_networks=verify_networks, unbind=unbind)
     except RdslError as e:
         e.sources = program.sources  # type: ignore[attr-defined]
         raise
     return game, diags, program
 
 
-def compile_program(program: Program, *, budget: int = DEFAULT_STATE_BUDGET,
-                    verify_networks: bool = False) -> tuple[CompiledGame, list[Diagnostic]]:
+def compile_program(program: Program, *, budget: int = DEFAULT_STATE_BUDGET, verify_networks: bool = False,
+                    unbind: tuple[str, ...] = ()) -> tuple[CompiledGame, list[Diagnostic]]:
     model, diags = check_program(program)
     file_span = Span(program.path, 0, 0, 0, 0)
+    if unbind:
+        model = unbind_fields(model, unbind, file_span)
     try:
         space = build_space(model, budget)
     except StateSpaceTooLarge as e:
@@ -73,18 +76,34 @@ def compile_program(program: Program, *, budget: int = DEFAULT_STATE_BUDGET,
     if any(d.is_error for d in out):
         raise RdslError(out)
     mask.setflags(write=False)
-    game = CompiledGame(model, source_hash(program), mask, tuple(d.to_json() for d in out if not d.is_error))
+    game = CompiledGame(model, source_hash(program, unbind), mask, tuple(d.to_json() for d in out if not d.is_error))
     object.__setattr__(game, "_space", space)
     return game, out
 
 
-def source_hash(program: Program) -> str:
-    """The content hash that policies carry: every source text, in import order."""
+def source_hash(program: Program, unbind: tuple[str, ...] = ()) -> str:
+    """The content hash that policies carry: every source text, and the fields unbound."""
     h = hashlib.sha256()
     for name in sorted(program.sources.texts):
         h.update(program.sources.texts[name].encode("utf-8"))
         h.update(b"\0")
+    for label in sorted(unbind):
+        h.update(f"unbind {label}\0".encode())
     return h.hexdigest()
+
+
+def unbind_fields(model: Model, labels: tuple[str, ...], span: Span) -> Model:
+    """The same game with these fields written `_` in every form: abstracted away from the learner."""
+    index = {f.label: i for i, f in enumerate(model.fields)}
+    missing = [x for x in labels if x not in index]
+    if missing:
+        from rdsl.diagnostics import suggest
+
+        raise RdslError([Diagnostic("error", f"--unbind: the game has no field '{missing[0]}'", span,
+                                    suggest(missing[0], list(index)) or f"fields: {', '.join(index)}", code="unbind")])
+    drop = {index[x] for x in labels}
+    forms = tuple(replace(f, bound=tuple(b for b in f.bound if b not in drop)) for f in model.forms)
+    return replace(model, forms=forms)
 
 
 def network_specs(belief: BeliefSpec):

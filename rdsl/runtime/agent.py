@@ -77,7 +77,7 @@ class QAgent:
         if len(acts) == 1:
             return int(acts[0])
         if explore and rng.random() < self.epsilon:
-            return int(acts[int(rng.integers(len(acts)))])
+            return int(acts[rng.integers(len(acts))])
         v = self.q.get(state)
         return int(acts[int(np.argmax(v))]) if v is not None else int(acts[0])
 

@@ -40,6 +40,7 @@ class BeliefTracker:
         self.slots = spec.slots
         self.chained = bool(spec.chains)
         self.net = net or compile_network(spec)
+        self.star = None if self.chained else _star(spec)
         self.cards = {n.name: len(n.states) for n in spec.nodes}
         self.to_element = spec.to_element
         self.element_values = spec.element.values
@@ -54,10 +55,13 @@ class BeliefTracker:
 
     def reset(self) -> None:
         self.evidence: list[dict[str, np.ndarray]] = [{} for _ in range(self.slots)]
+        self._posts: list[np.ndarray | None] = [None] * self.slots
+        self._dirty: set[int] = set()
         self._cache: tuple | None = None
 
     def observes(self, channel: int, act: int) -> bool:
-        return act in self.routes.get(channel, {})
+        route = self.routes.get(channel)
+        return route is not None and act in route
 
     def observe(self, slot: int, channel: int, act: int, confidence: float) -> bool:
         """Enter one recognition as virtual evidence; False when it does not concern this belief."""
@@ -70,41 +74,61 @@ class BeliefTracker:
         lik[value] = confidence
         ev = self.evidence[slot]
         ev[node] = ev[node] * lik if node in ev else lik
+        self._dirty.add(slot)
         self._cache = None
         return True
 
     def posteriors(self) -> list[np.ndarray | None]:
         """The estimate node's posterior in every slot that has evidence (None elsewhere)."""
         if self._cache is not None:
-            return self._cache[0]
-        q = self.spec.estimate
-        out: list[np.ndarray | None] = []
-        if self.chained:
-            evidence = {f"{node}[{i}]": lik for i, ev in enumerate(self.evidence) for node, lik in ev.items()}
-            for i, ev in enumerate(self.evidence):
-                out.append(self.net.posterior(f"{q}[{i}]", evidence) if ev else None)
+            return self._posts
+        q, posts = self.spec.estimate, self._posts
+        if self.chained:  # evidence anywhere moves every slot
+            if self._dirty:
+                evidence = {f"{node}[{i}]": lik for i, ev in enumerate(self.evidence) for node, lik in ev.items()}
+                for i, ev in enumerate(self.evidence):
+                    posts[i] = self.net.posterior(f"{q}[{i}]", evidence) if ev else None
+        elif self.star is not None:
+            prior, children = self.star
+            for i in self._dirty:
+                p = prior
+                for node, lik in self.evidence[i].items():
+                    p = p * (lik @ children[node]) if node in children else p * lik
+                posts[i] = p / p.sum()
         else:
-            for ev in self.evidence:
-                out.append(self.net.posterior(q, ev) if ev else None)
+            for i in self._dirty:
+                posts[i] = self.net.posterior(q, self.evidence[i])
+        self._dirty.clear()
         values, probs = [], []
-        for post in out:
+        for post in posts:
             if post is None:
                 continue
-            best = int(np.argmax(post))
+            best = int(post.argmax())
             element = self.to_element[best]
             if element >= 0:
                 values.append(self.element_values[element])
                 probs.append(float(post[best]))
-        score = math.prod(probs) if probs else 0.0
-        self._cache = (out, tuple(values), score)
-        return out
+        self._cache = (tuple(values), math.prod(probs) if probs else 0.0)
+        return posts
 
     def estimate(self) -> tuple:
         """The most probable value of each observed slot, dropping values outside the element domain."""
         self.posteriors()
-        return self._cache[1]
+        return self._cache[0]
 
     def score(self) -> float:
         """b(s) = ∏ p(X_i = estimate_i) over the estimated slots (the paper's belief, unnormalised over s)."""
         self.posteriors()
-        return self._cache[2]
+        return self._cache[1]
+
+
+def _star(spec: BeliefSpec):
+    """When the estimate node is the root and every other node its child, the posterior is
+    prior × ∏ (likelihood · CPT): exact, and a few vector products instead of elimination."""
+    by_name = {n.name: n for n in spec.nodes}
+    root = by_name[spec.estimate]
+    if root.parents or any(n.parents != (spec.estimate,) for n in spec.nodes if n is not root):
+        return None
+    prior = np.array([row[0] for row in root.cpt], dtype=float)
+    children = {n.name: np.array(n.cpt, dtype=float) for n in spec.nodes if n is not root}
+    return prior, children

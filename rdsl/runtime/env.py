@@ -11,6 +11,7 @@ numpy Generator seeded at `reset`.
 
 from __future__ import annotations
 
+import operator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -18,6 +19,7 @@ import numpy as np
 
 from rdsl.compiler.game import CompiledGame
 from rdsl.runtime.beliefs import BeliefTracker
+from rdsl.runtime.draws import Draws
 from rdsl.runtime.evaluate import Compiler, Context, GameRuntimeError
 
 
@@ -65,8 +67,10 @@ class DialogueEnv:
     allowed-act row of the current state; `truncated` tells a dialogue cut at `max_turns`.
     """
 
-    def __init__(self, game: CompiledGame, channels: str | frozenset[int] | None = None, max_turns: int | None = None):
+    def __init__(self, game: CompiledGame, channels: str | frozenset[int] | None = None, max_turns: int | None = None,
+                 trace: bool = True):
         self.game = game
+        self.trace = trace
         m = game.model
         self.model = m
         self.space = game.space
@@ -84,7 +88,7 @@ class DialogueEnv:
                     when = c.expr(r.when) if r.when is not None else None
                     body = c.block(r.body)
                     for act, binds in zip(r.acts, r.binds):
-                        table[act].append((dict(binds), when, body))
+                        table[act].append((dict(binds), when, body))  # shared: bodies never keep locals
             return table
 
         self.on_system = rules("system", n_sys)
@@ -121,16 +125,18 @@ class DialogueEnv:
         self.goal = m.goal
         self._index_forms()
         self.trackers = {b.name: BeliefTracker(b, self.channels) for b in m.beliefs}
-        self.rng = np.random.default_rng(0)
+        self.rng = Draws(np.random.default_rng(0))
         self.ctx: Context | None = None
         self.history: list[TurnRecord] = []
 
     # ------------------------------------------------------------ the API
     def reset(self, seed: int | np.random.Generator | None = None) -> int:
-        if isinstance(seed, np.random.Generator):
+        if isinstance(seed, Draws):
             self.rng = seed
+        elif isinstance(seed, np.random.Generator):
+            self.rng = Draws(seed)
         elif seed is not None:
-            self.rng = np.random.default_rng(seed)
+            self.rng = Draws(np.random.default_rng(seed))
         ctx = Context(len(self.model.fields))
         ctx.rng = self.rng
         ctx.vars = {v.name: v.init for v in self.model.variables}
@@ -161,7 +167,7 @@ class DialogueEnv:
         if not 0 <= act < self.mask_table.shape[1] or not self.mask_table[self.form, act]:
             raise ValueError(f"act {act} is not allowed in form {self.model.forms[self.form].name}")
         ctx = self.ctx
-        rec = TurnRecord(self.state, self.form, act)
+        rec = TurnRecord(self.state, self.form, act) if self.trace else None
         reward = 0.0
         if self.turn_reward is not None:
             reward += self.turn_reward(ctx)
@@ -169,7 +175,8 @@ class DialogueEnv:
             reward += f(ctx)
         self._fire(self.on_system[act], act)
         said = self._respond(act)
-        rec.said = said
+        if rec is not None:
+            rec.said = said
         perceived = self._perceive(said, rec)
         for u in perceived:
             for f in self.act_rewards.get(("user", u), ()):
@@ -187,15 +194,16 @@ class DialogueEnv:
                 reward += self.goal_reward(ctx)
         elif self.turns >= self.max_turns:
             self.done = self.truncated = True
-        rec.reward = float(reward)
-        self.history.append(rec)
+        if rec is not None:
+            rec.reward = float(reward)
+            self.history.append(rec)
         return self.state, float(reward), self.done
 
     # ------------------------------------------------------------ the turn
     def _fire(self, rules: list, act: int) -> None:
         ctx = self.ctx
         for binds, when, body in rules:
-            ctx.locals = dict(binds)
+            ctx.locals = binds
             if when is None or when(ctx):
                 body(ctx)
         ctx.locals = {}
@@ -205,7 +213,7 @@ class DialogueEnv:
         ctx.said = []
         if rng.random() < self.coherence:
             for binds, when, body in self.responses[act]:
-                ctx.locals = dict(binds)
+                ctx.locals = binds
                 if when is None or when(ctx):
                     body(ctx)
                     break
@@ -213,50 +221,50 @@ class DialogueEnv:
                 ctx.locals = {}
                 self.otherwise(ctx)
         else:
-            ctx.said.append(int(rng.integers(len(self.model.user_acts))))
+            ctx.said.append(rng.integers(len(self.model.user_acts)))
         ctx.locals = {}
         said, ctx.said = ctx.said, None
         return said
 
-    def _perceive(self, said: list[int], rec: TurnRecord) -> list[int]:
+    def _perceive(self, said: list[int], rec: TurnRecord | None) -> list[int]:
         ctx, rng, channels = self.ctx, self.rng, self.model.channels
         if not said:
             return [self.silence] if self.silence is not None else []
-        starts = {}
-        for name, tracker in ctx.beliefs.items():
-            f = self.belief_start[name]
-            starts[name] = int(f(ctx)) if f is not None else 0
-        counters: dict[tuple[str, int], int] = {}
+        trackers = [(t, self.belief_start[name]) for name, t in ctx.beliefs.items()]
+        starts = [int(f(ctx)) if f is not None else 0 for _, f in trackers]
+        counters: dict[tuple[int, int], int] = {}
         perceived = []
         for pos, u in enumerate(said):
             best, best_conf = u, -1.0
             for ci in self.carriers[u]:
                 ch = channels[ci]
-                wrong = rng.random() < ch.error
-                heard = u
-                if wrong:
+                heard, wrong = u, False
+                if rng.random() < ch.error:
                     options = self.confusions[(ci, u)]
                     if options:
-                        heard = options[int(rng.integers(len(options)))]
-                    else:
-                        wrong = False
-                conf = _draw(rng, ch.wrong if wrong else ch.right)
-                rec.recognitions.append(Recognition(ci, u, heard, conf, pos))
-                for name, tracker in ctx.beliefs.items():
+                        heard, wrong = options[rng.integers(len(options))], True
+                name, params = ch.wrong if wrong else ch.right
+                conf = rng.beta(*params) if name == "Beta" else rng.uniform(*params) if name == "Uniform" else params[0]
+                if rec is not None:
+                    rec.recognitions.append(Recognition(ci, u, heard, conf, pos))
+                for b, (tracker, _) in enumerate(trackers):
                     if tracker.observes(ci, heard):
-                        k = counters.get((name, ci), 0)
-                        tracker.observe(starts[name] + k, ci, heard, conf)
-                        counters[(name, ci)] = k + 1
+                        k = counters.get((b, ci), 0)
+                        tracker.observe(starts[b] + k, ci, heard, conf)
+                        counters[(b, ci)] = k + 1
                 if conf > best_conf:
                     best, best_conf = heard, conf
             perceived.append(best)
-        rec.perceived = perceived
+        if rec is not None:
+            rec.perceived = perceived
         return perceived
 
     def _index_forms(self) -> None:
         """The most specific form depends only on the constrained fields: cache it by their values."""
         forms = self.model.forms
         self.constrained = tuple(sorted({f for form in forms for term in form.terms for f, _ in term}))
+        pick = operator.itemgetter(*self.constrained) if self.constrained else (lambda fields: ())
+        self._key = (lambda fields: (pick(fields),)) if len(self.constrained) == 1 else pick
         self.form_terms = [[[(f, frozenset(v)) for f, v in term] for term in form.terms] for form in forms]
         self.form_cache: dict[tuple[int, ...], int] = {}
         sizes = [f.domain.size for f in self.model.fields]
@@ -273,7 +281,7 @@ class DialogueEnv:
 
     def _locate(self) -> None:
         fields = self.ctx.fields
-        key = tuple(fields[f] for f in self.constrained)
+        key = self._key(fields)
         form = self.form_cache.get(key)
         if form is None:
             form = next((i for i in self.space.order if self._holds(i, fields)), -1)
@@ -301,12 +309,3 @@ def _short(v: Any) -> str:
     if isinstance(v, tuple):
         return "[" + " ".join(map(str, v)) + "]"
     return str(v)
-
-
-def _draw(rng: np.random.Generator, dist: tuple[str, tuple[float, ...]]) -> float:
-    name, params = dist
-    if name == "Beta":
-        return float(rng.beta(params[0], params[1]))
-    if name == "Uniform":
-        return float(rng.uniform(params[0], params[1]))
-    return float(params[0])

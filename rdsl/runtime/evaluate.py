@@ -65,6 +65,15 @@ def _reader(dom: D.Domain) -> Callable[[int], Any]:
 
 
 def _writer(dom: D.Domain, label: str) -> Callable[[Any], int]:
+    if isinstance(dom, D.EnumDomain):
+        lookup = {v: i for i, v in enumerate(dom.values)}
+
+        def write_enum(v):
+            try:
+                return lookup[v]
+            except (KeyError, TypeError):
+                raise GameRuntimeError(f"{label}: {v!r} is not a value of {dom.name}") from None
+        return write_enum
     if isinstance(dom, D.RangeDomain):
         def write(v):
             if isinstance(v, bool) or not isinstance(v, (int, float)):

@@ -14,6 +14,7 @@ import numpy as np
 
 from rdsl.compiler.game import CompiledGame, _atomic_write, _npz_bytes
 from rdsl.runtime.agent import QAgent, Settings
+from rdsl.runtime.draws import Draws
 from rdsl.runtime.env import DialogueEnv
 
 POLICY_FORMAT = "rdsl-policy"
@@ -35,15 +36,15 @@ class TrainResult:
         return float(np.mean(self.rewards[:w])), float(np.mean(self.rewards[-w:]))
 
 
-def streams(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
-    """Independent generators for the simulation and the agent, both from one seed."""
+def streams(seed: int) -> tuple[Draws, Draws]:
+    """Independent streams for the simulation and the agent, both from one seed."""
     env_seq, agent_seq = np.random.SeedSequence(seed).spawn(2)
-    return np.random.default_rng(env_seq), np.random.default_rng(agent_seq)
+    return Draws(np.random.default_rng(env_seq)), Draws(np.random.default_rng(agent_seq))
 
 
 def train(game: CompiledGame, settings: Settings, seed: int = 0, channels: str = "joint",
           progress: Callable[[int], None] | None = None) -> TrainResult:
-    env = DialogueEnv(game, channels, max_turns=settings.max_turns)
+    env = DialogueEnv(game, channels, max_turns=settings.max_turns, trace=False)
     agent = QAgent(game, settings)
     env_rng, agent_rng = streams(seed)
     n = settings.dialogues
@@ -71,7 +72,7 @@ def train(game: CompiledGame, settings: Settings, seed: int = 0, channels: str =
 def evaluate(game: CompiledGame, agent: QAgent | None, dialogues: int, seed: int, channels: str = "joint",
              max_turns: int | None = None) -> np.ndarray:
     """Rewards of a fixed policy (greedy in `agent`, or uniformly random among allowed acts when None)."""
-    env = DialogueEnv(game, channels, max_turns=max_turns)
+    env = DialogueEnv(game, channels, max_turns=max_turns, trace=False)
     env_rng, agent_rng = streams(seed)
     out = np.zeros(dialogues)
     for ep in range(dialogues):
@@ -80,7 +81,7 @@ def evaluate(game: CompiledGame, agent: QAgent | None, dialogues: int, seed: int
         while not done:
             if agent is None:
                 acts = env.allowed()
-                act = int(acts[int(agent_rng.integers(len(acts)))])
+                act = int(acts[agent_rng.integers(len(acts))])
             else:
                 act = agent.choose(state, env.form, agent_rng, explore=False)
             state, r, done = env.step(act)

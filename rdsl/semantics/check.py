@@ -112,6 +112,7 @@ class Checker:
             if self._unique("domain", seen, d.name, d.span):
                 decls[d.name] = d
         resolving: list[str] = []
+        failed: set[str] = set()  # already reported: report each mistake once
 
         def resolve_named(name: str, span: A.Span) -> D.Domain | None:
             if name in self.domains:
@@ -119,14 +120,20 @@ class Checker:
             if name not in decls:
                 self.error(span, f"unknown domain '{name}'", suggest(name, list(decls)), code="unknown-domain")
                 return None
+            if name in failed:
+                return None
             if name in resolving:
-                self.error(decls[name].span, f"domain '{name}' is defined in terms of itself", code="cycle")
+                cycle = " -> ".join(resolving[resolving.index(name):] + [name])
+                self.error(decls[name].span, f"domain '{name}' is defined in terms of itself: {cycle}", code="cycle")
+                failed.update(resolving[resolving.index(name):])
                 return None
             resolving.append(name)
             dom = self.domain(decls[name].domain, name, resolve_named)
             resolving.pop()
             if dom is not None:
                 self.domains[name] = dom
+            else:
+                failed.add(name)
             return dom
 
         self._resolve_named = resolve_named
@@ -156,8 +163,13 @@ class Checker:
             if expr.high < expr.low:
                 self.error(expr.span, f"an empty range: {expr.low} is above {expr.high}", code="range")
                 return None
-            k = (expr.high - expr.low) / step
-            if abs(k - round(k)) > 1e-9:
+            try:
+                k = (expr.high - expr.low) / step
+                whole = abs(k - round(k)) <= 1e-9
+            except (OverflowError, ValueError):  # bounds beyond a float
+                self.error(expr.span, f"the range {expr.low} .. {expr.high} is too large", code="limit")
+                return None
+            if not whole:
                 self.error(expr.span, f"the step {step} does not divide {expr.low} .. {expr.high}", code="range")
                 return None
             if k + 1 > D.MAX_ENUM_VALUES * 100:
@@ -634,5 +646,9 @@ def _stem(path: str) -> str:
 def check_program(program: Program) -> tuple[Model, list[Diagnostic]]:
     """The checked model and the warnings; raises RdslError with every error found."""
     checker = Checker(program)
-    model = checker.run()
+    try:
+        model = checker.run()
+    except RecursionError:
+        raise RdslError(checker.diags + [Diagnostic("error", "the file nests too deeply to check",
+                                                    A.Span(program.path, 1, 1, 1, 2), code="limit")]) from None
     return model, checker.diags

@@ -87,8 +87,11 @@ class RangeDomain:
     def index(self, value: Any) -> int:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise DomainError(f"{value!r} is not a number of {self.name}")
-        k = (value - self.low) / self.step
-        i = int(round(k))
+        try:
+            k = (value - self.low) / self.step
+            i = int(round(k))
+        except (OverflowError, ValueError):  # beyond a float, or not a number (nan)
+            raise DomainError(f"{value!r} is not a value of {self.name} ({self.describe()})") from None
         if abs(k - i) > 1e-9 or not 0 <= i < self.size:
             raise DomainError(f"{value!r} is not a value of {self.name} ({self.describe()})")
         return i

@@ -10,6 +10,7 @@ Statements: ("assign_var", name, e), ("assign_fields", (i, ...), e), ("if", c, t
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING, Any
 
 from rdsl.diagnostics import suggest
@@ -21,6 +22,9 @@ if TYPE_CHECKING:
 
 FUNCTIONS = {"len": (1, 1), "min": (2, 8), "max": (2, 8), "abs": (1, 1), "draw": (1, 1), "belief": (1, 1)}
 _ARITH = {"+", "-", "*", "/", "%"}
+# What an expression that was already reported lowers to: later checks ignore it, so
+# one mistake gives one diagnostic. It never reaches the runtime (the check fails).
+INVALID = ("invalid",)
 
 
 def eval_const(e: A.Expr, consts: dict[str, Any]) -> Any:
@@ -46,7 +50,13 @@ def eval_const(e: A.Expr, consts: dict[str, Any]) -> Any:
         if isinstance(a, (int, float)) and isinstance(b, (int, float)):
             if e.op in "/%" and b == 0:
                 raise ValueError("division by zero in a constant")
-            return {"+": a + b, "-": a - b, "*": a * b, "/": a / b if isinstance(a, float) or isinstance(b, float) or a % b else a // b, "%": a % b}[e.op]
+            try:
+                v = _arith(e.op, a, b)
+            except OverflowError:
+                v = float("inf")
+            if isinstance(v, float) and not math.isfinite(v):
+                raise ValueError("a constant too large to compute")
+            return v
         if e.op == "+" and isinstance(a, tuple) and isinstance(b, tuple):
             return a + b
     raise ValueError("expected a constant expression (numbers, lists, constants)")
@@ -94,7 +104,7 @@ class StmtChecker:
 
     def expect(self, ir: tuple, dom: D.Domain | None, span: A.Span, what: str) -> None:
         """Report an enumeration value that the expected domain does not have."""
-        if dom is None:
+        if dom is None or ir == INVALID:
             return
         if ir[0] == "if":
             self.expect(ir[2], dom, span, what)
@@ -130,12 +140,12 @@ class StmtChecker:
                 return ("sym", n)
             if n in c.forms:
                 c.error(e.span, f"'{n}' is a form; expressions read predicates and variables", code="unknown-name")
-                return ("const", 0)
+                return INVALID
             hint = suggest(n, self.scope.names() + sorted(local))
             if "-" in n and hint is None:
                 hint = "write spaces around '-' to subtract"
             c.error(e.span, f"unknown name '{n}'", hint, code="unknown-name")
-            return ("const", 0)
+            return INVALID
         if isinstance(e, A.Attr):
             if isinstance(e.obj, A.Name) and e.obj.id in c.predicates and e.obj.id not in local:
                 pred = c.predicates[e.obj.id]
@@ -144,9 +154,9 @@ class StmtChecker:
                         return ("field", fi)
                 names = [c.fields[fi].name for fi in pred.fields]
                 c.error(e.span, f"predicate '{pred.name}' has no field '{e.name}'", suggest(e.name, names), code="unknown-field")
-                return ("const", 0)
+                return INVALID
             c.error(e.span, "only a predicate has fields ('Predicate.field')", code="unknown-field")
-            return ("const", 0)
+            return INVALID
         if isinstance(e, A.Call):
             return self._call(e, local)
         if isinstance(e, A.ListExpr):
@@ -161,9 +171,18 @@ class StmtChecker:
             return ("slice", self.expr(e.obj, local), lo, hi)
         if isinstance(e, A.Unary):
             inner = self.expr(e.operand, local)
+            if e.op == "-" and inner[0] == "const" and isinstance(inner[1], (int, float)) and not isinstance(inner[1], bool):
+                return ("const", -inner[1])  # a negative literal is a constant, so it is checked like one
             return ("not", inner) if e.op == "not" else ("neg", inner)
         if isinstance(e, A.Binary):
-            left, right = self.expr(e.left, local), self.expr(e.right, local)
+            if e.op in ("==", "!=") and isinstance(e.left, A.Name) and not self._known(e.left.id, local):
+                right = self.expr(e.right, local)  # 'maybe == Asked'
+                left = self._value(e.left, local, self.domain_of(right), self._what(right))
+            elif e.op in ("==", "!="):
+                left = self.expr(e.left, local)
+                right = self._value(e.right, local, self.domain_of(left), self._what(left))
+            else:
+                left, right = self.expr(e.left, local), self.expr(e.right, local)
             if e.op in ("==", "!="):
                 self.expect(right, self.domain_of(left), e.right.span, self._what(left))
                 self.expect(left, self.domain_of(right), e.left.span, self._what(right))
@@ -171,6 +190,20 @@ class StmtChecker:
         if isinstance(e, A.IfExpr):
             return ("if", self.expr(e.cond, local), self.expr(e.then, local), self.expr(e.orelse, local))
         raise AssertionError(e)
+
+    def _value(self, e: A.Expr, local: set[str], dom: D.Domain | None, what: str) -> tuple:
+        """An expression where a value of `dom` is expected: a bare name that names nothing
+        is reported as a value the domain lacks, not as an unknown name."""
+        if isinstance(e, A.Name) and isinstance(dom, D.EnumDomain) and not self._known(e.id, local):
+            hint = suggest(e.id, dom.values) or f"the values are {', '.join(dom.values)}"
+            self.c.error(e.span, f"'{e.id}' is not a value of {what}", hint, code="unknown-value")
+            return INVALID
+        return self.expr(e, local)
+
+    def _known(self, n: str, local: set[str]) -> bool:
+        c = self.c
+        return (n in local or n in c.consts or n in c.variables or n in c.belief_names or n in c.predicates
+                or n in self.scope.symbols or n in c.forms)
 
     def _what(self, ir: tuple) -> str:
         if ir[0] == "field":
@@ -183,23 +216,23 @@ class StmtChecker:
         c = self.c
         if e.func not in FUNCTIONS:
             c.error(e.span, f"unknown function '{e.func}'", suggest(e.func, list(FUNCTIONS)) or f"the functions are {', '.join(FUNCTIONS)}", code="unknown-function")
-            return ("const", 0)
+            return INVALID
         lo, hi = FUNCTIONS[e.func]
         if not lo <= len(e.args) <= hi:
             want = str(lo) if lo == hi else f"{lo} to {hi}"
             c.error(e.span, f"{e.func}() takes {want} argument(s), not {len(e.args)}", code="arity")
-            return ("const", 0)
+            return INVALID
         if e.func == "draw":
             arg = e.args[0]
             if not isinstance(arg, A.Name) or arg.id not in c.domains:
                 c.error(arg.span, "draw() takes the name of a domain", suggest(getattr(arg, "id", ""), list(c.domains)), code="unknown-domain")
-                return ("const", 0)
+                return INVALID
             return ("draw", arg.id)
         if e.func == "belief":
             arg = e.args[0]
             if not isinstance(arg, A.Name) or arg.id not in c.belief_names:
                 c.error(arg.span, "belief() takes the name of a belief", suggest(getattr(arg, "id", ""), c.belief_names), code="unknown-name")
-                return ("const", 0)
+                return INVALID
             return ("belief_score", arg.id)
         return ("call", e.func) + tuple(self.expr(a, local) for a in e.args)
 
@@ -214,17 +247,18 @@ class StmtChecker:
         if isinstance(s, A.If):
             return ("if", self.expr(s.cond, local), self.block(s.then, local, side), self.block(s.orelse, local, side))
         if isinstance(s, A.Choose):
-            choices, total, constant = [], 0.0, True
+            choices, total, constant, bad = [], 0.0, True, False
             for ch in s.choices:
                 p = self.expr(ch.probability, local)
                 if p[0] == "const" and isinstance(p[1], (int, float)):
                     if not 0.0 <= p[1] <= 1.0:
                         c.error(ch.probability.span, f"the probability {p[1]} must lie in [0, 1]", code="probability")
+                        bad = True
                     total += p[1]
                 else:
                     constant = False
                 choices.append((p, self.block(ch.body, local, side)))
-            if constant and abs(total - 1.0) > 1e-9:
+            if constant and not bad and abs(total - 1.0) > 1e-9:
                 c.error(s.span, f"the probabilities of 'choose' sum to {total:g}, not 1", code="probability")
             return ("choose", tuple(choices))
         if isinstance(s, A.For):
@@ -256,7 +290,20 @@ class StmtChecker:
 
     def _assign(self, s: A.Assign, local: set[str]) -> tuple | None:
         c = self.c
-        value = self.expr(s.value, local)
+        dom, what = None, ""
+        if s.target in c.variables and s.field is None:
+            dom, what = c.variables[s.target].domain, f"'{s.target}'"
+        elif s.target in c.predicates and s.target not in local:
+            fis = [fi for fi in c.predicates[s.target].fields if s.field is None or c.fields[fi].name == s.field]
+            if fis:
+                dom, what = c.fields[fis[0]].domain, f"'{c.fields[fis[0]].label}'"
+        if isinstance(s.value, A.TupleExpr) and s.target in c.predicates and s.field is None and s.target not in local:
+            fields = c.predicates[s.target].fields
+            value = ("tuple",) + tuple(
+                self._value(x, local, c.fields[fields[k]].domain, f"'{c.fields[fields[k]].label}'") if k < len(fields) else self.expr(x, local)
+                for k, x in enumerate(s.value.items))
+        else:
+            value = self._value(s.value, local, dom, what)
         if s.target in c.variables and s.field is None:
             var = c.variables[s.target]
             self.expect(value, var.domain, s.value.span, f"'{var.name}'")
@@ -292,6 +339,12 @@ class StmtChecker:
             hint = suggest(s.target, list(c.variables) + list(c.predicates))
             c.error(s.span, f"unknown variable or predicate '{s.target}'", hint or "declare it with 'var NAME: DOMAIN = VALUE'", code="unknown-name")
         return None
+
+
+def _arith(op: str, a, b):
+    return {"+": lambda: a + b, "-": lambda: a - b, "*": lambda: a * b,
+            "/": lambda: a / b if isinstance(a, float) or isinstance(b, float) or a % b else a // b,
+            "%": lambda: a % b}[op]()
 
 
 def _tuple(v: Any) -> Any:

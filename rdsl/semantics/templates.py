@@ -40,6 +40,16 @@ def check_template(text: str, names: Iterable[str]) -> list[tuple[str, str | Non
     for node in tree.find_all((nodes.Call, nodes.Filter, nodes.Test)):
         problems.append(("the utterance template calls a function or filter; templates may only name values", None))
         break
+    # Only text and {{ name }}: a tag ({% for %}, {% include %}, {% set %}, …) or an operator would
+    # fail or misbehave when the template renders, long after the game was checked.
+    allowed = (nodes.Template, nodes.Output, nodes.TemplateData, nodes.Name, nodes.Const,
+               nodes.Getattr, nodes.Getitem, nodes.Call, nodes.Filter, nodes.Test)  # the last four: reported above
+    for node in tree.find_all(nodes.Node):
+        if not isinstance(node, allowed):
+            what = f"a '{{% {type(node).__name__.lower()} %}}' tag" if isinstance(node, nodes.Stmt) else "an expression"
+            problems.append((f"the utterance template uses {what}; templates may only name values",
+                             "write text and {{ name }} with a constant, variable, predicate or act parameter"))
+            break
     for name in sorted(meta.find_undeclared_variables(tree) - known):
         problems.append((f"the utterance template uses the undefined name '{name}'", suggest(name, known)))
     return problems

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -14,6 +15,8 @@ from rdsl.syntax import ast as A
 
 MAX_FILE_BYTES = 4 * 1024 * 1024
 MAX_IMPORTS = 64
+MAX_DIGITS = 100  # digits in one number literal (Python refuses int() over 4300)
+_STRING = re.compile(r'"(\\.|[^"\\\n])*"')  # the grammar's STRING
 
 # Words for the terminals lark names in "expected" sets.
 _TERMINAL_WORDS = {
@@ -63,6 +66,12 @@ def _describe_terminal(name: str) -> str:
     return name.lower()
 
 
+def _token_words(tok: Token) -> str:
+    """The token that was found, once: "name 'foo'", "number 3", "':='"."""
+    kind = {"NAME": "name ", "INT": "number ", "DECIMAL": "number ", "STRING": "string "}.get(tok.type, "")
+    return f"{kind}{str(tok)!r}"
+
+
 def _expected_words(expected: set[str]) -> str:
     words = sorted({_describe_terminal(t) for t in expected if not t.startswith("__")})
     if not words:
@@ -80,14 +89,17 @@ def _syntax_diagnostic(err: UnexpectedInput, path: str, text: str) -> Diagnostic
     span = A.Span(path, line, column, line, column + 1)
     if isinstance(err, UnexpectedCharacters):
         char = text[err.pos_in_stream] if 0 <= err.pos_in_stream < len(text) else "?"
-        msg = f"unexpected character {char!r}"
+        unterminated = char == '"' and not _STRING.match(text, err.pos_in_stream)
+        msg = "unterminated string" if unterminated else f"unexpected character {char!r}"
         exp = _expected_words(set(err.allowed or ()))
+        if unterminated:
+            exp = 'a closing \'"\' on the same line'  # a string cannot span lines
     elif isinstance(err, UnexpectedToken):
         tok = err.token
         if tok.type == "$END":
             msg = "unexpected end of file"
         else:
-            msg = f"unexpected {_describe_terminal(tok.type) if tok.type != 'NAME' else 'name'} {str(tok)!r}"
+            msg = f"unexpected {_token_words(tok)}"
             span = A.Span(path, line, column, line, column + max(1, len(str(tok))))
         exp = _expected_words(set(err.expected or ()))
     elif isinstance(err, UnexpectedEOF):
@@ -100,6 +112,8 @@ def _syntax_diagnostic(err: UnexpectedInput, path: str, text: str) -> Diagnostic
 
 def decode_source(data: bytes, path: str) -> str:
     """UTF-8 text, or a diagnostic at the first byte that is not."""
+    if data.startswith(b"\xef\xbb\xbf"):  # a UTF-8 byte order mark, as some editors write
+        data = data[3:]
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as e:
@@ -128,6 +142,8 @@ def parse_text(text: str, path: str = "<string>") -> A.Module:
     except VisitError as e:
         if isinstance(e.orig_exc, RdslError):
             raise e.orig_exc from None
+        if isinstance(e.orig_exc, RecursionError):  # lark wraps it when it happens inside a rule
+            raise RdslError([Diagnostic("error", "the file nests too deeply to parse", A.Span(path, 1, 1, 1, 2), code="limit")]) from None
         raise
     except RecursionError:
         raise RdslError([Diagnostic("error", "the file nests too deeply to parse", A.Span(path, 1, 1, 1, 2), code="limit")]) from None
@@ -181,7 +197,11 @@ def load_program(path: str | Path, text: str | None = None) -> Program:
         items.extend(i for i in module.items if not isinstance(i, A.ImportDecl))
 
     root = Path(path)
-    visit(root.resolve(), str(path), (), text, None)
+    try:
+        visit(root.resolve(), str(path), (), text, None)
+    except RdslError as e:
+        e.sources = sources  # type: ignore[attr-defined]  # so a syntax error can quote its line
+        raise
     return Program(str(path), tuple(items), sources)
 
 
@@ -228,9 +248,20 @@ class _ToAst(Transformer):
         return A.ImportDecl(_unquote(c[0]), self._s(meta))
 
     # -- numbers
+    def _int(self, tok: Token) -> int:
+        if len(tok) > MAX_DIGITS:
+            raise RdslError([Diagnostic("error", f"a number of {len(tok)} digits is over the limit of {MAX_DIGITS}",
+                                        _tok_span(self.path, tok), code="limit")])
+        return int(tok)
+
     def number(self, meta, c):
         tok = c[0]
-        return int(tok) if tok.type == "INT" else float(tok)
+        if tok.type == "INT":
+            return self._int(tok)
+        if len(tok) > MAX_DIGITS + 1:
+            self._int(Token("INT", str(tok).replace(".", ""), line=tok.line, column=tok.column,
+                            end_line=tok.end_line, end_column=tok.end_column))
+        return float(tok)
 
     def signed(self, meta, c):
         if len(c) == 2:
@@ -255,13 +286,13 @@ class _ToAst(Transformer):
         return A.SeqDomain(c[0], lo, hi, self._s(meta))
 
     def seq_exact(self, meta, c):
-        return (int(c[0]), int(c[0]))
+        return (self._int(c[0]), self._int(c[0]))
 
     def seq_upto(self, meta, c):
-        return (0, int(c[0]))
+        return (0, self._int(c[0]))
 
     def seq_between(self, meta, c):
-        return (int(c[0]), int(c[1]))
+        return (self._int(c[0]), self._int(c[1]))
 
     def domain_ref(self, meta, c):
         return A.DomainRef(str(c[0]), self._s(meta))

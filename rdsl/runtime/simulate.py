@@ -1,0 +1,96 @@
+"""Simulated dialogues printed like the paper's Table 2: agent, state, act, utterance, what was heard."""
+
+from __future__ import annotations
+
+from typing import Iterator
+
+import numpy as np
+
+from rdsl.compiler.game import CompiledGame
+from rdsl.runtime.agent import QAgent
+from rdsl.runtime.env import DialogueEnv
+from rdsl.runtime.train import streams
+from rdsl.semantics.templates import render
+
+
+def utterance(env: DialogueEnv, side: str, index: int) -> str:
+    m = env.model
+    act = (m.system_acts if side == "system" else m.user_acts)[index]
+    if act.template is None:
+        return ""
+    values = dict(m.consts)
+    values.update(env.ctx.vars)
+    for p in m.predicates:
+        vals = [m.fields[i].domain.value(env.ctx.fields[i]) for i in p.fields]
+        values[p.name] = vals[0] if len(vals) == 1 else tuple(vals)
+    for name, tracker in env.ctx.beliefs.items():
+        values[name] = " ".join(map(str, tracker.estimate()))
+    for param, arg in zip(act.params, act.args):
+        if param:
+            values[param] = arg
+    try:
+        return render(act.template, values)
+    except Exception as e:  # a template the checker let through but values cannot fill
+        return f"<{act.label}: {e}>"
+
+
+def dialogue_rows(game: CompiledGame, agent: QAgent | None, seed: int, channels: str = "joint",
+                  max_turns: int | None = None) -> Iterator[dict]:
+    """One dialogue as rows: robot turns, user turns with recognitions, and the belief after each."""
+    env = DialogueEnv(game, channels, max_turns=max_turns, trace=True)
+    env_rng, agent_rng = streams(seed)
+    state = env.reset(env_rng)
+    m = game.model
+    done = False
+    while not done:
+        form = env.form
+        if agent is None:
+            acts = env.allowed()
+            act = int(acts[agent_rng.integers(len(acts))])
+        else:
+            act = agent.choose(state, form, agent_rng, explore=False)
+        text = utterance(env, "system", act)
+        state, reward, done = env.step(act)
+        rec = env.history[-1]
+        yield {"agent": "Robot", "form": m.forms[form].name, "state": rec.state, "act": m.system_acts[act].label,
+               "utterance": text, "reward": reward}
+        heard = [[] for _ in rec.said]
+        for r in rec.recognitions:
+            heard[r.position].append(f"{m.channels[r.channel].name}: {m.user_acts[r.heard].label} ({r.confidence:.2f})")
+        beliefs = {name: _belief_text(t) for name, t in env.ctx.beliefs.items()}
+        yield {"agent": "User", "acts": [m.user_acts[u].label for u in rec.said],
+               "utterances": [utterance(env, "user", u) for u in rec.said], "heard": heard,
+               "perceived": [m.user_acts[u].label for u in rec.perceived], "beliefs": beliefs}
+    yield {"agent": "End", "turns": env.turns, "truncated": env.truncated,
+           "reward": float(sum(r.reward for r in env.history))}
+
+
+def _belief_text(tracker) -> str:
+    parts = []
+    for post in tracker.posteriors():
+        if post is None:
+            continue
+        best = int(np.argmax(post))
+        parts.append(f"{tracker.spec.nodes[[n.name for n in tracker.spec.nodes].index(tracker.spec.estimate)].states[best]} {post[best]:.2f}")
+    if not parts:
+        return "(no evidence)"
+    return ", ".join(parts) + f"; b = {tracker.score():.3f}"
+
+
+def format_rows(rows: Iterator[dict]) -> Iterator[str]:
+    for r in rows:
+        if r["agent"] == "Robot":
+            yield f"Robot  {r['form']:>5} #{r['state']:<7} {r['act']:28} {r['utterance']}"
+        elif r["agent"] == "User":
+            if not r["acts"]:
+                yield f"User   {'':14} (nothing)"
+            for act, text, heard in zip(r["acts"], r["utterances"], r["heard"]):
+                yield f"User   {'':14} {act:28} {text}"
+                if heard:
+                    yield f"{'':22} heard: {'; '.join(heard)}"
+            for name, text in r["beliefs"].items():
+                if any(r["heard"]) and text != "(no evidence)":
+                    yield f"{'':22} belief {name}: {text}"
+        else:
+            cut = " (cut at the turn limit)" if r["truncated"] else ""
+            yield f"-- {r['turns']} robot turns, reward {r['reward']:.1f}{cut}"
