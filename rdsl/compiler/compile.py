@@ -82,10 +82,13 @@ def compile_program(program: Program, *, budget: int = DEFAULT_STATE_BUDGET, ver
 
 
 def source_hash(program: Program, unbind: tuple[str, ...] = ()) -> str:
-    """The content hash that policies carry: every source text, and the fields unbound."""
+    """The content hash that policies carry: every source text in import order, and the fields unbound.
+
+    File names are left out, so the hash does not depend on how the path was typed.
+    """
     h = hashlib.sha256()
-    for name in sorted(program.sources.texts):
-        h.update(program.sources.texts[name].encode("utf-8"))
+    for text in program.sources.texts.values():
+        h.update(text.encode("utf-8"))
         h.update(b"\0")
     for label in sorted(unbind):
         h.update(f"unbind {label}\0".encode())

@@ -103,8 +103,8 @@ class CompiledGame:
             doc = json.loads(jpath.read_text(encoding="utf-8"))
         except FileNotFoundError:
             raise GameFileError(f"{jpath}: no compiled game here (run 'rdsl compile FILE -o {d}')") from None
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-            raise GameFileError(f"{jpath}: not a readable compiled game ({e})") from None
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as e:
+            raise GameFileError(f"{jpath}: not a readable compiled game ({type(e).__name__})") from None
         if not isinstance(doc, dict) or doc.get("format") != FORMAT:
             raise GameFileError(f"{jpath}: not an rdsl compiled game")
         if doc.get("version") != FORMAT_VERSION:
@@ -121,8 +121,8 @@ class CompiledGame:
             raise GameFileError(f"{npath}: belongs to another compilation than {jpath.name}")
         try:
             model = from_json(doc["model"])
-        except (KeyError, TypeError, ValueError) as e:
-            raise GameFileError(f"{jpath}: damaged model ({e})") from None
+        except (KeyError, TypeError, ValueError, RecursionError) as e:
+            raise GameFileError(f"{jpath}: damaged model ({type(e).__name__}: {str(e)[:200]})") from None
         if not isinstance(model, M.Model) or mask.shape != (len(model.forms), len(model.system_acts)):
             raise GameFileError(f"{jpath}: damaged model")
         mask.setflags(write=False)
