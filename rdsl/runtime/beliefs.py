@@ -44,19 +44,22 @@ class BeliefTracker:
         self.cards = {n.name: len(n.states) for n in spec.nodes}
         self.to_element = spec.to_element
         self.element_values = spec.element.values
-        # act index -> [(node, value index)] per channel, for the enabled channels only
+        # per enabled channel: act index -> (observed node, value index)
         self.routes: dict[int, dict[int, tuple[str, int]]] = {}
         for o in spec.observes:
             if o.channel not in enabled_channels:
                 continue
             for act, value in zip(o.acts, o.values):
                 self.routes.setdefault(o.channel, {})[act] = (o.node, value)
+        self.nodes = [n.name for n in spec.nodes]
+        self.node_index = {n: i for i, n in enumerate(self.nodes)}
         self.reset()
 
     def reset(self) -> None:
-        self.evidence: list[dict[str, np.ndarray]] = [{} for _ in range(self.slots)]
+        # evidence[node] is [slots × states]: the product of the likelihoods entered per slot
+        self.evidence = {n: np.ones((self.slots, k)) for n, k in self.cards.items()}
+        self.has = np.zeros((self.slots, len(self.cards)), dtype=bool)
         self._posts: list[np.ndarray | None] = [None] * self.slots
-        self._dirty: set[int] = set()
         self._cache: tuple | None = None
 
     def observes(self, channel: int, act: int) -> bool:
@@ -65,40 +68,58 @@ class BeliefTracker:
 
     def observe(self, slot: int, channel: int, act: int, confidence: float) -> bool:
         """Enter one recognition as virtual evidence; False when it does not concern this belief."""
-        route = self.routes.get(channel, {}).get(act)
-        if route is None or not 0 <= slot < self.slots:
-            return False
-        node, value = route
-        k = self.cards[node]
-        lik = np.full(k, (1.0 - confidence) / (k - 1) if k > 1 else 1.0)
-        lik[value] = confidence
-        ev = self.evidence[slot]
-        ev[node] = ev[node] * lik if node in ev else lik
-        self._dirty.add(slot)
-        self._cache = None
-        return True
+        return self.observe_many([(slot, channel, act, confidence)]) > 0
+
+    def observe_many(self, observations: list[tuple[int, int, int, float]]) -> int:
+        """Enter recognitions (slot, channel, act, confidence) at once; returns how many concerned this belief."""
+        by_node: dict[str, list] = {}
+        for slot, channel, act, conf in observations:
+            route = self.routes.get(channel, {}).get(act)
+            if route is None or not 0 <= slot < self.slots:
+                continue
+            by_node.setdefault(route[0], []).append((slot, route[1], conf))
+        used = 0
+        for node, obs in by_node.items():
+            k = self.cards[node]
+            slots, values, conf = (np.array(x) for x in zip(*obs))
+            lik = np.repeat(((1.0 - conf) / (k - 1) if k > 1 else np.ones_like(conf))[:, None], k, axis=1)
+            lik[np.arange(len(obs)), values] = conf
+            ev = self.evidence[node]
+            if len(set(slots.tolist())) == len(obs):
+                ev[slots] *= lik
+            else:  # the same slot twice in one batch
+                np.multiply.at(ev, slots, lik)
+            self.has[slots, self.node_index[node]] = True
+            used += len(obs)
+        if used:
+            self._cache = None
+        return used
 
     def posteriors(self) -> list[np.ndarray | None]:
         """The estimate node's posterior in every slot that has evidence (None elsewhere)."""
         if self._cache is not None:
             return self._posts
-        q, posts = self.spec.estimate, self._posts
-        if self.chained:  # evidence anywhere moves every slot
-            if self._dirty:
-                evidence = {f"{node}[{i}]": lik for i, ev in enumerate(self.evidence) for node, lik in ev.items()}
-                for i, ev in enumerate(self.evidence):
-                    posts[i] = self.net.posterior(f"{q}[{i}]", evidence) if ev else None
-        elif self.star is not None:
+        q = self.spec.estimate
+        observed = self.has.any(axis=1)
+        if self.star is not None:
             prior, children = self.star
-            for i in self._dirty:
-                p = prior
-                for node, lik in self.evidence[i].items():
-                    p = p * (lik @ children[node]) if node in children else p * lik
-                posts[i] = p / p.sum()
+            p = np.broadcast_to(prior, (self.slots, len(prior)))
+            for node, cpt in children.items():
+                p = p * (self.evidence[node] @ cpt)
+            if q in self.evidence:
+                p = p * self.evidence[q]
+            p = p / p.sum(axis=1, keepdims=True)
+            posts = [p[i] if observed[i] else None for i in range(self.slots)]
+        elif self.chained:
+            evidence = {f"{n}[{i}]": self.evidence[n][i] for i in range(self.slots) for j, n in enumerate(self.nodes)
+                        if self.has[i, j]}
+            posts = [self.net.posterior(f"{q}[{i}]", evidence) if observed[i] else None for i in range(self.slots)]
         else:
-            for i in self._dirty:
-                posts[i] = self.net.posterior(q, self.evidence[i])
-        self._dirty.clear()
+            posts = []
+            for i in range(self.slots):
+                ev = {n: self.evidence[n][i] for j, n in enumerate(self.nodes) if self.has[i, j]}
+                posts.append(self.net.posterior(q, ev) if ev else None)
+        self._posts = posts
         values, probs = [], []
         for post in posts:
             if post is None:

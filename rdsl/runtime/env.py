@@ -188,7 +188,7 @@ class DialogueEnv:
                 body(ctx)
         self.turns += 1
         self._locate()
-        if self.goal is not None and self._holds(self.goal, ctx.fields):
+        if self.goal is not None and self._goal_holds():
             self.done = True
             if self.goal_reward is not None:
                 reward += self.goal_reward(ctx)
@@ -233,6 +233,7 @@ class DialogueEnv:
         trackers = [(t, self.belief_start[name]) for name, t in ctx.beliefs.items()]
         starts = [int(f(ctx)) if f is not None else 0 for _, f in trackers]
         counters: dict[tuple[int, int], int] = {}
+        pending: list[list] = [[] for _ in trackers]
         perceived = []
         for pos, u in enumerate(said):
             best, best_conf = u, -1.0
@@ -250,11 +251,14 @@ class DialogueEnv:
                 for b, (tracker, _) in enumerate(trackers):
                     if tracker.observes(ci, heard):
                         k = counters.get((b, ci), 0)
-                        tracker.observe(starts[b] + k, ci, heard, conf)
+                        pending[b].append((starts[b] + k, ci, heard, conf))
                         counters[(b, ci)] = k + 1
                 if conf > best_conf:
                     best, best_conf = heard, conf
             perceived.append(best)
+        for (tracker, _), obs in zip(trackers, pending):
+            if obs:
+                tracker.observe_many(obs)
         if rec is not None:
             rec.perceived = perceived
         return perceived
@@ -267,6 +271,7 @@ class DialogueEnv:
         self._key = (lambda fields: (pick(fields),)) if len(self.constrained) == 1 else pick
         self.form_terms = [[[(f, frozenset(v)) for f, v in term] for term in form.terms] for form in forms]
         self.form_cache: dict[tuple[int, ...], int] = {}
+        self.goal_cache: dict[tuple[int, ...], bool] = {}
         sizes = [f.domain.size for f in self.model.fields]
         self.radix = []
         for i, form in enumerate(forms):
@@ -278,6 +283,13 @@ class DialogueEnv:
 
     def _holds(self, form: int, fields: list[int]) -> bool:
         return any(all(fields[f] in allowed for f, allowed in term) for term in self.form_terms[form])
+
+    def _goal_holds(self) -> bool:
+        key = self._key(self.ctx.fields)
+        hit = self.goal_cache.get(key)
+        if hit is None:
+            hit = self.goal_cache[key] = self._holds(self.goal, self.ctx.fields)
+        return hit
 
     def _locate(self) -> None:
         fields = self.ctx.fields
