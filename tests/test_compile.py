@@ -628,8 +628,6 @@ on system Ask() { BODY }
 """
 
 
-@pytest.mark.xfail(strict=True, reason="rdsl/semantics/expressions.py _assign: assigning a number to an enumeration "
-                   "predicate (Phase := n + 1) is accepted without a diagnostic")
 def test_number_assigned_to_an_enumeration_is_an_error(tmp_path):
     from rdsl.diagnostics import RdslError
 
@@ -639,8 +637,6 @@ def test_number_assigned_to_an_enumeration_is_an_error(tmp_path):
         compile_file(f)
 
 
-@pytest.mark.xfail(strict=True, reason="rdsl/semantics/expressions.py _assign/expect: assigning an enumeration "
-                   "value to a number variable (n := done, n: 0 .. 5) is accepted without a diagnostic")
 def test_symbol_assigned_to_a_number_variable_is_an_error(tmp_path):
     from rdsl.diagnostics import RdslError
 

@@ -116,6 +116,43 @@ class StmtChecker:
             self.c.error(span, f"{ir[1]!r} is outside the domain of {what}", code="out-of-domain")
         elif ir[0] == "const" and isinstance(dom, D.RangeDomain) and isinstance(ir[1], (int, float)) and not dom.low <= ir[1] <= dom.high:
             self.c.error(span, f"{ir[1]!r} is outside the domain of {what} ({dom.describe()})", code="out-of-domain")
+        else:
+            got, want = self.kind(ir), _DOMAIN_KIND[type(dom)]
+            if got is not None and got != want:
+                self.c.error(span, f"{what} takes {_KIND_WORDS[want]}, not {_KIND_WORDS[got]}", code="type")
+
+    def kind(self, ir: tuple) -> str | None:
+        """What sort of value an expression gives (None when it cannot be told before running)."""
+        op = ir[0]
+        if op == "const":
+            v = ir[1]
+            return ("bool" if isinstance(v, bool) else "num" if isinstance(v, (int, float))
+                    else "sym" if isinstance(v, str) else "seq" if isinstance(v, (tuple, list)) else None)
+        if op == "sym":
+            return "sym"
+        if op in ("field", "var"):
+            return _DOMAIN_KIND[type(self.domain_of(ir))]
+        if op == "draw":
+            return _DOMAIN_KIND[type(self.c.domains[ir[1]])]
+        if op in ("belief", "slice", "list"):
+            return "seq"
+        if op in ("belief_score", "neg"):
+            return "num"
+        if op == "not":
+            return "bool"
+        if op == "call":
+            return "num" if ir[1] in ("len", "abs") else self.kind(ir[2])
+        if op == "if":
+            a, b = self.kind(ir[2]), self.kind(ir[3])
+            return a if a == b else None
+        if op == "bin":
+            if ir[1] in ("==", "!=", "<", "<=", ">", ">=", "and", "or"):
+                return "bool"
+            a, b = self.kind(ir[2]), self.kind(ir[3])
+            if ir[1] == "+" and "seq" in (a, b):
+                return "seq"
+            return "num" if a == b == "num" else None
+        return None
 
     def expr(self, e: A.Expr, local: set[str]) -> tuple:
         c = self.c
@@ -345,6 +382,10 @@ def _arith(op: str, a, b):
     return {"+": lambda: a + b, "-": lambda: a - b, "*": lambda: a * b,
             "/": lambda: a / b if isinstance(a, float) or isinstance(b, float) or a % b else a // b,
             "%": lambda: a % b}[op]()
+
+
+_DOMAIN_KIND = {D.EnumDomain: "sym", D.RangeDomain: "num", D.SeqDomain: "seq"}
+_KIND_WORDS = {"sym": "a value of an enumeration", "num": "a number", "seq": "a sequence", "bool": "a truth value"}
 
 
 def _tuple(v: Any) -> Any:
