@@ -12,9 +12,10 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
-# The main job: compile the paper's arm imitation game and write its report.
+# The main job: the paper's Section 4.3 on the arm imitation game (table, results, plot in out/experiment).
 demo: $(STAMP)
 	$(BIN)/rdsl compile games/arm_imitation.rdl -o out/arm_imitation
+	$(BIN)/rdsl experiment games/arm_imitation.rdl --out out/experiment
 
 # The test suite; pytest exits non-zero when a test fails or none is collected.
 test: $(STAMP)
@@ -23,6 +24,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_compile.py
 	$(BIN)/python benchmarks/bench_beliefs.py
+	$(BIN)/python benchmarks/bench_train.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache
