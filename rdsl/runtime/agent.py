@@ -53,6 +53,7 @@ class QAgent:
         self.settings = settings
         self.mask = game.mask
         self.allowed = [np.flatnonzero(row) for row in game.mask]
+        self.position = [{int(a): i for i, a in enumerate(acts)} for acts in self.allowed]
         self.q: dict[int, np.ndarray] = {}
         self.epsilon = settings.epsilon
         self.alpha = settings.alpha
@@ -66,10 +67,10 @@ class QAgent:
         self._acc = 0.0
         self._k = 0
 
-    def values(self, state: int, form: int) -> np.ndarray:
+    def values(self, state: int, form: int) -> list[float]:
         v = self.q.get(state)
         if v is None:
-            v = self.q[state] = np.zeros(len(self.allowed[form]))
+            v = self.q[state] = [0.0] * len(self.allowed[form])
         return v
 
     def choose(self, state: int, form: int, rng: np.random.Generator, explore: bool = True) -> int:
@@ -79,14 +80,14 @@ class QAgent:
         if explore and rng.random() < self.epsilon:
             return int(acts[rng.integers(len(acts))])
         v = self.q.get(state)
-        return int(acts[int(np.argmax(v))]) if v is not None else int(acts[0])
+        return int(acts[v.index(max(v))]) if v is not None else int(acts[0])  # first best, as argmax
 
     def observe(self, state: int, form: int, act: int, reward: float, next_state: int, next_form: int, done: bool) -> None:
         """One environment step: start a decision, accumulate a forced step, or close a decision."""
         gamma = self.settings.gamma
         if len(self.allowed[form]) > 1:
             self._close(state, form)  # a new decision starts here
-            self._pending = (state, form, int(np.searchsorted(self.allowed[form], act)))
+            self._pending = (state, form, self.position[form][act])
             self._acc, self._k = 0.0, 0
         if self._pending is not None:
             self._acc += gamma**self._k * reward
@@ -100,7 +101,7 @@ class QAgent:
         s, f, a = self._pending
         target = self._acc
         if state is not None:
-            target += self.settings.gamma**self._k * float(np.max(self.values(state, form)))
+            target += self.settings.gamma**self._k * max(self.values(state, form))
         v = self.values(s, f)
         v[a] += self.alpha * (target - v[a])
         self._pending = None
@@ -119,4 +120,4 @@ class QAgent:
         self.q = {}
         for sid, row in zip(states.tolist(), table):
             form = game.space.decode(sid)[0]
-            self.q[sid] = np.array(row[self.allowed[form]], dtype=float)
+            self.q[sid] = [float(x) for x in row[self.allowed[form]]]

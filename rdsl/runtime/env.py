@@ -179,9 +179,11 @@ class DialogueEnv:
             rec.said = said
         perceived = self._perceive(said, rec)
         for u in perceived:
-            for f in self.act_rewards.get(("user", u), ()):
-                reward += f(ctx)
-            self._fire(self.on_user[u], u)
+            if self.act_rewards:
+                for f in self.act_rewards.get(("user", u), ()):
+                    reward += f(ctx)
+            if self.on_user[u]:
+                self._fire(self.on_user[u], u)
         for when, body in self.on_turn:
             ctx.locals = {}
             if when is None or when(ctx):
