@@ -151,6 +151,55 @@ def main() -> None:
         for row in table:
             print("  ".join(c.ljust(w) for c, w in zip(row, widths)))
     print("speed-up = pgmpy VE (reused instance) / rdsl")
+    tracker_vs_pgmpy(args.repeat, args.seed)
+
+
+def tracker_vs_pgmpy(repeat: int, seed: int) -> None:
+    """The runtime's whole update: one user turn of 7 movements on both channels, all 7 slot posteriors."""
+    from pathlib import Path
+
+    from pgmpy.factors.discrete import TabularCPD
+    from pgmpy.inference import VariableElimination
+
+    from rdsl.compiler.compile import compile_file
+    from rdsl.runtime.beliefs import BeliefTracker, template_spec
+
+    game, _, _ = compile_file(Path(__file__).resolve().parent.parent / "games" / "arm_imitation.rdl")
+    spec = game.model.beliefs[0]
+    moves = [i for i, a in enumerate(game.model.user_acts) if a.name == "Move"]
+    rng = np.random.default_rng(seed)
+    obs = [(slot, ch, int(rng.choice(moves)), float(rng.beta(5, 2))) for slot in range(7) for ch in (0, 1)]
+    tracker = BeliefTracker(spec, frozenset({0, 1}))
+
+    def ours():
+        tracker.reset()
+        tracker.observe_many(obs)
+        return tracker.posteriors()
+
+    model = to_pgmpy(template_spec(spec))
+    ve = VariableElimination(model)
+    routes = tracker.routes
+    states = list(spec.nodes[0].states)
+
+    def pgmpy_all():
+        out = []
+        for slot in range(7):
+            vev = []
+            for s_, ch, act, conf in obs:
+                if s_ == slot:
+                    node, value = routes[ch][act]
+                    vev.append(TabularCPD(node, 5, virtual_evidence(5, value, conf).reshape(-1, 1), state_names={node: states}))
+            out.append(ve.query(["Move"], virtual_evidence=vev, show_progress=False).values)
+        return out
+
+    ref, got = pgmpy_all(), ours()
+    err = max(float(np.max(np.abs(a - b))) for a, b in zip(ref, got))
+    if err > 1e-9:
+        raise SystemExit(f"runtime tracker disagrees with pgmpy by {err:.3g}")
+    p_us = best_us(pgmpy_all, 3, repeat)
+    o_us = best_us(ours, 2000, repeat)
+    print(f"runtime belief update, 7 slots × 2 channels (arm game): pgmpy VE {p_us:.0f} µs, "
+          f"rdsl BeliefTracker {o_us:.1f} µs, speed-up {p_us / o_us:.0f}x (agree to {err:.1e})")
 
 
 if __name__ == "__main__":

@@ -2,9 +2,9 @@
 
 A recognised act with confidence c enters as virtual evidence on its observation
 node: c on the recognised value, (1-c)/(k-1) on each other (see
-`rdsl.compiler.networks.virtual_evidence`). Repeated observations of one node in
-one slot (the user repeats the sequence) multiply their likelihoods, so evidence
-accumulates until the game says `reset`.
+`rdsl.compiler.networks.virtual_evidence`). Evidence accumulates until the game says
+`reset`; recognitions on a leaf with one parent enter as messages to the parent, so
+repeated ones are independent observations (docs/runtime.md).
 """
 
 from __future__ import annotations
@@ -40,7 +40,8 @@ class BeliefTracker:
         self.slots = spec.slots
         self.chained = bool(spec.chains)
         self.net = net or compile_network(spec)
-        self.star = None if self.chained else _star(spec)
+        self.lift = _lifts(spec)
+        self.star = _star(spec, self.lift)
         self.cards = {n.name: len(n.states) for n in spec.nodes}
         self.to_element = spec.to_element
         self.element_values = spec.element.values
@@ -53,12 +54,18 @@ class BeliefTracker:
                 self.routes.setdefault(o.channel, {})[act] = (o.node, value)
         self.nodes = [n.name for n in spec.nodes]
         self.node_index = {n: i for i, n in enumerate(self.nodes)}
+        self.evidence = None
         self.reset()
 
     def reset(self) -> None:
         # evidence[node] is [slots × states]: the product of the likelihoods entered per slot
-        self.evidence = {n: np.ones((self.slots, k)) for n, k in self.cards.items()}
-        self.has = np.zeros((self.slots, len(self.cards)), dtype=bool)
+        if getattr(self, "evidence", None) is None:
+            self.evidence = {n: np.ones((self.slots, k)) for n, k in self.cards.items()}
+            self.has = np.zeros((self.slots, len(self.cards)), dtype=bool)
+        else:
+            for ev in self.evidence.values():
+                ev.fill(1.0)
+            self.has.fill(False)
         self._posts: list[np.ndarray | None] = [None] * self.slots
         self._cache: tuple | None = None
 
@@ -71,7 +78,12 @@ class BeliefTracker:
         return self.observe_many([(slot, channel, act, confidence)]) > 0
 
     def observe_many(self, observations: list[tuple[int, int, int, float]]) -> int:
-        """Enter recognitions (slot, channel, act, confidence) at once; returns how many concerned this belief."""
+        """Enter recognitions (slot, channel, act, confidence) at once; returns how many concerned this belief.
+
+        A recognition on a leaf node with one parent enters as its message to the parent,
+        Σ_x p(x | parent) · likelihood(x): exact, and it makes repeated recognitions
+        independent observations. On any other node the likelihoods multiply on the node.
+        """
         by_node: dict[str, list] = {}
         for slot, channel, act, conf in observations:
             route = self.routes.get(channel, {}).get(act)
@@ -82,14 +94,21 @@ class BeliefTracker:
         for node, obs in by_node.items():
             k = self.cards[node]
             slots, values, conf = (np.array(x) for x in zip(*obs))
-            lik = np.repeat(((1.0 - conf) / (k - 1) if k > 1 else np.ones_like(conf))[:, None], k, axis=1)
-            lik[np.arange(len(obs)), values] = conf
-            ev = self.evidence[node]
+            other = (1.0 - conf) / (k - 1) if k > 1 else np.ones_like(conf)
+            lifted = self.lift.get(node)
+            if lifted is not None:
+                target, cpt = lifted
+                msg = other[:, None] + (conf - other)[:, None] * cpt[values]
+            else:
+                target = node
+                msg = np.repeat(other[:, None], k, axis=1)
+                msg[np.arange(len(obs)), values] = conf
+            ev = self.evidence[target]
             if len(set(slots.tolist())) == len(obs):
-                ev[slots] *= lik
+                ev[slots] *= msg
             else:  # the same slot twice in one batch
-                np.multiply.at(ev, slots, lik)
-            self.has[slots, self.node_index[node]] = True
+                np.multiply.at(ev, slots, msg)
+            self.has[slots, self.node_index[target]] = True
             used += len(obs)
         if used:
             self._cache = None
@@ -101,16 +120,25 @@ class BeliefTracker:
             return self._posts
         q = self.spec.estimate
         observed = self.has.any(axis=1)
-        if self.star is not None:
-            prior, children = self.star
-            p = np.broadcast_to(prior, (self.slots, len(prior)))
-            for node, cpt in children.items():
-                p = p * (self.evidence[node] @ cpt)
-            if q in self.evidence:
-                p = p * self.evidence[q]
-            p = p / p.sum(axis=1, keepdims=True)
-            posts = [p[i] if observed[i] else None for i in range(self.slots)]
-        elif self.chained:
+        if self.star is not None:  # every message landed on the estimate node
+            rows = np.flatnonzero(observed)
+            p = self.star * self.evidence[q][rows]
+            p /= p.sum(axis=1, keepdims=True)
+            posts = [None] * self.slots
+            for j, i in enumerate(rows.tolist()):
+                posts[i] = p[j]
+            best = p.argmax(axis=1)
+            top = p[np.arange(len(rows)), best].tolist()
+            self._posts = posts
+            values, probs = [], []
+            for b, pr in zip(best.tolist(), top):
+                element = self.to_element[b]
+                if element >= 0:
+                    values.append(self.element_values[element])
+                    probs.append(pr)
+            self._cache = (tuple(values), math.prod(probs) if probs else 0.0)
+            return posts
+        if self.chained:
             evidence = {f"{n}[{i}]": self.evidence[n][i] for i in range(self.slots) for j, n in enumerate(self.nodes)
                         if self.has[i, j]}
             posts = [self.net.posterior(f"{q}[{i}]", evidence) if observed[i] else None for i in range(self.slots)]
@@ -121,13 +149,14 @@ class BeliefTracker:
                 posts.append(self.net.posterior(q, ev) if ev else None)
         self._posts = posts
         values, probs = [], []
+        to_element, element_values = self.to_element, self.element_values
         for post in posts:
             if post is None:
                 continue
             best = int(post.argmax())
-            element = self.to_element[best]
+            element = to_element[best]
             if element >= 0:
-                values.append(self.element_values[element])
+                values.append(element_values[element])
                 probs.append(float(post[best]))
         self._cache = (tuple(values), math.prod(probs) if probs else 0.0)
         return posts
@@ -143,13 +172,23 @@ class BeliefTracker:
         return self._cache[1]
 
 
-def _star(spec: BeliefSpec):
-    """When the estimate node is the root and every other node its child, the posterior is
-    prior × ∏ (likelihood · CPT): exact, and a few vector products instead of elimination."""
+def _lifts(spec: BeliefSpec) -> dict[str, tuple[str, np.ndarray]]:
+    """Observed leaf nodes with one parent: (parent, CPT rows by the leaf's value)."""
+    observed = {o.node for o in spec.observes}
+    has_children = {p for n in spec.nodes for p in n.parents}
+    lifts = {}
+    for n in spec.nodes:
+        if n.name in observed and n.name not in has_children and len(n.parents) == 1 and not spec.chains:
+            lifts[n.name] = (n.parents[0], np.array(n.cpt, dtype=float))
+    return lifts
+
+
+def _star(spec: BeliefSpec, lifts: dict) -> np.ndarray | None:
+    """When the estimate node is the root and every observation lifts onto it, the posterior
+    is its prior times the messages: exact, and a few vector operations per turn."""
     by_name = {n.name: n for n in spec.nodes}
     root = by_name[spec.estimate]
-    if root.parents or any(n.parents != (spec.estimate,) for n in spec.nodes if n is not root):
+    observed = {o.node for o in spec.observes}
+    if spec.chains or root.parents or any(lifts.get(n, (None,))[0] != root.name for n in observed if n != root.name):
         return None
-    prior = np.array([row[0] for row in root.cpt], dtype=float)
-    children = {n.name: np.array(n.cpt, dtype=float) for n in spec.nodes if n is not root}
-    return prior, children
+    return np.array([row[0] for row in root.cpt], dtype=float)
