@@ -89,7 +89,7 @@ def _learning_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--epsilon-decay", type=float, default=None)
     g.add_argument("--epsilon-min", type=float, default=None)
     g.add_argument("--unbind", action="append", default=[], metavar="FIELD",
-                   help="leave FIELD (e.g. Gestures.sequence) unbound in every form; repeatable")
+                   help="leave FIELD (Predicate.field) unbound in every form; repeatable")
 
 
 def _version() -> str:

@@ -175,10 +175,11 @@ class BeliefTracker:
 def _lifts(spec: BeliefSpec) -> dict[str, tuple[str, np.ndarray]]:
     """Observed leaf nodes with one parent: (parent, CPT rows by the leaf's value)."""
     observed = {o.node for o in spec.observes}
-    has_children = {p for n in spec.nodes for p in n.parents}
+    has_children = {p for n in spec.nodes for p in n.parents} | {parent for _, parent, _ in spec.chains}
+    chained = {child for child, _, _ in spec.chains}
     lifts = {}
     for n in spec.nodes:
-        if n.name in observed and n.name not in has_children and len(n.parents) == 1 and not spec.chains:
+        if n.name in observed and n.name not in has_children | chained and len(n.parents) == 1:
             lifts[n.name] = (n.parents[0], np.array(n.cpt, dtype=float))
     return lifts
 

@@ -231,7 +231,10 @@ class DialogueEnv:
     def _perceive(self, said: list[int], rec: TurnRecord | None) -> list[int]:
         ctx, rng, channels = self.ctx, self.rng, self.model.channels
         if not said:
-            return [self.silence] if self.silence is not None else []
+            perceived = [self.silence] if self.silence is not None else []
+            if rec is not None:
+                rec.perceived = perceived
+            return perceived
         trackers = [(t, self.belief_start[name]) for name, t in ctx.beliefs.items()]
         starts = [int(f(ctx)) if f is not None else 0 for _, f in trackers]
         counters: dict[tuple[int, int], int] = {}

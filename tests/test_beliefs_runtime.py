@@ -1,0 +1,357 @@
+"""BeliefTracker at run time: pgmpy's exact inference as the reference, the star shortcut,
+slot alignment (`start`), accumulation, `reset`, and the estimate and score in the state."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+from rdsl.runtime.beliefs import BeliefTracker
+from rdsl.runtime.env import DialogueEnv
+from runtime_helpers import field, form, game, likelihood, star_posterior, sys_act, user_act
+
+TOL = 1e-9
+
+
+# --------------------------------------------------------------------------- an independent pgmpy reference
+
+
+@pytest.fixture(scope="module")
+def pgmpy_api():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        from pgmpy.factors.discrete import TabularCPD
+        from pgmpy.inference import BeliefPropagation, VariableElimination
+        from pgmpy.models import DiscreteBayesianNetwork
+    return TabularCPD, VariableElimination, BeliefPropagation, DiscreteBayesianNetwork
+
+
+def build_pgmpy(spec, api, chained: bool, copies: dict[str, int] | None = None):
+    """The belief's network built straight from the BeliefSpec (not through rdsl's own
+    NetworkSpec/chain code): one slot, or `spec.slots` slots linked by the chain CPTs.
+
+    `copies` {node name: n} adds n - 1 more copies of an observed leaf (`Speech#1`, …, or
+    `Voice[0]#1`): repeated recognitions of one slot are independent observations."""
+    copies = copies or {}
+    TabularCPD, _, _, Net = api
+    states = {n.name: list(n.states) for n in spec.nodes}
+    link = {child: (parent, cpt) for child, parent, cpt in spec.chains}
+    slots = spec.slots if chained else 1
+
+    def name(x, i):
+        return f"{x}[{i}]" if chained else x
+
+    model = Net()
+    cpds = []
+    for i in range(slots):
+        for n in spec.nodes:
+            parents = [name(p, i) for p in n.parents]
+            cpt = np.array(n.cpt, dtype=float)
+            if chained and i >= 1 and n.name in link:
+                prev, table = link[n.name]
+                parents = [name(prev, i - 1)] + parents
+                cpt = np.array(table, dtype=float)
+            base = name(n.name, i)
+            for node in [base] + [f"{base}#{j}" for j in range(1, copies.get(base, 1))]:
+                model.add_node(node)
+                for p in parents:
+                    model.add_edge(p, node)
+                sn = {node: states[n.name]}
+                for p in parents:
+                    sn[p] = states[p.split("[")[0]]
+                cpds.append(TabularCPD(node, len(n.states), cpt, evidence=parents or None,
+                                       evidence_card=[len(sn[p]) for p in parents] or None, state_names=sn))
+    model.add_cpds(*cpds)
+    assert model.check_model()
+    return model, states
+
+
+def pgmpy_posterior(api, model, states, query, likelihoods):
+    """(VE, BP) posteriors of `query` with virtual evidence {node: likelihood vector}."""
+    TabularCPD, VE, BP, _ = api
+    out = []
+    for algo in (VE, BP):
+        vev = [TabularCPD(nm, len(lik), np.asarray(lik, float).reshape(-1, 1),
+                          state_names={nm: states[nm.split("[")[0].split("#")[0]]}) for nm, lik in likelihoods.items()]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            inf = algo(model.copy())  # pgmpy adds virtual-evidence nodes to the model in place
+            kwargs = {"show_progress": False} if algo is VE else {}
+            res = inf.query([query], virtual_evidence=vev or None, **kwargs)
+        assert list(res.state_names[query]) == states[query.split("[")[0]]
+        out.append(np.asarray(res.values, dtype=float))
+    return out
+
+
+def observe_node(spec) -> dict[tuple[int, str], list[int]]:
+    """(channel, node) -> the act of each node value observed there, from the spec's `observe` lines."""
+    out = {}
+    for o in spec.observes:
+        acts = [None] * len(next(n for n in spec.nodes if n.name == o.node).states)
+        for a, v in zip(o.acts, o.values):
+            acts[v] = a
+        out[(o.channel, o.node)] = acts
+    return out
+
+
+def random_evidence(rng, spec, slots, modes):
+    """Observations (slot, channel, act, conf) and the likelihoods they amount to, {(node, slot): lik}."""
+    routes = observe_node(spec)
+    by_mode = {"speech": [0], "gesture": [1], "both": [0, 1]}
+    obs, liks = [], {}
+    for slot in slots:
+        for ch in by_mode[modes[slot]]:
+            (node,) = [n for c, n in routes if c == ch]
+            acts = routes[(ch, node)]
+            values = [v for v, a in enumerate(acts) if a is not None]
+            v = int(rng.choice(values))
+            conf = float(rng.uniform(0.02, 0.98))
+            obs.append((slot, ch, acts[v], conf))
+            k = len(acts)
+            liks[(node, slot)] = liks.get((node, slot), np.ones(k)) * likelihood(k, v, conf)
+    return obs, liks
+
+
+# --------------------------------------------------------------------------- the arm game's slot network
+
+
+@pytest.mark.parametrize("mode", ["speech", "gesture", "both"])
+def test_arm_slot_posteriors_equal_pgmpy(pgmpy_api, mode):
+    g = game("arm")
+    spec = g.model.beliefs[0]
+    assert [c.name for c in g.model.channels] == ["speech", "gesture"]
+    model, states = build_pgmpy(spec, pgmpy_api, chained=False)
+    rng = np.random.default_rng({"speech": 1, "gesture": 2, "both": 3}[mode])
+    for trial in range(4):
+        tracker = BeliefTracker(spec, frozenset({0, 1}))
+        slots = sorted(rng.choice(spec.slots, size=int(rng.integers(1, 4)), replace=False).tolist())
+        obs, liks = random_evidence(rng, spec, slots, {s: mode for s in slots})
+        for o in obs:
+            assert tracker.observe(*o)
+        posts = tracker.posteriors()
+        for i in range(spec.slots):
+            if i not in slots:
+                assert posts[i] is None
+                continue
+            ev = {node: lik for (node, slot), lik in liks.items() if slot == i}
+            ve, bp = pgmpy_posterior(pgmpy_api, model, states, spec.estimate, ev)
+            np.testing.assert_allclose(posts[i], ve, rtol=0, atol=TOL)
+            np.testing.assert_allclose(posts[i], bp, rtol=0, atol=TOL)
+
+
+def test_arm_estimate_and_score_follow_the_posteriors():
+    g = game("arm")
+    spec = g.model.beliefs[0]
+    tracker = BeliefTracker(spec, frozenset({0, 1}))
+    assert tracker.estimate() == () and tracker.score() == 0.0
+    rng = np.random.default_rng(5)
+    obs, _ = random_evidence(rng, spec, [0, 1, 2], {0: "both", 1: "speech", 2: "gesture"})
+    for o in obs:
+        tracker.observe(*o)
+    posts = [p for p in tracker.posteriors() if p is not None]
+    assert len(posts) == 3
+    states = next(n for n in spec.nodes if n.name == spec.estimate).states
+    best = [int(np.argmax(p)) for p in posts]
+    expected = tuple(states[b] for b in best if states[b] != "Nothing")
+    assert tracker.estimate() == expected
+    assert tracker.score() == pytest.approx(math.prod(float(p[b]) for p, b in zip(posts, best) if states[b] != "Nothing"), abs=1e-12)
+
+
+def test_star_shortcut_equals_the_general_network_path():
+    g = game("arm")
+    spec = g.model.beliefs[0]
+    fast = BeliefTracker(spec, frozenset({0, 1}))
+    general = BeliefTracker(spec, frozenset({0, 1}))
+    assert fast.star is not None
+    general.star = None
+    rng = np.random.default_rng(8)
+    modes = ["speech", "gesture", "both"]
+    compared = 0
+    for trial in range(30):
+        fast.reset()
+        general.reset()
+        for _ in range(int(rng.integers(1, 4))):  # repeated observations accumulate
+            slots = sorted(rng.choice(spec.slots, size=int(rng.integers(1, spec.slots + 1)), replace=False).tolist())
+            obs, _ = random_evidence(rng, spec, slots, {s: modes[int(rng.integers(3))] for s in slots})
+            assert fast.observe_many(obs) == general.observe_many(obs) == len(obs)
+        for a, b in zip(fast.posteriors(), general.posteriors()):
+            assert (a is None) == (b is None)
+            if a is not None:
+                np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+        top2 = [np.sort(p)[-2:] for p in fast.posteriors() if p is not None]
+        if all(b - a > 1e-9 for a, b in top2):  # exact ties (e.g. two unobserved values) may break either way
+            assert fast.estimate() == general.estimate()
+            compared += 1
+        assert fast.score() == pytest.approx(general.score(), abs=1e-12)
+    assert compared >= 20
+
+
+def test_repeated_recognitions_are_independent_observations(pgmpy_api):
+    """docs/runtime.md: a recognition on a one-parent leaf enters as its message to the parent,
+    so two recognitions of one slot are two observations (two Speech leaves in pgmpy)."""
+    g = game("arm")
+    spec = g.model.beliefs[0]
+    model, states = build_pgmpy(spec, pgmpy_api, chained=False, copies={"Speech": 3, "Gesture": 2})
+    speech, gesture = observe_node(spec)[(0, "Speech")], observe_node(spec)[(1, "Gesture")]
+    tracker = BeliefTracker(spec, frozenset({0, 1}))
+    tracker.observe(0, 0, speech[1], 0.7)
+    tracker.observe(0, 0, speech[1], 0.6)
+    tracker.observe(0, 1, gesture[3], 0.8)
+    tracker.observe_many([(0, 0, speech[2], 0.1), (0, 1, gesture[1], 0.55)])
+    ev = {"Speech": likelihood(5, 1, 0.7), "Speech#1": likelihood(5, 1, 0.6), "Speech#2": likelihood(5, 2, 0.1),
+          "Gesture": likelihood(5, 3, 0.8), "Gesture#1": likelihood(5, 1, 0.55)}
+    ve, bp = pgmpy_posterior(pgmpy_api, model, states, "Move", ev)
+    np.testing.assert_allclose(tracker.posteriors()[0], ve, rtol=0, atol=TOL)
+    np.testing.assert_allclose(tracker.posteriors()[0], bp, rtol=0, atol=TOL)
+    general = BeliefTracker(spec, frozenset({0, 1}))
+    general.star = None
+    general.observe(0, 0, speech[1], 0.7)
+    general.observe(0, 0, speech[1], 0.6)
+    general.observe(0, 1, gesture[3], 0.8)
+    general.observe_many([(0, 0, speech[2], 0.1), (0, 1, gesture[1], 0.55)])
+    np.testing.assert_allclose(general.posteriors()[0], ve, rtol=0, atol=TOL)
+
+
+def test_repeated_recognitions_in_a_chain_are_independent_observations(pgmpy_api):
+    g = game("chained")
+    spec = g.model.beliefs[0]
+    model, states = build_pgmpy(spec, pgmpy_api, chained=True, copies={"Voice[1]": 2})
+    voice = observe_node(spec)[(0, "Voice")]
+    tracker = BeliefTracker(spec, frozenset({0, 1}))
+    tracker.observe(1, 0, voice[1], 0.7)
+    tracker.observe(1, 0, voice[1], 0.6)
+    ev = {"Voice[1]": likelihood(4, 1, 0.7), "Voice[1]#1": likelihood(4, 1, 0.6)}
+    ve, _ = pgmpy_posterior(pgmpy_api, model, states, "True[1]", ev)
+    np.testing.assert_allclose(tracker.posteriors()[1], ve, rtol=0, atol=TOL)
+
+
+# --------------------------------------------------------------------------- a chained belief
+
+
+def test_chained_posteriors_equal_pgmpy(pgmpy_api):
+    g = game("chained")
+    spec = g.model.beliefs[0]
+    assert spec.chains and spec.slots == 4
+    model, states = build_pgmpy(spec, pgmpy_api, chained=True)
+    rng = np.random.default_rng(21)
+    modes = ["speech", "gesture", "both"]
+    for trial in range(6):
+        tracker = BeliefTracker(spec, frozenset({0, 1}))
+        assert tracker.star is None and tracker.chained
+        slots = sorted(rng.choice(spec.slots, size=int(rng.integers(1, spec.slots + 1)), replace=False).tolist())
+        obs, liks = random_evidence(rng, spec, slots, {s: modes[int(rng.integers(3))] for s in slots})
+        for o in obs:
+            assert tracker.observe(*o)
+        ev = {f"{node}[{slot}]": lik for (node, slot), lik in liks.items()}
+        posts = tracker.posteriors()
+        for i in range(spec.slots):
+            if i not in slots:
+                assert posts[i] is None
+                continue
+            ve, bp = pgmpy_posterior(pgmpy_api, model, states, f"{spec.estimate}[{i}]", ev)
+            np.testing.assert_allclose(posts[i], ve, rtol=0, atol=TOL)
+            np.testing.assert_allclose(posts[i], bp, rtol=0, atol=TOL)
+
+
+def test_chain_couples_the_slots():
+    """Evidence in slot 0 moves slot 1's posterior in a chain (it would not in independent slots)."""
+    g = game("chained")
+    spec = g.model.beliefs[0]
+    routes = observe_node(spec)
+    a = BeliefTracker(spec, frozenset({0, 1}))
+    b = BeliefTracker(spec, frozenset({0, 1}))
+    a.observe(1, 0, routes[(0, "Voice")][2], 0.7)
+    b.observe(1, 0, routes[(0, "Voice")][2], 0.7)
+    b.observe(0, 0, routes[(0, "Voice")][1], 0.9)
+    assert np.abs(a.posteriors()[1] - b.posteriors()[1]).max() > 1e-3
+
+
+# --------------------------------------------------------------------------- slot alignment in a dialogue (slots game)
+
+
+slot_posterior = star_posterior
+
+
+VOICE = {"none": 0, "red": 1, "green": 2}
+
+
+def lik_pair(colour: str, times: int = 1) -> list[tuple[str, np.ndarray]]:
+    v = VOICE[colour]
+    return [("Voice", likelihood(3, v, 0.9)), ("Hand", likelihood(3, v, 0.6))] * times
+
+
+def seen(env):
+    g = env.game
+    seq = g.model.fields[field(g, "Seen.seq")].domain.value(env.ctx.fields[field(g, "Seen.seq")])
+    score = g.model.fields[field(g, "Seen.score")].domain.value(env.ctx.fields[field(g, "Seen.score")])
+    return seq, score
+
+
+def test_slots_start_accumulate_reset_estimate_and_score():
+    g = game("slots")
+    spec = g.model.beliefs[0]
+    env = DialogueEnv(g)
+    env.reset(0)
+    tracker = env.trackers["heard"]
+
+    def check(expected_slots: list[list[tuple[str, np.ndarray]]], estimate: tuple):
+        posts = tracker.posteriors()
+        for i in range(3):
+            if i < len(expected_slots):
+                np.testing.assert_allclose(posts[i], slot_posterior(spec, expected_slots[i]), rtol=0, atol=1e-12)
+            else:
+                assert posts[i] is None
+        score = math.prod(float(slot_posterior(spec, e).max()) for e in expected_slots)
+        assert tracker.estimate() == estimate
+        assert tracker.score() == pytest.approx(score, abs=1e-12)
+        # the turn rule copied estimate and score into Seen; the state id encodes them
+        seq, snapped = seen(env)
+        assert seq == estimate and snapped == pytest.approx(min(1.0, max(0.1, round(score, 1))))
+        sf, ff = field(g, "Seen.seq"), field(g, "Seen.score")
+        assert env.state == g.space.encode(form(g, "more"), [env.ctx.fields[sf], env.ctx.fields[ff]])
+
+    env.step(sys_act(g, "Ask()"))  # start 0: red -> slot 0, green -> slot 1
+    check([lik_pair("red"), lik_pair("green")], ("red", "green"))
+    env.step(sys_act(g, "More()"))  # start 2: green -> slot 2
+    check([lik_pair("red"), lik_pair("green"), lik_pair("green")], ("red", "green", "green"))
+    score_once = tracker.score()
+    env.step(sys_act(g, "More()"))  # slot 2 again: a second, independent observation
+    check([lik_pair("red"), lik_pair("green"), lik_pair("green", 2)], ("red", "green", "green"))
+    assert tracker.score() > score_once
+    env.step(sys_act(g, "Restart()"))  # reset, start 0: green, green, red
+    check([lik_pair("green"), lik_pair("green"), lik_pair("red")], ("green", "green", "red"))
+    _, _, done = env.step(sys_act(g, "Finish()"))
+    assert done
+
+
+def test_reset_clears_the_tracker():
+    g = game("slots")
+    spec = g.model.beliefs[0]
+    routes = observe_node(spec)
+    t = BeliefTracker(spec, frozenset({0, 1}))
+    t.observe(0, 0, routes[(0, "Voice")][1], 0.9)
+    assert t.estimate() == ("red",)
+    t.reset()
+    assert t.estimate() == () and t.score() == 0.0
+    assert all(p is None for p in t.posteriors())
+    t.observe(0, 0, routes[(0, "Voice")][2], 0.9)  # evidence from before the reset is gone
+    fresh = BeliefTracker(spec, frozenset({0, 1}))
+    fresh.observe(0, 0, routes[(0, "Voice")][2], 0.9)
+    np.testing.assert_array_equal(t.posteriors()[0], fresh.posteriors()[0])
+
+
+def test_observations_outside_the_belief_are_ignored():
+    g = game("slots")
+    spec = g.model.beliefs[0]
+    routes = observe_node(spec)
+    t = BeliefTracker(spec, frozenset({0}))  # only voice enabled
+    say_red = routes[(0, "Voice")][1]
+    assert not t.observe(3, 0, say_red, 0.9)  # no slot 3
+    assert not t.observe(-1, 0, say_red, 0.9)
+    assert not t.observe(0, 1, say_red, 0.9)  # hand is not enabled
+    assert not t.observe(0, 0, user_act(g, "Quiet()"), 0.9)  # not observed by this belief
+    assert all(p is None for p in t.posteriors()) and t.estimate() == ()
+    assert t.observes(0, say_red) and not t.observes(1, say_red)

@@ -1,0 +1,89 @@
+"""`rdsl experiment`: the same results whatever --jobs, the JSON shape, the files."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from runtime_helpers import ARM, ROOT
+
+ARGS = ["--dialogues", "200", "--seeds", "2", "--window", "50", "--json"]
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    base = tmp_path_factory.mktemp("experiment")
+    out = {}
+    for name, jobs in (("A", 1), ("B", 2)):
+        p = subprocess.run([sys.executable, "-m", "rdsl.cli", "experiment", str(ARM), *ARGS, "--jobs", str(jobs),
+                            "--out", str(base / name)], capture_output=True, text=True, cwd=ROOT, timeout=300)
+        out[name] = (base / name, p)
+    return out
+
+
+def test_experiment_succeeds_quietly(runs):
+    for d, p in runs.values():
+        assert p.returncode == 0, p.stderr
+        assert p.stderr == ""  # no progress bar with --json
+
+
+def test_results_identical_across_jobs(runs):
+    (a, _), (b, _) = runs["A"], runs["B"]
+    for name in ("results.json", "results.csv"):
+        assert (a / name).read_bytes() == (b / name).read_bytes(), name
+    assert json.loads(runs["A"][1].stdout) == json.loads(runs["B"][1].stdout)
+
+
+def test_json_shape(runs):
+    d, p = runs["A"]
+    doc = json.loads(p.stdout)
+    assert doc == json.loads((d / "results.json").read_text())
+    assert (doc["dialogues"], doc["seeds"], doc["window"]) == (200, 2, 50)
+    assert set(doc["conditions"]) == {"joint", "speech", "gesture"}
+    for c, info in doc["conditions"].items():
+        for key in ("first_mean", "last_mean"):
+            assert isinstance(info[key], float)
+        low, high = info["last_ci95"]
+        assert low <= info["last_mean"] <= high
+        seeds = info["seeds"]
+        assert [s["seed"] for s in seeds] == [0, 1]
+        assert info["last_mean"] == pytest.approx(sum(s["last_mean"] for s in seeds) / 2)
+        assert info["first_mean"] == pytest.approx(sum(s["first_mean"] for s in seeds) / 2)
+    # the conditions differ: the channels do change what is learned
+    lasts = {c: tuple(s["last_mean"] for s in info["seeds"]) for c, info in doc["conditions"].items()}
+    assert len(set(lasts.values())) == 3
+    diffs = doc["differences"]
+    j, s = doc["conditions"]["joint"], doc["conditions"]["speech"]
+    assert diffs["joint_minus_speech"]["mean"] == pytest.approx(j["last_mean"] - s["last_mean"])
+    assert diffs["joint_last_minus_first"]["mean"] == pytest.approx(j["last_mean"] - j["first_mean"])
+
+
+def test_csv_rows(runs):
+    d, _ = runs["A"]
+    lines = (d / "results.csv").read_text().splitlines()
+    assert lines[0] == "condition,seed,first_mean,last_mean"
+    assert sorted((x.split(",")[0], x.split(",")[1]) for x in lines[1:]) == sorted(
+        (c, str(s)) for c in ("joint", "speech", "gesture") for s in (0, 1))
+
+
+def test_learning_curves_png(runs):
+    for d, _ in runs.values():
+        png = (d / "learning_curves.png").read_bytes()
+        assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 1000
+
+
+def test_experiment_matches_single_training_runs(runs):
+    """Each (condition, seed) of the experiment is exactly `train` with that seed and channels."""
+    from rdsl.runtime.agent import Settings
+    from rdsl.runtime.train import train
+    from runtime_helpers import game
+
+    g = game("arm")
+    doc = json.loads(runs["B"][1].stdout)
+    r = train(g, Settings.from_game(g, dialogues=200), seed=1, channels="gesture")
+    first, last = r.window_means(50)
+    seed1 = doc["conditions"]["gesture"]["seeds"][1]
+    assert (seed1["first_mean"], seed1["last_mean"]) == (first, last)
