@@ -77,6 +77,11 @@ class BeliefTracker:
         """Enter one recognition as virtual evidence; False when it does not concern this belief."""
         return self.observe_many([(slot, channel, act, confidence)]) > 0
 
+    def route(self, channel: int, act: int):
+        """Where a recognition goes: (node, value index), or None when this belief does not observe it."""
+        r = self.routes.get(channel)
+        return r.get(act) if r is not None else None
+
     def observe_many(self, observations: list[tuple[int, int, int, float]]) -> int:
         """Enter recognitions (slot, channel, act, confidence) at once; returns how many concerned this belief.
 

@@ -123,6 +123,7 @@ class DialogueEnv:
                 same = [v for v in carried if v != u and m.user_acts[v].name == m.user_acts[u].name]
                 self.confusions[(ci, u)] = same or [v for v in carried if v != u]
         self.goal = m.goal
+        self._plan_channels()
         self._index_forms()
         self.trackers = {b.name: BeliefTracker(b, self.channels) for b in m.beliefs}
         self.rng = Draws(np.random.default_rng(0))
@@ -228,40 +229,47 @@ class DialogueEnv:
         said, ctx.said = ctx.said, None
         return said
 
+    def _plan_channels(self) -> None:
+        """Per user act, what each channel that carries it does: (channel, error, confusions, right, wrong)."""
+        kinds = {"Beta": 0, "Uniform": 1, "Fixed": 2}
+        self.plans = [
+            [(ci, ch.error, self.confusions[(ci, u)], (kinds[ch.right[0]], ch.right[1]), (kinds[ch.wrong[0]], ch.wrong[1]))
+             for ci in self.carriers[u] for ch in (self.model.channels[ci],)]
+            for u in range(len(self.model.user_acts))
+        ]
+
     def _perceive(self, said: list[int], rec: TurnRecord | None) -> list[int]:
-        ctx, rng, channels = self.ctx, self.rng, self.model.channels
+        ctx, rng = self.ctx, self.rng
         if not said:
             perceived = [self.silence] if self.silence is not None else []
             if rec is not None:
                 rec.perceived = perceived
             return perceived
-        trackers = [(t, self.belief_start[name]) for name, t in ctx.beliefs.items()]
-        starts = [int(f(ctx)) if f is not None else 0 for _, f in trackers]
+        trackers = list(ctx.beliefs.values())
+        starts = [int(f(ctx)) if f is not None else 0 for f in (self.belief_start[n] for n in ctx.beliefs)]
         counters: dict[tuple[int, int], int] = {}
         pending: list[list] = [[] for _ in trackers]
         perceived = []
+        random, beta, integers = rng.random, rng.beta, rng.integers
         for pos, u in enumerate(said):
             best, best_conf = u, -1.0
-            for ci in self.carriers[u]:
-                ch = channels[ci]
-                heard, wrong = u, False
-                if rng.random() < ch.error:
-                    options = self.confusions[(ci, u)]
-                    if options:
-                        heard, wrong = options[rng.integers(len(options))], True
-                name, params = ch.wrong if wrong else ch.right
-                conf = rng.beta(*params) if name == "Beta" else rng.uniform(*params) if name == "Uniform" else params[0]
+            for ci, error, options, right, wrong in self.plans[u]:
+                heard, dist = u, right
+                if random() < error and options:
+                    heard, dist = options[integers(len(options))], wrong
+                kind, params = dist
+                conf = beta(params[0], params[1]) if kind == 0 else rng.uniform(params[0], params[1]) if kind == 1 else params[0]
                 if rec is not None:
                     rec.recognitions.append(Recognition(ci, u, heard, conf, pos))
-                for b, (tracker, _) in enumerate(trackers):
-                    if tracker.observes(ci, heard):
+                for b, tracker in enumerate(trackers):
+                    if tracker.route(ci, heard) is not None:
                         k = counters.get((b, ci), 0)
                         pending[b].append((starts[b] + k, ci, heard, conf))
                         counters[(b, ci)] = k + 1
                 if conf > best_conf:
                     best, best_conf = heard, conf
             perceived.append(best)
-        for (tracker, _), obs in zip(trackers, pending):
+        for tracker, obs in zip(trackers, pending):
             if obs:
                 tracker.observe_many(obs)
         if rec is not None:

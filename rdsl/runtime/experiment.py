@@ -63,8 +63,10 @@ def run(game: CompiledGame, settings: Settings, seeds: list[int], conditions: tu
                     progress(t)
         else:
             ctx = mp.get_context("spawn")
+            # later conditions (single channels) make longer dialogues: start them first to pack the pool
+            order = sorted(tasks, key=lambda t: -conditions.index(t.condition))
             with ctx.Pool(jobs, initializer=_init_worker, initargs=(tmp, settings)) as pool:
-                for t, rewards, turns, seconds in pool.imap_unordered(_run_task, tasks):
+                for t, rewards, turns, seconds in pool.imap_unordered(_run_task, order):
                     out[t] = (rewards, turns, seconds)
                     if progress:
                         progress(t)

@@ -132,8 +132,14 @@ class SeqDomain:
         return sum(k**n for n in range(self.min_length, self.max_length + 1))
 
     def _offset(self, length: int) -> int:
-        k = self.element.size
-        return sum(k**n for n in range(self.min_length, length))
+        offsets = self.__dict__.get("_offsets")
+        if offsets is None:
+            k, acc, offsets = self.element.size, 0, []
+            for n in range(self.min_length, self.max_length + 2):
+                offsets.append(acc)
+                acc += k**n
+            object.__setattr__(self, "_offsets", offsets)
+        return offsets[length - self.min_length]
 
     def index(self, value: Any) -> int:
         if not isinstance(value, (tuple, list)):
@@ -143,9 +149,25 @@ class SeqDomain:
             raise DomainError(f"a sequence of length {n} is outside {self.name} (length {self.min_length}..{self.max_length})")
         k = self.element.size
         code = 0
-        for v in value:
-            code = code * k + self.element.index(v)
+        if isinstance(self.element, EnumDomain):
+            lookup = self.element._lookup
+            try:
+                for v in value:
+                    code = code * k + lookup[v]
+            except (KeyError, TypeError):
+                bad = next(v for v in value if not self.element.contains(v))
+                raise DomainError(f"{bad!r} is not a value of {self.element.name}") from None
+        else:
+            for v in value:
+                code = code * k + self.element.index(v)
         return self._offset(n) + code
+
+    def __eq__(self, other):  # caches are not part of the value
+        return (isinstance(other, SeqDomain) and (self.name, self.element, self.min_length, self.max_length)
+                == (other.name, other.element, other.min_length, other.max_length))
+
+    def __hash__(self):
+        return hash((self.name, self.element, self.min_length, self.max_length))
 
     def value(self, index: int) -> tuple:
         if not 0 <= index < self.size:
