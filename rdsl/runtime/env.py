@@ -179,12 +179,14 @@ class DialogueEnv:
         if rec is not None:
             rec.said = said
         perceived = self._perceive(said, rec)
-        for u in perceived:
+        for u, conf in zip(perceived, self._confidences):
+            ctx.conf = conf
             if self.act_rewards:
                 for f in self.act_rewards.get(("user", u), ()):
                     reward += f(ctx)
             if self.on_user[u]:
                 self._fire(self.on_user[u], u)
+        ctx.conf = 1.0
         for when, body in self.on_turn:
             ctx.locals = {}
             if when is None or when(ctx):
@@ -242,6 +244,7 @@ class DialogueEnv:
         ctx, rng = self.ctx, self.rng
         if not said:
             perceived = [self.silence] if self.silence is not None else []
+            self._confidences = [1.0] * len(perceived)
             if rec is not None:
                 rec.perceived = perceived
             return perceived
@@ -249,7 +252,7 @@ class DialogueEnv:
         starts = [int(f(ctx)) if f is not None else 0 for f in (self.belief_start[n] for n in ctx.beliefs)]
         counters: dict[tuple[int, int], int] = {}
         pending: list[list] = [[] for _ in trackers]
-        perceived = []
+        perceived, confidences = [], []
         random, beta, integers = rng.random, rng.beta, rng.integers
         for pos, u in enumerate(said):
             best, best_conf = u, -1.0
@@ -269,6 +272,8 @@ class DialogueEnv:
                 if conf > best_conf:
                     best, best_conf = heard, conf
             perceived.append(best)
+            confidences.append(best_conf if best_conf >= 0 else 1.0)
+        self._confidences = confidences
         for tracker, obs in zip(trackers, pending):
             if obs:
                 tracker.observe_many(obs)

@@ -22,7 +22,7 @@ class GameRuntimeError(RuntimeError):
 class Context:
     """The mutable state of one dialogue that expressions read and statements write."""
 
-    __slots__ = ("fields", "vars", "beliefs", "locals", "rng", "said")
+    __slots__ = ("fields", "vars", "beliefs", "locals", "rng", "said", "conf")
 
     def __init__(self, n_fields: int):
         self.fields: list[int] = [0] * n_fields
@@ -31,6 +31,7 @@ class Context:
         self.locals: dict[str, Any] = {}
         self.rng = None
         self.said: list[int] | None = None
+        self.conf = 1.0  # the confidence of the user act being perceived (1 when perceived exactly)
 
 
 Fn = Callable[[Context], Any]
@@ -121,6 +122,8 @@ class Compiler:
         if op == "belief_score":
             name = ir[1]
             return lambda ctx: ctx.beliefs[name].score()
+        if op == "confidence":
+            return lambda ctx: ctx.conf
         if op == "draw":
             dom = self.domains[ir[1]]
             size, value = dom.size, dom.value

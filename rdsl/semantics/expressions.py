@@ -1,7 +1,7 @@
 """Expressions and statements: AST to the IR the runtime executes.
 
 The IR is tuples: ("const", v), ("sym", name), ("var", name), ("local", name),
-("field", i), ("belief", name), ("belief_score", name), ("draw", domain),
+("field", i), ("belief", name), ("belief_score", name), ("draw", domain), ("confidence",),
 ("call", fn, *args), ("bin", op, l, r), ("not", e), ("neg", e), ("if", c, t, e),
 ("index", o, i), ("slice", o, lo, hi), ("list", *items), ("tuple", *items).
 Statements: ("assign_var", name, e), ("assign_fields", (i, ...), e), ("if", c, then, else),
@@ -20,7 +20,8 @@ from rdsl.syntax import ast as A
 if TYPE_CHECKING:
     from rdsl.semantics.check import Checker
 
-FUNCTIONS = {"len": (1, 1), "min": (2, 8), "max": (2, 8), "abs": (1, 1), "draw": (1, 1), "belief": (1, 1)}
+FUNCTIONS = {"len": (1, 1), "min": (2, 8), "max": (2, 8), "abs": (1, 1), "draw": (1, 1), "belief": (1, 1),
+             "confidence": (0, 0)}
 _ARITH = {"+", "-", "*", "/", "%"}
 # What an expression that was already reported lowers to: later checks ignore it, so
 # one mistake gives one diagnostic. It never reaches the runtime (the check fails).
@@ -136,7 +137,7 @@ class StmtChecker:
             return _DOMAIN_KIND[type(self.c.domains[ir[1]])]
         if op in ("belief", "slice", "list"):
             return "seq"
-        if op in ("belief_score", "neg"):
+        if op in ("belief_score", "neg", "confidence"):
             return "num"
         if op == "not":
             return "bool"
@@ -265,6 +266,8 @@ class StmtChecker:
                 c.error(arg.span, "draw() takes the name of a domain", suggest(getattr(arg, "id", ""), list(c.domains)), code="unknown-domain")
                 return INVALID
             return ("draw", arg.id)
+        if e.func == "confidence":
+            return ("confidence",)
         if e.func == "belief":
             arg = e.args[0]
             if not isinstance(arg, A.Name) or arg.id not in c.belief_names:
