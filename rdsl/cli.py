@@ -75,6 +75,13 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--jobs", type=int, default=None, metavar="N", help="parallel processes (default: the number of cores)")
     e.add_argument("--out", metavar="DIR", default=None, help="write results.json, results.csv and learning_curves.png (default out/experiment)")
     e.add_argument("--json", action="store_true", help="print the results as one JSON object (no progress bar)")
+    f = sub.add_parser("fmt", help="print game files in canonical form (or check or rewrite them)", epilog=EPILOG,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    f.add_argument("files", nargs="+", metavar="FILE")
+    mode = f.add_mutually_exclusive_group()
+    mode.add_argument("--check", action="store_true",
+                      help="print nothing; name each file that is not in canonical form and exit 1 if any")
+    mode.add_argument("--write", action="store_true", help="rewrite the files that are not in canonical form, in place")
     return p
 
 
@@ -329,8 +336,53 @@ def cmd_experiment(args) -> int:
     return EXIT_OK
 
 
+def cmd_fmt(args) -> int:
+    from rdsl.diagnostics import RdslError, Sources
+    from rdsl.syntax.format import FormatError, format_text, write_in_place
+    from rdsl.syntax.parser import decode_source
+
+    status = EXIT_OK
+    for path in args.files:
+        text = None
+        try:
+            data = Path(path).read_bytes()
+            text = decode_source(data, path)
+            out = format_text(text, path)
+        except OSError as e:
+            print(f"rdsl: cannot read {path}: {e.strerror or e}", file=sys.stderr)
+            status = EXIT_ERROR
+            continue
+        except RdslError as e:
+            _print_diagnostics(e.diagnostics, Sources({path: text}) if text is not None else None)
+            status = EXIT_ERROR
+            continue
+        except FormatError as e:
+            print(f"rdsl: {e} (please report this)", file=sys.stderr)
+            status = EXIT_ERROR
+            continue
+        canonical = out.encode("utf-8") == data
+        if args.check:
+            if not canonical:
+                print(f"{path}: not formatted", file=sys.stderr)
+                status = EXIT_ERROR
+        elif args.write:
+            if not canonical:
+                try:
+                    write_in_place(path, out)
+                except OSError as e:
+                    print(f"rdsl: cannot write {path}: {e.strerror or e}", file=sys.stderr)
+                    status = EXIT_ERROR
+                    continue
+                print(f"{path}: formatted")
+        else:
+            if len(args.files) > 1:
+                print(f"==> {path} <==")
+            sys.stdout.write(out)
+    return status
+
+
 COMMANDS = {"check": cmd_check, "compile": cmd_compile, "train": cmd_train, "simulate": cmd_simulate,
-            "experiment": cmd_experiment}
+            "experiment": cmd_experiment, "fmt": cmd_fmt}
 
 
 if __name__ == "__main__":  # pragma: no cover

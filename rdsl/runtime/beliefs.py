@@ -168,12 +168,14 @@ class BeliefTracker:
 
     def estimate(self) -> tuple:
         """The most probable value of each observed slot, dropping values outside the element domain."""
-        self.posteriors()
+        if self._cache is None:
+            self.posteriors()
         return self._cache[0]
 
     def score(self) -> float:
         """b(s) = ∏ p(X_i = estimate_i) over the estimated slots (the paper's belief, unnormalised over s)."""
-        self.posteriors()
+        if self._cache is None:
+            self.posteriors()
         return self._cache[1]
 
 

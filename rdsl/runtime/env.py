@@ -250,7 +250,9 @@ class DialogueEnv:
             return perceived
         trackers = list(ctx.beliefs.values())
         starts = [int(f(ctx)) if f is not None else 0 for f in (self.belief_start[n] for n in ctx.beliefs)]
-        counters: dict[tuple[int, int], int] = {}
+        n_channels = len(self.model.channels)
+        croutes = [[t.routes.get(ci) for ci in range(n_channels)] for t in trackers]
+        counters = [[0] * n_channels for _ in trackers]
         pending: list[list] = [[] for _ in trackers]
         perceived, confidences = [], []
         random, beta, integers = rng.random, rng.beta, rng.integers
@@ -264,11 +266,12 @@ class DialogueEnv:
                 conf = beta(params[0], params[1]) if kind == 0 else rng.uniform(params[0], params[1]) if kind == 1 else params[0]
                 if rec is not None:
                     rec.recognitions.append(Recognition(ci, u, heard, conf, pos))
-                for b, tracker in enumerate(trackers):
-                    if tracker.route(ci, heard) is not None:
-                        k = counters.get((b, ci), 0)
-                        pending[b].append((starts[b] + k, ci, heard, conf))
-                        counters[(b, ci)] = k + 1
+                for b, routes in enumerate(croutes):
+                    cr = routes[ci]
+                    if cr is not None and heard in cr:
+                        row = counters[b]
+                        pending[b].append((starts[b] + row[ci], ci, heard, conf))
+                        row[ci] += 1
                 if conf > best_conf:
                     best, best_conf = heard, conf
             perceived.append(best)

@@ -131,6 +131,9 @@ class Compiler:
         if op == "call":
             return self._call(ir[1], [self.expr(a) for a in ir[2:]])
         if op == "bin":
+            fast = self._compare_field(ir)
+            if fast is not None:
+                return fast
             return self._bin(ir[1], self.expr(ir[2]), self.expr(ir[3]))
         if op == "not":
             f = self.expr(ir[1])
@@ -160,6 +163,21 @@ class Compiler:
             items = [self.expr(x) for x in ir[1:]]
             return lambda ctx: tuple(f(ctx) for f in items)
         raise AssertionError(f"unknown IR {op!r}")
+
+    def _compare_field(self, ir: tuple) -> Fn | None:
+        """`Field == value` on an enumeration compares indices: no decoding on the hot path."""
+        op, left, right = ir[1], ir[2], ir[3]
+        if op not in ("==", "!=") or left[0] != "field" or right[0] not in ("sym", "const"):
+            left, right = right, left
+        if op not in ("==", "!=") or left[0] != "field" or right[0] not in ("sym", "const"):
+            return None
+        dom = self.model.fields[left[1]].domain
+        if not isinstance(dom, D.EnumDomain) or not dom.contains(right[1]):
+            return None
+        i, k = left[1], dom.index(right[1])
+        if op == "==":
+            return lambda ctx: ctx.fields[i] == k
+        return lambda ctx: ctx.fields[i] != k
 
     def _bin(self, op: str, a: Fn, b: Fn) -> Fn:
         if op == "and":
@@ -263,6 +281,17 @@ class Compiler:
         if op == "say":
             name, args = s[1], [self.expr(a) for a in s[2]]
             table = self.user_act_index
+            if len(args) <= 1:  # the common case: index by the argument's value alone
+                by_value = {key[1][0] if key[1] else None: i for key, i in table.items() if key[0] == name and len(key[1]) == len(args)}
+                f = args[0] if args else (lambda ctx: None)
+
+                def say_one(ctx):
+                    v = f(ctx)
+                    try:
+                        ctx.said.append(by_value[v])
+                    except (KeyError, TypeError):
+                        raise GameRuntimeError(f"the user says {name}({'' if v is None else v}), which is not a user act") from None
+                return say_one
 
             def say(ctx):
                 key = (name, tuple(f(ctx) for f in args))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import re
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -126,13 +127,69 @@ def decode_source(data: bytes, path: str) -> str:
         ) from None
 
 
+@dataclass(frozen=True)
+class Comment:
+    """A comment as written (`// …` or `# …`), where it starts, and whether it has a line to itself."""
+
+    text: str
+    line: int
+    column: int
+    own_line: bool
+
+
+class _CommentSink(threading.local):
+    tokens: list | None = None
+
+
+_COMMENT_SINK = _CommentSink()
+
+
+def _collect_comment(tok: Token) -> Token:
+    if _COMMENT_SINK.tokens is not None:
+        _COMMENT_SINK.tokens.append(tok)
+    return tok
+
+
+@functools.cache
+def _lark_with_comments() -> Lark:
+    """The same parser, with a lexer callback that records every comment (for `rdsl fmt`)."""
+    return Lark(
+        grammar_path().read_text(encoding="utf-8"),
+        parser="lalr",
+        propagate_positions=True,
+        maybe_placeholders=False,
+        lexer_callbacks={"COMMENT": _collect_comment},
+    )
+
+
 def parse_text(text: str, path: str = "<string>") -> A.Module:
     """Parse one file's text (imports are not followed)."""
+    return _parse(text, path, _lark())
+
+
+def parse_text_with_comments(text: str, path: str = "<string>") -> tuple[A.Module, list[Comment]]:
+    """Parse one file's text as parse_text does, and also return its comments in source order."""
+    _COMMENT_SINK.tokens = []
+    try:
+        module = _parse(text, path, _lark_with_comments())
+        tokens = _COMMENT_SINK.tokens
+    finally:
+        _COMMENT_SINK.tokens = None
+    lines = text.split("\n")  # lark counts lines by "\n" alone
+    comments = []
+    for tok in tokens:
+        before = lines[tok.line - 1][: tok.column - 1] if tok.line <= len(lines) else ""
+        comments.append(Comment(str(tok).rstrip(), tok.line, tok.column, before.strip() == ""))
+    comments.sort(key=lambda c: (c.line, c.column))
+    return module, comments
+
+
+def _parse(text: str, path: str, lark: Lark) -> A.Module:
     if len(text.encode("utf-8", errors="replace")) > MAX_FILE_BYTES:
         raise RdslError([Diagnostic("error", f"the file is larger than the limit of {MAX_FILE_BYTES // (1024 * 1024)} MiB",
                                     A.Span(path, 1, 1, 1, 2), code="limit")])
     try:
-        tree = _lark().parse(text)
+        tree = lark.parse(text)
     except UnexpectedInput as e:
         raise RdslError([_syntax_diagnostic(e, path, text)]) from None
     except RecursionError:

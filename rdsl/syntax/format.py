@@ -1,0 +1,699 @@
+"""`rdsl fmt`: one file's canonical text, printed from its AST, with its comments kept.
+
+The canonical style is the style of games/arm_imitation.rdl:
+
+* one declaration per line, in the file's order; a blank line between groups of
+  different kinds of declaration (domains, predicates, forms, the goal, system
+  acts, user acts, allow lines, variables, rules, the user model, channels,
+  beliefs, reward, learning), and before a block of full-line comments at the
+  top level;
+* the names of consecutive domains, one-domain predicates and forms are padded
+  so that their `=` / `:=` line up, and so are the templates of consecutive acts;
+* formulas use `∧` and `∨` (for `&`, `|`, `and`, `or`), expressions `and`, `or`,
+  `not`, and alternative act patterns `|`, with the fewest parentheses that keep
+  the tree (∧ binds tighter than ∨; in expressions
+  if < or < and < not < comparison < + - < * / % < unary - < postfix);
+* blocks are indented by four spaces; a block holding one assignment, `say` or
+  `reset` stays on its header's line (`{ x := 1 }`) when that fits in 100
+  columns and no comment is inside; `reward` and `learning` blocks of one item
+  likewise; empty blocks are `{ }`;
+* comma lists (predicate fields, `allow` acts, `carries`) that pass 100 columns
+  continue under their first element, and an assignment of a long `if … then …
+  else if …` breaks before each `else`;
+* strings are quoted with `\\"`, `\\n`, `\\\\` escapes; numbers are printed so that
+  they parse back to the same value (a decimal keeps its point).
+
+Comments are kept: a comment alone on its line is printed on its own line before
+the declaration or statement that follows it (at that one's indentation), an
+end-of-line comment after the line printed for the construct it followed;
+consecutive end-of-line comments are aligned.  Imports stay `import "…"` lines:
+each file is formatted on its own.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import stat
+import tempfile
+from dataclasses import dataclass
+from decimal import Decimal
+from pathlib import Path
+
+from rdsl.syntax import ast as A
+from rdsl.syntax.parser import Comment, _unquote, parse_text, parse_text_with_comments
+
+WIDTH = 100
+INDENT = "    "
+_END = (1 << 62, 0)
+
+
+class FormatError(Exception):
+    """The formatter produced text that does not parse back to the same tree (a bug in rdsl)."""
+
+
+def format_text(text: str, path: str = "<string>", *, verify: bool = True) -> str:
+    """The canonical text of one file's source (raises RdslError on a syntax error)."""
+    module, comments = parse_text_with_comments(text, path)
+    out = format_module(module, comments)
+    if verify:
+        again = parse_text(out, path)
+        if again.items != module.items:
+            raise FormatError(f"{path}: the formatted text does not parse back to the same tree")
+    return out
+
+
+def format_module(module: A.Module, comments: list[Comment] | tuple[Comment, ...] = ()) -> str:
+    """The canonical text of a parsed file, with the given comments placed by their positions."""
+    f = _Formatter(list(comments))
+    f.module(module.items)
+    return f.render()
+
+
+def write_in_place(path: str | Path, text: str) -> None:
+    """Replace a file's text atomically (a temporary file in the same folder, then a rename),
+    keeping its permissions; a symbolic link is followed, not replaced."""
+    target = Path(path).resolve()
+    mode = stat.S_IMODE(target.stat().st_mode)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", dir=target.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(text.encode("utf-8"))
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, mode)
+        os.replace(tmp, target)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+# ---------------------------------------------------------------- atoms
+def number(v: int | float) -> str:
+    """A number literal that parses back to v (v >= 0); a float keeps its decimal point."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise TypeError(f"not a number: {v!r}")
+    if isinstance(v, int):
+        return str(v)
+    s = repr(v)
+    if "e" in s or "E" in s:
+        s = format(Decimal(s), "f")
+    if "." not in s:
+        s += ".0"
+    return s
+
+
+def signed(v: int | float) -> str:
+    if v < 0 or (isinstance(v, float) and math.copysign(1.0, v) < 0):
+        return "-" + number(-v)
+    return number(v)
+
+
+def coerced(v: float) -> str:
+    """A value the parser turns into a float whatever was written (CPTs, distributions): 5, not 5.0."""
+    if isinstance(v, float) and v.is_integer():
+        return str(int(v))
+    return signed(v)
+
+
+def quote(value: str) -> str:
+    out = []
+    for ch in value:
+        if ch == "\\":
+            out.append("\\\\")
+        elif ch == '"':
+            out.append('\\"')
+        elif ch == "\n":
+            out.append("\\n")
+        else:
+            out.append(ch)
+    text = '"' + "".join(out) + '"'
+    if _unquote(text) != value:  # pragma: no cover - no parsed string needs it
+        raise FormatError(f"cannot quote the string {value!r}")
+    return text
+
+
+def domain(d: A.DomainExpr) -> str:
+    if isinstance(d, A.EnumDomain):
+        return "{" + ", ".join(d.values) + "}"
+    if isinstance(d, A.RangeDomain):
+        s = f"{signed(d.low)} .. {signed(d.high)}"
+        return s + (f" step {signed(d.step)}" if d.step is not None else "")
+    if isinstance(d, A.SeqDomain):
+        lo, hi = d.min_length, d.max_length
+        bounds = str(hi) if lo == hi else (f"..{hi}" if lo == 0 else f"{lo}..{hi}")
+        return f"{domain(d.element)}[{bounds}]"
+    if isinstance(d, A.DomainRef):
+        return d.name
+    raise TypeError(f"not a domain: {d!r}")
+
+
+def formula(f: A.Formula, ctx: str = "top") -> str:
+    if isinstance(f, A.Literal):
+        return f"{f.predicate}({', '.join(literal_arg(a) for a in f.args)})"
+    if isinstance(f, A.FormRef):
+        return f.name
+    if isinstance(f, A.Or):
+        s = " ∨ ".join(formula(p, "or") for p in f.parts)
+        return f"({s})" if ctx in ("or", "and") else s
+    if isinstance(f, A.And):
+        s = " ∧ ".join(formula(p, "and") for p in f.parts)
+        return f"({s})" if ctx == "and" else s
+    raise TypeError(f"not a formula: {f!r}")
+
+
+def literal_arg(a: A.LiteralArg) -> str:
+    if isinstance(a, A.ArgName):
+        return a.name
+    if isinstance(a, A.ArgFree):
+        return "_"
+    return signed(a.value)
+
+
+def pattern_arg(a: A.PatternArg) -> str:
+    if isinstance(a, A.PatName):
+        return a.name
+    if isinstance(a, A.PatAny):
+        return "_" if a.domain is None else f"_: {a.domain.name}"
+    return f"{a.name}: {a.domain.name}"
+
+
+def pattern(p: A.ActPattern) -> str:
+    return f"{p.name}({', '.join(pattern_arg(a) for a in p.args)})"
+
+
+def patterns(ps) -> str:
+    return " | ".join(pattern(p) for p in ps)
+
+
+def act_signature(a: A.ActDecl) -> str:
+    params = ", ".join(p.value if isinstance(p, A.ParamConst) else f"{p.name}: {p.domain.name}" for p in a.params)
+    return f"{a.side} {a.name}({params})"
+
+
+# ---------------------------------------------------------- expressions
+_BINARY_LEVEL = {"or": 1, "and": 2, "==": 4, "!=": 4, "<": 4, "<=": 4, ">": 4, ">=": 4,
+                 "+": 5, "-": 5, "*": 6, "/": 6, "%": 6}
+
+
+def _level(e: A.Expr) -> int:
+    if isinstance(e, A.IfExpr):
+        return 0
+    if isinstance(e, A.Binary):
+        return _BINARY_LEVEL[e.op]
+    if isinstance(e, A.Unary):
+        return 3 if e.op == "not" else 7
+    if isinstance(e, (A.Index, A.Slice, A.Attr)):
+        return 8
+    return 9
+
+
+def expr(e: A.Expr, at_least: int = 0) -> str:
+    """e as text, in parentheses if its precedence is below at_least."""
+    s = _expr(e)
+    return f"({s})" if _level(e) < at_least else s
+
+
+def _expr(e: A.Expr) -> str:
+    if isinstance(e, A.Num):
+        return number(e.value)
+    if isinstance(e, A.Str):
+        return quote(e.value)
+    if isinstance(e, A.Name):
+        return e.id
+    if isinstance(e, A.Call):
+        return f"{e.func}({', '.join(expr(a) for a in e.args)})"
+    if isinstance(e, A.ListExpr):
+        return "[" + ", ".join(expr(a) for a in e.items) + "]"
+    if isinstance(e, A.TupleExpr):
+        return "(" + ", ".join(expr(a) for a in e.items) + ")"
+    if isinstance(e, A.Index):
+        return f"{expr(e.obj, 8)}[{expr(e.index)}]"
+    if isinstance(e, A.Slice):
+        lo = expr(e.low) if e.low is not None else ""
+        hi = expr(e.high) if e.high is not None else ""
+        return f"{expr(e.obj, 8)}[{lo}:{hi}]"
+    if isinstance(e, A.Attr):
+        return f"{expr(e.obj, 8)}.{e.name}"
+    if isinstance(e, A.Unary):
+        if e.op == "not":
+            return f"not {expr(e.operand, 3)}"
+        return f"-{expr(e.operand, 7)}"
+    if isinstance(e, A.Binary):
+        level = _BINARY_LEVEL[e.op]
+        if level == 4:  # comparisons do not chain
+            return f"{expr(e.left, 5)} {e.op} {expr(e.right, 5)}"
+        return f"{expr(e.left, level)} {e.op} {expr(e.right, level + 1)}"
+    if isinstance(e, A.IfExpr):
+        return f"if {expr(e.cond, 1)} then {expr(e.then)} else {expr(e.orelse)}"
+    raise TypeError(f"not an expression: {e!r}")
+
+
+def simple_stmt(s: A.Stmt) -> str | None:
+    """The one-line text of an assignment, `say` or `reset`; None for a statement with blocks."""
+    if isinstance(s, A.Assign):
+        target = s.target + (f".{s.field}" if s.field else "")
+        return f"{target} := {expr(s.value)}"
+    if isinstance(s, A.Say):
+        return f"say {s.act}({', '.join(expr(a) for a in s.args)})"
+    if isinstance(s, A.Reset):
+        return f"reset {s.belief}"
+    return None
+
+
+# ------------------------------------------------------------ the printer
+def _start(span: A.Span | None) -> tuple[int, int] | None:
+    if span is None or span == A.NOWHERE or span.line == 0:
+        return None
+    return (span.line, span.column)
+
+
+def _end(span: A.Span | None) -> tuple[int, int] | None:
+    if span is None or span == A.NOWHERE or span.line == 0:
+        return None
+    return (span.end_line, span.end_column)
+
+
+def _cover(stmts) -> A.Span | None:
+    """A span from the first statement's start to the last one's end (for blocks the AST gives no span)."""
+    spans = [s.span for s in stmts if s.span != A.NOWHERE]
+    if not spans:
+        return None
+    a, b = spans[0], spans[-1]
+    return A.Span(a.file, a.line, a.column, b.end_line, b.end_column)
+
+
+def _kind(item: A.Item) -> str:
+    if isinstance(item, A.ActDecl):
+        return f"act-{item.side}"
+    if isinstance(item, (A.ConstDecl, A.VarDecl)):
+        return "variables"
+    return type(item).__name__
+
+
+@dataclass
+class _Line:
+    level: int
+    text: str
+    comment: str | None = None
+    kind: str = "code"  # "code", "comment" (text is the comment) or "blank"
+
+
+class _Formatter:
+    def __init__(self, comments: list[Comment]):
+        self.comments = sorted(comments, key=lambda c: (c.line, c.column))
+        self.next = 0
+        self.out: list[_Line] = []
+
+    # -- output
+    def line(self, level: int, text: str) -> None:
+        self.out.append(_Line(level, text))
+
+    def blank(self) -> None:
+        if self.out and self.out[-1].kind != "blank":
+            self.out.append(_Line(0, "", kind="blank"))
+
+    @staticmethod
+    def fits(level: int, text: str) -> bool:
+        return len(INDENT) * level + len(text) <= WIDTH
+
+    def render(self) -> str:
+        texts: list[str] = []
+        lines = self.out
+        while lines and lines[-1].kind == "blank":
+            lines = lines[:-1]
+        i = 0
+        while i < len(lines):
+            ln = lines[i]
+            if ln.kind == "code" and ln.comment is not None:
+                j = i
+                while j < len(lines) and lines[j].kind == "code" and lines[j].comment is not None:
+                    j += 1
+                codes = [INDENT * x.level + x.text for x in lines[i:j]]
+                col = max(len(c) for c in codes) + 2
+                texts.extend(c.ljust(col) + x.comment for c, x in zip(codes, lines[i:j]))
+                i = j
+                continue
+            texts.append("" if ln.kind == "blank" else INDENT * ln.level + ln.text)
+            i += 1
+        return "\n".join(texts) + "\n" if texts else ""
+
+    # -- comments
+    def pending_inside(self, span: A.Span | None) -> bool:
+        """Whether a comment not yet printed lies strictly inside span."""
+        start, end = _start(span), _end(span)
+        if start is None:
+            return False
+        for c in self.comments[self.next:]:
+            pos = (c.line, c.column)
+            if pos >= end:
+                break
+            if pos > start:
+                return True
+        return False
+
+    def flush(self, bound: tuple[int, int] | None, level: int, top: bool = False) -> int | None:
+        """Print the comments before bound; the line of the last full-line one printed, if any."""
+        if bound is None:
+            return None
+        last: int | None = None
+        while self.next < len(self.comments):
+            c = self.comments[self.next]
+            if (c.line, c.column) >= bound:
+                break
+            self.next += 1
+            if not c.own_line and last is None and self.out and self.out[-1].kind == "code":
+                prev = self.out[-1]
+                prev.comment = c.text if prev.comment is None else f"{prev.comment} {c.text}"
+                continue
+            if top and (last is None or c.line - last > 1):
+                self.blank()
+            self.out.append(_Line(level, c.text, kind="comment"))
+            last = c.line
+        return last
+
+    # -- the file
+    def module(self, items) -> None:
+        pads = self._pads(items)
+        prev_kind = None
+        for i, item in enumerate(items):
+            start = _start(item.span)
+            kind = _kind(item)
+            last = self.flush(start, 0, top=True)
+            if last is not None:
+                if start is not None and start[0] - last > 1:
+                    self.blank()
+            elif kind != prev_kind:
+                self.blank()
+            self.item(item, pads.get(i, 0))
+            prev_kind = kind
+        self.flush(_END, 0, top=True)
+
+    @staticmethod
+    def _pads(items) -> dict[int, int]:
+        """The width each aligned name is padded to, by item index."""
+        def key(item):
+            if isinstance(item, A.DomainDecl):
+                return "domain", len(item.name)
+            if isinstance(item, A.PredicateDecl):
+                return "predicate", len(item.name) if item.single else 0
+            if isinstance(item, A.FormDecl):
+                return "form", len(item.name)
+            if isinstance(item, A.ActDecl):
+                return "act", len(act_signature(item)) if item.template is not None else 0
+            return None, 0
+
+        pads: dict[int, int] = {}
+        i = 0
+        while i < len(items):
+            k, _ = key(items[i])
+            j = i
+            while j < len(items) and key(items[j])[0] == k:
+                j += 1
+            if k is not None:
+                width = max(key(items[x])[1] for x in range(i, j))
+                for x in range(i, j):
+                    pads[x] = width
+            i = max(j, i + 1)
+        return pads
+
+    def item(self, it: A.Item, pad: int) -> None:
+        if isinstance(it, A.GameDecl):
+            self.line(0, f"game {it.name}" + (f" {quote(it.title)}" if it.title is not None else ""))
+        elif isinstance(it, A.ImportDecl):
+            self.line(0, f"import {quote(it.path)}")
+        elif isinstance(it, A.DomainDecl):
+            self.line(0, f"domain {it.name.ljust(pad)} = {domain(it.domain)}")
+        elif isinstance(it, A.PredicateDecl):
+            if it.single:
+                self.line(0, f"predicate {it.name.ljust(pad)} = {domain(it.fields[0].domain)}")
+            else:
+                self.fill(0, f"predicate {it.name}(", [f"{f.name}: {domain(f.domain)}" for f in it.fields], ")")
+        elif isinstance(it, A.FormDecl):
+            self.line(0, f"{it.name.ljust(pad)} := {formula(it.formula)}")
+        elif isinstance(it, A.GoalDecl):
+            self.line(0, f"goal {it.form}")
+        elif isinstance(it, A.ActDecl):
+            sig = act_signature(it)
+            self.line(0, sig if it.template is None else f"{sig.ljust(pad)} {quote(it.template)}")
+        elif isinstance(it, A.AllowDecl):
+            self.fill(0, f"allow {', '.join(it.forms)}: ", [pattern(p) for p in it.acts])
+        elif isinstance(it, A.ConstDecl):
+            self.valued(0, f"const {it.name} = ", it.value)
+        elif isinstance(it, A.VarDecl):
+            self.valued(0, f"var {it.name}: {domain(it.domain)} = ", it.init)
+        elif isinstance(it, A.RuleDecl):
+            self.rule(it)
+        elif isinstance(it, A.UserModel):
+            self.user_model(it)
+        elif isinstance(it, A.ChannelDecl):
+            self.channel(it)
+        elif isinstance(it, A.BeliefDecl):
+            self.belief(it)
+        elif isinstance(it, A.RewardDecl):
+            self.reward(it)
+        elif isinstance(it, A.LearningDecl):
+            self.learning(it)
+        else:  # pragma: no cover - a new kind of item needs a case here
+            raise TypeError(f"cannot format {type(it).__name__}")
+
+    # -- layout helpers
+    def fill(self, level: int, prefix: str, items: list[str], suffix: str = "") -> None:
+        """prefix + items joined by ", " + suffix, continued under the first item past WIDTH."""
+        one = prefix + ", ".join(items) + suffix
+        if self.fits(level, one) or len(items) < 2:
+            self.line(level, one)
+            return
+        hang = " " * len(prefix)
+        cur = prefix + items[0]
+        for k, it in enumerate(items[1:], 1):
+            tail = suffix if k == len(items) - 1 else ","
+            if self.fits(level, f"{cur}, {it}{tail}"):
+                cur = f"{cur}, {it}"
+            else:
+                self.line(level, cur + ",")
+                cur = hang + it
+        self.line(level, cur + suffix)
+
+    def valued(self, level: int, prefix: str, value: A.Expr) -> None:
+        """prefix + value; a long `if … then … else if …` breaks before each else, under its `if`."""
+        one = prefix + expr(value)
+        if self.fits(level, one) or not isinstance(value, A.IfExpr):
+            self.line(level, one)
+            return
+        hang = " " * len(prefix)
+        e = value
+        self.line(level, f"{prefix}if {expr(e.cond, 1)} then {expr(e.then)}")
+        while isinstance(e.orelse, A.IfExpr):
+            e = e.orelse
+            self.line(level, f"{hang}else if {expr(e.cond, 1)} then {expr(e.then)}")
+        self.line(level, f"{hang}else {expr(e.orelse)}")
+
+    def block(self, level: int, header: str, body, span: A.Span | None) -> None:
+        """header { body }: on one line when it is one short simple statement and holds no comment."""
+        inside = self.pending_inside(span)
+        if len(body) == 1 and not inside:
+            one = simple_stmt(body[0])
+            if one is not None and self.fits(level, f"{header} {{ {one} }}"):
+                self.line(level, f"{header} {{ {one} }}")
+                return
+        if not body and not inside:
+            self.line(level, f"{header} {{ }}")
+            return
+        self.line(level, f"{header} {{")
+        self.stmts(body, level + 1)
+        self.flush(_end(span), level + 1)
+        self.line(level, "}")
+
+    # -- statements
+    def stmts(self, body, level: int) -> None:
+        for s in body:
+            self.flush(_start(s.span), level)
+            self.stmt(s, level)
+
+    def stmt(self, s: A.Stmt, level: int, prefix: str = "") -> None:
+        if isinstance(s, A.Assign):
+            self.valued(level, f"{prefix}{s.target}{'.' + s.field if s.field else ''} := ", s.value)
+        elif isinstance(s, (A.Say, A.Reset)):
+            self.line(level, prefix + simple_stmt(s))
+        elif isinstance(s, A.For):
+            self.block(level, f"{prefix}for {s.var} in {expr(s.iterable)}", s.body, s.span)
+        elif isinstance(s, A.If):
+            self.if_stmt(s, level, prefix)
+        elif isinstance(s, A.Choose):
+            self.choose(s, level, prefix)
+        else:  # pragma: no cover
+            raise TypeError(f"cannot format {type(s).__name__}")
+
+    def if_stmt(self, s: A.If, level: int, prefix: str) -> None:
+        header = f"{prefix}if {expr(s.cond)}"
+        if not s.orelse:
+            self.block(level, header, s.then, s.span)
+            return
+        self.line(level, header + " {")
+        self.stmts(s.then, level + 1)
+        cur = s
+        while True:
+            orelse = cur.orelse
+            self.flush(_start(orelse[0].span), level + 1)
+            if len(orelse) == 1 and isinstance(orelse[0], A.If):
+                cur = orelse[0]
+                self.line(level, f"}} else if {expr(cur.cond)} {{")
+                self.stmts(cur.then, level + 1)
+                if cur.orelse:
+                    continue
+                self.flush(_end(cur.span), level + 1)
+                break
+            self.line(level, "} else {")
+            self.stmts(orelse, level + 1)
+            self.flush(_end(s.span), level + 1)
+            break
+        self.line(level, "}")
+
+    def choose(self, s: A.Choose, level: int, prefix: str) -> None:
+        self.line(level, prefix + "choose {")
+        probs = [expr(ch.probability) for ch in s.choices]
+        for k, ch in enumerate(s.choices):
+            body = ch.body
+            self.flush(_start(body[0].span if body else ch.span), level + 1)
+            # `x := a` followed by a choice starting with ( [ or - would read as a(…), a[…] or a - …
+            glued = k + 1 < len(probs) and probs[k + 1][:1] in ("(", "[", "-")
+            if len(body) == 1 and not (glued and isinstance(body[0], A.Assign)):
+                self.stmt(body[0], level + 1, prefix=f"{probs[k]}: ")
+            else:
+                self.block(level + 1, f"{probs[k]}:", body, ch.span)
+        self.flush(_end(s.span), level + 1)
+        self.line(level, "}")
+
+    # -- declarations with blocks
+    def rule(self, r: A.RuleDecl) -> None:
+        t = r.trigger
+        if isinstance(t, A.TriggerAct):
+            head = f"on {t.side} {patterns(t.patterns)}"
+        elif isinstance(t, A.TriggerTurn):
+            head = "on turn"
+        else:
+            head = "on start"
+        if r.when is not None:
+            head += f" when {expr(r.when)}"
+        self.block(0, head, r.body, r.span)
+
+    def user_model(self, u: A.UserModel) -> None:
+        self.line(0, "user model {")
+        if u.coherence is not None:
+            self.flush(_start(u.coherence_span), 1)
+            self.line(1, f"coherence {signed(u.coherence)}")
+        if u.silence is not None:
+            self.flush(_start(u.silence.span), 1)
+            self.line(1, f"silence {pattern(u.silence)}")
+        if u.on_start:
+            cover = _cover(u.on_start)
+            self.flush(_start(cover), 1)
+            self.block(1, "on start", u.on_start, cover)
+        for r in u.responses:
+            self.flush(_start(r.span), 1)
+            head = f"respond {patterns(r.patterns)}" + (f" when {expr(r.when)}" if r.when is not None else "")
+            self.block(1, head, r.body, r.span)
+        if u.otherwise is not None:
+            cover = _cover(u.otherwise)
+            self.flush(_start(cover), 1)
+            self.block(1, "otherwise", u.otherwise, cover)
+        self.flush(_end(u.span), 1)
+        self.line(0, "}")
+
+    def channel(self, c: A.ChannelDecl) -> None:
+        if c.error is None and c.right is None and not c.carries and not self.pending_inside(c.span):
+            self.line(0, f"channel {c.name} {{ }}")
+            return
+        self.line(0, f"channel {c.name} {{")
+        if c.error is not None:
+            self.flush(_start(c.error_span), 1)
+            self.line(1, f"error {signed(c.error)}")
+        if c.right is not None:
+            self.flush(_start(c.right.span), 1)
+            self.line(1, f"confidence {distribution(c.right)} right, {distribution(c.wrong)} wrong")
+        if c.carries:
+            self.flush(_start(c.carries[0].span), 1)
+            self.fill(1, "carries ", [pattern(p) for p in c.carries])
+        self.flush(_end(c.span), 1)
+        self.line(0, "}")
+
+    def belief(self, b: A.BeliefDecl) -> None:
+        self.line(0, f"belief {b.name}: {b.domain.name} {{")
+        if b.slots is not None:
+            self.flush(_start(b.slots.span), 1)
+            self.valued(1, "slots ", b.slots)
+        if b.start is not None:
+            self.flush(_start(b.start.span), 1)
+            self.valued(1, "start ", b.start)
+        for n in b.nodes:
+            self.flush(_start(n.span), 1)
+            given = f" given {', '.join(n.parents)}" if n.parents else ""
+            self.cpt(f"node {n.name}: {n.domain.name}{given} = ", n.cpt, n.span)
+        for o in b.observes:
+            self.flush(_start(o.span), 1)
+            self.line(1, f"observe {o.node} from {o.channel} {pattern(o.pattern)}")
+        if b.estimate is not None:
+            self.flush(_start(b.estimate_span), 1)
+            self.line(1, f"estimate {b.estimate}")
+        for ch in b.chains:
+            self.flush(_start(ch.span), 1)
+            self.cpt(f"chain {ch.node} given {ch.parent} = ", ch.cpt, ch.span)
+        self.flush(_end(b.span), 1)
+        self.line(0, "}")
+
+    def cpt(self, prefix: str, cpt: A.Cpt, span: A.Span) -> None:
+        if isinstance(cpt, A.CptVector):
+            self.fill(1, prefix + "[", [coerced(v) for v in cpt.values], "]")
+        elif isinstance(cpt, A.CptUniform):
+            self.line(1, prefix + "uniform")
+        elif isinstance(cpt, A.CptCall):
+            self.line(1, f"{prefix}{cpt.func}({coerced(cpt.arg)})")
+        else:
+            self.line(1, prefix + "{")
+            heads = [", ".join(r.parents) + ":" for r in cpt.rows]
+            width = max(len(h) for h in heads)
+            for r, h in zip(cpt.rows, heads):
+                self.flush(_start(r.span), 2)
+                self.line(2, f"{h.ljust(width)} {' '.join(coerced(v) for v in r.values)}")
+            self.flush(_end(span), 2)
+            self.line(1, "}")
+
+    def _one_item_block(self, head: str, entries: list[tuple[str, tuple[int, int] | None]], span: A.Span) -> None:
+        if len(entries) == 1 and not self.pending_inside(span) and self.fits(0, f"{head} {{ {entries[0][0]} }}"):
+            self.line(0, f"{head} {{ {entries[0][0]} }}")
+            return
+        if not entries and not self.pending_inside(span):
+            self.line(0, f"{head} {{ }}")
+            return
+        self.line(0, f"{head} {{")
+        for text, start in entries:
+            self.flush(start, 1)
+            self.line(1, text)
+        self.flush(_end(span), 1)
+        self.line(0, "}")
+
+    def reward(self, r: A.RewardDecl) -> None:
+        entries = []
+        if r.turn is not None:
+            entries.append((f"turn {expr(r.turn)}", _start(r.turn.span)))
+        if r.goal is not None:
+            entries.append((f"goal {expr(r.goal)}", _start(r.goal.span)))
+        for a in r.acts:
+            entries.append((f"on {a.side} {patterns(a.patterns)} {expr(a.value)}", _start(a.span)))
+        self._one_item_block("reward", entries, r.span)
+
+    def learning(self, lg: A.LearningDecl) -> None:
+        entries = []
+        for s in lg.settings:
+            text = f"{s.name} {signed(s.value)}"
+            if s.decay is not None:
+                text += f" decay {signed(s.decay)}"
+            if s.minimum is not None:
+                text += f" min {signed(s.minimum)}"
+            entries.append((text, _start(s.span)))
+        self._one_item_block("learning", entries, lg.span)
+
+
+def distribution(d: A.Distribution) -> str:
+    return f"{d.name}({', '.join(coerced(v) for v in d.params)})"
