@@ -46,7 +46,8 @@ def _parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     t.add_argument("file", metavar="FILE")
     _learning_flags(t)
-    t.add_argument("--seed", type=int, default=0, help="the one seed every random draw flows from (default 0)")
+    t.add_argument("--seed", type=int, default=None,
+                   help="the one seed every random draw flows from (default: the game's learning seed, else 0)")
     t.add_argument("--channels", default="joint", metavar="C",
                    help="channels that feed the beliefs: joint (all), or names such as speech or speech,gesture")
     t.add_argument("--window", type=int, default=1000, metavar="W", help="dialogues in the first and last windows (default 1000)")
@@ -57,7 +58,7 @@ def _parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     s.add_argument("file", metavar="FILE")
     s.add_argument("--policy", metavar="P", help="a policy.npz from rdsl train (default: random among the allowed acts)")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--seed", type=int, default=None, help="default: the game's learning seed, else 0")
     s.add_argument("-n", type=int, default=1, metavar="N", help="number of dialogues (default 1)")
     s.add_argument("--channels", default="joint", metavar="C")
     s.add_argument("--max-turns", type=int, default=None, metavar="N")
@@ -110,8 +111,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         _parser().print_help()
         return EXIT_USAGE
+    from rdsl.runtime.evaluate import GameRuntimeError
+
     try:
         return COMMANDS[args.command](args)
+    except GameRuntimeError as e:
+        print(f"rdsl: {getattr(args, 'file', None) or 'the game'}: the game did something impossible at run time: {e}",
+              file=sys.stderr)
+        return EXIT_ERROR
     except KeyboardInterrupt:
         print("rdsl: interrupted", file=sys.stderr)
         return 130
@@ -210,6 +217,15 @@ def cmd_compile(args) -> int:
     return EXIT_OK
 
 
+def _seed(game, args) -> int:
+    from rdsl.runtime.agent import Settings
+
+    if args.seed is not None:
+        return args.seed
+    seed = Settings.game_seed(game)
+    return seed if seed is not None else 0
+
+
 def _bar(total: int, label: str, enabled: bool):
     """A rich progress bar on a terminal; a no-op elsewhere."""
     import contextlib
@@ -247,8 +263,9 @@ def cmd_train(args) -> int:
     if not _check_channels(game, args.channels):
         return EXIT_USAGE
     settings = _settings(game, args)
+    seed = _seed(game, args)
     with _bar(settings.dialogues, "training", not args.json) as advance:
-        result = train(game, settings, seed=args.seed, channels=args.channels, progress=lambda i: advance())
+        result = train(game, settings, seed=seed, channels=args.channels, progress=lambda i: advance())
     if args.out:
         try:
             info = write_outputs(Path(args.out), game, result, args.window)
@@ -287,13 +304,14 @@ def cmd_simulate(args) -> int:
             print(f"rdsl: {e}", file=sys.stderr)
             return EXIT_ERROR
     dialogues = []
+    seed = _seed(game, args)
     for i in range(args.n):
-        rows = dialogue_rows(game, agent, args.seed + i, args.channels, args.max_turns)
+        rows = dialogue_rows(game, agent, seed + i, args.channels, args.max_turns)
         if args.json:
             dialogues.append(list(rows))
         else:
-            print(f"== dialogue {i + 1} (seed {args.seed + i}) ==")
-            for line in format_rows(rows):
+            print(f"== dialogue {i + 1} (seed {seed + i}) ==")
+            for line in format_rows(rows, max(len(f.name) for f in game.model.forms)):
                 print(line)
     if args.json:
         print(json.dumps({"game": game.name, "dialogues": dialogues}, indent=2))

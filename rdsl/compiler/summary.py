@@ -60,7 +60,7 @@ def summary_text(info: dict) -> str:
     lines = [
         f"game {info['game']}: {info['title']}",
         f"  predicates          {c['predicates']}",
-        f"  logical forms       {c['forms']} (goal {info['goal']}; {c['shadowed_forms']} never current)",
+        f"  logical forms       {c['forms']} ({'goal ' + info['goal'] if info['goal'] else 'no goal'}; {c['shadowed_forms']} never current)",
         f"  system acts         {c['system_acts']}",
         f"  user acts           {c['user_acts']}",
         f"  channels            {', '.join(ch['name'] for ch in info['channels']) or 'none'}",

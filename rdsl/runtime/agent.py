@@ -28,6 +28,12 @@ class Settings:
     epsilon_decay: float = 1.0
     epsilon_min: float = 0.0
 
+    @staticmethod
+    def game_seed(game: CompiledGame) -> int | None:
+        """The `seed` of the game's learning block: the run's seed when the command line gives none."""
+        value = dict(game.model.learning).get("seed")
+        return int(value[0]) if value is not None else None
+
     @classmethod
     def from_game(cls, game: CompiledGame, **overrides) -> "Settings":
         s = cls()
@@ -37,9 +43,9 @@ class Settings:
                 values[name] = int(value)
             elif name in ("alpha", "epsilon", "gamma"):
                 values[name] = float(value)
-                if decay is not None:
+                if decay is not None and name != "gamma":
                     values[f"{name}_decay"] = float(decay)
-                if minimum is not None:
+                if minimum is not None and name != "gamma":
                     values[f"{name}_min"] = float(minimum)
         s = replace(s, **values)
         return replace(s, **{k: v for k, v in overrides.items() if v is not None})

@@ -77,20 +77,22 @@ def _belief_text(tracker) -> str:
     return ", ".join(parts) + f"; b = {tracker.score():.3f}"
 
 
-def format_rows(rows: Iterator[dict]) -> Iterator[str]:
+def format_rows(rows: Iterator[dict], form_width: int = 5) -> Iterator[str]:
+    w = max(5, form_width)
+    pad = " " * (w + 10)
     for r in rows:
         if r["agent"] == "Robot":
-            yield f"Robot  {r['form']:>5} #{r['state']:<7} {r['act']:28} {r['utterance']}"
+            yield f"Robot  {r['form']:>{w}} #{r['state']:<7} {r['act']:28} {r['utterance']}"
         elif r["agent"] == "User":
             if not r["acts"]:
-                yield f"User   {'':14} (nothing)"
+                yield f"User   {pad}(nothing)"
             for act, text, heard in zip(r["acts"], r["utterances"], r["heard"]):
-                yield f"User   {'':14} {act:28} {text}"
+                yield f"User   {pad}{act:28} {text}"
                 if heard:
-                    yield f"{'':22} heard: {'; '.join(heard)}"
+                    yield f"{'':8}{pad}heard: {'; '.join(heard)}"
             for name, text in r["beliefs"].items():
                 if any(r["heard"]) and text != "(no evidence)":
-                    yield f"{'':22} belief {name}: {text}"
+                    yield f"{'':8}{pad}belief {name}: {text}"
         else:
             cut = " (cut at the turn limit)" if r["truncated"] else ""
             yield f"-- {r['turns']} robot turns, reward {r['reward']:.1f}{cut}"

@@ -27,6 +27,7 @@ LEARNING_SETTINGS = {
     "dialogues": (1, 10**8), "max_turns": (1, 10**6), "alpha": (0.0, 1.0), "gamma": (0.0, 1.0),
     "epsilon": (0.0, 1.0), "seed": (0, 2**63 - 1),
 }
+SCHEDULED_SETTINGS = ("alpha", "epsilon")
 DISTRIBUTIONS = {"Beta": 2, "Uniform": 2, "Fixed": 1}
 
 
@@ -507,8 +508,21 @@ class Checker:
             local = _common_locals(binds)
             when = stmts.expr(r.when, local) if r.when is not None else None
             body = stmts.block(r.body, local, side="rule")
+            if isinstance(r.trigger, A.TriggerAct):
+                self._unused_bindings(r.trigger, local, (when, body))
             out.append(Rule(trigger, tuple(acts), tuple(binds), when, body))
         return tuple(out)
+
+    def _unused_bindings(self, trigger: A.TriggerAct, local: set[str], ir) -> None:
+        """A pattern name that binds but is never read is most likely a misspelt constant."""
+        used = _locals_used(ir)
+        for pat in trigger.patterns:
+            for arg in pat.args:
+                if isinstance(arg, A.PatName) and arg.name in local and arg.name not in used:
+                    constants = sorted({str(v) for a in self.acts[trigger.side] if a.name == pat.name for v in a.args})
+                    self.warning(arg.span, f"'{arg.name}' binds the argument of every {pat.name} act but is never used",
+                                 suggest(arg.name, constants) or f"write '_' to match any argument, or one of {', '.join(constants[:6])}",
+                                 code="unused-binding")
 
     def _user(self, stmts: StmtChecker) -> UserSpec:
         models = self._items(A.UserModel)
@@ -535,7 +549,7 @@ class Checker:
             when = stmts.expr(r.when, local) if r.when is not None else None
             responses.append(Rule("system", tuple(acts), tuple(binds), when, stmts.block(r.body, local, side="user")))
         otherwise = stmts.block(m.otherwise, set(), side="user") if m.otherwise else ()
-        on_start = stmts.block(m.on_start, set(), side="user") if m.on_start else ()
+        on_start = stmts.block(m.on_start, set(), side="user-start") if m.on_start else ()
         return UserSpec(coherence, silence, tuple(responses), otherwise, on_start)
 
     def _reward(self, stmts: StmtChecker) -> RewardSpec:
@@ -571,6 +585,10 @@ class Checker:
                         kind = "a probability" if hi == 1.0 else "a count"
                         self.error(s.span, f"'{s.name}' is {kind} and must lie in [{lo}, {hi}], not {v}", code="probability" if hi == 1.0 else "range")
                         break
+                if (s.decay is not None or s.minimum is not None) and s.name not in SCHEDULED_SETTINGS:
+                    self.error(s.span, f"'{s.name}' takes no 'decay' or 'min'; only {' and '.join(SCHEDULED_SETTINGS)} follow a schedule", code="setting")
+                if s.name in ("dialogues", "max_turns", "seed") and s.value != int(s.value):
+                    self.error(s.span, f"'{s.name}' is a whole number, not {s.value}", code="range")
                 if s.name in out:
                     self.error(s.span, f"duplicate learning setting '{s.name}'", code="duplicate")
                 out[s.name] = (s.value, s.decay, s.minimum)
@@ -607,6 +625,18 @@ def _dedupe(terms: list[dict]) -> list[dict]:
         if key not in seen:
             seen.add(key)
             out.append(t)
+    return out
+
+
+def _locals_used(ir) -> set[str]:
+    out: set[str] = set()
+    stack = [ir]
+    while stack:
+        x = stack.pop()
+        if isinstance(x, tuple):
+            if len(x) == 2 and x[0] == "local" and isinstance(x[1], str):
+                out.add(x[1])
+            stack.extend(x)
     return out
 
 

@@ -304,6 +304,9 @@ class StmtChecker:
         if isinstance(s, A.For):
             return ("for", s.var, self.expr(s.iterable, local), self.block(s.body, local | {s.var}, side))
         if isinstance(s, A.Say):
+            if side == "user-start":
+                c.error(s.span, "the user speaks only in response to a system act: 'say' belongs in 'respond' or 'otherwise'", code="say")
+                return None
             if side != "user":
                 c.error(s.span, "'say' belongs in the user model's responses", code="say")
                 return None
