@@ -644,3 +644,15 @@ def test_symbol_assigned_to_a_number_variable_is_an_error(tmp_path):
     f.write_text(_TYPE_MISMATCH.replace("BODY", "n := done"))
     with pytest.raises(RdslError):
         compile_file(f)
+
+
+def test_npz_bytes_do_not_depend_on_the_clock(monkeypatch):
+    import time as _time
+
+    from rdsl.compiler.game import _npz_bytes
+
+    arrays = {"mask": np.eye(3, dtype=bool), "source_hash": np.array("abc")}
+    first = _npz_bytes(**arrays)
+    later = _time.time() + 10**7
+    monkeypatch.setattr(_time, "time", lambda: later)
+    assert _npz_bytes(**arrays) == first

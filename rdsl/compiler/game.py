@@ -167,10 +167,16 @@ def from_json(x: Any) -> Any:
 
 # ------------------------------------------------------------- atomic files
 def _npz_bytes(**arrays: np.ndarray) -> bytes:
+    """An .npz archive with fixed timestamps: the same arrays always give the same bytes."""
     import io
+    import zipfile
 
     buf = io.BytesIO()
-    np.savez(buf, **arrays)
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_STORED) as zf:
+        for name, array in arrays.items():
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            with zf.open(info, "w", force_zip64=True) as f:
+                np.lib.format.write_array(f, np.asanyarray(array), allow_pickle=False)
     return buf.getvalue()
 
 
