@@ -39,3 +39,17 @@ class Draws:
 
     def uniform(self, lo: float, hi: float) -> float:
         return lo + (hi - lo) * self.random()
+
+    # -- checkpoints: the exact position in the stream, as plain JSON
+    def state(self) -> dict:
+        return {"bit_generator": self.rng.bit_generator.state, "u": list(self._u), "i": self._i,
+                "beta": [[a, b, list(buf), k] for (a, b), (buf, k) in self._beta.items()]}
+
+    @classmethod
+    def from_state(cls, state: dict) -> "Draws":
+        bg = getattr(np.random, state["bit_generator"]["bit_generator"])()
+        bg.state = state["bit_generator"]
+        d = cls(np.random.Generator(bg))
+        d._u, d._i = [float(x) for x in state["u"]], int(state["i"])
+        d._beta = {(float(a), float(b)): [[float(x) for x in buf], int(k)] for a, b, buf, k in state["beta"]}
+        return d

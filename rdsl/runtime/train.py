@@ -23,13 +23,18 @@ POLICY_VERSION = 1
 
 @dataclass
 class TrainResult:
-    rewards: np.ndarray  # per dialogue
-    turns: np.ndarray  # per dialogue
+    rewards: np.ndarray  # per dialogue done so far
+    turns: np.ndarray  # per dialogue done so far
     agent: QAgent
     settings: Settings
     seed: int
     channels: str
     seconds: float
+    streams: tuple[Draws, Draws] | None = None  # where the random streams stand, for a checkpoint
+
+    @property
+    def complete(self) -> bool:
+        return len(self.rewards) == self.settings.dialogues
 
     def window_means(self, window: int) -> tuple[float, float]:
         w = max(1, min(window, len(self.rewards)))
@@ -43,15 +48,28 @@ def streams(seed: int) -> tuple[Draws, Draws]:
 
 
 def train(game: CompiledGame, settings: Settings, seed: int = 0, channels: str = "joint",
-          progress: Callable[[int], None] | None = None) -> TrainResult:
+          progress: Callable[[int], None] | None = None, resume: "Checkpoint | None" = None,
+          should_stop: Callable[[], bool] | None = None) -> TrainResult:
+    """Train for `settings.dialogues` dialogues, or from a checkpoint on; `should_stop` is asked
+    between dialogues, and a stopped run returns what a checkpoint needs to continue it exactly."""
     env = DialogueEnv(game, channels, max_turns=settings.max_turns, trace=False)
     agent = QAgent(game, settings)
-    env_rng, agent_rng = streams(seed)
     n = settings.dialogues
     rewards = np.zeros(n)
     turns = np.zeros(n, dtype=np.int64)
+    first = 0
+    if resume is None:
+        env_rng, agent_rng = streams(seed)
+    else:
+        first = resume.done
+        rewards[:first], turns[:first] = resume.rewards, resume.turns
+        agent.load_table(game, resume.states, resume.q)
+        env_rng, agent_rng = resume.env_draws, resume.agent_draws
     start = time.perf_counter()
-    for ep in range(n):
+    for ep in range(first, n):
+        if should_stop is not None and should_stop():
+            return TrainResult(rewards[:ep], turns[:ep], agent, settings, seed, channels,
+                               time.perf_counter() - start, (env_rng, agent_rng))
         state = env.reset(env_rng)
         agent.begin(ep)
         total, done = 0.0, False
@@ -66,7 +84,8 @@ def train(game: CompiledGame, settings: Settings, seed: int = 0, channels: str =
         turns[ep] = env.turns
         if progress is not None:
             progress(ep + 1)
-    return TrainResult(rewards, turns, agent, settings, seed, channels, time.perf_counter() - start)
+    return TrainResult(rewards, turns, agent, settings, seed, channels, time.perf_counter() - start,
+                       (env_rng, agent_rng))
 
 
 def evaluate(game: CompiledGame, agent: QAgent | None, dialogues: int, seed: int, channels: str = "joint",
@@ -158,3 +177,60 @@ def write_outputs(out: Path, game: CompiledGame, result: TrainResult, window: in
     doc.pop("turns_per_second")
     _atomic_write(out / "summary.json", (json.dumps(doc, indent=2, sort_keys=True) + "\n").encode())
     return info
+
+
+# ------------------------------------------------------------ checkpoints
+CHECKPOINT_FORMAT = "rdsl-checkpoint"
+CHECKPOINT_VERSION = 1
+
+
+@dataclass
+class Checkpoint:
+    """A run stopped between dialogues: everything needed to continue it as if it never stopped."""
+
+    done: int
+    rewards: np.ndarray
+    turns: np.ndarray
+    states: np.ndarray
+    q: np.ndarray
+    env_draws: Draws
+    agent_draws: Draws
+    settings: Settings
+    seed: int
+    channels: str
+
+
+def save_checkpoint(path: Path, game: CompiledGame, result: TrainResult) -> None:
+    states, table = result.agent.table(game)
+    env_rng, agent_rng = result.streams
+    meta = {
+        "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "game": game.name,
+        "source_hash": game.source_hash, "settings": asdict(result.settings), "seed": result.seed,
+        "channels": result.channels, "done": len(result.rewards),
+        "env_draws": env_rng.state(), "agent_draws": agent_rng.state(),
+    }
+    _atomic_write(path, _npz_bytes(rewards=result.rewards, turns=result.turns, states=states, q=table,
+                                   meta=np.array(json.dumps(meta, sort_keys=True))))
+
+
+def load_checkpoint(path: Path, game: CompiledGame) -> Checkpoint:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            arrays = {k: np.array(z[k]) for k in ("rewards", "turns", "states", "q")}
+    except FileNotFoundError:
+        raise PolicyError(f"{path}: no checkpoint here (a run leaves one when it is interrupted)") from None
+    except Exception as e:
+        raise PolicyError(f"{path}: not a readable checkpoint ({type(e).__name__})") from None
+    if meta.get("format") != CHECKPOINT_FORMAT:
+        raise PolicyError(f"{path}: not an rdsl checkpoint")
+    if meta.get("version") != CHECKPOINT_VERSION:
+        raise PolicyError(f"{path}: checkpoint format version {meta.get('version')} is not {CHECKPOINT_VERSION}")
+    if meta.get("source_hash") != game.source_hash:
+        raise PolicyError(f"{path}: made for another game or another version of it ({meta.get('game')})")
+    try:
+        return Checkpoint(int(meta["done"]), arrays["rewards"], arrays["turns"], arrays["states"], arrays["q"],
+                          Draws.from_state(meta["env_draws"]), Draws.from_state(meta["agent_draws"]),
+                          Settings(**meta["settings"]), int(meta["seed"]), str(meta["channels"]))
+    except (KeyError, TypeError, ValueError, AttributeError) as e:
+        raise PolicyError(f"{path}: damaged checkpoint ({type(e).__name__}: {e})") from None
