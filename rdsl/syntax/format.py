@@ -158,7 +158,8 @@ def formula(f: A.Formula, ctx: str = "top") -> str:
         return f"({s})" if ctx in ("or", "and") else s
     if isinstance(f, A.And):
         s = " ∧ ".join(formula(p, "and") for p in f.parts)
-        return f"({s})" if ctx == "and" else s
+        # a conjunction among disjuncts keeps its parentheses, as Fig. 2 writes l27: clearer to read
+        return f"({s})" if ctx in ("and", "or") else s
     raise TypeError(f"not a formula: {f!r}")
 
 
