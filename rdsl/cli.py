@@ -14,9 +14,10 @@ EXIT_OK, EXIT_ERROR, EXIT_USAGE = 0, 1, 2
 
 EPILOG = """\
 exit codes:
-  0  success (warnings allowed)
-  1  the game has an error, or a file could not be read or written
-  2  the command line is wrong
+  0    success (warnings allowed)
+  1    the game has an error, or a file could not be read or written
+  2    the command line is wrong
+  130  interrupted (Ctrl-C); 143 terminated (SIGTERM): rdsl train leaves a checkpoint to --resume
 """
 
 
@@ -50,9 +51,11 @@ def _parser() -> argparse.ArgumentParser:
                    help="the one seed every random draw flows from (default: the game's learning seed, else 0)")
     t.add_argument("--channels", default="joint", metavar="C",
                    help="channels that feed the beliefs: joint (all), or names such as speech or speech,gesture")
-    t.add_argument("--window", type=int, default=1000, metavar="W", help="dialogues in the first and last windows (default 1000)")
+    t.add_argument("--window", type=int, default=None, metavar="W", help="dialogues in the first and last windows (default 1000)")
     t.add_argument("--out", metavar="DIR", help="write policy.npz, curve.csv and summary.json to DIR")
     t.add_argument("--json", action="store_true", help="print the summary as one JSON object (no progress bar)")
+    t.add_argument("--resume", metavar="DIR", help="continue the interrupted run whose checkpoint is in DIR "
+                   "(its settings, seed and channels; outputs go to --out or DIR)")
 
     s = sub.add_parser("simulate", help="print simulated dialogues in the style of the paper's Table 2", epilog=EPILOG,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -255,22 +258,63 @@ def _check_channels(game, spec: str) -> bool:
 
 
 def cmd_train(args) -> int:
-    from rdsl.runtime.train import summary, train, write_outputs
+    import signal
+
+    from rdsl.runtime.train import PolicyError, load_checkpoint, save_checkpoint, summary, train, write_outputs
 
     game = _game(args)
     if game is None:
         return EXIT_ERROR
-    if not _check_channels(game, args.channels):
-        return EXIT_USAGE
-    settings = _settings(game, args)
-    seed = _seed(game, args)
-    with _bar(settings.dialogues, "training", not args.json) as advance:
-        result = train(game, settings, seed=seed, channels=args.channels, progress=lambda i: advance())
-    if args.out:
+    checkpoint = None
+    if args.resume:
         try:
-            info = write_outputs(Path(args.out), game, result, args.window)
+            checkpoint = load_checkpoint(Path(args.resume) / "checkpoint.npz", game)
+        except PolicyError as e:
+            print(f"rdsl: {e}", file=sys.stderr)
+            return EXIT_ERROR
+        settings, seed, channels = checkpoint.settings, checkpoint.seed, checkpoint.channels
+        if args.window is None:
+            args.window = checkpoint.window
+    else:
+        if not _check_channels(game, args.channels):
+            return EXIT_USAGE
+        settings, seed, channels = _settings(game, args), _seed(game, args), args.channels
+    out = Path(args.out or args.resume) if (args.out or args.resume) else None
+    if args.window is None:
+        args.window = 1000
+
+    # A signal stops the run at the next dialogue boundary, where a checkpoint is exact.
+    caught: list[int] = []
+    previous = {sig: signal.signal(sig, lambda signum, frame: caught.append(signum))
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        with _bar(settings.dialogues, "training", not args.json) as advance:
+            if checkpoint is not None:
+                advance(checkpoint.done)
+            result = train(game, settings, seed=seed, channels=channels, progress=lambda i: advance(),
+                           resume=checkpoint, should_stop=lambda: bool(caught))
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    if not result.complete:
+        where = out or Path("rdsl-checkpoint")
+        try:
+            where.mkdir(parents=True, exist_ok=True)
+            save_checkpoint(where / "checkpoint.npz", game, result, window=args.window)
         except OSError as e:
-            print(f"rdsl: cannot write {args.out}: {e}", file=sys.stderr)
+            print(f"rdsl: interrupted, and cannot write the checkpoint in {where}: {e}", file=sys.stderr)
+            return 128 + caught[0]
+        print(f"rdsl: interrupted after {len(result.rewards):,} of {settings.dialogues:,} dialogues; "
+              f"checkpoint in {where / 'checkpoint.npz'}\n"
+              f"  resume with: rdsl train {args.file} --resume {where}", file=sys.stderr)
+        return 128 + caught[0]
+    if out is not None:
+        try:
+            info = write_outputs(out, game, result, args.window)
+            if checkpoint is not None:
+                (Path(args.resume) / "checkpoint.npz").unlink(missing_ok=True)
+        except OSError as e:
+            print(f"rdsl: cannot write {out}: {e}", file=sys.stderr)
             return EXIT_ERROR
     else:
         info = summary(result, args.window, game)
@@ -282,8 +326,8 @@ def cmd_train(args) -> int:
         print(f"  last  {info['window']:,}: mean reward {info['last_mean']:.2f}")
         print(f"  {info['turns']:,} turns in {info['seconds']:.1f} s ({info['turns_per_second']:,.0f} turns/s); "
               f"{info['learned_states']:,} states with values")
-        if args.out:
-            print(f"  wrote {args.out}/policy.npz, curve.csv, summary.json")
+        if out is not None:
+            print(f"  wrote {out}/policy.npz, curve.csv, summary.json")
     return EXIT_OK
 
 

@@ -198,16 +198,17 @@ class Checkpoint:
     settings: Settings
     seed: int
     channels: str
+    window: int | None = None  # the run's --window, so a resumed run writes the same summary
 
 
-def save_checkpoint(path: Path, game: CompiledGame, result: TrainResult) -> None:
+def save_checkpoint(path: Path, game: CompiledGame, result: TrainResult, window: int | None = None) -> None:
     states, table = result.agent.table(game)
     env_rng, agent_rng = result.streams
     meta = {
         "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "game": game.name,
         "source_hash": game.source_hash, "settings": asdict(result.settings), "seed": result.seed,
         "channels": result.channels, "done": len(result.rewards),
-        "env_draws": env_rng.state(), "agent_draws": agent_rng.state(),
+        "env_draws": env_rng.state(), "agent_draws": agent_rng.state(), "window": window,
     }
     _atomic_write(path, _npz_bytes(rewards=result.rewards, turns=result.turns, states=states, q=table,
                                    meta=np.array(json.dumps(meta, sort_keys=True))))
@@ -231,6 +232,6 @@ def load_checkpoint(path: Path, game: CompiledGame) -> Checkpoint:
     try:
         return Checkpoint(int(meta["done"]), arrays["rewards"], arrays["turns"], arrays["states"], arrays["q"],
                           Draws.from_state(meta["env_draws"]), Draws.from_state(meta["agent_draws"]),
-                          Settings(**meta["settings"]), int(meta["seed"]), str(meta["channels"]))
+                          Settings(**meta["settings"]), int(meta["seed"]), str(meta["channels"]), meta.get("window"))
     except (KeyError, TypeError, ValueError, AttributeError) as e:
         raise PolicyError(f"{path}: damaged checkpoint ({type(e).__name__}: {e})") from None
