@@ -86,6 +86,40 @@ def _parser() -> argparse.ArgumentParser:
     mode.add_argument("--check", action="store_true",
                       help="print nothing; name each file that is not in canonical form and exit 1 if any")
     mode.add_argument("--write", action="store_true", help="rewrite the files that are not in canonical form, in place")
+    # -- faces for the ecosystem: each implemented in its own module, imported only when run
+    pl = sub.add_parser("play", help="play a game yourself as the user, against a policy", epilog=EPILOG,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    pl.add_argument("file", metavar="FILE")
+    pl.add_argument("--policy", metavar="P", help="a policy.npz from rdsl train (default: random among the allowed acts)")
+    pl.add_argument("--noise", action="store_true", help="pass your acts through the game's simulated channels")
+    pl.add_argument("--trace", action="store_true", help="after each turn: state, belief, allowed acts with values, why this form")
+    pl.add_argument("--seed", type=int, default=None)
+    pl.add_argument("--channels", default="joint", metavar="C")
+    pl.add_argument("--json", action="store_true", help="print each turn as one JSON line")
+    pl.set_defaults(face="rdsl.faces.play")
+
+    sw = sub.add_parser("sweep", help="train every combination of learning settings × condition × seed", epilog=EPILOG,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    sw.add_argument("file", metavar="FILE")
+    sw.add_argument("--grid", action="append", default=[], metavar="NAME=V1,V2,…",
+                    help="a learning setting and its values, e.g. alpha=0.05,0.1,0.2; repeatable")
+    sw.add_argument("--seeds", type=int, default=3, metavar="N")
+    sw.add_argument("--dialogues", type=int, default=None, metavar="N")
+    sw.add_argument("--window", type=int, default=1000, metavar="W")
+    sw.add_argument("--conditions", default="joint,speech,gesture", metavar="C,…")
+    sw.add_argument("--backend", choices=("local", "ray"), default="local")
+    sw.add_argument("--address", metavar="ADDR", help="a Ray cluster's address (default: start a local one)")
+    sw.add_argument("--jobs", type=int, default=None, metavar="N")
+    sw.add_argument("--out", metavar="DIR", default=None)
+    sw.add_argument("--json", action="store_true")
+    sw.set_defaults(face="rdsl.runtime.sweep")
+
+    rp = sub.add_parser("report", help="one self-contained HTML page of a run's tables and pictures", epilog=EPILOG,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    rp.add_argument("dir", metavar="DIR", help="the --out folder of rdsl experiment, sweep or train")
+    rp.add_argument("-o", "--output", metavar="FILE", help="default: DIR/report.html")
+    rp.add_argument("--json", action="store_true")
+    rp.set_defaults(face="rdsl.faces.report")
     return p
 
 
@@ -117,6 +151,10 @@ def main(argv: list[str] | None = None) -> int:
     from rdsl.runtime.evaluate import GameRuntimeError
 
     try:
+        if getattr(args, "face", None):
+            import importlib
+
+            return importlib.import_module(args.face).run(args)
         return COMMANDS[args.command](args)
     except GameRuntimeError as e:
         print(f"rdsl: {getattr(args, 'file', None) or 'the game'}: the game did something impossible at run time: {e}",

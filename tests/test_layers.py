@@ -7,7 +7,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent / "rdsl"
 # stage order; `diagnostics` serves every stage and may read only the AST's spans
-ORDER = ["diagnostics", "syntax", "semantics", "compiler", "runtime", "cli"]
+ORDER = ["diagnostics", "syntax", "semantics", "compiler", "runtime", "faces", "cli"]
 EXCEPTIONS = {("diagnostics", "rdsl.syntax.ast")}
 
 

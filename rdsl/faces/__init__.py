@@ -1,0 +1,1 @@
+"""Faces over the runtime for the ecosystem: Gymnasium, interactive play, reports."""
