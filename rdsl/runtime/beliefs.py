@@ -97,27 +97,32 @@ class BeliefTracker:
             by_node.setdefault(route[0], []).append((slot, route[1], conf))
         used = 0
         for node, obs in by_node.items():
-            k = self.cards[node]
-            slots, values, conf = (np.array(x) for x in zip(*obs))
-            other = (1.0 - conf) / (k - 1) if k > 1 else np.ones_like(conf)
-            lifted = self.lift.get(node)
-            if lifted is not None:
-                target, cpt = lifted
-                msg = other[:, None] + (conf - other)[:, None] * cpt[values]
-            else:
-                target = node
-                msg = np.repeat(other[:, None], k, axis=1)
-                msg[np.arange(len(obs)), values] = conf
-            ev = self.evidence[target]
-            if len(set(slots.tolist())) == len(obs):
-                ev[slots] *= msg
-            else:  # the same slot twice in one batch
-                np.multiply.at(ev, slots, msg)
-            self.has[slots, self.node_index[target]] = True
+            slots, values, conf = zip(*obs)
+            self.enter(node, slots, values, conf)
             used += len(obs)
-        if used:
-            self._cache = None
         return used
+
+    def enter(self, node: str, slots, values, confidences) -> None:
+        """Recognitions of one node, at once: slots, value indices and confidences side by side."""
+        k = self.cards[node]
+        slots, values, conf = np.array(slots), np.array(values), np.array(confidences, dtype=float)
+        n = len(slots)
+        other = (1.0 - conf) / (k - 1) if k > 1 else np.ones_like(conf)
+        lifted = self.lift.get(node)
+        if lifted is not None:
+            target, cpt = lifted
+            msg = other[:, None] + (conf - other)[:, None] * cpt[values]
+        else:
+            target = node
+            msg = np.repeat(other[:, None], k, axis=1)
+            msg[np.arange(n), values] = conf
+        ev = self.evidence[target]
+        if len(set(slots.tolist())) == n:
+            ev[slots] *= msg
+        else:  # the same slot twice in one batch
+            np.multiply.at(ev, slots, msg)
+        self.has[slots, self.node_index[target]] = True
+        self._cache = None
 
     def posteriors(self) -> list[np.ndarray | None]:
         """The estimate node's posterior in every slot that has evidence (None elsewhere)."""

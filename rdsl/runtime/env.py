@@ -253,7 +253,8 @@ class DialogueEnv:
         n_channels = len(self.model.channels)
         croutes = [[t.routes.get(ci) for ci in range(n_channels)] for t in trackers]
         counters = [[0] * n_channels for _ in trackers]
-        pending: list[list] = [[] for _ in trackers]
+        pending: list[dict] = [{} for _ in trackers]  # per belief: node -> (slots, values, confidences)
+        limits = [t.slots for t in trackers]
         perceived, confidences = [], []
         random, beta, integers = rng.random, rng.beta, rng.integers
         for pos, u in enumerate(said):
@@ -270,16 +271,24 @@ class DialogueEnv:
                     cr = routes[ci]
                     if cr is not None and heard in cr:
                         row = counters[b]
-                        pending[b].append((starts[b] + row[ci], ci, heard, conf))
+                        slot = starts[b] + row[ci]
                         row[ci] += 1
+                        if 0 <= slot < limits[b]:
+                            node, value = cr[heard]
+                            group = pending[b].get(node)
+                            if group is None:
+                                group = pending[b][node] = ([], [], [])
+                            group[0].append(slot)
+                            group[1].append(value)
+                            group[2].append(conf)
                 if conf > best_conf:
                     best, best_conf = heard, conf
             perceived.append(best)
             confidences.append(best_conf if best_conf >= 0 else 1.0)
         self._confidences = confidences
-        for tracker, obs in zip(trackers, pending):
-            if obs:
-                tracker.observe_many(obs)
+        for tracker, groups in zip(trackers, pending):
+            for node, (slots, values, confs) in groups.items():
+                tracker.enter(node, slots, values, confs)
         if rec is not None:
             rec.perceived = perceived
         return perceived
