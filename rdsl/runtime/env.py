@@ -12,6 +12,7 @@ numpy Generator seeded at `reset`.
 from __future__ import annotations
 
 import operator
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -68,9 +69,10 @@ class DialogueEnv:
     """
 
     def __init__(self, game: CompiledGame, channels: str | frozenset[int] | None = None, max_turns: int | None = None,
-                 trace: bool = True):
+                 trace: bool = True, noise: bool = True):
         self.game = game
         self.trace = trace
+        self.noise = noise  # False: every channel hears each act it carries right, with confidence 1
         m = game.model
         self.model = m
         self.space = game.space
@@ -162,11 +164,18 @@ class DialogueEnv:
     def allowed(self) -> np.ndarray:
         return np.flatnonzero(self.mask_table[self.form])
 
-    def step(self, act: int) -> tuple[int, float, bool]:
+    def step(self, act: int, user_acts: Sequence[int] | None = None) -> tuple[int, float, bool]:
+        """One turn. `user_acts`, when given, is the user's turn (user act indices, possibly
+        none) instead of the simulated user's response; it still goes through the channels."""
         if self.ctx is None or self.done:
             raise RuntimeError("call reset() before step(), and again after a dialogue ends")
         if not 0 <= act < self.mask_table.shape[1] or not self.mask_table[self.form, act]:
             raise ValueError(f"act {act} is not allowed in form {self.model.forms[self.form].name}")
+        if user_acts is not None:
+            n_user = len(self.model.user_acts)
+            user_acts = [int(u) for u in user_acts]
+            if any(not 0 <= u < n_user for u in user_acts):
+                raise ValueError(f"user acts {user_acts} are not all in 0..{n_user - 1}")
         ctx = self.ctx
         rec = TurnRecord(self.state, self.form, act) if self.trace else None
         reward = 0.0
@@ -175,7 +184,7 @@ class DialogueEnv:
         for f in self.act_rewards.get(("system", act), ()):
             reward += f(ctx)
         self._fire(self.on_system[act], act)
-        said = self._respond(act)
+        said = self._respond(act) if user_acts is None else user_acts
         if rec is not None:
             rec.said = said
         perceived = self._perceive(said, rec)
@@ -234,6 +243,10 @@ class DialogueEnv:
     def _plan_channels(self) -> None:
         """Per user act, what each channel that carries it does: (channel, error, confusions, right, wrong)."""
         kinds = {"Beta": 0, "Uniform": 1, "Fixed": 2}
+        if not self.noise:  # perfect recognition: no errors, confidence fixed at 1
+            self.plans = [[(ci, 0.0, [], (2, (1.0,)), (2, (1.0,))) for ci in self.carriers[u]]
+                          for u in range(len(self.model.user_acts))]
+            return
         self.plans = [
             [(ci, ch.error, self.confusions[(ci, u)], (kinds[ch.right[0]], ch.right[1]), (kinds[ch.wrong[0]], ch.wrong[1]))
              for ci in self.carriers[u] for ch in (self.model.channels[ci],)]
