@@ -202,7 +202,7 @@ def test_train_json_and_files(trained):
     for key in ("dialogues", "window", "first_mean", "last_mean", "turns", "seconds"):
         assert key in info
     assert info["dialogues"] == 400 and info["window"] == 100 and info["seed"] == 0
-    assert sorted(x.name for x in out.iterdir()) == ["curve.csv", "policy.npz", "summary.json"]
+    assert sorted(x.name for x in out.iterdir()) == ["curve.csv", "policy.npz", "policy_usage.npz", "summary.json"]
 
     lines = (out / "curve.csv").read_text().splitlines()
     assert lines[0] == "dialogue,reward,turns" and len(lines) == 401

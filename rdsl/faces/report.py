@@ -1,0 +1,285 @@
+"""`rdsl report DIR`: one self-contained HTML page of a run's tables and pictures.
+
+DIR is the `--out` folder of `rdsl experiment` (results.json, learning_curves.png and, from runs
+that recorded it, policy_usage.npz) or of `rdsl train` (summary.json, curve.csv, policy_usage.npz).
+The pictures are embedded as base64 data URIs and the page loads nothing else, so it can be mailed
+or archived as one file. The same folder always gives the same bytes.
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from rdsl.faces import pictures
+
+EXIT_OK, EXIT_ERROR = 0, 1
+USAGE_FILE = "policy_usage.npz"
+DIFFERENCES = {"joint_minus_speech": "joint − speech, last window", "joint_minus_gesture": "joint − gesture, last window",
+               "joint_last_minus_first": "joint, last − first window"}
+
+
+class ReportError(Exception):
+    """A folder or file the report cannot use; the message names it."""
+
+
+@dataclass
+class Picture:
+    title: str
+    png: bytes
+    caption: str = ""
+
+    @property
+    def uri(self) -> str:
+        return "data:image/png;base64," + base64.b64encode(self.png).decode("ascii")
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return int.from_bytes(self.png[16:20], "big"), int.from_bytes(self.png[20:24], "big")
+
+
+@dataclass
+class Page:
+    kind: str  # "experiment" or "train"
+    title: str
+    subtitle: str
+    tables: list[dict] = field(default_factory=list)  # {"title", "head": [...], "rows": [[...]], "note", "numeric"}
+    pictures: list[Picture] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    details: list[dict] = field(default_factory=list)  # tables shown after the pictures
+
+
+# ------------------------------------------------------------------ reading
+def _json(path: Path) -> dict:
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as e:
+        raise ReportError(f"{path}: cannot read it ({e})") from None
+    except json.JSONDecodeError as e:
+        raise ReportError(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(doc, dict):
+        raise ReportError(f"{path}: not a JSON object")
+    return doc
+
+
+def kind_of(folder: Path) -> str | None:
+    """'experiment', 'train', or None when the folder holds neither's results."""
+    if (folder / "results.json").is_file():
+        return "experiment"
+    if (folder / "summary.json").is_file() and (folder / "curve.csv").is_file():
+        return "train"
+    return None
+
+
+def _usage(folder: Path) -> dict | None:
+    path = folder / USAGE_FILE
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            out = {k: np.array(z[k]) for k in ("acts", "form_visits", "form_states", "state_visits_hist", "mask")}
+            out["meta"] = json.loads(str(z["meta"]))
+    except Exception as e:
+        raise ReportError(f"{path}: not a readable usage file ({type(e).__name__}: {e})") from None
+    if out["meta"].get("format") != "rdsl-usage":
+        raise ReportError(f"{path}: not an rdsl usage file")
+    return out
+
+
+def _curve(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    try:
+        with path.open(newline="", encoding="utf-8") as f:
+            rows = list(csv.DictReader(f))
+        return (np.array([float(r["reward"]) for r in rows]), np.array([int(r["turns"]) for r in rows]))
+    except (OSError, KeyError, ValueError, TypeError) as e:
+        raise ReportError(f"{path}: not a training curve ({type(e).__name__}: {e})") from None
+
+
+# ------------------------------------------------------------------ pages
+def _ci(mean: float, ci: list[float], signed: bool = False) -> str:
+    f = "{:+.2f}" if signed else "{:.2f}"
+    return f"{f.format(mean)} [{f.format(ci[0])}, {f.format(ci[1])}]"
+
+
+def _ordered(names) -> list:
+    """The paper's conditions (and differences) in the paper's order, then any others as they come."""
+    rank = {c: i for i, c in enumerate(("joint", "speech", "gesture", *DIFFERENCES))}
+    return sorted(names, key=lambda c: rank.get(c, len(rank)))
+
+
+def _settings_table(settings: dict) -> dict:
+    return {"title": "Learning settings", "head": ["setting", "value"], "numeric": [1],
+            "rows": [[k, f"{v:,}" if isinstance(v, int) else str(v)] for k, v in sorted(settings.items())]}
+
+
+def _usage_parts(page: Page, usage: dict | None, groups: dict[str, list[int]], what: str) -> None:
+    """The heatmaps (one per group of runs), the visits picture and the per-form table."""
+    if usage is None:
+        page.notes.append(f"No {USAGE_FILE} in this folder (a run from before it was recorded): "
+                          "no policy heatmap and no visited states.")
+        return
+    meta = usage["meta"]
+    forms, acts = meta["forms"], meta["system_acts"]
+    w = meta["window"]
+    for name, runs in groups.items():
+        counts = usage["acts"][runs].sum(axis=0)
+        label = f" — {name}" if len(groups) > 1 else ""
+        first = min(meta["runs"][i]["from_dialogue"] for i in runs)
+        span = f"dialogues {first + 1:,}–{meta['dialogues']:,}"
+        page.pictures.append(Picture(
+            f"Learned policy{label}",
+            pictures.policy_heatmap(counts, usage["mask"], forms, acts, f"Share of each act in each form, {span}{label}"),
+            f"The share (%) of the robot's turns in each form that took each act, over the last window ({span}, "
+            f"exploration included{', ' + what if what else ''}). Grey: the form does not allow the act, or the "
+            "window never reached the form."))
+    form_visits = {name: usage["form_visits"][runs].mean(axis=0) for name, runs in groups.items()}
+    hists = {name: usage["state_visits_hist"][runs].mean(axis=0) for name, runs in groups.items()}
+    page.pictures.append(Picture(
+        "Visited states", pictures.visits(form_visits, hists, forms, "Where the runs went"),
+        "Left: the robot's turns in each form over the whole run. Right: how many states were visited how often "
+        f"(bins of powers of two){'; means over a condition’s seeds' if what else ''}."))
+    names = list(groups)
+    head = ["form"] + [f"turns ({n})" for n in names] + [f"states ({n})" for n in names]
+    rows = []
+    for i, f in enumerate(forms):
+        row = [f] + [f"{usage['form_visits'][groups[n]][:, i].mean():,.0f}" for n in names]
+        row += [f"{usage['form_states'][groups[n]][:, i].mean():,.0f}" for n in names]
+        rows.append(row)
+    page.details.append({"title": "Visits per form", "head": head, "rows": rows, "numeric": list(range(1, len(head))),
+                        "note": "Robot turns taken in each form, and distinct states of the form visited, over the "
+                                "whole run" + (" (mean per seed)" if what else "") + "."})
+
+
+def experiment_page(folder: Path) -> Page:
+    res = _json(folder / "results.json")
+    if not isinstance(res.get("conditions"), dict):
+        raise ReportError(f"{folder / 'results.json'}: not the results of rdsl experiment (no conditions)")
+    try:
+        conditions = {c: res["conditions"][c] for c in _ordered(res["conditions"])}
+        w = int(res["window"])
+        page = Page("experiment", f"Experiment: {res.get('game', 'a game')}",
+                    f"{int(res['dialogues']):,} training dialogues × {int(res['seeds'])} seeds per condition; "
+                    f"windows of {w:,}; mean [95% confidence interval of the mean over seeds]")
+        page.tables.append({
+            "title": "Section 4.3: average reward by where the beliefs come from",
+            "head": ["beliefs from", f"first {w:,}", f"last {w:,}", "robot turns per dialogue"], "numeric": [1, 2, 3],
+            "rows": [[c, _ci(r["first_mean"], r["first_ci95"]), _ci(r["last_mean"], r["last_ci95"]),
+                      f"{r['mean_turns']:.1f}"] for c, r in conditions.items()]})
+        diffs = res.get("differences") or {}
+        diffs = {k: diffs[k] for k in _ordered(diffs)}
+        if diffs:
+            page.tables.append({
+                "title": "Differences (paired by seed) beside the paper's figures",
+                "head": ["difference", "ours", "the paper"], "numeric": [1, 2],
+                "rows": [[DIFFERENCES.get(k, k), _ci(d["mean"], d["ci95"], signed=True),
+                          f"{d['paper']:+.1f}" if d.get("paper") is not None else "—"] for k, d in diffs.items()]})
+        page.details.append({
+            "title": "Per seed", "head": ["beliefs from", "seed", f"first {w:,}", f"last {w:,}"], "numeric": [1, 2, 3],
+            "rows": [[c, str(s["seed"]), f"{s['first_mean']:.2f}", f"{s['last_mean']:.2f}"]
+                     for c, r in conditions.items() for s in r["seeds"]]})
+        if isinstance(res.get("settings"), dict):
+            page.details.append(_settings_table(res["settings"]))
+    except (KeyError, TypeError, ValueError, IndexError) as e:
+        raise ReportError(f"{folder / 'results.json'}: damaged results ({type(e).__name__}: {e})") from None
+    curves = folder / "learning_curves.png"
+    if curves.is_file():
+        png = curves.read_bytes()
+        if png[:8] != b"\x89PNG\r\n\x1a\n":
+            raise ReportError(f"{curves}: not a PNG image")
+        page.pictures.append(Picture("Learning curves", png,
+                                     f"Average reward per window of {w:,} dialogues, mean over seeds with its 95% "
+                                     "confidence interval, for each condition."))
+    else:
+        page.notes.append("No learning_curves.png in this folder.")
+    usage = _usage(folder)
+    groups: dict[str, list[int]] = {}
+    if usage is not None:
+        for i, r in enumerate(usage["meta"]["runs"]):
+            groups.setdefault(r.get("condition") or r.get("channels") or "run", []).append(i)
+        groups = {g: groups[g] for g in _ordered(groups)}
+    _usage_parts(page, usage, groups, "summed over the condition's seeds")
+    return page
+
+
+def train_page(folder: Path) -> Page:
+    doc = _json(folder / "summary.json")
+    rewards, turns = _curve(folder / "curve.csv")
+    try:
+        w = int(doc["window"])
+        n = int(doc["dialogues"])
+        page = Page("train", f"Training run: {doc.get('game', 'a game')}",
+                    f"{n:,} dialogues, seed {doc['seed']}, beliefs from {doc['channels']}; windows of {w:,}")
+        page.tables.append({
+            "title": "Summary", "head": ["", "value"], "numeric": [1],
+            "rows": [["dialogues", f"{n:,}"], ["seed", str(doc["seed"])], ["beliefs from", str(doc["channels"])],
+                     ["window", f"{w:,}"], [f"mean reward, first {w:,}", f"{doc['first_mean']:.2f}"],
+                     [f"mean reward, last {w:,}", f"{doc['last_mean']:.2f}"],
+                     ["robot turns per dialogue", f"{doc['mean_turns']:.1f}"], ["robot turns in all", f"{doc['turns']:,}"],
+                     ["states with values", f"{doc['learned_states']:,}"]]})
+        if isinstance(doc.get("settings"), dict):
+            page.details.append(_settings_table(doc["settings"]))
+    except (KeyError, TypeError, ValueError) as e:
+        raise ReportError(f"{folder / 'summary.json'}: damaged summary ({type(e).__name__}: {e})") from None
+    if len(rewards):
+        mw = max(1, min(w, len(rewards) // 5 or 1))
+        page.pictures.append(Picture(
+            "Learning curve", pictures.train_curve(rewards, turns, mw, f"{doc.get('game', '')}, seed {doc['seed']}, "
+                                                                      f"beliefs from {doc['channels']}"),
+            f"Reward and robot turns of each dialogue (grey) and their moving mean over {mw:,} dialogues."))
+    usage = _usage(folder)
+    groups = {str(doc["channels"]): [0]} if usage is not None else {}
+    _usage_parts(page, usage, groups, "")
+    return page
+
+
+def build(folder: Path) -> Page:
+    if not folder.is_dir():
+        raise ReportError(f"{folder}: no such folder")
+    kind = kind_of(folder)
+    if kind == "experiment":
+        return experiment_page(folder)
+    if kind == "train":
+        return train_page(folder)
+    raise ReportError(f"{folder}: no results of rdsl experiment (results.json) or rdsl train "
+                      "(summary.json and curve.csv) in this folder")
+
+
+def render(page: Page) -> str:
+    from jinja2 import Environment, PackageLoader, StrictUndefined, select_autoescape
+
+    env = Environment(loader=PackageLoader("rdsl", "templates"), undefined=StrictUndefined,
+                      autoescape=select_autoescape(["html", "j2"], default=True),
+                      trim_blocks=True, lstrip_blocks=True, keep_trailing_newline=True)
+    return env.get_template("report.html.j2").render(page=page)
+
+
+def write(folder: Path, output: Path | None = None) -> tuple[Path, Page]:
+    from rdsl.compiler.game import _atomic_write
+
+    page = build(folder)
+    path = output or folder / "report.html"
+    _atomic_write(path, render(page).encode("utf-8"))
+    return path, page
+
+
+def run(args) -> int:
+    folder = Path(args.dir)
+    try:
+        path, page = write(folder, Path(args.output) if args.output else None)
+    except ReportError as e:
+        print(f"rdsl: {e}", file=sys.stderr)
+        return EXIT_ERROR
+    except OSError as e:
+        print(f"rdsl: cannot write {args.output or folder / 'report.html'}: {e.strerror or e}", file=sys.stderr)
+        return EXIT_ERROR
+    if args.json:
+        print(json.dumps({"report": str(path), "images": len(page.pictures)}, indent=2))
+    else:
+        print(f"wrote {path} ({page.kind}: {len(page.tables) + len(page.details)} tables, {len(page.pictures)} pictures)")
+    return EXIT_OK
