@@ -418,9 +418,14 @@ def cmd_experiment(args) -> int:
     seeds = list(range(args.seeds))
     jobs = args.jobs or os.cpu_count() or 1
     out = Path(args.out or "out/experiment")
+    for stale in ("results.json", "results.csv"):  # an earlier run's files must not pass for this run's
+        try:
+            (out / stale).unlink(missing_ok=True)
+        except OSError:
+            pass
     with _bar(len(seeds) * len(conditions), "runs", not args.json) as advance:
-        raw = X.run(game, settings, seeds, conditions, jobs=jobs, progress=lambda t: advance())
-    results = X.analyse(raw, args.window, settings.dialogues, seeds, conditions)
+        raw, failures = X.run(game, settings, seeds, conditions, jobs=jobs, progress=lambda t: advance())
+    results = X.analyse(raw, args.window, settings.dialogues, seeds, conditions, failures)
     results["game"] = game.name
     results["settings"] = {k: v for k, v in vars(settings).items()}
     try:
@@ -433,6 +438,12 @@ def cmd_experiment(args) -> int:
     else:
         print(X.table_text(results))
         print("wrote " + ", ".join(str(p) for p in paths))
+    if failures:
+        print(f"rdsl: {len(failures)} of {len(seeds) * len(conditions)} runs failed; the others' results are in {out} "
+              f"(results.json says \"complete\": false):", file=sys.stderr)
+        for f in failures:
+            print("  " + X.describe(f["error"], condition=f["condition"], seed=f["seed"]), file=sys.stderr)
+        return EXIT_ERROR
     return EXIT_OK
 
 

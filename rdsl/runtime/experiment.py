@@ -19,7 +19,7 @@ import numpy as np
 
 from rdsl.compiler.game import CompiledGame, _atomic_write
 from rdsl.runtime.agent import Settings
-from rdsl.runtime.train import train
+from rdsl.runtime.train import USAGE_FILE, reduce_trace, reduced_record, train, usage_npz
 
 # Section 4.3 of the paper, in the same units as our rewards (points out of 100).
 PAPER = {"joint_minus_speech": 10.0, "joint_minus_gesture": 13.0, "joint_last_minus_first": 9.4}
@@ -32,45 +32,135 @@ class Task:
     seed: int
 
 
+@dataclass
+class Outcome:
+    """What one training task gives back: its curve, or the error that stopped it."""
+
+    rewards: np.ndarray | None = None
+    turns: np.ndarray | None = None
+    seconds: float = 0.0
+    error: str | None = None  # one line: what went wrong (no paths, so it is the same on every machine)
+    traceback: str | None = None  # for errors that are not the game's: where, for a bug report
+    usage: dict | None = None  # the run's trace, reduced (train.reduce_trace), for policy_usage.npz
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None
+
+
+class RunData(tuple):
+    """A finished task's (rewards, turns, seconds): a plain 3-tuple to whoever reads it.
+
+    `usage` carries its reduced trace for policy_usage.npz (the last window is only known later),
+    and `game` the game its codes index.
+    """
+
+    usage: dict | None = None
+    game: CompiledGame | None = None
+
+    @classmethod
+    def of(cls, outcome: Outcome, game: CompiledGame) -> "RunData":
+        d = cls((outcome.rewards, outcome.turns, outcome.seconds))
+        d.usage, d.game = outcome.usage, game
+        return d
+
+
+def train_task(game: CompiledGame, settings: Settings, condition: str, seed: int) -> Outcome:
+    """The one task function of every backend (local pool, Ray): never raises for a failed run."""
+    from rdsl.runtime.evaluate import GameRuntimeError
+
+    try:
+        result = train(game, settings, seed=seed, channels=condition)
+    except GameRuntimeError as e:
+        return Outcome(error=f"the game did something impossible at run time: {e}")
+    except Exception as e:  # any other failure of this run: reported with its settings, the others go on
+        import traceback
+
+        return Outcome(error=f"{type(e).__name__}: {e}", traceback=traceback.format_exc())
+    return Outcome(result.rewards, result.turns, result.seconds, usage=reduce_trace(game, result.trace))
+
+
+# A work item: (settings, condition, seed). Items are run in any order; outcomes are handed back by index.
+Item = tuple[Settings, str, int]
 _WORKER: dict = {}
 
 
-def _init_worker(game_dir: str, settings: Settings) -> None:
+def _init_worker(game_dir: str) -> None:
     _WORKER["game"] = CompiledGame.load(game_dir)
-    _WORKER["settings"] = settings
 
 
-def _run_task(task: Task) -> tuple[Task, np.ndarray, np.ndarray, float]:
-    result = train(_WORKER["game"], _WORKER["settings"], seed=task.seed, channels=task.condition)
-    return task, result.rewards, result.turns, result.seconds
+def _run_item(indexed: tuple[int, Item]) -> tuple[int, Outcome]:
+    i, (settings, condition, seed) = indexed
+    return i, train_task(_WORKER["game"], settings, condition, seed)
+
+
+def run_local(game: CompiledGame, items: list[Item], jobs: int = 1, workdir: Path | None = None,
+              on_outcome: Callable[[int, Outcome], None] | None = None, order: list[int] | None = None) -> list[Outcome]:
+    """Run every item in a spawn process pool (or in this process when jobs <= 1); outcomes in item order.
+
+    Workers load the compiled game saved to a temporary folder: no recompilation, no pickled
+    objects of ours. A task that raises becomes a failed Outcome; a worker process that dies
+    fails the tasks it left unfinished, and the others are kept.
+    """
+    import tempfile
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
+    order = list(range(len(items))) if order is None else order
+    out: dict[int, Outcome] = {}
+
+    def done(i: int, outcome: Outcome) -> None:
+        out[i] = outcome
+        if on_outcome is not None:
+            on_outcome(i, outcome)
+
+    if jobs <= 1:
+        for i in order:
+            settings, condition, seed = items[i]
+            done(i, train_task(game, settings, condition, seed))
+        return [out[i] for i in range(len(items))]
+    with tempfile.TemporaryDirectory(dir=workdir) as tmp:
+        game.save(tmp)
+        pool = ProcessPoolExecutor(min(jobs, max(1, len(items))), mp_context=mp.get_context("spawn"),
+                                   initializer=_init_worker, initargs=(tmp,))
+        try:
+            futures = {pool.submit(_run_item, (i, items[i])): i for i in order}
+            for f in as_completed(futures):
+                i = futures[f]
+                try:
+                    _, outcome = f.result()
+                except BrokenProcessPool:
+                    outcome = Outcome(error="the worker process died (killed, or out of memory)")
+                except Exception as e:  # an outcome that could not come back
+                    outcome = Outcome(error=f"{type(e).__name__}: {e}")
+                done(i, outcome)
+        except BaseException:
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        pool.shutdown()
+    return [out[i] for i in range(len(items))]
+
+
+def describe(error: str, **settings) -> str:
+    """A failed task in one line, with the settings that name it."""
+    where = ", ".join(f"{k} {v}" for k, v in settings.items())
+    return f"{where}: {error}"
 
 
 def run(game: CompiledGame, settings: Settings, seeds: list[int], conditions: tuple[str, ...] = CONDITIONS,
-        jobs: int = 1, workdir: Path | None = None, progress: Callable[[Task], None] | None = None) -> dict:
-    """Train every (condition, seed); returns rewards and turns per task, in task order."""
-    import tempfile
-
+        jobs: int = 1, workdir: Path | None = None,
+        progress: Callable[[Task], None] | None = None) -> tuple[dict, list[dict]]:
+    """Train every (condition, seed). Returns the finished tasks' (rewards, turns, seconds) in task
+    order and the failed ones as {"condition", "seed", "error"}, also in task order."""
     tasks = [Task(c, s) for c in conditions for s in seeds]
-    out: dict[Task, tuple] = {}
-    with tempfile.TemporaryDirectory(dir=workdir) as tmp:
-        game.save(tmp)  # workers load the compiled game: no recompilation, no pickled objects of ours
-        if jobs <= 1:
-            _init_worker(tmp, settings)
-            for t in tasks:
-                r = _run_task(t)
-                out[t] = r[1:]
-                if progress:
-                    progress(t)
-        else:
-            ctx = mp.get_context("spawn")
-            # later conditions (single channels) make longer dialogues: start them first to pack the pool
-            order = sorted(tasks, key=lambda t: -conditions.index(t.condition))
-            with ctx.Pool(jobs, initializer=_init_worker, initargs=(tmp, settings)) as pool:
-                for t, rewards, turns, seconds in pool.imap_unordered(_run_task, order):
-                    out[t] = (rewards, turns, seconds)
-                    if progress:
-                        progress(t)
-    return {t: out[t] for t in tasks}
+    items = [(settings, t.condition, t.seed) for t in tasks]
+    # later conditions (single channels) make longer dialogues: start them first to pack the pool
+    order = sorted(range(len(tasks)), key=lambda i: -conditions.index(tasks[i].condition))
+    outcomes = run_local(game, items, jobs, workdir, order=order,
+                         on_outcome=(lambda i, o: progress(tasks[i])) if progress else None)
+    raw = {t: RunData.of(o, game) for t, o in zip(tasks, outcomes) if o.ok}
+    failures = [{"condition": t.condition, "seed": t.seed, "error": o.error} for t, o in zip(tasks, outcomes) if not o.ok]
+    return raw, failures
 
 
 def ci95(values: np.ndarray) -> tuple[float, float, float]:
@@ -85,43 +175,71 @@ def ci95(values: np.ndarray) -> tuple[float, float, float]:
     return m, m - half, m + half
 
 
-def analyse(raw: dict, window: int, dialogues: int, seeds: list[int], conditions: tuple[str, ...]) -> dict:
+def window_means(rewards: np.ndarray, window: int) -> tuple[float, float]:
+    """Mean reward of the first and of the last `window` dialogues of one run."""
+    w = max(1, min(window, len(rewards)))
+    return float(rewards[:w].mean()), float(rewards[-w:].mean())
+
+
+def analyse(raw: dict, window: int, dialogues: int, seeds: list[int], conditions: tuple[str, ...],
+            failures: list[dict] | None = None) -> dict:
+    """Means and CIs over the seeds that finished. A condition with no finished seed is left out
+    of `conditions`; `complete` is False whenever a task failed, and `failures` lists them."""
     w = max(1, min(window, dialogues))
+    failures = list(failures or [])
     per: dict[str, dict] = {}
     for c in conditions:
-        firsts = np.array([raw[Task(c, s)][0][:w].mean() for s in seeds])
-        lasts = np.array([raw[Task(c, s)][0][-w:].mean() for s in seeds])
-        turns = np.array([raw[Task(c, s)][1].mean() for s in seeds])
+        done = [s for s in seeds if Task(c, s) in raw]
+        if not done:
+            continue
+        firsts = np.array([raw[Task(c, s)][0][:w].mean() for s in done])
+        lasts = np.array([raw[Task(c, s)][0][-w:].mean() for s in done])
+        turns = np.array([raw[Task(c, s)][1].mean() for s in done])
         fm, flo, fhi = ci95(firsts)
         lm, llo, lhi = ci95(lasts)
         per[c] = {
             "first_mean": fm, "first_ci95": [flo, fhi], "last_mean": lm, "last_ci95": [llo, lhi],
             "mean_turns": float(turns.mean()),
-            "seeds": [{"seed": s, "first_mean": float(f), "last_mean": float(l)} for s, f, l in zip(seeds, firsts, lasts)],
+            "seeds": [{"seed": s, "first_mean": float(f), "last_mean": float(l)} for s, f, l in zip(done, firsts, lasts)],
         }
     diffs = {}
 
-    def paired(name, a, b):
-        m, lo, hi = ci95(np.array(a) - np.array(b))
+    def paired(name, a, b, which_a="last_mean", which_b="last_mean"):
+        if a not in per or b not in per:
+            return
+        xa = {x["seed"]: x[which_a] for x in per[a]["seeds"]}
+        xb = {x["seed"]: x[which_b] for x in per[b]["seeds"]}
+        common = [s for s in seeds if s in xa and s in xb]  # paired by seed: only seeds both finished
+        if not common:
+            return
+        m, lo, hi = ci95(np.array([xa[s] for s in common]) - np.array([xb[s] for s in common]))
         diffs[name] = {"mean": m, "ci95": [lo, hi], "paper": PAPER.get(name)}
 
     if {"joint", "speech"} <= set(conditions):
-        paired("joint_minus_speech", [x["last_mean"] for x in per["joint"]["seeds"]], [x["last_mean"] for x in per["speech"]["seeds"]])
+        paired("joint_minus_speech", "joint", "speech")
     if {"joint", "gesture"} <= set(conditions):
-        paired("joint_minus_gesture", [x["last_mean"] for x in per["joint"]["seeds"]], [x["last_mean"] for x in per["gesture"]["seeds"]])
+        paired("joint_minus_gesture", "joint", "gesture")
     if "joint" in conditions:
-        paired("joint_last_minus_first", [x["last_mean"] for x in per["joint"]["seeds"]], [x["first_mean"] for x in per["joint"]["seeds"]])
+        paired("joint_last_minus_first", "joint", "joint", "last_mean", "first_mean")
     return {"dialogues": dialogues, "seeds": len(seeds), "seed_list": seeds, "window": w,
-            "conditions": per, "differences": diffs}
+            "conditions": per, "condition_list": list(conditions), "differences": diffs,
+            "complete": not failures, "failures": failures}
 
 
 def results_csv(results: dict) -> bytes:
+    """One row per (condition, seed) in task order; a failed task's row has empty means."""
     buf = io.StringIO()
     wr = csv.writer(buf, lineterminator="\n")
     wr.writerow(["condition", "seed", "first_mean", "last_mean"])
-    for c, info in results["conditions"].items():
-        for s in info["seeds"]:
-            wr.writerow([c, s["seed"], repr(s["first_mean"]), repr(s["last_mean"])])
+    failed = {(f["condition"], f["seed"]) for f in results.get("failures", ())}
+    conditions = results.get("condition_list") or list(results["conditions"]) + [f["condition"] for f in results.get("failures", ())]
+    for c in dict.fromkeys(conditions):
+        info = {s["seed"]: s for s in results["conditions"].get(c, {}).get("seeds", ())}
+        for seed in results["seed_list"]:
+            if seed in info:
+                wr.writerow([c, seed, repr(info[seed]["first_mean"]), repr(info[seed]["last_mean"])])
+            elif (c, seed) in failed:
+                wr.writerow([c, seed, "", ""])
     return buf.getvalue().encode()
 
 
@@ -134,7 +252,7 @@ def plot_curves(raw: dict, results: dict, path: Path, title: str) -> None:
     w = results["window"]
     fig, ax = plt.subplots(figsize=(7, 4.2), dpi=120)
     for c in results["conditions"]:
-        curves = np.array([raw[Task(c, s)][0] for s in results["seed_list"]])
+        curves = np.array([raw[Task(c, s["seed"])][0] for s in results["conditions"][c]["seeds"]])
         n = curves.shape[1] // w
         if n == 0:
             continue
@@ -156,12 +274,28 @@ def plot_curves(raw: dict, results: dict, path: Path, title: str) -> None:
     _atomic_write(path, buf.getvalue())
 
 
+def usage_file(raw: dict, results: dict) -> bytes | None:
+    """policy_usage.npz for every finished (condition, seed), in task order; None when the runs carry no usage."""
+    tasks = [Task(c, s["seed"]) for c, info in results["conditions"].items() for s in info["seeds"]]
+    data = [raw[t] for t in tasks]
+    if not data or any(getattr(d, "usage", None) is None or getattr(d, "game", None) is None for d in data):
+        return None
+    game = data[0].game
+    records = [reduced_record(game, d.usage, results["dialogues"], results["window"]) for d in data]
+    runs = [{"condition": t.condition, "seed": t.seed, "channels": t.condition} for t in tasks]
+    return usage_npz(game, records, runs, results["window"], results["dialogues"])
+
+
 def write_outputs(out: Path, raw: dict, results: dict, title: str) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / "results.json", out / "results.csv", out / "learning_curves.png"]
     _atomic_write(paths[0], (json.dumps(results, indent=2, sort_keys=True) + "\n").encode())
     _atomic_write(paths[1], results_csv(results))
     plot_curves(raw, results, paths[2], title)
+    usage = usage_file(raw, results)
+    if usage is not None:
+        paths.append(out / USAGE_FILE)
+        _atomic_write(paths[-1], usage)
     return paths
 
 
@@ -175,6 +309,10 @@ def table_text(results: dict) -> str:
         first = f"{r['first_mean']:7.2f} [{r['first_ci95'][0]:6.2f}, {r['first_ci95'][1]:6.2f}]"
         last = f"{r['last_mean']:7.2f} [{r['last_ci95'][0]:6.2f}, {r['last_ci95'][1]:6.2f}]"
         lines.append(f"{c:10} {first:>24} {last:>24} {r['mean_turns']:7.1f}")
+    if not results.get("complete", True):
+        failed = results["failures"]
+        lines.append(f"INCOMPLETE: {len(failed)} run{'s' if len(failed) != 1 else ''} failed "
+                     f"({', '.join(sorted({f['condition'] for f in failed}))}); the means are over the seeds that finished")
     if results["differences"]:
         lines.append("")
         lines.append(f"{'difference':28} {'ours':>24} {'paper':>7}")

@@ -6,6 +6,7 @@ import csv
 import io
 import json
 import time
+from array import array
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
@@ -19,6 +20,23 @@ from rdsl.runtime.env import DialogueEnv
 
 POLICY_FORMAT = "rdsl-policy"
 POLICY_VERSION = 1
+USAGE_FORMAT = "rdsl-usage"
+USAGE_VERSION = 1
+USAGE_FILE = "policy_usage.npz"
+VISIT_BINS = 40  # histogram of visits per state: bin k holds the states visited 2**k to 2**(k+1) - 1 times
+
+
+@dataclass
+class Trace:
+    """What the robot did at each of its turns, recorded during training (it changes no draw).
+
+    Enough for the acts chosen per form over any last window, and for the visits per state.
+    """
+
+    states: np.ndarray  # int64 per robot turn: the state it acted in
+    codes: np.ndarray  # int64 per robot turn: form * n_system_acts + act
+    ends: np.ndarray  # int64 per traced dialogue: robot turns traced up to its end
+    start: int = 0  # the first dialogue traced (later than 0 after resuming an old checkpoint without a trace)
 
 
 @dataclass
@@ -31,6 +49,7 @@ class TrainResult:
     channels: str
     seconds: float
     streams: tuple[Draws, Draws] | None = None  # where the random streams stand, for a checkpoint
+    trace: Trace | None = None  # the robot's turns, for the usage file (policy_usage.npz)
 
     @property
     def complete(self) -> bool:
@@ -58,6 +77,8 @@ def train(game: CompiledGame, settings: Settings, seed: int = 0, channels: str =
     rewards = np.zeros(n)
     turns = np.zeros(n, dtype=np.int64)
     first = 0
+    # the trace: plain appends, a few percent of a turn's time; it draws nothing, so it changes no result
+    t_states, t_codes, t_ends, t_start = array("q"), array("q"), array("q"), 0
     if resume is None:
         env_rng, agent_rng = streams(seed)
     else:
@@ -65,27 +86,43 @@ def train(game: CompiledGame, settings: Settings, seed: int = 0, channels: str =
         rewards[:first], turns[:first] = resume.rewards, resume.turns
         agent.load_table(game, resume.states, resume.q)
         env_rng, agent_rng = resume.env_draws, resume.agent_draws
+        if resume.trace is not None:
+            t_states.extend(resume.trace.states.tolist())
+            t_codes.extend(resume.trace.codes.tolist())
+            t_ends.extend(resume.trace.ends.tolist())
+            t_start = resume.trace.start
+        else:
+            t_start = first
+    n_acts = game.mask.shape[1]
+
+    def trace() -> Trace:
+        return Trace(np.frombuffer(t_states, dtype=np.int64).copy(), np.frombuffer(t_codes, dtype=np.int64).copy(),
+                     np.frombuffer(t_ends, dtype=np.int64).copy(), t_start)
+
     start = time.perf_counter()
     for ep in range(first, n):
         if should_stop is not None and should_stop():
             return TrainResult(rewards[:ep], turns[:ep], agent, settings, seed, channels,
-                               time.perf_counter() - start, (env_rng, agent_rng))
+                               time.perf_counter() - start, (env_rng, agent_rng), trace())
         state = env.reset(env_rng)
         agent.begin(ep)
         total, done = 0.0, False
         while not done:
             form = env.form
             act = agent.choose(state, form, agent_rng)
+            t_states.append(state)
+            t_codes.append(form * n_acts + act)
             nxt, r, done = env.step(act)
             agent.observe(state, form, act, r, nxt, env.form, done)
             state = nxt
             total += r
         rewards[ep] = total
         turns[ep] = env.turns
+        t_ends.append(len(t_codes))
         if progress is not None:
             progress(ep + 1)
     return TrainResult(rewards, turns, agent, settings, seed, channels, time.perf_counter() - start,
-                       (env_rng, agent_rng))
+                       (env_rng, agent_rng), trace())
 
 
 def evaluate(game: CompiledGame, agent: QAgent | None, dialogues: int, seed: int, channels: str = "joint",
@@ -167,9 +204,79 @@ def summary(result: TrainResult, window: int, game: CompiledGame) -> dict:
     }
 
 
+# ------------------------------------------------------------------ usage
+def last_window_acts(trace: Trace, n_forms: int, n_acts: int, dialogues: int, window: int) -> tuple[np.ndarray, int]:
+    """Counts [forms × system acts] of the acts chosen in the last `window` of `dialogues` dialogues,
+    and the first dialogue counted (later than the window's start only when the trace starts later)."""
+    w = max(1, min(window, dialogues))
+    first = max(dialogues - w, trace.start)
+    k = first - trace.start  # traced dialogues before the window
+    lo = int(trace.ends[k - 1]) if k > 0 else 0
+    counts = np.bincount(trace.codes[lo:], minlength=n_forms * n_acts)
+    return counts.reshape(n_forms, n_acts).astype(np.int64), first
+
+
+def visits(trace: Trace, n_forms: int, n_acts: int) -> dict[str, np.ndarray]:
+    """Robot turns per form, distinct states per form, and the histogram of turns per state (log2 bins)."""
+    states, index, counts = np.unique(trace.states, return_index=True, return_counts=True)
+    forms = trace.codes[index] // n_acts  # a state id is in one form
+    form_visits = np.bincount(forms, weights=counts, minlength=n_forms).astype(np.int64)
+    form_states = np.bincount(forms, minlength=n_forms).astype(np.int64)
+    bins = np.minimum(np.floor(np.log2(counts)).astype(np.int64), VISIT_BINS - 1)
+    hist = np.bincount(bins, minlength=VISIT_BINS).astype(np.int64)
+    return {"form_visits": form_visits, "form_states": form_states, "state_visits_hist": hist}
+
+
+def reduce_trace(game: CompiledGame, trace: Trace) -> dict:
+    """A trace made small to travel between processes before the window is known: the visits, and the
+    acts' codes (in the smallest integer type) with the dialogues' ends."""
+    n_forms, n_acts = game.mask.shape
+    return {"codes": trace.codes.astype(np.min_scalar_type(n_forms * n_acts)), "ends": trace.ends,
+            "start": trace.start, **visits(trace, n_forms, n_acts)}
+
+
+def reduced_record(game: CompiledGame, reduced: dict, dialogues: int, window: int) -> dict:
+    """usage_record of a reduced trace."""
+    n_forms, n_acts = game.mask.shape
+    trace = Trace(np.zeros(0, dtype=np.int64), reduced["codes"].astype(np.int64), reduced["ends"], reduced["start"])
+    acts, first = last_window_acts(trace, n_forms, n_acts, dialogues, window)
+    return {"acts": acts, "from_dialogue": first,
+            **{k: reduced[k] for k in ("form_visits", "form_states", "state_visits_hist")}}
+
+
+def usage_record(game: CompiledGame, trace: Trace, dialogues: int, window: int) -> dict:
+    """One run's usage: the last window's acts per form, and where the run went."""
+    n_forms, n_acts = game.mask.shape
+    acts, first = last_window_acts(trace, n_forms, n_acts, dialogues, window)
+    return {"acts": acts, "from_dialogue": first, **visits(trace, n_forms, n_acts)}
+
+
+def usage_npz(game: CompiledGame, records: list[dict], runs: list[dict], window: int, dialogues: int) -> bytes:
+    """policy_usage.npz: arrays with a leading runs axis, and a JSON `meta` naming the runs, forms and acts.
+
+    acts [runs × forms × system acts]: acts chosen per form over the run's last window (exploration included);
+    form_visits, form_states [runs × forms]: robot turns and distinct states per form over the whole run;
+    state_visits_hist [runs × VISIT_BINS]: bin k counts the states visited 2**k to 2**(k+1) - 1 times.
+    """
+    meta = {
+        "format": USAGE_FORMAT, "version": USAGE_VERSION, "game": game.name, "source_hash": game.source_hash,
+        "window": max(1, min(window, dialogues)), "dialogues": dialogues, "forms": list(game.form_names),
+        "system_acts": list(game.system_acts),
+        "runs": [dict(r, from_dialogue=int(rec["from_dialogue"])) for r, rec in zip(runs, records)],
+    }
+    arrays = {k: np.stack([rec[k] for rec in records]) for k in ("acts", "form_visits", "form_states",
+                                                                  "state_visits_hist")}
+    return _npz_bytes(**arrays, mask=game.mask.astype(bool), meta=np.array(json.dumps(meta, sort_keys=True)))
+
+
 def write_outputs(out: Path, game: CompiledGame, result: TrainResult, window: int) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     save_policy(out / "policy.npz", game, result)
+    if result.trace is not None:
+        n = len(result.rewards)
+        record = usage_record(game, result.trace, n, window)
+        _atomic_write(out / USAGE_FILE, usage_npz(game, [record], [{"seed": result.seed, "channels": result.channels}],
+                                                  window, n))
     _atomic_write(out / "curve.csv", curve_csv(result))
     info = summary(result, window, game)
     doc = dict(info)
@@ -199,6 +306,7 @@ class Checkpoint:
     seed: int
     channels: str
     window: int | None = None  # the run's --window, so a resumed run writes the same summary
+    trace: Trace | None = None  # the robot's turns so far (None in a checkpoint written before traces)
 
 
 def save_checkpoint(path: Path, game: CompiledGame, result: TrainResult, window: int | None = None) -> None:
@@ -210,7 +318,12 @@ def save_checkpoint(path: Path, game: CompiledGame, result: TrainResult, window:
         "channels": result.channels, "done": len(result.rewards),
         "env_draws": env_rng.state(), "agent_draws": agent_rng.state(), "window": window,
     }
-    _atomic_write(path, _npz_bytes(rewards=result.rewards, turns=result.turns, states=states, q=table,
+    trace = {}
+    if result.trace is not None:
+        meta["trace_start"] = result.trace.start
+        trace = {"trace_states": result.trace.states, "trace_codes": result.trace.codes,
+                 "trace_ends": result.trace.ends}
+    _atomic_write(path, _npz_bytes(rewards=result.rewards, turns=result.turns, states=states, q=table, **trace,
                                    meta=np.array(json.dumps(meta, sort_keys=True))))
 
 
@@ -219,6 +332,7 @@ def load_checkpoint(path: Path, game: CompiledGame) -> Checkpoint:
         with np.load(path, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"]))
             arrays = {k: np.array(z[k]) for k in ("rewards", "turns", "states", "q")}
+            traced = {k: np.array(z[k]) for k in ("trace_states", "trace_codes", "trace_ends") if k in z.files}
     except FileNotFoundError:
         raise PolicyError(f"{path}: no checkpoint here (a run leaves one when it is interrupted)") from None
     except Exception as e:
@@ -230,8 +344,13 @@ def load_checkpoint(path: Path, game: CompiledGame) -> Checkpoint:
     if meta.get("source_hash") != game.source_hash:
         raise PolicyError(f"{path}: made for another game or another version of it ({meta.get('game')})")
     try:
+        trace = None
+        if len(traced) == 3:
+            trace = Trace(traced["trace_states"].astype(np.int64), traced["trace_codes"].astype(np.int64),
+                          traced["trace_ends"].astype(np.int64), int(meta.get("trace_start", 0)))
         return Checkpoint(int(meta["done"]), arrays["rewards"], arrays["turns"], arrays["states"], arrays["q"],
                           Draws.from_state(meta["env_draws"]), Draws.from_state(meta["agent_draws"]),
-                          Settings(**meta["settings"]), int(meta["seed"]), str(meta["channels"]), meta.get("window"))
+                          Settings(**meta["settings"]), int(meta["seed"]), str(meta["channels"]), meta.get("window"),
+                          trace)
     except (KeyError, TypeError, ValueError, AttributeError) as e:
         raise PolicyError(f"{path}: damaged checkpoint ({type(e).__name__}: {e})") from None
