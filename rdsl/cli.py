@@ -86,6 +86,8 @@ def _parser() -> argparse.ArgumentParser:
     mode.add_argument("--check", action="store_true",
                       help="print nothing; name each file that is not in canonical form and exit 1 if any")
     mode.add_argument("--write", action="store_true", help="rewrite the files that are not in canonical form, in place")
+    f.add_argument("--json", action="store_true",
+                   help='print {"files": [{"file", "canonical", "written", "error"}], "ok"} instead of the text')
     # -- faces for the ecosystem: each implemented in its own module, imported only when run
     pl = sub.add_parser("play", help="play a game yourself as the user, against a policy", epilog=EPILOG,
                         formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -452,43 +454,61 @@ def cmd_fmt(args) -> int:
     from rdsl.syntax.format import FormatError, format_text, write_in_place
     from rdsl.syntax.parser import decode_source
 
-    status = EXIT_OK
+    status, report = EXIT_OK, []
     for path in args.files:
-        text = None
+        text, entry = None, {"file": path, "canonical": None, "written": False, "error": None}
+        report.append(entry)
         try:
             data = Path(path).read_bytes()
             text = decode_source(data, path)
             out = format_text(text, path)
         except OSError as e:
-            print(f"rdsl: cannot read {path}: {e.strerror or e}", file=sys.stderr)
+            entry["error"] = f"cannot read {path}: {e.strerror or e}"
+            if not args.json:
+                print(f"rdsl: {entry['error']}", file=sys.stderr)
             status = EXIT_ERROR
             continue
         except RdslError as e:
-            _print_diagnostics(e.diagnostics, Sources({path: text}) if text is not None else None)
+            entry["error"] = e.diagnostics[0].message if e.diagnostics else "error"
+            entry["diagnostics"] = [d.to_json() for d in e.diagnostics]
+            if not args.json:
+                _print_diagnostics(e.diagnostics, Sources({path: text}) if text is not None else None)
             status = EXIT_ERROR
             continue
         except FormatError as e:
-            print(f"rdsl: {e} (please report this)", file=sys.stderr)
+            entry["error"] = str(e)
+            if not args.json:
+                print(f"rdsl: {e} (please report this)", file=sys.stderr)
             status = EXIT_ERROR
             continue
         canonical = out.encode("utf-8") == data
+        entry["canonical"] = canonical
         if args.check:
             if not canonical:
-                print(f"{path}: not formatted", file=sys.stderr)
+                if not args.json:
+                    print(f"{path}: not formatted", file=sys.stderr)
                 status = EXIT_ERROR
         elif args.write:
             if not canonical:
                 try:
                     write_in_place(path, out)
                 except OSError as e:
-                    print(f"rdsl: cannot write {path}: {e.strerror or e}", file=sys.stderr)
+                    entry["error"] = f"cannot write {path}: {e.strerror or e}"
+                    if not args.json:
+                        print(f"rdsl: {entry['error']}", file=sys.stderr)
                     status = EXIT_ERROR
                     continue
-                print(f"{path}: formatted")
+                entry["written"] = True
+                if not args.json:
+                    print(f"{path}: formatted")
+        elif args.json:
+            entry["text"] = out
         else:
             if len(args.files) > 1:
                 print(f"==> {path} <==")
             sys.stdout.write(out)
+    if args.json:
+        print(json.dumps({"files": report, "ok": status == EXIT_OK}, indent=2))
     return status
 
 

@@ -444,3 +444,16 @@ def test_cli_missing_file_and_bad_encoding(tmp_path):
 def test_cli_check_and_write_exclude_each_other(tmp_path):
     r = rdsl("--check", "--write", tmp_path / "a.rdl")
     assert r.returncode == 2
+
+
+def test_fmt_json_reports_each_file(tmp_path):
+    import json as _json
+
+    ugly = tmp_path / "ugly.rdl"
+    ugly.write_text("game g\npredicate P = {a, b}\nf1 := P(a) & P(a)\n")
+    r = subprocess.run([sys.executable, "-m", "rdsl.cli", "fmt", "--check", "--json", str(ugly),
+                        str(ROOT / "games" / "arm_imitation.rdl")], capture_output=True, text=True)
+    assert r.returncode == 1
+    doc = _json.loads(r.stdout)
+    assert doc["ok"] is False
+    assert [f["canonical"] for f in doc["files"]] == [False, True]
