@@ -114,6 +114,7 @@ class DialogueEnv:
             f = c.expr(value)
             for a in acts:
                 self.act_rewards.setdefault((side, a), []).append(f)
+        self.system_rewards = [self.act_rewards.get(("system", a), []) for a in range(n_sys)]
         self.belief_start = {b.name: (c.expr(b.start) if b.start is not None else None) for b in m.beliefs}
         # channels: which carry each user act, and what each act may be mistaken for
         self.carriers: list[list[int]] = [[] for _ in range(n_user)]
@@ -146,6 +147,9 @@ class DialogueEnv:
         for tracker in self.trackers.values():
             tracker.reset()
         ctx.beliefs = dict(self.trackers)
+        trackers = list(self.trackers.values())
+        self._belief_routes = (trackers, [[t.routes.get(ci) for ci in range(len(self.model.channels))] for t in trackers],
+                               [t.slots for t in trackers], [self.belief_start[n] for n in self.trackers])
         self.ctx = ctx
         for body in self.on_start:
             body(ctx)
@@ -181,9 +185,10 @@ class DialogueEnv:
         reward = 0.0
         if self.turn_reward is not None:
             reward += self.turn_reward(ctx)
-        for f in self.act_rewards.get(("system", act), ()):
+        for f in self.system_rewards[act]:
             reward += f(ctx)
-        self._fire(self.on_system[act], act)
+        if self.on_system[act]:
+            self._fire(self.on_system[act], act)
         said = self._respond(act) if user_acts is None else user_acts
         if rec is not None:
             rec.said = said
@@ -196,8 +201,8 @@ class DialogueEnv:
             if self.on_user[u]:
                 self._fire(self.on_user[u], u)
         ctx.conf = 1.0
+        ctx.locals = _NO_LOCALS  # bodies restore what `for` binds, so one empty dict serves
         for when, body in self.on_turn:
-            ctx.locals = {}
             if when is None or when(ctx):
                 body(ctx)
         self.turns += 1
@@ -220,7 +225,7 @@ class DialogueEnv:
             ctx.locals = binds
             if when is None or when(ctx):
                 body(ctx)
-        ctx.locals = {}
+        ctx.locals = _NO_LOCALS
 
     def _respond(self, act: int) -> list[int]:
         ctx, rng = self.ctx, self.rng
@@ -261,13 +266,11 @@ class DialogueEnv:
             if rec is not None:
                 rec.perceived = perceived
             return perceived
-        trackers = list(ctx.beliefs.values())
-        starts = [int(f(ctx)) if f is not None else 0 for f in (self.belief_start[n] for n in ctx.beliefs)]
+        trackers, croutes, limits, start_fns = self._belief_routes
+        starts: list[int] | None = None  # evaluated once, and only if a recognition concerns a belief
         n_channels = len(self.model.channels)
-        croutes = [[t.routes.get(ci) for ci in range(n_channels)] for t in trackers]
         counters = [[0] * n_channels for _ in trackers]
         pending: list[dict] = [{} for _ in trackers]  # per belief: node -> (slots, values, confidences)
-        limits = [t.slots for t in trackers]
         perceived, confidences = [], []
         random, beta, integers = rng.random, rng.beta, rng.integers
         for pos, u in enumerate(said):
@@ -283,6 +286,8 @@ class DialogueEnv:
                 for b, routes in enumerate(croutes):
                     cr = routes[ci]
                     if cr is not None and heard in cr:
+                        if starts is None:
+                            starts = [int(f(ctx)) if f is not None else 0 for f in start_fns]
                         row = counters[b]
                         slot = starts[b] + row[ci]
                         row[ci] += 1
@@ -358,6 +363,9 @@ class DialogueEnv:
 
     def variables(self) -> dict[str, Any]:
         return dict(self.ctx.vars)
+
+
+_NO_LOCALS: dict = {}
 
 
 def _short(v: Any) -> str:

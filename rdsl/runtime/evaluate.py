@@ -269,14 +269,15 @@ class Compiler:
             name, it, body = s[1], self.expr(s[2]), self.block(s[3])
 
             def for_(ctx):
-                saved = ctx.locals.get(name, _MISSING)
-                for v in it(ctx):
-                    ctx.locals[name] = v
-                    body(ctx)
-                if saved is _MISSING:
-                    ctx.locals.pop(name, None)
-                else:
-                    ctx.locals[name] = saved
+                # the loop variable lives in a copy: the dicts of pattern bindings are shared
+                outer = ctx.locals
+                inner = ctx.locals = dict(outer)
+                try:
+                    for v in it(ctx):
+                        inner[name] = v
+                        body(ctx)
+                finally:
+                    ctx.locals = outer
             return for_
         if op == "say":
             name, args = s[1], [self.expr(a) for a in s[2]]
@@ -305,5 +306,3 @@ class Compiler:
             return lambda ctx: ctx.beliefs[name].reset()
         raise AssertionError(f"unknown statement {op!r}")
 
-
-_MISSING = object()
