@@ -162,24 +162,34 @@ class PolicyError(Exception):
     """A policy file that cannot be used with this game; the message names the file."""
 
 
-def load_policy(path: Path, game: CompiledGame) -> tuple[QAgent, dict]:
+def _read_npz(path: Path, game: CompiledGame, kind: str, fmt: str, version: int, missing: str,
+              foreign: str) -> tuple[dict, dict[str, np.ndarray]]:
+    """An npz file of ours: its JSON meta and arrays, checked for format, version and game."""
     try:
         with np.load(path, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"]))
-            states, table = np.array(z["states"]), np.array(z["q"])
+            arrays = {k: np.array(z[k]) for k in z.files if k != "meta"}
     except FileNotFoundError:
-        raise PolicyError(f"{path}: no such policy file") from None
+        raise PolicyError(f"{path}: {missing}") from None
     except Exception as e:
-        raise PolicyError(f"{path}: not a readable policy ({e})") from None
-    if meta.get("format") != POLICY_FORMAT:
-        raise PolicyError(f"{path}: not an rdsl policy")
-    if meta.get("version") != POLICY_VERSION:
-        raise PolicyError(f"{path}: policy format version {meta.get('version')} is not {POLICY_VERSION}")
+        raise PolicyError(f"{path}: not a readable {kind} ({type(e).__name__})") from None
+    if not isinstance(meta, dict) or meta.get("format") != fmt:
+        raise PolicyError(f"{path}: not an rdsl {kind}")
+    if meta.get("version") != version:
+        raise PolicyError(f"{path}: {kind} format version {meta.get('version')} is not {version}")
     if meta.get("source_hash") != game.source_hash:
-        raise PolicyError(f"{path}: trained on another game or another version of it ({meta.get('game')}); retrain it")
-    settings = Settings(**meta["settings"])
-    agent = QAgent(game, settings)
-    agent.load_table(game, states, table)
+        raise PolicyError(f"{path}: {foreign} ({meta.get('game')})")
+    return meta, arrays
+
+
+def load_policy(path: Path, game: CompiledGame) -> tuple[QAgent, dict]:
+    meta, arrays = _read_npz(path, game, "policy", POLICY_FORMAT, POLICY_VERSION, "no such policy file",
+                             "trained on another game or another version of it; retrain it")
+    try:
+        agent = QAgent(game, Settings(**meta["settings"]))
+        agent.load_table(game, arrays["states"], arrays["q"])
+    except (KeyError, TypeError, ValueError, IndexError) as e:
+        raise PolicyError(f"{path}: damaged policy ({type(e).__name__}: {e})") from None
     return agent, meta
 
 
@@ -328,21 +338,10 @@ def save_checkpoint(path: Path, game: CompiledGame, result: TrainResult, window:
 
 
 def load_checkpoint(path: Path, game: CompiledGame) -> Checkpoint:
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            meta = json.loads(str(z["meta"]))
-            arrays = {k: np.array(z[k]) for k in ("rewards", "turns", "states", "q")}
-            traced = {k: np.array(z[k]) for k in ("trace_states", "trace_codes", "trace_ends") if k in z.files}
-    except FileNotFoundError:
-        raise PolicyError(f"{path}: no checkpoint here (a run leaves one when it is interrupted)") from None
-    except Exception as e:
-        raise PolicyError(f"{path}: not a readable checkpoint ({type(e).__name__})") from None
-    if meta.get("format") != CHECKPOINT_FORMAT:
-        raise PolicyError(f"{path}: not an rdsl checkpoint")
-    if meta.get("version") != CHECKPOINT_VERSION:
-        raise PolicyError(f"{path}: checkpoint format version {meta.get('version')} is not {CHECKPOINT_VERSION}")
-    if meta.get("source_hash") != game.source_hash:
-        raise PolicyError(f"{path}: made for another game or another version of it ({meta.get('game')})")
+    meta, arrays = _read_npz(path, game, "checkpoint", CHECKPOINT_FORMAT, CHECKPOINT_VERSION,
+                             "no checkpoint here (a run leaves one when it is interrupted)",
+                             "made for another game or another version of it")
+    traced = {k: arrays[k] for k in ("trace_states", "trace_codes", "trace_ends") if k in arrays}
     try:
         trace = None
         if len(traced) == 3:
