@@ -1,6 +1,7 @@
 """SIGINT or SIGTERM during `rdsl train` leaves a checkpoint; `--resume` ends byte-identical to an uninterrupted run."""
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -12,7 +13,14 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 GAME = ROOT / "games" / "arm_imitation.rdl"
-ARGS = ["--dialogues", "4000", "--window", "100", "--seed", "11"]
+DIALOGUES = 6000
+ARGS = ["--dialogues", str(DIALOGUES), "--window", "100", "--seed", "11"]
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a running process, from /proc (Linux)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def rdsl(*args):
@@ -32,7 +40,10 @@ def test_signal_then_resume_is_identical(tmp_path, uninterrupted, sig, code):
     out = tmp_path / "run"
     proc = subprocess.Popen(rdsl("train", GAME, *ARGS, "--out", out, "--json"), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-    time.sleep(2.0)  # compiling takes well under a second; training 4,000 dialogues takes several
+    # signal once it is training: compiling costs about 0.5 s of CPU, the training several seconds
+    deadline = time.monotonic() + 60
+    while proc.poll() is None and cpu_seconds(proc.pid) < 1.5 and time.monotonic() < deadline:
+        time.sleep(0.05)
     proc.send_signal(sig)
     stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == code, stderr
@@ -41,11 +52,11 @@ def test_signal_then_resume_is_identical(tmp_path, uninterrupted, sig, code):
     assert not (out / "policy.npz").exists(), "an interrupted run must not leave a policy that looks complete"
     with np.load(out / "checkpoint.npz", allow_pickle=False) as z:
         done = json.loads(str(z["meta"]))["done"]
-    assert 0 < done < 4000
+    assert 0 < done < DIALOGUES
 
     r = subprocess.run(rdsl("train", GAME, "--resume", out, "--json"), capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    assert json.loads(r.stdout)["dialogues"] == 4000
+    assert json.loads(r.stdout)["dialogues"] == DIALOGUES
     for name in ("policy.npz", "curve.csv", "summary.json"):
         assert (out / name).read_bytes() == (uninterrupted / name).read_bytes(), name
     assert not (out / "checkpoint.npz").exists(), "a finished run removes its checkpoint"
