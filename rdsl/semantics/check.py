@@ -84,6 +84,7 @@ class Checker:
         channels = self._channels()
         beliefs = self._beliefs()
         scope = self._scope()
+        self._hidden_values(scope)
         stmts = StmtChecker(self, scope)
         beliefs = tuple(
             replace(b, start=stmts.expr(self._belief_starts[b.name], set())) if self._belief_starts.get(b.name) else b
@@ -491,6 +492,21 @@ class Checker:
     # -- dynamics
     def _scope(self) -> Scope:
         return Scope(self)
+
+    def _hidden_values(self, scope) -> None:
+        """A constant, variable or belief named like an enumeration value hides the value in expressions."""
+        decls = [(d.name, d.span, "constant") for d in self._items(A.ConstDecl)]
+        decls += [(d.name, d.span, "variable") for d in self._items(A.VarDecl)]
+        decls += [(d.name, d.span, "belief") for d in self._items(A.BeliefDecl)]
+        for name, span, kind in decls:
+            if name in scope.symbols:
+                owners = sorted(d.name for d in self.domains.values()
+                                if isinstance(d, D.EnumDomain) and name in d.values)
+                owners += sorted(f.label for f in self.fields if isinstance(f.domain, D.EnumDomain)
+                                 and name in f.domain.values and f.domain.name not in owners)
+                where = f" of {', '.join(owners[:3])}" if owners else ""
+                self.warning(span, f"the {kind} '{name}' has the name of a value{where}: in expressions '{name}' means the {kind}",
+                             "rename one of them", code="hidden-value")
 
     def _rules(self, stmts: StmtChecker) -> tuple[Rule, ...]:
         out = []
