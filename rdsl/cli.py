@@ -32,16 +32,14 @@ def _parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     c.add_argument("files", nargs="+", metavar="FILE")
     c.add_argument("--json", action="store_true", help="print the diagnostics as one JSON object")
-    c.add_argument("--max-states", type=int, default=None, metavar="N", help="relational state budget (default 10,000,000)")
-    c.add_argument("--verify-networks", action="store_true", help="also run pgmpy's check_model on every network (slower)")
+    _compile_flags(c)
 
     k = sub.add_parser("compile", help="compile a game: summary, compiled files and a report", epilog=EPILOG,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     k.add_argument("file", metavar="FILE")
     k.add_argument("-o", "--out", metavar="DIR", help="write game.json, game.npz and report.md to DIR")
     k.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    k.add_argument("--max-states", type=int, default=None, metavar="N", help="relational state budget (default 10,000,000)")
-    k.add_argument("--verify-networks", action="store_true", help="also run pgmpy's check_model on every network (slower)")
+    _compile_flags(k)
 
     t = sub.add_parser("train", help="learn a policy by simulated dialogues", epilog=EPILOG,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -123,6 +121,11 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("--json", action="store_true")
     rp.set_defaults(face="rdsl.faces.report")
     return p
+
+
+def _compile_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--max-states", type=int, default=None, metavar="N", help="relational state budget (default 10,000,000)")
+    p.add_argument("--verify-networks", action="store_true", help="also run pgmpy's check_model on every network (slower)")
 
 
 def _learning_flags(p: argparse.ArgumentParser) -> None:

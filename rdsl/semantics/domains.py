@@ -17,6 +17,15 @@ class DomainError(ValueError):
     pass
 
 
+def _contains_by_index(domain, value: Any) -> bool:
+    """Membership of domains whose `index` is the check (ranges, sequences)."""
+    try:
+        domain.index(value)
+        return True
+    except DomainError:
+        return False
+
+
 @dataclass(frozen=True)
 class EnumDomain:
     name: str
@@ -101,12 +110,7 @@ class RangeDomain:
         i = int(round((value - self.low) / self.step))
         return min(max(i, 0), self.size - 1)
 
-    def contains(self, value: Any) -> bool:
-        try:
-            self.index(value)
-            return True
-        except DomainError:
-            return False
+    contains = _contains_by_index
 
     def describe(self) -> str:
         return f"{self.low} .. {self.high} step {self.step}"
@@ -183,12 +187,7 @@ class SeqDomain:
             digits.append(self.element.value(d))
         return tuple(reversed(digits))
 
-    def contains(self, value: Any) -> bool:
-        try:
-            self.index(value)
-            return True
-        except DomainError:
-            return False
+    contains = _contains_by_index
 
     def to_json(self) -> dict:
         return {"kind": "seq", "name": self.name, "element": self.element.to_json(),
