@@ -54,14 +54,20 @@ class BeliefTracker:
                 self.routes.setdefault(o.channel, {})[act] = (o.node, value)
         self.nodes = [n.name for n in spec.nodes]
         self.node_index = {n: i for i, n in enumerate(self.nodes)}
-        self.evidence = None
+        # the star shortcut keeps its evidence in Python lists: a slot has a handful of
+        # states, where numpy's per-call cost is most of the work
+        if self.star is not None:
+            self._prior = self.star.tolist()
+            self._rows = {node: [row.tolist() for row in cpt] for node, (_, cpt) in self.lift.items()}
+        # evidence[node] is [slots × states]: the product of the likelihoods entered per slot
+        self.evidence = {n: np.ones((self.slots, k)) for n, k in self.cards.items()}
+        self.has = np.zeros((self.slots, len(self.cards)), dtype=bool)
         self.reset()
 
     def reset(self) -> None:
-        # evidence[node] is [slots × states]: the product of the likelihoods entered per slot
-        if getattr(self, "evidence", None) is None:
-            self.evidence = {n: np.ones((self.slots, k)) for n, k in self.cards.items()}
-            self.has = np.zeros((self.slots, len(self.cards)), dtype=bool)
+        if self.star is not None:
+            self._ev: list[list[float] | None] = [None] * self.slots  # per slot: the product of its messages
+            self._tops: list[tuple[int, float] | None] = [None] * self.slots  # per slot: (argmax, its posterior)
         else:
             for ev in self.evidence.values():
                 ev.fill(1.0)
@@ -102,8 +108,27 @@ class BeliefTracker:
             used += len(obs)
         return used
 
+    def enter_recognitions(self, items: list[tuple[str, int, int, float]]) -> None:
+        """Routed recognitions (node, slot, value index, confidence), entered node by node in
+        the order the nodes first appear (products of floats depend on their order)."""
+        groups: dict[str, list] = {}
+        for node, slot, value, conf in items:
+            group = groups.get(node)
+            if group is None:
+                group = groups[node] = []
+            group.append((slot, value, conf))
+        for node, group in groups.items():
+            if self.star is not None:
+                self._enter_star(node, group)
+            else:
+                slots, values, confs = zip(*group)
+                self.enter(node, slots, values, confs)
+
     def enter(self, node: str, slots, values, confidences) -> None:
         """Recognitions of one node, at once: slots, value indices and confidences side by side."""
+        if self.star is not None:
+            self._enter_star(node, zip(slots, values, confidences))
+            return
         k = self.cards[node]
         slots, values, conf = np.array(slots), np.array(values), np.array(confidences, dtype=float)
         n = len(slots)
@@ -124,30 +149,33 @@ class BeliefTracker:
         self.has[slots, self.node_index[target]] = True
         self._cache = None
 
+    def _enter_star(self, node: str, group) -> None:
+        """`enter` on the star shortcut: the arithmetic of the arrays in `enter`, element by
+        element, so both give equal floats."""
+        k, rows, ev, tops = self.cards[node], self._rows.get(node), self._ev, self._tops
+        for slot, v, c in group:
+            o = (1.0 - c) / (k - 1) if k > 1 else 1.0
+            if rows is not None:
+                d = c - o
+                msg = [o + d * x for x in rows[v]]
+            else:
+                msg = [o] * k
+                msg[v] = c
+            cur = ev[slot]
+            ev[slot] = msg if cur is None else [a * b for a, b in zip(cur, msg)]
+            tops[slot] = None
+        self._cache = None
+
     def posteriors(self) -> list[np.ndarray | None]:
         """The estimate node's posterior in every slot that has evidence (None elsewhere)."""
+        if self.star is not None:  # every message landed on the estimate node
+            if self._cache is None:
+                self._summarise_star()
+            return [np.array(self._normalised(e)) if e is not None else None for e in self._ev]
         if self._cache is not None:
             return self._posts
         q = self.spec.estimate
         observed = self.has.any(axis=1)
-        if self.star is not None:  # every message landed on the estimate node
-            rows = np.flatnonzero(observed)
-            p = self.star * self.evidence[q][rows]
-            p /= p.sum(axis=1, keepdims=True)
-            posts = [None] * self.slots
-            for j, i in enumerate(rows.tolist()):
-                posts[i] = p[j]
-            best = p.argmax(axis=1)
-            top = p[np.arange(len(rows)), best].tolist()
-            self._posts = posts
-            values, probs = [], []
-            for b, pr in zip(best.tolist(), top):
-                element = self.to_element[b]
-                if element >= 0:
-                    values.append(self.element_values[element])
-                    probs.append(pr)
-            self._cache = (tuple(values), math.prod(probs) if probs else 0.0)
-            return posts
         if self.chained:
             evidence = {f"{n}[{i}]": self.evidence[n][i] for i in range(self.slots) for j, n in enumerate(self.nodes)
                         if self.has[i, j]}
@@ -171,16 +199,41 @@ class BeliefTracker:
         self._cache = (tuple(values), math.prod(probs) if probs else 0.0)
         return posts
 
+    def _normalised(self, e: list[float]) -> list[float]:
+        p = [a * b for a, b in zip(self._prior, e)]
+        z = 0.0
+        for x in p:  # in order, as numpy sums a short row (builtin sum compensates from 3.12 on)
+            z += x
+        return [x / z for x in p]
+
+    def _summarise_star(self) -> None:
+        """The estimate and score from per-slot (argmax, posterior), recomputing only changed slots."""
+        values, probs = [], []
+        to_element, element_values, tops = self.to_element, self.element_values, self._tops
+        for i, e in enumerate(self._ev):
+            if e is None:
+                continue
+            top = tops[i]
+            if top is None:
+                p = self._normalised(e)
+                m = max(p)
+                top = tops[i] = (p.index(m), m)  # the first of equal maxima, as argmax
+            element = to_element[top[0]]
+            if element >= 0:
+                values.append(element_values[element])
+                probs.append(top[1])
+        self._cache = (tuple(values), math.prod(probs) if probs else 0.0)
+
     def estimate(self) -> tuple:
         """The most probable value of each observed slot, dropping values outside the element domain."""
         if self._cache is None:
-            self.posteriors()
+            self._summarise_star() if self.star is not None else self.posteriors()
         return self._cache[0]
 
     def score(self) -> float:
         """b(s) = ∏ p(X_i = estimate_i) over the estimated slots (the paper's belief, unnormalised over s)."""
         if self._cache is None:
-            self.posteriors()
+            self._summarise_star() if self.star is not None else self.posteriors()
         return self._cache[1]
 
 

@@ -1,55 +1,92 @@
-"""Random numbers in blocks from one numpy Generator: fast per call, and the same seed gives the same stream."""
+"""Random numbers in blocks from one numpy Generator: fast per call, and the same seed gives the same stream.
+
+A stream is a chain of blocks drawn from the Generator when the previous block runs
+out, so taking one number is a C-level `next` (the simulation takes several per
+turn). Every block is drawn at the moment it is first needed, so the Generator
+sees the same calls in the same order whatever else is interleaved.
+"""
 
 from __future__ import annotations
+
+from itertools import chain
+from operator import length_hint
+from typing import Callable, Iterator
 
 import numpy as np
 
 BLOCK = 2048
 
 
+class _Stream:
+    """One chained stream of blocks; `position` is how far into the current block it stands."""
+
+    __slots__ = ("block", "current", "next")
+
+    def __init__(self, fill: Callable[[], list], block: list | None = None, used: int = 0):
+        self.block: list = block if block is not None else []
+        self.current: Iterator | None = None
+        if block is not None:
+            self.current = iter(block)
+            for _ in range(used):
+                next(self.current)
+        self.next: Callable[[], float] = chain.from_iterable(self._blocks(fill)).__next__
+
+    def _blocks(self, fill: Callable[[], list]):
+        if self.current is not None:
+            yield self.current
+        while True:
+            self.block = fill()
+            self.current = iter(self.block)
+            yield self.current
+
+    @property
+    def position(self) -> int:
+        return len(self.block) - length_hint(self.current) if self.current is not None else 0
+
+
 class Draws:
-    __slots__ = ("rng", "_u", "_i", "_beta")
+    __slots__ = ("rng", "_uniform", "_beta", "random")
 
     def __init__(self, rng: np.random.Generator):
         self.rng = rng
-        self._u: list[float] = []
-        self._i = 0
-        self._beta: dict[tuple[float, float], list] = {}
-
-    def random(self) -> float:
-        i = self._i
-        if i >= len(self._u):
-            self._u = self.rng.random(BLOCK).tolist()
-            i = 0
-        self._i = i + 1
-        return self._u[i]
+        self._uniform = _Stream(lambda: rng.random(BLOCK).tolist())
+        self._beta: dict[tuple[float, float], _Stream] = {}
+        self.random: Callable[[], float] = self._uniform.next  # uniform on [0, 1)
 
     def integers(self, n: int) -> int:
         """Uniform on 0..n-1."""
         k = int(self.random() * n)
         return k if k < n else n - 1
 
+    def beta_sampler(self, a: float, b: float) -> Callable[[], float]:
+        """Beta(a, b) draws, one per call; samplers of equal parameters share one stream."""
+        stream = self._beta.get((a, b))
+        if stream is None:
+            stream = self._beta[(a, b)] = _Stream(lambda: self.rng.beta(a, b, BLOCK).tolist())
+        return stream.next
+
     def beta(self, a: float, b: float) -> float:
-        buf = self._beta.get((a, b))
-        if buf is None or buf[1] >= len(buf[0]):
-            buf = self._beta[(a, b)] = [self.rng.beta(a, b, BLOCK).tolist(), 0]
-        v = buf[0][buf[1]]
-        buf[1] += 1
-        return v
+        return self.beta_sampler(a, b)()
 
     def uniform(self, lo: float, hi: float) -> float:
         return lo + (hi - lo) * self.random()
 
     # -- checkpoints: the exact position in the stream, as plain JSON
     def state(self) -> dict:
-        return {"bit_generator": self.rng.bit_generator.state, "u": list(self._u), "i": self._i,
-                "beta": [[a, b, list(buf), k] for (a, b), (buf, k) in self._beta.items()]}
+        u = self._uniform
+        return {"bit_generator": self.rng.bit_generator.state, "u": list(u.block), "i": u.position,
+                "beta": [[a, b, list(s.block), s.position] for (a, b), s in self._beta.items()]}
 
     @classmethod
     def from_state(cls, state: dict) -> "Draws":
         bg = getattr(np.random, state["bit_generator"]["bit_generator"])()
         bg.state = state["bit_generator"]
         d = cls(np.random.Generator(bg))
-        d._u, d._i = [float(x) for x in state["u"]], int(state["i"])
-        d._beta = {(float(a), float(b)): [[float(x) for x in buf], int(k)] for a, b, buf, k in state["beta"]}
+        rng = d.rng
+        u = [float(x) for x in state["u"]]
+        d._uniform = _Stream(lambda: rng.random(BLOCK).tolist(), u, int(state["i"])) if u else d._uniform
+        d.random = d._uniform.next
+        for a, b, buf, k in state["beta"]:
+            a, b = float(a), float(b)
+            d._beta[(a, b)] = _Stream(lambda a=a, b=b: rng.beta(a, b, BLOCK).tolist(), [float(x) for x in buf], int(k))
         return d

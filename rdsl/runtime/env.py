@@ -12,7 +12,8 @@ numpy Generator seeded at `reset`.
 from __future__ import annotations
 
 import operator
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from itertools import repeat
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -126,10 +127,15 @@ class DialogueEnv:
                 same = [v for v in carried if v != u and m.user_acts[v].name == m.user_acts[u].name]
                 self.confusions[(ci, u)] = same or [v for v in carried if v != u]
         self.goal = m.goal
+        self.trackers = {b.name: BeliefTracker(b, self.channels) for b in m.beliefs}
+        self._trackers = list(self.trackers.values())
+        self._limits = [t.slots for t in self._trackers]
+        self._start_fns = [self.belief_start[n] for n in self.trackers]
+        self._n_channels = len(m.channels)
         self._plan_channels()
         self._index_forms()
-        self.trackers = {b.name: BeliefTracker(b, self.channels) for b in m.beliefs}
         self.rng = Draws(np.random.default_rng(0))
+        self._plans_for: Draws | None = None
         self.ctx: Context | None = None
         self.history: list[TurnRecord] = []
 
@@ -147,9 +153,8 @@ class DialogueEnv:
         for tracker in self.trackers.values():
             tracker.reset()
         ctx.beliefs = dict(self.trackers)
-        trackers = list(self.trackers.values())
-        self._belief_routes = (trackers, [[t.routes.get(ci) for ci in range(len(self.model.channels))] for t in trackers],
-                               [t.slots for t in trackers], [self.belief_start[n] for n in self.trackers])
+        if self._plans_for is not self.rng:
+            self._bind_draws()
         self.ctx = ctx
         for body in self.on_start:
             body(ctx)
@@ -246,67 +251,83 @@ class DialogueEnv:
         return said
 
     def _plan_channels(self) -> None:
-        """Per user act, what each channel that carries it does: (channel, error, confusions, right, wrong)."""
-        kinds = {"Beta": 0, "Uniform": 1, "Fixed": 2}
+        """Per user act, what each channel that carries it does: (channel, error, confusions, right, wrong, beliefs)."""
+        m = self.model
         if not self.noise:  # perfect recognition: no errors, confidence fixed at 1
-            self.plans = [[(ci, 0.0, [], (2, (1.0,)), (2, (1.0,))) for ci in self.carriers[u]]
-                          for u in range(len(self.model.user_acts))]
-            return
-        self.plans = [
-            [(ci, ch.error, self.confusions[(ci, u)], (kinds[ch.right[0]], ch.right[1]), (kinds[ch.wrong[0]], ch.wrong[1]))
-             for ci in self.carriers[u] for ch in (self.model.channels[ci],)]
-            for u in range(len(self.model.user_acts))
-        ]
+            dists = {ci: (("Fixed", (1.0,)), ("Fixed", (1.0,)), 0.0) for ci in range(len(m.channels))}
+        else:
+            dists = {ci: (ch.right, ch.wrong, ch.error) for ci, ch in enumerate(m.channels)}
+        self.plans = []
+        for u in range(len(m.user_acts)):
+            row = []
+            for ci in self.carriers[u]:
+                right, wrong, error = dists[ci]
+                options = self.confusions[(ci, u)] if error > 0 else []
+                heard = {u, *options}
+                beliefs = [(b, t.routes[ci]) for b, t in enumerate(self.trackers.values())
+                           if ci in t.routes and heard & t.routes[ci].keys()]
+                row.append((ci, error, options, right, wrong, beliefs))
+            self.plans.append(row)
+
+    def _sampler(self, dist: tuple) -> Callable[[], float]:
+        kind, params = dist
+        if kind == "Beta":
+            return self.rng.beta_sampler(params[0], params[1])
+        if kind == "Uniform":
+            lo, hi, random = params[0], params[1], self.rng.random
+            return lambda: lo + (hi - lo) * random()
+        return repeat(params[0]).__next__
+
+    def _bind_draws(self) -> None:
+        """The channel plans with their confidence samplers bound to the current stream."""
+        self._plans = [[(ci, error, options, len(options), self._sampler(right), self._sampler(wrong), beliefs)
+                        for ci, error, options, right, wrong, beliefs in row] for row in self.plans]
+        self._plans_for = self.rng
 
     def _perceive(self, said: list[int], rec: TurnRecord | None) -> list[int]:
-        ctx, rng = self.ctx, self.rng
+        ctx = self.ctx
         if not said:
             perceived = [self.silence] if self.silence is not None else []
             self._confidences = [1.0] * len(perceived)
             if rec is not None:
                 rec.perceived = perceived
             return perceived
-        trackers, croutes, limits, start_fns = self._belief_routes
+        trackers, limits, start_fns = self._trackers, self._limits, self._start_fns
         starts: list[int] | None = None  # evaluated once, and only if a recognition concerns a belief
-        n_channels = len(self.model.channels)
-        counters = [[0] * n_channels for _ in trackers]
-        pending: list[dict] = [{} for _ in trackers]  # per belief: node -> (slots, values, confidences)
+        counters: list[list[int]] | None = None
+        pending: list[list] = [[] for _ in trackers]  # per belief: (node, slot, value, confidence)
         perceived, confidences = [], []
-        random, beta, integers = rng.random, rng.beta, rng.integers
+        random, plans = self.rng.random, self._plans
         for pos, u in enumerate(said):
             best, best_conf = u, -1.0
-            for ci, error, options, right, wrong in self.plans[u]:
-                heard, dist = u, right
-                if random() < error and options:
-                    heard, dist = options[integers(len(options))], wrong
-                kind, params = dist
-                conf = beta(params[0], params[1]) if kind == 0 else rng.uniform(params[0], params[1]) if kind == 1 else params[0]
+            for ci, error, options, n_options, right, wrong, beliefs in plans[u]:
+                if random() < error and n_options:
+                    k = int(random() * n_options)
+                    heard, conf = options[k if k < n_options else n_options - 1], wrong()
+                else:
+                    heard, conf = u, right()
                 if rec is not None:
                     rec.recognitions.append(Recognition(ci, u, heard, conf, pos))
-                for b, routes in enumerate(croutes):
-                    cr = routes[ci]
-                    if cr is not None and heard in cr:
-                        if starts is None:
-                            starts = [int(f(ctx)) if f is not None else 0 for f in start_fns]
-                        row = counters[b]
-                        slot = starts[b] + row[ci]
-                        row[ci] += 1
-                        if 0 <= slot < limits[b]:
-                            node, value = cr[heard]
-                            group = pending[b].get(node)
-                            if group is None:
-                                group = pending[b][node] = ([], [], [])
-                            group[0].append(slot)
-                            group[1].append(value)
-                            group[2].append(conf)
+                for b, routes in beliefs:
+                    target = routes.get(heard)
+                    if target is None:
+                        continue
+                    if starts is None:
+                        starts = [int(f(ctx)) if f is not None else 0 for f in start_fns]
+                        counters = [[0] * self._n_channels for _ in trackers]
+                    row = counters[b]
+                    slot = starts[b] + row[ci]
+                    row[ci] += 1
+                    if 0 <= slot < limits[b]:
+                        pending[b].append((target[0], slot, target[1], conf))
                 if conf > best_conf:
                     best, best_conf = heard, conf
             perceived.append(best)
             confidences.append(best_conf if best_conf >= 0 else 1.0)
         self._confidences = confidences
-        for tracker, groups in zip(trackers, pending):
-            for node, (slots, values, confs) in groups.items():
-                tracker.enter(node, slots, values, confs)
+        for tracker, items in zip(trackers, pending):
+            if items:
+                tracker.enter_recognitions(items)
         if rec is not None:
             rec.perceived = perceived
         return perceived
