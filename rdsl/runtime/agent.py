@@ -58,8 +58,9 @@ class QAgent:
     def __init__(self, game: CompiledGame, settings: Settings):
         self.settings = settings
         self.mask = game.mask
-        self.allowed = [np.flatnonzero(row) for row in game.mask]
-        self.position = [{int(a): i for i, a in enumerate(acts)} for acts in self.allowed]
+        self.allowed = [np.flatnonzero(row).tolist() for row in game.mask]  # lists: indexed per turn
+        self.position = [{a: i for i, a in enumerate(acts)} for acts in self.allowed]
+        self.decides = [len(acts) > 1 for acts in self.allowed]
         self.q: dict[int, np.ndarray] = {}
         self.epsilon = settings.epsilon
         self.alpha = settings.alpha
@@ -82,23 +83,23 @@ class QAgent:
     def choose(self, state: int, form: int, rng: np.random.Generator, explore: bool = True) -> int:
         acts = self.allowed[form]
         if len(acts) == 1:
-            return int(acts[0])
+            return acts[0]
         if explore and rng.random() < self.epsilon:
-            return int(acts[rng.integers(len(acts))])
+            return acts[rng.integers(len(acts))]
         v = self.q.get(state)
-        return int(acts[v.index(max(v))]) if v is not None else int(acts[0])  # first best, as argmax
+        return acts[v.index(max(v))] if v is not None else acts[0]  # first best, as argmax
 
     def observe(self, state: int, form: int, act: int, reward: float, next_state: int, next_form: int, done: bool) -> None:
         """One environment step: start a decision, accumulate a forced step, or close a decision."""
-        gamma = self.settings.gamma
-        if len(self.allowed[form]) > 1:
-            self._close(state, form)  # a new decision starts here
+        if self.decides[form]:
+            if self._pending is not None:
+                self._close(state, form)  # a new decision starts here
             self._pending = (state, form, self.position[form][act])
             self._acc, self._k = 0.0, 0
         if self._pending is not None:
-            self._acc += gamma**self._k * reward
+            self._acc += self.settings.gamma**self._k * reward
             self._k += 1
-        if done:
+        if done and self._pending is not None:
             self._close(None, None)
 
     def _close(self, state: int | None, form: int | None) -> None:

@@ -10,6 +10,8 @@ repeated ones are independent observations (docs/runtime.md).
 from __future__ import annotations
 
 import math
+from functools import reduce
+from operator import add, mul
 
 import numpy as np
 
@@ -108,15 +110,9 @@ class BeliefTracker:
             used += len(obs)
         return used
 
-    def enter_recognitions(self, items: list[tuple[str, int, int, float]]) -> None:
-        """Routed recognitions (node, slot, value index, confidence), entered node by node in
-        the order the nodes first appear (products of floats depend on their order)."""
-        groups: dict[str, list] = {}
-        for node, slot, value, conf in items:
-            group = groups.get(node)
-            if group is None:
-                group = groups[node] = []
-            group.append((slot, value, conf))
+    def enter_groups(self, groups: dict[str, list[tuple[int, int, float]]]) -> None:
+        """Routed recognitions, node by node in the dict's order (products of floats depend on
+        their order): node -> [(slot, value index, confidence)]."""
         for node, group in groups.items():
             if self.star is not None:
                 self._enter_star(node, group)
@@ -155,14 +151,14 @@ class BeliefTracker:
         k, rows, ev, tops = self.cards[node], self._rows.get(node), self._ev, self._tops
         for slot, v, c in group:
             o = (1.0 - c) / (k - 1) if k > 1 else 1.0
+            cur = ev[slot]
             if rows is not None:
                 d = c - o
-                msg = [o + d * x for x in rows[v]]
+                ev[slot] = [o + d * x for x in rows[v]] if cur is None else [a * (o + d * x) for a, x in zip(cur, rows[v])]
             else:
                 msg = [o] * k
                 msg[v] = c
-            cur = ev[slot]
-            ev[slot] = msg if cur is None else [a * b for a, b in zip(cur, msg)]
+                ev[slot] = msg if cur is None else [a * b for a, b in zip(cur, msg)]
             tops[slot] = None
         self._cache = None
 
@@ -200,10 +196,8 @@ class BeliefTracker:
         return posts
 
     def _normalised(self, e: list[float]) -> list[float]:
-        p = [a * b for a, b in zip(self._prior, e)]
-        z = 0.0
-        for x in p:  # in order, as numpy sums a short row (builtin sum compensates from 3.12 on)
-            z += x
+        p = list(map(mul, self._prior, e))
+        z = reduce(add, p)  # in order, as numpy sums a short row (builtin sum compensates from 3.12 on)
         return [x / z for x in p]
 
     def _summarise_star(self) -> None:

@@ -212,7 +212,7 @@ class DialogueEnv:
                 body(ctx)
         self.turns += 1
         self._locate()
-        if self.goal is not None and self._goal_holds():
+        if self.at_goal:
             self.done = True
             if self.goal_reward is not None:
                 reward += self.goal_reward(ctx)
@@ -295,7 +295,7 @@ class DialogueEnv:
         trackers, limits, start_fns = self._trackers, self._limits, self._start_fns
         starts: list[int] | None = None  # evaluated once, and only if a recognition concerns a belief
         counters: list[list[int]] | None = None
-        pending: list[list] = [[] for _ in trackers]  # per belief: (node, slot, value, confidence)
+        pending: list[dict] | None = None  # per belief: node -> [(slot, value, confidence)], nodes in order of first use
         perceived, confidences = [], []
         random, plans = self.rng.random, self._plans
         for pos, u in enumerate(said):
@@ -315,19 +315,24 @@ class DialogueEnv:
                     if starts is None:
                         starts = [int(f(ctx)) if f is not None else 0 for f in start_fns]
                         counters = [[0] * self._n_channels for _ in trackers]
+                        pending = [{} for _ in trackers]
                     row = counters[b]
                     slot = starts[b] + row[ci]
                     row[ci] += 1
                     if 0 <= slot < limits[b]:
-                        pending[b].append((target[0], slot, target[1], conf))
+                        group = pending[b].get(target[0])
+                        if group is None:
+                            group = pending[b][target[0]] = []
+                        group.append((slot, target[1], conf))
                 if conf > best_conf:
                     best, best_conf = heard, conf
             perceived.append(best)
             confidences.append(best_conf if best_conf >= 0 else 1.0)
         self._confidences = confidences
-        for tracker, items in zip(trackers, pending):
-            if items:
-                tracker.enter_recognitions(items)
+        if pending is not None:
+            for tracker, groups in zip(trackers, pending):
+                if groups:
+                    tracker.enter_groups(groups)
         if rec is not None:
             rec.perceived = perceived
         return perceived
@@ -339,8 +344,7 @@ class DialogueEnv:
         pick = operator.itemgetter(*self.constrained) if self.constrained else (lambda fields: ())
         self._key = (lambda fields: (pick(fields),)) if len(self.constrained) == 1 else pick
         self.form_terms = [[[(f, frozenset(v)) for f, v in term] for term in form.terms] for form in forms]
-        self.form_cache: dict[tuple[int, ...], int] = {}
-        self.goal_cache: dict[tuple[int, ...], bool] = {}
+        self.form_cache: dict[tuple[int, ...], tuple] = {}  # key -> (form, offset, weights, goal holds)
         sizes = [f.domain.size for f in self.model.fields]
         self.radix = []
         for i, form in enumerate(forms):
@@ -353,25 +357,23 @@ class DialogueEnv:
     def _holds(self, form: int, fields: list[int]) -> bool:
         return any(all(fields[f] in allowed for f, allowed in term) for term in self.form_terms[form])
 
-    def _goal_holds(self) -> bool:
-        key = self._key(self.ctx.fields)
-        hit = self.goal_cache.get(key)
-        if hit is None:
-            hit = self.goal_cache[key] = self._holds(self.goal, self.ctx.fields)
-        return hit
-
     def _locate(self) -> None:
+        """The current form, state id and whether the goal holds; the first two need only the
+        constrained fields, so they are cached by those fields' values."""
         fields = self.ctx.fields
         key = self._key(fields)
-        form = self.form_cache.get(key)
-        if form is None:
+        hit = self.form_cache.get(key)
+        if hit is None:
             form = next((i for i in self.space.order if self._holds(i, fields)), -1)
             if form < 0:
                 raise GameRuntimeError("no logical form holds in the state " + self.describe_fields())
-            self.form_cache[key] = form
-        offset, weights = self.radix[form]
+            goal = self.goal is not None and self._holds(self.goal, fields)
+            hit = self.form_cache[key] = (form, *self.radix[form], goal)
+        form, state, weights, self.at_goal = hit
+        for f, w in weights:
+            state += fields[f] * w
         self.form = form
-        self.state = offset + sum(fields[f] * w for f, w in weights)
+        self.state = state
 
     # ------------------------------------------------------------ reading
     def describe_fields(self) -> str:

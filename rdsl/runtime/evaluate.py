@@ -62,7 +62,24 @@ def _freeze(v: Any) -> Any:
 def _reader(dom: D.Domain) -> Callable[[int], Any]:
     if isinstance(dom, D.EnumDomain):
         return dom.values.__getitem__
-    return dom.value
+    return _memoised(dom.value) if isinstance(dom, D.SeqDomain) else dom.value
+
+
+def _memoised(fn: Callable[[Any], Any], limit: int = 1 << 16) -> Callable[[Any], Any]:
+    """`fn` with a bounded memo: sequence values are encoded and decoded digit by digit."""
+    memo: dict = {}
+
+    def call(v):
+        try:
+            hit = memo.get(v)
+        except TypeError:  # unhashable: let `fn` say what is wrong with it
+            return fn(v)
+        if hit is None:
+            if len(memo) >= limit:
+                memo.clear()
+            hit = memo[v] = fn(v)
+        return hit
+    return call
 
 
 def _writer(dom: D.Domain, label: str) -> Callable[[Any], int]:
@@ -87,7 +104,20 @@ def _writer(dom: D.Domain, label: str) -> Callable[[Any], int]:
             return dom.index(v)
         except D.DomainError as e:
             raise GameRuntimeError(f"{label}: {e}") from None
-    return write
+    return _memoised(write)
+
+
+def _Constant(value: Any) -> Fn:
+    """A compiled expression known before it runs: a plain closure (the fastest call) marked foldable."""
+    f = lambda ctx: value  # noqa: E731
+    f.folded = (value,)
+    return f
+
+
+def _constant(f: Fn) -> Any:
+    """The value of a constant expression, or None."""
+    folded = getattr(f, "folded", None)
+    return folded[0] if folded is not None else None
 
 
 class Compiler:
@@ -105,8 +135,7 @@ class Compiler:
     def expr(self, ir: tuple) -> Fn:
         op = ir[0]
         if op in ("const", "sym"):
-            v = _freeze(ir[1])
-            return lambda ctx: v
+            return _Constant(_freeze(ir[1]))
         if op == "var":
             name = ir[1]
             return lambda ctx: ctx.vars[name]
@@ -191,6 +220,9 @@ class Compiler:
         if op == "/":
             return lambda ctx: _div(a(ctx), b(ctx))
         f = _BIN[op]
+        kb = _constant(b)
+        if kb is not None:  # `x >= 7`: the constant side is not called for
+            return lambda ctx: f(a(ctx), kb)
         return lambda ctx: f(a(ctx), b(ctx))
 
     def _call(self, fn: str, args: list[Fn]) -> Fn:
@@ -202,6 +234,26 @@ class Compiler:
             return lambda ctx: abs(a(ctx))
         g = {"min": min, "max": max}[fn]
         return lambda ctx: g(*(f(ctx) for f in args))
+
+    def _index_expr(self, ir: tuple, field: int) -> Fn:
+        """An expression whose value is assigned to `field`, as the value index it encodes to:
+        constants (and the branches of a conditional) are encoded once, here."""
+        write = self.writers[field]
+        if ir[0] in ("const", "sym"):
+            try:
+                k = write(_freeze(ir[1]))
+            except GameRuntimeError:  # not for us to report before the statement runs
+                pass
+            else:
+                return _Constant(k)
+        if ir[0] == "if":
+            c, t, e = self.expr(ir[1]), self._index_expr(ir[2], field), self._index_expr(ir[3], field)
+            kt, ke = _constant(t), _constant(e)
+            if kt is not None and ke is not None:
+                return lambda ctx: kt if c(ctx) else ke
+            return lambda ctx: t(ctx) if c(ctx) else e(ctx)
+        f = self.expr(ir)
+        return lambda ctx: write(f(ctx))
 
     # ------------------------------------------------------------ statements
     def block(self, stmts: tuple) -> Proc:
@@ -229,14 +281,27 @@ class Compiler:
                 ctx.vars[name] = dom.value(idx) if isinstance(dom, D.RangeDomain) else v
             return assign_var
         if op == "assign_fields":
-            fields, f = s[1], self.expr(s[2])
-            writers = [self.writers[i] for i in fields]
+            fields, value = s[1], s[2]
             if len(fields) == 1:
-                (i,), (w,) = fields, writers
+                i = fields[0]
+                k = _constant(self._index_expr(value, i))
+                if k is not None:
+                    def assign_constant(ctx):
+                        ctx.fields[i] = k
+                    return assign_constant
+                g = self._index_expr(value, i)
 
                 def assign_one(ctx):
-                    ctx.fields[i] = w(f(ctx))
+                    ctx.fields[i] = g(ctx)
                 return assign_one
+            if value[0] in ("tuple", "list") and len(value) - 1 == len(fields):  # one value per field, no tuple built
+                parts = [(i, self._index_expr(v, i)) for i, v in zip(fields, value[1:])]
+
+                def assign_parts(ctx):
+                    for i, g in parts:
+                        ctx.fields[i] = g(ctx)
+                return assign_parts
+            f, writers = self.expr(value), [self.writers[i] for i in fields]
 
             def assign_many(ctx):
                 values = f(ctx)
