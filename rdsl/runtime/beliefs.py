@@ -203,13 +203,15 @@ class BeliefTracker:
     def _summarise_star(self) -> None:
         """The estimate and score from per-slot (argmax, posterior), recomputing only changed slots."""
         values, probs = [], []
-        to_element, element_values, tops = self.to_element, self.element_values, self._tops
+        to_element, element_values, tops, prior = self.to_element, self.element_values, self._tops, self._prior
         for i, e in enumerate(self._ev):
             if e is None:
                 continue
             top = tops[i]
-            if top is None:
-                p = self._normalised(e)
+            if top is None:  # _normalised, inline
+                p = list(map(mul, prior, e))
+                z = reduce(add, p)
+                p = [x / z for x in p]
                 m = max(p)
                 top = tops[i] = (p.index(m), m)  # the first of equal maxima, as argmax
             element = to_element[top[0]]

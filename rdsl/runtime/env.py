@@ -116,6 +116,9 @@ class DialogueEnv:
             for a in acts:
                 self.act_rewards.setdefault((side, a), []).append(f)
         self.system_rewards = [self.act_rewards.get(("system", a), []) for a in range(n_sys)]
+        self.user_rewards = [self.act_rewards.get(("user", a), []) for a in range(n_user)]
+        self._mask_rows = self.mask_table.tolist()  # indexed once per turn: lists beat numpy there
+        self._n_acts = n_sys
         self.belief_start = {b.name: (c.expr(b.start) if b.start is not None else None) for b in m.beliefs}
         # channels: which carry each user act, and what each act may be mistaken for
         self.carriers: list[list[int]] = [[] for _ in range(n_user)]
@@ -178,7 +181,7 @@ class DialogueEnv:
         none) instead of the simulated user's response; it still goes through the channels."""
         if self.ctx is None or self.done:
             raise RuntimeError("call reset() before step(), and again after a dialogue ends")
-        if not 0 <= act < self.mask_table.shape[1] or not self.mask_table[self.form, act]:
+        if not 0 <= act < self._n_acts or not self._mask_rows[self.form][act]:
             raise ValueError(f"act {act} is not allowed in form {self.model.forms[self.form].name}")
         if user_acts is not None:
             n_user = len(self.model.user_acts)
@@ -198,13 +201,13 @@ class DialogueEnv:
         if rec is not None:
             rec.said = said
         perceived = self._perceive(said, rec)
+        on_user, user_rewards = self.on_user, self.user_rewards
         for u, conf in zip(perceived, self._confidences):
             ctx.conf = conf
-            if self.act_rewards:
-                for f in self.act_rewards.get(("user", u), ()):
-                    reward += f(ctx)
-            if self.on_user[u]:
-                self._fire(self.on_user[u], u)
+            for f in user_rewards[u]:
+                reward += f(ctx)
+            if on_user[u]:
+                self._fire(on_user[u], u)
         ctx.conf = 1.0
         ctx.locals = _NO_LOCALS  # bodies restore what `for` binds, so one empty dict serves
         for when, body in self.on_turn:
@@ -242,11 +245,11 @@ class DialogueEnv:
                     body(ctx)
                     break
             else:
-                ctx.locals = {}
+                ctx.locals = _NO_LOCALS
                 self.otherwise(ctx)
         else:
             ctx.said.append(rng.integers(len(self.model.user_acts)))
-        ctx.locals = {}
+        ctx.locals = _NO_LOCALS  # bodies restore what `for` binds, so one empty dict serves
         said, ctx.said = ctx.said, None
         return said
 

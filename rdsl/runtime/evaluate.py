@@ -93,10 +93,13 @@ def _writer(dom: D.Domain, label: str) -> Callable[[Any], int]:
                 raise GameRuntimeError(f"{label}: {v!r} is not a value of {dom.name}") from None
         return write_enum
     if isinstance(dom, D.RangeDomain):
+        low, step, top = dom.low, dom.step, dom.size - 1
+
         def write(v):
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
+            if v.__class__ is not float and (isinstance(v, bool) or not isinstance(v, (int, float))):
                 raise GameRuntimeError(f"{label}: {v!r} is not a number")
-            return dom.snap(v)
+            i = int(round((v - low) / step))  # RangeDomain.snap, inline: a belief score is written every turn
+            return 0 if i < 0 else top if i > top else i
         return write
 
     def write(v):
@@ -158,6 +161,11 @@ class Compiler:
             size, value = dom.size, dom.value
             return lambda ctx: value(int(ctx.rng.integers(size)))
         if op == "call":
+            if ir[1] == "len" and len(ir) == 3 and ir[2][0] in ("var", "belief"):  # the usual length tests
+                name = ir[2][1]
+                if ir[2][0] == "var":
+                    return lambda ctx: len(ctx.vars[name])
+                return lambda ctx: len(ctx.beliefs[name].estimate())
             return self._call(ir[1], [self.expr(a) for a in ir[2:]])
         if op == "bin":
             fast = self._compare_field(ir)
@@ -185,8 +193,13 @@ class Compiler:
             return index
         if op == "slice":
             o = self.expr(ir[1])
-            lo = self.expr(ir[2]) if ir[2] is not None else (lambda ctx: None)
-            hi = self.expr(ir[3]) if ir[3] is not None else (lambda ctx: None)
+            lo = self.expr(ir[2]) if ir[2] is not None else None
+            hi = self.expr(ir[3]) if ir[3] is not None else None
+            if lo is None and hi is not None:
+                return lambda ctx: o(ctx)[:hi(ctx)]
+            if hi is None and lo is not None:
+                return lambda ctx: o(ctx)[lo(ctx):]
+            lo, hi = lo or (lambda ctx: None), hi or (lambda ctx: None)
             return lambda ctx: o(ctx)[lo(ctx):hi(ctx)]
         if op in ("list", "tuple"):
             items = [self.expr(x) for x in ir[1:]]
