@@ -1,16 +1,22 @@
 """Training speed: `rdsl train` on the arm game, and the default experiment's cost.
 
-Run: python benchmarks/bench_train.py [--dialogues N]. Prints seconds and turns per
-second for the environment alone under a random policy (the peer: what simulation
-costs without learning) and for training in each belief condition, with their ratio
-and the share of the 10 s target; then the projected cost of the default experiment
-(3 conditions × 10 seeds) on this machine's cores, against the 2-minute target.
+Run: python benchmarks/bench_train.py [--dialogues N] [--no-experiment]. Prints seconds
+and turns per second for the environment alone under a random policy (the peer: what
+simulation costs without learning) and for training in each belief condition, with
+their share of the 10 s target; then the default experiment's cost projected from those
+runs on this machine's cores, and the real `rdsl experiment` (3 conditions × 10 seeds,
+in its own process, as `make demo` runs it) timed against the projection and the
+2-minute target.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -27,6 +33,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--dialogues", type=int, default=10_000)
     ap.add_argument("--game", default=str(ROOT / "games" / "arm_imitation.rdl"))
+    ap.add_argument("--no-experiment", action="store_true", help="skip timing the real default experiment")
     args = ap.parse_args()
     game, _, _ = compile_file(args.game)
     settings = Settings.from_game(game, dialogues=args.dialogues)
@@ -49,6 +56,23 @@ def main() -> None:
     projected = total * 10 / cores
     print(f"default experiment (3 × 10 seeds) projected on {cores} cores: {projected:.0f} s "
           f"({projected / 120:.2f} of the 2-minute target)")
+    if not args.no_experiment:
+        experiment(args.game, projected)
+
+
+def experiment(game: str, projected: float) -> None:
+    """The real default experiment, timed from outside: process start to results written."""
+    rdsl = [sys.executable, "-m", "rdsl.cli"]
+    with tempfile.TemporaryDirectory() as out:
+        t = time.perf_counter()
+        run = subprocess.run([*rdsl, "experiment", game, "--out", out, "--json"], capture_output=True, text=True)
+        wall = time.perf_counter() - t
+    if run.returncode != 0:
+        raise SystemExit(f"rdsl experiment failed ({run.returncode}): {run.stderr[-2000:]}")
+    result = json.loads(run.stdout)
+    turns = sum(c["mean_turns"] * result["dialogues"] * result["seeds"] for c in result["conditions"].values())
+    print(f"default experiment, measured: {wall:.0f} s wall for {turns:,.0f} turns ({turns / wall:,.0f} turns/s); "
+          f"{wall / projected:.2f} of the projection, {wall / 120:.2f} of the 2-minute target")
 
 
 if __name__ == "__main__":
