@@ -148,7 +148,7 @@ _leaf = st.one_of(
 def _compound(children):
     two = st.tuples(children, children)
     return st.one_of(
-        st.tuples(st.sampled_from(["or", "and", "==", "!=", "<", "<=", ">", ">=", "+", "-", "*", "/", "%"]),
+        st.tuples(st.sampled_from(["or", "and", "==", "!=", "<", "<=", ">", ">=", "in", "not in", "+", "-", "*", "/", "%"]),
                   children, children).map(lambda t: A.Binary(*t)),
         st.tuples(st.sampled_from(["not", "-"]), children).map(lambda t: A.Unary(*t)),
         st.tuples(children, children, children).map(lambda t: A.IfExpr(*t)),

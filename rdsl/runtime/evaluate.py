@@ -167,6 +167,8 @@ class Compiler:
                     return lambda ctx: len(ctx.vars[name])
                 return lambda ctx: len(ctx.beliefs[name].estimate())
             return self._call(ir[1], [self.expr(a) for a in ir[2:]])
+        if op == "bin" and ir[1] in ("in", "not in"):
+            return self._membership(ir)
         if op == "bin":
             fast = self._compare_field(ir)
             if fast is not None:
@@ -205,6 +207,26 @@ class Compiler:
             items = [self.expr(x) for x in ir[1:]]
             return lambda ctx: tuple(f(ctx) for f in items)
         raise AssertionError(f"unknown IR {op!r}")
+
+    def _membership(self, ir: tuple) -> Fn:
+        """`x in s`; a field in a list of its values tests the value index against a set."""
+        op, left, right = ir[1], ir[2], ir[3]
+        if left[0] == "field" and right[0] == "list" and all(x[0] in ("sym", "const") for x in right[1:]):
+            dom = self.model.fields[left[1]].domain
+            if isinstance(dom, D.EnumDomain):
+                i, ks = left[1], frozenset(dom.index(x[1]) for x in right[1:] if dom.contains(x[1]))
+                if op == "in":
+                    return lambda ctx: ctx.fields[i] in ks
+                return lambda ctx: ctx.fields[i] not in ks
+        a, b = self.expr(left), self.expr(right)
+
+        def member(ctx):
+            seq, x = b(ctx), a(ctx)
+            try:
+                return (x in seq) == (op == "in")
+            except TypeError:
+                raise GameRuntimeError(f"'{op}' needs a sequence, not {seq!r}") from None
+        return member
 
     def _compare_field(self, ir: tuple) -> Fn | None:
         """`Field == value` on an enumeration compares indices: no decoding on the hot path."""

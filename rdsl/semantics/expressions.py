@@ -147,7 +147,7 @@ class StmtChecker:
             a, b = self.kind(ir[2]), self.kind(ir[3])
             return a if a == b else None
         if op == "bin":
-            if ir[1] in ("==", "!=", "<", "<=", ">", ">=", "and", "or"):
+            if ir[1] in ("==", "!=", "<", "<=", ">", ">=", "in", "not in", "and", "or"):
                 return "bool"
             a, b = self.kind(ir[2]), self.kind(ir[3])
             if ir[1] == "+" and "seq" in (a, b):
@@ -213,6 +213,8 @@ class StmtChecker:
                 return ("const", -inner[1])  # a negative literal is a constant, so it is checked like one
             return ("not", inner) if e.op == "not" else ("neg", inner)
         if isinstance(e, A.Binary):
+            if e.op in ("in", "not in"):
+                return self._membership(e, local)
             if e.op in ("==", "!=") and isinstance(e.left, A.Name) and not self._known(e.left.id, local):
                 right = self.expr(e.right, local)  # 'maybe == Asked'
                 left = self._value(e.left, local, self.domain_of(right), self._what(right))
@@ -228,6 +230,28 @@ class StmtChecker:
         if isinstance(e, A.IfExpr):
             return ("if", self.expr(e.cond, local), self.expr(e.then, local), self.expr(e.orelse, local))
         raise AssertionError(e)
+
+    def _membership(self, e: A.Binary, local: set[str]) -> tuple:
+        """`x in s`: s is a sequence; in a list literal each item is checked like `x == item`."""
+        left = self.expr(e.left, local)
+        dom, what = self.domain_of(left), self._what(left)
+        if isinstance(e.right, A.ListExpr):
+            items = []
+            for x in e.right.items:
+                ir = self._value(x, local, dom, what)
+                self.expect(ir, dom, x.span, what)
+                items.append(ir)
+            return ("bin", e.op, left, ("list",) + tuple(items))
+        right = self.expr(e.right, local)
+        kind = self.kind(right)
+        if kind is not None and kind != "seq" and right != INVALID:
+            self.c.error(e.right.span, f"'{e.op}' tests membership in a sequence, not in {_KIND_WORDS[kind]}",
+                         "write the values as a list: x in [a, b]", code="type")
+            return INVALID
+        rdom = self.domain_of(right)
+        if isinstance(rdom, D.SeqDomain):
+            self.expect(left, rdom.element, e.left.span, f"an element of {self._what(right)}")
+        return ("bin", e.op, left, right)
 
     def _value(self, e: A.Expr, local: set[str], dom: D.Domain | None, what: str) -> tuple:
         """An expression where a value of `dom` is expected: a bare name that names nothing

@@ -292,7 +292,7 @@ class Unary:
 
 @dataclass(frozen=True)
 class Binary:
-    op: str  # + - * / % == != < <= > >= and or
+    op: str  # + - * / % == != < <= > >= in, not in, and, or
     left: "Expr"
     right: "Expr"
     span: Span = _span()

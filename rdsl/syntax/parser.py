@@ -29,6 +29,7 @@ _TERMINAL_WORDS = {
     "OR": "'∨' (or '|')",
     "NOT": "'not'",
     "COMPARE": "a comparison (==, !=, <, <=, >, >=)",
+    "_IN": "'in'",
     "PLUS": "'+'",
     "MINUS": "'-'",
     "MULOP": "'*', '/' or '%'",
@@ -522,6 +523,12 @@ class _ToAst(Transformer):
 
     def if_expr(self, meta, c):
         return A.IfExpr(c[0], c[1], c[2], self._s(meta))
+
+    def in_op(self, meta, c):
+        return A.Binary("in", c[0], c[1], self._s(meta))
+
+    def not_in_op(self, meta, c):
+        return A.Binary("not in", c[0], c[2], self._s(meta))
 
     def not_op(self, meta, c):
         return A.Unary("not", c[1], self._s(meta))
