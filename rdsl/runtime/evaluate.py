@@ -203,10 +203,31 @@ class Compiler:
                 return lambda ctx: o(ctx)[lo(ctx):]
             lo, hi = lo or (lambda ctx: None), hi or (lambda ctx: None)
             return lambda ctx: o(ctx)[lo(ctx):hi(ctx)]
+        if op == "table":
+            return self._table(ir)
         if op in ("list", "tuple"):
             items = [self.expr(x) for x in ir[1:]]
             return lambda ctx: tuple(f(ctx) for f in items)
         raise AssertionError(f"unknown IR {op!r}")
+
+    def _table(self, ir: tuple) -> Fn:
+        """A table entry; keyed by a field over the same values, it is the field's value index."""
+        _, name, keys, values, key = ir
+        values = tuple(_freeze(v) for v in values)
+        if key[0] in ("sym", "const"):
+            return _Constant(values[keys.index(key[1])])
+        if key[0] == "field" and getattr(self.model.fields[key[1]].domain, "values", None) == tuple(keys):
+            i = key[1]
+            return lambda ctx: values[ctx.fields[i]]
+        by_key, k = dict(zip(keys, values)), self.expr(key)
+
+        def lookup(ctx):
+            v = k(ctx)
+            try:
+                return by_key[v]
+            except (KeyError, TypeError):
+                raise GameRuntimeError(f"the table '{name}' has no entry for {v!r}") from None
+        return lookup
 
     def _membership(self, ir: tuple) -> Fn:
         """`x in s`; a field in a list of its values tests the value index against a set."""

@@ -15,7 +15,7 @@ from rdsl.semantics import domains as D
 from rdsl.semantics.expressions import Scope, StmtChecker
 from rdsl.semantics.model import (
     Act, BeliefSpec, ChannelSpec, Field, Form, Model, NodeDef, ObserveSpec, Predicate,
-    RewardSpec, Rule, UserSpec, Variable,
+    RewardSpec, Rule, Table, UserSpec, Variable,
 )
 from rdsl.semantics.templates import check_template
 from rdsl.syntax import ast as A
@@ -41,6 +41,7 @@ class Checker:
         self.pred_spans: dict[str, A.Span] = {}
         self.forms: dict[str, Form] = {}
         self.consts: dict[str, Any] = {}
+        self.tables: dict[str, Table | None] = {}
         self.variables: dict[str, Variable] = {}
         self.acts: dict[str, list[Act]] = {"system": [], "user": []}
         self.act_spans: dict[str, list[A.Span]] = {"system": [], "user": []}
@@ -226,6 +227,9 @@ class Checker:
                     self.consts[c.name] = eval_const(c.value, self.consts)
                 except ValueError as e:
                     self.error(c.value.span, str(e), code="const")
+        for t in self._items(A.TableDecl):
+            if self._unique("name", seen, t.name, t.span):
+                self._table(t, eval_const)
         for v in self._items(A.VarDecl):
             if not self._unique("name", seen, v.name, v.span):
                 continue
@@ -246,6 +250,53 @@ class Checker:
                 self.error(v.init.span, f"the initial value {_show(init)} is outside the domain of '{v.name}'", code="out-of-domain")
                 continue
             self.variables[v.name] = Variable(v.name, dom, init)
+
+    def _table(self, t: A.TableDecl, eval_const) -> None:
+        """A value of `t.domain` for every value of the key enumeration, each exactly once.
+        A table with an error is kept as None, so its uses give no second diagnostic."""
+        self.tables[t.name] = None
+        key = self._resolve_named(t.key.name, t.key.span)
+        dom = self.domain(t.domain, t.name if not isinstance(t.domain, A.DomainRef) else t.domain.name)
+        if key is None or dom is None:
+            return
+        if not isinstance(key, D.EnumDomain):
+            kind = {"range": "range", "seq": "sequence"}.get(key.kind, key.kind)
+            self.error(t.key.span, f"a table's keys are the values of an enumeration; '{t.key.name}' is a {kind} domain",
+                       code="table")
+            return
+        values: dict[str, Any] = {}
+        ok = True
+        for e in t.entries:
+            if e.key not in key.values:
+                hint = suggest(e.key, key.values) or f"the values are {', '.join(key.values)}"
+                self.error(e.span, f"'{e.key}' is not a value of {key.name}", hint, code="unknown-value")
+                ok = False
+                continue
+            if e.key in values:
+                self.error(e.span, f"'{e.key}' has two entries in the table '{t.name}'", code="duplicate")
+                ok = False
+                continue
+            try:
+                v = eval_const(e.value, self.consts)
+            except ValueError as err:
+                self.error(e.value.span, str(err), code="const")
+                ok = False
+                continue
+            v = tuple(v) if isinstance(v, list) else v
+            if not dom.contains(v):
+                hint = f"the values are {', '.join(dom.values)}" if isinstance(dom, D.EnumDomain) else None
+                self.error(e.value.span, f"{_show(v)} is outside the domain of the table '{t.name}'", hint, code="out-of-domain")
+                ok = False
+                continue
+            values[e.key] = v
+        missing = [k for k in key.values if k not in values]
+        if ok and missing:
+            self.error(t.span, f"the table '{t.name}' has no entry for {', '.join(repr(k) for k in missing[:4])}"
+                       + (f" and {len(missing) - 4} more" if len(missing) > 4 else ""),
+                       f"every value of {key.name} needs one", code="table")
+            return
+        if ok:
+            self.tables[t.name] = Table(t.name, key, dom, tuple(values[k] for k in key.values))
 
     # -- acts
     def _acts(self) -> None:
@@ -496,6 +547,7 @@ class Checker:
     def _hidden_values(self, scope) -> None:
         """A constant, variable or belief named like an enumeration value hides the value in expressions."""
         decls = [(d.name, d.span, "constant") for d in self._items(A.ConstDecl)]
+        decls += [(d.name, d.span, "table") for d in self._items(A.TableDecl)]
         decls += [(d.name, d.span, "variable") for d in self._items(A.VarDecl)]
         decls += [(d.name, d.span, "belief") for d in self._items(A.BeliefDecl)]
         for name, span, kind in decls:

@@ -3,7 +3,8 @@
 The IR is tuples: ("const", v), ("sym", name), ("var", name), ("local", name),
 ("field", i), ("belief", name), ("belief_score", name), ("draw", domain), ("confidence",),
 ("call", fn, *args), ("bin", op, l, r), ("not", e), ("neg", e), ("if", c, t, e),
-("index", o, i), ("slice", o, lo, hi), ("list", *items), ("tuple", *items).
+("index", o, i), ("slice", o, lo, hi), ("list", *items), ("tuple", *items),
+("table", name, keys, values, key).
 Statements: ("assign_var", name, e), ("assign_fields", (i, ...), e), ("if", c, then, else),
 ("choose", ((p, body), ...)), ("for", name, e, body), ("say", act, (args)), ("reset", belief).
 """
@@ -87,7 +88,7 @@ class Scope:
 
     def names(self) -> list[str]:
         c = self.c
-        return list(c.consts) + list(c.variables) + list(c.predicates) + c.belief_names + sorted(self.symbols)
+        return list(c.consts) + list(c.tables) + list(c.variables) + list(c.predicates) + c.belief_names + sorted(self.symbols)
 
 
 class StmtChecker:
@@ -101,6 +102,8 @@ class StmtChecker:
             return self.c.fields[ir[1]].domain
         if ir[0] == "var":
             return self.c.variables[ir[1]].domain
+        if ir[0] == "table":
+            return self.c.tables[ir[1]].domain
         return None
 
     def expect(self, ir: tuple, dom: D.Domain | None, span: A.Span, what: str) -> None:
@@ -131,7 +134,7 @@ class StmtChecker:
                     else "sym" if isinstance(v, str) else "seq" if isinstance(v, (tuple, list)) else None)
         if op == "sym":
             return "sym"
-        if op in ("field", "var"):
+        if op in ("field", "var", "table"):
             return _DOMAIN_KIND[type(self.domain_of(ir))]
         if op == "draw":
             return _DOMAIN_KIND[type(self.c.domains[ir[1]])]
@@ -170,6 +173,12 @@ class StmtChecker:
                 return ("const", v)
             if n in c.variables:
                 return ("var", n)
+            if n in c.tables:
+                t = c.tables[n]
+                if t is None:  # already reported
+                    return INVALID
+                c.error(e.span, f"'{n}' is a table: read one entry, as in {n}[{t.key.values[0]}]", code="table")
+                return INVALID
             if n in c.belief_names:
                 return ("belief", n)
             if n in c.predicates:
@@ -202,6 +211,9 @@ class StmtChecker:
         if isinstance(e, A.TupleExpr):
             return ("tuple",) + tuple(self.expr(x, local) for x in e.items)
         if isinstance(e, A.Index):
+            if isinstance(e.obj, A.Name) and e.obj.id in c.tables and e.obj.id not in local:
+                table = c.tables[e.obj.id]
+                return self._lookup(table, e.index, local) if table is not None else INVALID
             return ("index", self.expr(e.obj, local), self.expr(e.index, local))
         if isinstance(e, A.Slice):
             lo = self.expr(e.low, local) if e.low is not None else None
@@ -230,6 +242,16 @@ class StmtChecker:
         if isinstance(e, A.IfExpr):
             return ("if", self.expr(e.cond, local), self.expr(e.then, local), self.expr(e.orelse, local))
         raise AssertionError(e)
+
+    def _lookup(self, table, key: A.Expr, local: set[str]) -> tuple:
+        """`t[k]`: k is checked like a value of the table's key enumeration; the IR carries the
+        table whole (keys and values in the key's order)."""
+        what = f"the keys of '{table.name}'"
+        k = self._value(key, local, table.key, what)
+        self.expect(k, table.key, key.span, what)
+        if k == INVALID:
+            return INVALID
+        return ("table", table.name, table.key.values, table.values, k)
 
     def _membership(self, e: A.Binary, local: set[str]) -> tuple:
         """`x in s`: s is a sequence; in a list literal each item is checked like `x == item`."""
@@ -264,7 +286,7 @@ class StmtChecker:
 
     def _known(self, n: str, local: set[str]) -> bool:
         c = self.c
-        return (n in local or n in c.consts or n in c.variables or n in c.belief_names or n in c.predicates
+        return (n in local or n in c.consts or n in c.tables or n in c.variables or n in c.belief_names or n in c.predicates
                 or n in self.scope.symbols or n in c.forms)
 
     def _what(self, ir: tuple) -> str:
@@ -272,6 +294,8 @@ class StmtChecker:
             return f"'{self.c.fields[ir[1]].label}'"
         if ir[0] == "var":
             return f"'{ir[1]}'"
+        if ir[0] == "table":
+            return f"the entries of '{ir[1]}'"
         return "it"
 
     def _call(self, e: A.Call, local: set[str]) -> tuple:
@@ -396,8 +420,9 @@ class StmtChecker:
             fi = pred.fields[0]
             self.expect(value, c.fields[fi].domain, s.value.span, f"'{c.fields[fi].label}'")
             return ("assign_fields", (fi,), value)
-        if s.target in c.consts:
-            c.error(s.span, f"'{s.target}' is a constant and cannot be assigned", code="assign")
+        if s.target in c.consts or s.target in c.tables:
+            c.error(s.span, f"'{s.target}' is a {'constant' if s.target in c.consts else 'table'} and cannot be assigned",
+                    code="assign")
         elif s.target in c.belief_names:
             c.error(s.span, f"'{s.target}' is a belief: it changes only with observations ('reset {s.target}' clears it)", code="assign")
         elif s.target in local:

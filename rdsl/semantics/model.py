@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from rdsl.semantics.domains import Domain
+from rdsl.semantics.domains import Domain, EnumDomain
 from rdsl.syntax.ast import NOWHERE, Span
 
 IR = tuple  # ("op", ...) trees; see docs/architecture.md
@@ -59,6 +59,17 @@ class Variable:
     name: str
     domain: Domain
     init: Any
+
+
+@dataclass(frozen=True)
+class Table:
+    """A constant table: `values[i]` belongs to the i-th value of `key`. Expressions that
+    read it carry it whole in their IR ("table", ...), so the model needs no copy."""
+
+    name: str
+    key: EnumDomain
+    domain: Domain
+    values: tuple[Any, ...]
 
 
 @dataclass(frozen=True)

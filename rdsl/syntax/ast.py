@@ -317,6 +317,24 @@ class ConstDecl:
 
 
 @dataclass(frozen=True)
+class TableEntry:
+    key: str
+    value: Expr
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class TableDecl:
+    """`const name: Key -> Domain = {k: v, …}`: a constant value for each value of an enumeration."""
+
+    name: str
+    key: "DomainRef"
+    domain: "DomainExpr"
+    entries: tuple[TableEntry, ...]
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
 class VarDecl:
     name: str
     domain: DomainExpr
@@ -553,7 +571,7 @@ class LearningDecl:
 
 Item = Union[
     GameDecl, ImportDecl, DomainDecl, PredicateDecl, FormDecl, GoalDecl, ActDecl,
-    AllowDecl, ConstDecl, VarDecl, RuleDecl, UserModel, ChannelDecl, BeliefDecl,
+    AllowDecl, ConstDecl, TableDecl, VarDecl, RuleDecl, UserModel, ChannelDecl, BeliefDecl,
     RewardDecl, LearningDecl,
 ]
 

@@ -287,7 +287,7 @@ def _cover(stmts) -> A.Span | None:
 def _kind(item: A.Item) -> str:
     if isinstance(item, A.ActDecl):
         return f"act-{item.side}"
-    if isinstance(item, (A.ConstDecl, A.VarDecl)):
+    if isinstance(item, (A.ConstDecl, A.TableDecl, A.VarDecl)):
         return "variables"
     return type(item).__name__
 
@@ -443,6 +443,8 @@ class _Formatter:
             self.valued(0, f"const {it.name} = ", it.value)
         elif isinstance(it, A.VarDecl):
             self.valued(0, f"var {it.name}: {domain(it.domain)} = ", it.init)
+        elif isinstance(it, A.TableDecl):
+            self.table(it)
         elif isinstance(it, A.RuleDecl):
             self.rule(it)
         elif isinstance(it, A.UserModel):
@@ -457,6 +459,21 @@ class _Formatter:
             self.learning(it)
         else:  # pragma: no cover - a new kind of item needs a case here
             raise TypeError(f"cannot format {type(it).__name__}")
+
+    def table(self, it: A.TableDecl) -> None:
+        """On one line when it fits and holds no comment; otherwise an entry per line."""
+        head = f"const {it.name}: {it.key.name} -> {domain(it.domain)} = {{"
+        entries = [f"{e.key}: {expr(e.value)}" for e in it.entries]
+        one = head + ", ".join(entries) + "}"
+        if self.fits(0, one) and not self.pending_inside(it.span):
+            self.line(0, one)
+            return
+        self.line(0, head)
+        for e, text in zip(it.entries, entries):
+            self.flush(_start(e.span), 1)
+            self.line(1, text + ",")
+        self.flush(_end(it.span), 1)
+        self.line(0, "}")
 
     # -- layout helpers
     def fill(self, level: int, prefix: str, items: list[str], suffix: str = "") -> None:

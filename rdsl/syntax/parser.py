@@ -456,6 +456,12 @@ class _ToAst(Transformer):
     def const_decl(self, meta, c):
         return A.ConstDecl(str(c[0]), c[1], self._s(meta))
 
+    def table_decl(self, meta, c):
+        return A.TableDecl(str(c[0]), c[1], c[2], tuple(c[3:]), self._s(meta))
+
+    def table_entry(self, meta, c):
+        return A.TableEntry(str(c[0]), c[1], self._s(meta))
+
     def var_decl(self, meta, c):
         return A.VarDecl(str(c[0]), c[1], c[2], self._s(meta))
 

@@ -1,0 +1,66 @@
+"""Constant tables, `const t: Key -> Domain = {k: v, …}`, read as `t[k]`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from rdsl.compiler.compile import compile_file
+from rdsl.runtime.env import DialogueEnv
+from rdsl.syntax import ast as A
+from rdsl.syntax.parser import parse_text
+
+from runtime_helpers import field, sys_act, user_act
+
+FIXTURE = Path(__file__).parent / "fixtures" / "tables.rdl"
+
+
+def value(g, env, name):
+    i = field(g, name)
+    return g.model.fields[i].domain.value(env.ctx.fields[i])
+
+
+def test_a_table_parses_to_its_entries_in_order():
+    mod = parse_text(FIXTURE.read_text(encoding="utf-8"), str(FIXTURE))
+    tables = {t.name: t for t in mod.items if isinstance(t, A.TableDecl)}
+    assert list(tables) == ["key", "options", "after", "hints"]
+    assert [(e.key, e.value.id) for e in tables["key"].entries] == [("Capital", "A"), ("Planets", "B"), ("Spider", "C")]
+    assert tables["options"].key.name == "Quiz" and isinstance(tables["options"].domain, A.RangeDomain)
+
+
+def test_entries_are_read_by_field_by_variable_and_by_constant_key():
+    g, _, _ = compile_file(FIXTURE)
+    env = DialogueEnv(g, noise=False)
+    env.reset(0)
+    seen = []
+    for _ in range(3):
+        question = value(g, env, "Question")
+        env.step(sys_act(g, "Ask()"))  # count := options[Question]; the user answers key[Question]
+        seen.append((question, env.ctx.vars["count"], value(g, env, "Right")))
+        env.step(sys_act(g, "Next()"))  # Question := after[Question]
+    assert seen == [("Capital", 3, "yes"), ("Planets", 4, "yes"), ("Spider", 3, "yes")]
+    assert value(g, env, "Question") == "Capital" and env.done
+
+
+def test_a_wrong_answer_in_a_hint_list_still_counts():
+    """`o in hints[Question]`: Planets has hints [B, C], so the answer C is right there."""
+    g, _, _ = compile_file(FIXTURE)
+    env = DialogueEnv(g, noise=False)
+    env.reset(0)
+    env.step(sys_act(g, "Ask()"))
+    env.step(sys_act(g, "Next()"))
+    env.step(sys_act(g, "Ask()"), user_acts=[user_act(g, "Answer(C)")])
+    assert value(g, env, "Question") == "Planets" and value(g, env, "Right") == "yes"
+    env.step(sys_act(g, "Next()"))
+    env.step(sys_act(g, "Ask()"), user_acts=[user_act(g, "Answer(A)")])
+    assert value(g, env, "Question") == "Spider" and value(g, env, "Right") == "no"
+
+
+def test_a_variable_key_and_a_constant_key():
+    text = FIXTURE.read_text(encoding="utf-8").replace(
+        "var rounds: 0 .. 3 = 0", "var rounds: 0 .. 3 = 0\nvar q: Quiz = Spider").replace(
+        "    count := options[Question]", "    count := options[q] + options[Capital] - 3")
+    g, _, _ = compile_file(FIXTURE, text=text)
+    env = DialogueEnv(g, noise=False)
+    env.reset(0)
+    env.step(sys_act(g, "Ask()"))
+    assert env.ctx.vars["count"] == 3  # options[Spider] + options[Capital] - 3
