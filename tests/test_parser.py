@@ -66,7 +66,7 @@ def lit(pred: str, *values: str) -> A.Literal:
 
 
 def test_there_are_enough_fixtures():
-    assert 6 <= len(FIXTURE_FILES) <= 10
+    assert 6 <= len(FIXTURE_FILES) <= 16  # one per construct family
     assert (FIXTURES / "lib" / "common.rdl").is_file()
 
 

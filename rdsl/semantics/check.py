@@ -332,6 +332,10 @@ class Checker:
     def match_acts(self, side: str, pattern: A.ActPattern, binding: bool) -> tuple[list[int], list[tuple[tuple[str, Any], ...]]]:
         """Indices of the acts a pattern matches and, for each, the values its variables bind."""
         acts = self.acts[side]
+        if pattern.name == A.ANY_ACT:
+            if not acts:
+                self.error(pattern.span, f"'_' matches every {side} act, and the game declares none", code="unknown-act")
+            return list(range(len(acts))), [() for _ in acts]
         same_name = [i for i, a in enumerate(acts) if a.name == pattern.name]
         if not same_name:
             names = sorted({a.label for a in acts} | {a.name for a in acts})
@@ -606,13 +610,25 @@ class Checker:
         if m.silence is not None:
             matched = self.match_acts("user", m.silence, binding=False)[0]
             silence = matched[0] if matched else None
+            if len(matched) > 1:
+                labels = [self.acts["user"][i].label for i in matched]
+                self.error(m.silence.span, f"'silence' names one user act; '{_pattern_text(m.silence)}' matches "
+                           f"{len(matched)} ({', '.join(labels[:3])}{', …' if len(labels) > 3 else ''})", code="silence")
         responses = []
+        answered: dict[int, A.Span] = {}  # system act -> the first response without `when` that answers it
         for r in m.responses:
             acts, binds = [], []
             for pat in r.patterns:
                 a, b = self.match_acts("system", pat, binding=True)
                 acts += a
                 binds += b
+            if acts and all(a in answered for a in acts):
+                first = answered[acts[0]]
+                self.warning(r.span, "this response never runs: an earlier 'respond' without 'when' answers every act it matches",
+                             f"the first response to the same acts is at {first}; put the more specific one first", code="shadowed")
+            if r.when is None:
+                for a in acts:
+                    answered.setdefault(a, r.span)
             local = _common_locals(binds)
             when = stmts.expr(r.when, local) if r.when is not None else None
             responses.append(Rule("system", tuple(acts), tuple(binds), when, stmts.block(r.body, local, side="user")))
@@ -717,6 +733,8 @@ def _common_locals(binds: list[tuple[tuple[str, Any], ...]]) -> set[str]:
 
 
 def _pattern_text(p: A.ActPattern) -> str:
+    if p.name == A.ANY_ACT:
+        return "_"
     def one(a):
         if isinstance(a, A.PatName):
             return a.name

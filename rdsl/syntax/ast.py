@@ -208,9 +208,12 @@ class PatTyped:
 PatternArg = Union[PatName, PatAny, PatTyped]
 
 
+ANY_ACT = "_"  # the name of the pattern `_`: every act of its side
+
+
 @dataclass(frozen=True)
 class ActPattern:
-    name: str
+    name: str  # ANY_ACT for `_`
     args: tuple[PatternArg, ...]
     span: Span = _span()
 

@@ -180,6 +180,8 @@ def pattern_arg(a: A.PatternArg) -> str:
 
 
 def pattern(p: A.ActPattern) -> str:
+    if p.name == A.ANY_ACT:
+        return "_"
     return f"{p.name}({', '.join(pattern_arg(a) for a in p.args)})"
 
 

@@ -426,6 +426,9 @@ class _ToAst(Transformer):
         args = tuple(c[1]) if len(c) > 1 else ()
         return A.ActPattern(str(c[0]), args, self._s(meta))
 
+    def act_any(self, meta, c):
+        return A.ActPattern(A.ANY_ACT, (), self._s(meta))
+
     def pattern_args(self, meta, c):
         return list(c)
 
