@@ -5,7 +5,8 @@ sequence of user acts, coherent with the game's probability, otherwise one rando
 user act); every act through each channel that carries it (mis-recognised with
 the channel's error rate, a confidence drawn from its right/wrong distribution);
 the beliefs updated from the channels the run enables; the perceived acts' effects;
-the end-of-turn effects; then the new relational state. Every draw comes from one
+the end-of-turn effects; the `becomes` rewards whose condition turned true; then the
+new relational state. Every draw comes from one
 numpy Generator seeded at `reset`.
 """
 
@@ -110,6 +111,8 @@ class DialogueEnv:
         self.silence = m.user.silence
         self.turn_reward = c.expr(m.reward.turn) if m.reward.turn is not None else None
         self.goal_reward = c.expr(m.reward.goal) if m.reward.goal is not None else None
+        self.becomes = [(c.expr(cond), c.expr(value)) for cond, value in m.reward.becomes]
+        self._held: list[bool] = []  # each `becomes` condition at the end of the last turn
         self.act_rewards: dict[tuple[str, int], list] = {}
         for side, acts, value in m.reward.acts:
             f = c.expr(value)
@@ -166,6 +169,7 @@ class DialogueEnv:
         self.done = False
         self.truncated = False
         self.history = []
+        self._held = [bool(cond(ctx)) for cond, _ in self.becomes]
         self._locate()
         return self.state
 
@@ -213,6 +217,8 @@ class DialogueEnv:
         for when, body in self.on_turn:
             if when is None or when(ctx):
                 body(ctx)
+        if self.becomes:
+            reward += self._rising()
         self.turns += 1
         self._locate()
         if self.at_goal:
@@ -227,6 +233,16 @@ class DialogueEnv:
         return self.state, float(reward), self.done
 
     # ------------------------------------------------------------ the turn
+    def _rising(self) -> float:
+        """The `becomes` rewards whose condition turned true in this turn."""
+        ctx, paid, held = self.ctx, 0.0, self._held
+        for k, (cond, value) in enumerate(self.becomes):
+            now = bool(cond(ctx))
+            if now and not held[k]:
+                paid += value(ctx)
+            held[k] = now
+        return paid
+
     def _fire(self, rules: list, act: int) -> None:
         ctx = self.ctx
         for binds, when, body in rules:

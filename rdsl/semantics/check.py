@@ -12,7 +12,7 @@ from typing import Any
 
 from rdsl.diagnostics import Diagnostic, RdslError, suggest
 from rdsl.semantics import domains as D
-from rdsl.semantics.expressions import Scope, StmtChecker
+from rdsl.semantics.expressions import _KIND_WORDS, Scope, StmtChecker
 from rdsl.semantics.model import (
     Act, BeliefSpec, ChannelSpec, Field, Form, Model, NodeDef, ObserveSpec, Predicate,
     RewardSpec, Rule, Table, UserSpec, Variable,
@@ -650,10 +650,21 @@ class Checker:
                 a, b = self.match_acts(ra.side, pat, binding=False)
                 idx += a
             acts.append((ra.side, tuple(idx), stmts.expr(ra.value, set())))
+        becomes = []
+        for b in r.becomes:
+            cond, value = stmts.expr(b.condition, set()), stmts.expr(b.value, set())
+            kind = stmts.kind(cond)
+            if kind not in (None, "bool"):
+                self.error(b.condition.span, f"a 'becomes' condition is true or false, not {_KIND_WORDS[kind]}",
+                           "compare it: x == value", code="type")
+            if stmts.kind(value) not in (None, "num"):
+                self.error(b.value.span, f"a reward is a number, not {_KIND_WORDS[stmts.kind(value)]}", code="type")
+            becomes.append((cond, value))
         return RewardSpec(
             stmts.expr(r.turn, set()) if r.turn is not None else None,
             stmts.expr(r.goal, set()) if r.goal is not None else None,
             tuple(acts),
+            tuple(becomes),
         )
 
     def _learning(self):

@@ -133,6 +133,7 @@ class RewardSpec:
     turn: IR | None
     goal: IR | None
     acts: tuple[tuple[str, tuple[int, ...], IR], ...]
+    becomes: tuple[tuple[IR, IR], ...] = ()  # (condition, value): paid when the condition turns true
 
 
 @dataclass(frozen=True)

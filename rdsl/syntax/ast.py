@@ -550,11 +550,21 @@ class RewardAct:
 
 
 @dataclass(frozen=True)
+class RewardBecomes:
+    """`becomes COND: VALUE`: paid at the end of the turn in which COND turns true."""
+
+    condition: Expr
+    value: Expr
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
 class RewardDecl:
     turn: Expr | None
     goal: Expr | None
     acts: tuple[RewardAct, ...]
     span: Span = _span()
+    becomes: tuple[RewardBecomes, ...] = ()
 
 
 @dataclass(frozen=True)

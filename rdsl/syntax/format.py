@@ -701,7 +701,9 @@ class _Formatter:
             entries.append((f"goal {expr(r.goal)}", _start(r.goal.span)))
         for a in r.acts:
             entries.append((f"on {a.side} {patterns(a.patterns)} {expr(a.value)}", _start(a.span)))
-        self._one_item_block("reward", entries, r.span)
+        for b in r.becomes:
+            entries.append((f"becomes {expr(b.condition)}: {expr(b.value)}", _start(b.span)))
+        self._one_item_block("reward", _in_source_order(entries), r.span)
 
     def learning(self, lg: A.LearningDecl) -> None:
         entries = []
@@ -713,6 +715,14 @@ class _Formatter:
                 text += f" min {signed(s.minimum)}"
             entries.append((text, _start(s.span)))
         self._one_item_block("learning", entries, lg.span)
+
+
+def _in_source_order(entries: list[tuple[str, tuple[int, int] | None]]) -> list:
+    """Entries as they were written (so comments between them stay put); as given when
+    some have no position (an AST built in code)."""
+    if any(start is None for _, start in entries):
+        return entries
+    return sorted(entries, key=lambda e: e[1])
 
 
 def distribution(d: A.Distribution) -> str:

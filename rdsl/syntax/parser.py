@@ -699,21 +699,26 @@ class _ToAst(Transformer):
     # -- reward and learning
     def reward_decl(self, meta, c):
         turn = goal = None
-        acts = []
+        acts, becomes = [], []
         for kind, value in c:
             if kind == "turn":
                 turn = value
             elif kind == "goal":
                 goal = value
+            elif kind == "becomes":
+                becomes.append(value)
             else:
                 acts.append(value)
-        return A.RewardDecl(turn, goal, tuple(acts), self._s(meta))
+        return A.RewardDecl(turn, goal, tuple(acts), self._s(meta), tuple(becomes))
 
     def reward_turn(self, meta, c):
         return ("turn", c[0])
 
     def reward_goal(self, meta, c):
         return ("goal", c[0])
+
+    def reward_becomes(self, meta, c):
+        return ("becomes", A.RewardBecomes(c[0], c[1], self._s(meta)))
 
     def reward_act(self, meta, c):
         return ("act", A.RewardAct(c[0], c[1], c[2], self._s(meta)))
