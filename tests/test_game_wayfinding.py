@@ -88,3 +88,32 @@ def test_cli_train_json(tmp_path):
     summary = json.loads(r.stdout)
     assert summary["game"] == "wayfinding" and summary["dialogues"] == 1500
     assert (tmp_path / "policy.npz").exists()
+
+
+# The reward as it was first written: an item per grounding rule, each evaluated before its act's rules.
+PER_ACT_ITEMS = """\
+    on system Request(Time) if Destination.status == filled and heard_place != goal_place then wrong else 0
+    on system Request(Mode) if Time.status == filled and heard_hour != goal_hour then wrong else 0
+    on system Provide(Route) if Mode.status == filled and heard_access != goal_access then wrong else 0
+    on user Confirm(Yes) if (Destination.status == confirming or Destination.status == implied) and heard_place != goal_place then wrong else 0
+    on user Confirm(Yes) if (Time.status == confirming or Time.status == implied) and heard_hour != goal_hour then wrong else 0
+    on user Confirm(Yes) if Mode.status == confirming and heard_access != goal_access then wrong else 0
+    on user InformTime(_) | InformMode(_) | Silence() if Destination.status == implied and heard_place != goal_place then wrong else 0
+    on user InformDestination(_) | InformMode(_) | Silence() if Time.status == implied and heard_hour != goal_hour then wrong else 0
+"""
+
+
+def test_becomes_items_pay_what_the_per_act_items_paid(compiled):
+    """docs/wayfinding.md: the three `becomes` items replaced eight per-act items with equal results."""
+    compiled, _ = compiled
+    text = GAME.read_text(encoding="utf-8")
+    start = text.index("    // a slot settled on a wrong value")
+    end = text.index("}\n", start)
+    old, _, _ = compile_file(GAME, text=text[:start] + PER_ACT_ITEMS + text[end:])
+    assert len(old.model.reward.acts) == 8 and not old.model.reward.becomes
+    assert len(compiled.model.reward.becomes) == 3 and not compiled.model.reward.acts
+    settings = Settings.from_game(compiled, dialogues=1500)
+    for seed in (0, 1):
+        new_run, old_run = train(compiled, settings, seed=seed), train(old, settings, seed=seed)
+        np.testing.assert_array_equal(new_run.rewards, old_run.rewards)
+        assert new_run.agent.q == old_run.agent.q
