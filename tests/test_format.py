@@ -457,3 +457,39 @@ def test_fmt_json_reports_each_file(tmp_path):
     doc = _json.loads(r.stdout)
     assert doc["ok"] is False
     assert [f["canonical"] for f in doc["files"]] == [False, True]
+
+
+def test_sub_items_keep_their_order_and_their_comments():
+    """User model, channel, belief and reward items print in the order written, so a comment
+    between two of them stays between them."""
+    src = """\
+game g
+predicate P = {a, b}
+l01 := P(a)
+l02 := P(b)
+goal l02
+system Go()
+user Yes()
+allow l01: Go()
+user model {
+    respond Go() { say Yes() }
+    // the child mostly answers
+    coherence 0.9
+}
+channel ears {
+    carries Yes()
+    // a noisy room
+    error 0.2
+}
+reward {
+    on system Go() -1
+    // the cost of a turn
+    turn -1
+}
+"""
+    out = fmt(src)
+    assert "    respond Go() { say Yes() }\n    // the child mostly answers\n    coherence 0.9\n" in out
+    assert "    carries Yes()\n    // a noisy room\n    error 0.2\n" in out
+    assert "    on system Go() -1\n    // the cost of a turn\n    turn -1\n" in out
+    assert parse_text(out).items == parse_text(src).items
+    assert fmt(out) == out

@@ -39,6 +39,7 @@ import tempfile
 from dataclasses import dataclass
 from decimal import Decimal
 from pathlib import Path
+from typing import Callable
 
 from rdsl.syntax import ast as A
 from rdsl.syntax.parser import Comment, _unquote, parse_text, parse_text_with_comments
@@ -598,26 +599,31 @@ class _Formatter:
             head += f" when {expr(r.when)}"
         self.block(0, head, r.body, r.span)
 
+    def parts(self, parts: list[tuple[A.Span | None, Callable[[], None]]]) -> None:
+        """Sub-items of a block, each printed after the comments before it, in source order
+        (so comments stay between the items they were written between)."""
+        keyed = [((span, emit), _start(span)) for span, emit in parts]
+        for (span, emit), _ in _in_source_order(keyed):
+            self.flush(_start(span), 1)
+            emit()
+
     def user_model(self, u: A.UserModel) -> None:
         self.line(0, "user model {")
+        parts: list = []
         if u.coherence is not None:
-            self.flush(_start(u.coherence_span), 1)
-            self.line(1, f"coherence {signed(u.coherence)}")
+            parts.append((u.coherence_span, lambda: self.line(1, f"coherence {signed(u.coherence)}")))
         if u.silence is not None:
-            self.flush(_start(u.silence.span), 1)
-            self.line(1, f"silence {pattern(u.silence)}")
+            parts.append((u.silence.span, lambda: self.line(1, f"silence {pattern(u.silence)}")))
         if u.on_start:
             cover = _cover(u.on_start)
-            self.flush(_start(cover), 1)
-            self.block(1, "on start", u.on_start, cover)
+            parts.append((cover, lambda: self.block(1, "on start", u.on_start, cover)))
         for r in u.responses:
-            self.flush(_start(r.span), 1)
             head = f"respond {patterns(r.patterns)}" + (f" when {expr(r.when)}" if r.when is not None else "")
-            self.block(1, head, r.body, r.span)
+            parts.append((r.span, lambda head=head, r=r: self.block(1, head, r.body, r.span)))
         if u.otherwise is not None:
-            cover = _cover(u.otherwise)
-            self.flush(_start(cover), 1)
-            self.block(1, "otherwise", u.otherwise, cover)
+            other = _cover(u.otherwise)
+            parts.append((other, lambda: self.block(1, "otherwise", u.otherwise, other)))
+        self.parts(parts)
         self.flush(_end(u.span), 1)
         self.line(0, "}")
 
@@ -626,39 +632,35 @@ class _Formatter:
             self.line(0, f"channel {c.name} {{ }}")
             return
         self.line(0, f"channel {c.name} {{")
+        parts: list = []
         if c.error is not None:
-            self.flush(_start(c.error_span), 1)
-            self.line(1, f"error {signed(c.error)}")
+            parts.append((c.error_span, lambda: self.line(1, f"error {signed(c.error)}")))
         if c.right is not None:
-            self.flush(_start(c.right.span), 1)
-            self.line(1, f"confidence {distribution(c.right)} right, {distribution(c.wrong)} wrong")
+            parts.append((c.right.span, lambda: self.line(
+                1, f"confidence {distribution(c.right)} right, {distribution(c.wrong)} wrong")))
         if c.carries:
-            self.flush(_start(c.carries[0].span), 1)
-            self.fill(1, "carries ", [pattern(p) for p in c.carries])
+            parts.append((c.carries[0].span, lambda: self.fill(1, "carries ", [pattern(p) for p in c.carries])))
+        self.parts(parts)
         self.flush(_end(c.span), 1)
         self.line(0, "}")
 
     def belief(self, b: A.BeliefDecl) -> None:
         self.line(0, f"belief {b.name}: {b.domain.name} {{")
+        parts: list = []
         if b.slots is not None:
-            self.flush(_start(b.slots.span), 1)
-            self.valued(1, "slots ", b.slots)
+            parts.append((b.slots.span, lambda: self.valued(1, "slots ", b.slots)))
         if b.start is not None:
-            self.flush(_start(b.start.span), 1)
-            self.valued(1, "start ", b.start)
+            parts.append((b.start.span, lambda: self.valued(1, "start ", b.start)))
         for n in b.nodes:
-            self.flush(_start(n.span), 1)
             given = f" given {', '.join(n.parents)}" if n.parents else ""
-            self.cpt(f"node {n.name}: {n.domain.name}{given} = ", n.cpt, n.span)
+            parts.append((n.span, lambda n=n, given=given: self.cpt(f"node {n.name}: {n.domain.name}{given} = ", n.cpt, n.span)))
         for o in b.observes:
-            self.flush(_start(o.span), 1)
-            self.line(1, f"observe {o.node} from {o.channel} {pattern(o.pattern)}")
+            parts.append((o.span, lambda o=o: self.line(1, f"observe {o.node} from {o.channel} {pattern(o.pattern)}")))
         if b.estimate is not None:
-            self.flush(_start(b.estimate_span), 1)
-            self.line(1, f"estimate {b.estimate}")
+            parts.append((b.estimate_span, lambda: self.line(1, f"estimate {b.estimate}")))
         for ch in b.chains:
-            self.flush(_start(ch.span), 1)
-            self.cpt(f"chain {ch.node} given {ch.parent} = ", ch.cpt, ch.span)
+            parts.append((ch.span, lambda ch=ch: self.cpt(f"chain {ch.node} given {ch.parent} = ", ch.cpt, ch.span)))
+        self.parts(parts)
         self.flush(_end(b.span), 1)
         self.line(0, "}")
 
