@@ -45,11 +45,11 @@ def _parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     t.add_argument("file", metavar="FILE")
     _learning_flags(t)
-    t.add_argument("--seed", type=int, default=None,
+    t.add_argument("--seed", type=_seed_value, default=None,
                    help="the one seed every random draw flows from (default: the game's learning seed, else 0)")
     t.add_argument("--channels", default="joint", metavar="C",
                    help="channels that feed the beliefs: joint (all), or names such as speech or speech,gesture")
-    t.add_argument("--window", type=int, default=None, metavar="W", help="dialogues in the first and last windows (default 1000)")
+    t.add_argument("--window", type=_count, default=None, metavar="W", help="dialogues in the first and last windows (default 1000)")
     t.add_argument("--out", metavar="DIR", help="write policy.npz, curve.csv and summary.json to DIR")
     t.add_argument("--json", action="store_true", help="print the summary as one JSON object (no progress bar)")
     t.add_argument("--resume", metavar="DIR", help="continue the interrupted run whose checkpoint is in DIR "
@@ -59,10 +59,10 @@ def _parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     s.add_argument("file", metavar="FILE")
     s.add_argument("--policy", metavar="P", help="a policy.npz from rdsl train (default: random among the allowed acts)")
-    s.add_argument("--seed", type=int, default=None, help="default: the game's learning seed, else 0")
-    s.add_argument("-n", type=int, default=1, metavar="N", help="number of dialogues (default 1)")
+    s.add_argument("--seed", type=_seed_value, default=None, help="default: the game's learning seed, else 0")
+    s.add_argument("-n", type=_count, default=1, metavar="N", help="number of dialogues (default 1)")
     s.add_argument("--channels", default="joint", metavar="C")
-    s.add_argument("--max-turns", type=int, default=None, metavar="N")
+    s.add_argument("--max-turns", type=_count, default=None, metavar="N")
     s.add_argument("--unbind", action="append", default=[], metavar="FIELD")
     s.add_argument("--json", action="store_true", help="print the dialogues as JSON")
 
@@ -70,11 +70,11 @@ def _parser() -> argparse.ArgumentParser:
                        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     e.add_argument("file", metavar="FILE")
     _learning_flags(e)
-    e.add_argument("--seeds", type=int, default=10, metavar="N", help="seeds 0..N-1 for every condition (default 10)")
-    e.add_argument("--window", type=int, default=1000, metavar="W")
-    e.add_argument("--conditions", default="joint,speech,gesture", metavar="C,…",
-                   help="comma-separated channel conditions (default joint,speech,gesture)")
-    e.add_argument("--jobs", type=int, default=None, metavar="N", help="parallel processes (default: the number of cores)")
+    e.add_argument("--seeds", type=_count, default=10, metavar="N", help="seeds 0..N-1 for every condition (default 10)")
+    e.add_argument("--window", type=_count, default=1000, metavar="W")
+    e.add_argument("--conditions", default=None, metavar="C,…",
+                   help="comma-separated channel conditions (default: joint, then each of the game's channels alone)")
+    e.add_argument("--jobs", type=_count, default=None, metavar="N", help="parallel processes (default: the number of cores)")
     e.add_argument("--out", metavar="DIR", default=None, help="write results.json, results.csv and learning_curves.png (default out/experiment)")
     e.add_argument("--json", action="store_true", help="print the results as one JSON object (no progress bar)")
     f = sub.add_parser("fmt", help="print game files in canonical form (or check or rewrite them)", epilog=EPILOG,
@@ -93,7 +93,7 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument("--policy", metavar="P", help="a policy.npz from rdsl train (default: random among the allowed acts)")
     pl.add_argument("--noise", action="store_true", help="pass your acts through the game's simulated channels")
     pl.add_argument("--trace", action="store_true", help="after each turn: state, belief, allowed acts with values, why this form")
-    pl.add_argument("--seed", type=int, default=None)
+    pl.add_argument("--seed", type=_seed_value, default=None)
     pl.add_argument("--channels", default="joint", metavar="C")
     pl.add_argument("--json", action="store_true", help="print each turn as one JSON line")
     pl.set_defaults(face="rdsl.faces.play")
@@ -103,13 +103,14 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("file", metavar="FILE")
     sw.add_argument("--grid", action="append", default=[], metavar="NAME=V1,V2,…",
                     help="a learning setting and its values, e.g. alpha=0.05,0.1,0.2; repeatable")
-    sw.add_argument("--seeds", type=int, default=3, metavar="N")
-    sw.add_argument("--dialogues", type=int, default=None, metavar="N")
-    sw.add_argument("--window", type=int, default=1000, metavar="W")
-    sw.add_argument("--conditions", default="joint,speech,gesture", metavar="C,…")
+    sw.add_argument("--seeds", type=_count, default=3, metavar="N")
+    sw.add_argument("--dialogues", type=_count, default=None, metavar="N")
+    sw.add_argument("--window", type=_count, default=1000, metavar="W")
+    sw.add_argument("--conditions", default=None, metavar="C,…",
+                    help="default: joint, then each of the game's channels alone")
     sw.add_argument("--backend", choices=("local", "ray"), default="local")
     sw.add_argument("--address", metavar="ADDR", help="a Ray cluster's address (default: start a local one)")
-    sw.add_argument("--jobs", type=int, default=None, metavar="N")
+    sw.add_argument("--jobs", type=_count, default=None, metavar="N")
     sw.add_argument("--out", metavar="DIR", default=None)
     sw.add_argument("--json", action="store_true")
     sw.set_defaults(face="rdsl.runtime.sweep")
@@ -123,21 +124,54 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _count(text: str) -> int:
+    """A whole number, at least 1 (a flag's type: argparse reports a bad one as a usage error)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} is less than 1")
+    return value
+
+
+def _seed_value(text: str) -> int:
+    """A seed: a whole number, 0 or more (numpy's SeedSequence takes no negative one)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{value} is negative; a seed is 0 or more")
+    return value
+
+
+def _probability(text: str) -> float:
+    """A number in [0, 1]: a step size, a discount, an exploration rate or a decay."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"{value} is outside [0, 1]")
+    return value
+
+
 def _compile_flags(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--max-states", type=int, default=None, metavar="N", help="relational state budget (default 10,000,000)")
+    p.add_argument("--max-states", type=_count, default=None, metavar="N", help="relational state budget (default 10,000,000)")
     p.add_argument("--verify-networks", action="store_true", help="also run pgmpy's check_model on every network (slower)")
 
 
 def _learning_flags(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("learning settings (default: the game's learning block)")
-    g.add_argument("--dialogues", type=int, default=None, metavar="N")
-    g.add_argument("--max-turns", type=int, default=None, metavar="N")
-    g.add_argument("--alpha", type=float, default=None)
-    g.add_argument("--alpha-decay", type=float, default=None)
-    g.add_argument("--gamma", type=float, default=None)
-    g.add_argument("--epsilon", type=float, default=None)
-    g.add_argument("--epsilon-decay", type=float, default=None)
-    g.add_argument("--epsilon-min", type=float, default=None)
+    g.add_argument("--dialogues", type=_count, default=None, metavar="N")
+    g.add_argument("--max-turns", type=_count, default=None, metavar="N")
+    g.add_argument("--alpha", type=_probability, default=None)
+    g.add_argument("--alpha-decay", type=_probability, default=None)
+    g.add_argument("--gamma", type=_probability, default=None)
+    g.add_argument("--epsilon", type=_probability, default=None)
+    g.add_argument("--epsilon-decay", type=_probability, default=None)
+    g.add_argument("--epsilon-min", type=_probability, default=None)
     g.add_argument("--unbind", action="append", default=[], metavar="FIELD",
                    help="leave FIELD (Predicate.field) unbound in every form; repeatable")
 
@@ -289,14 +323,14 @@ def _bar(total: int, label: str, enabled: bool):
     return bar()
 
 
-def _check_channels(game, spec: str) -> bool:
+def _check_channels(game, spec: str, flag: str = "--channels") -> bool:
     from rdsl.runtime.env import parse_channels
 
     try:
         parse_channels(game, spec)
         return True
     except ValueError as e:
-        print(f"rdsl: --channels: {e}", file=sys.stderr)
+        print(f"rdsl: {flag}: {e}", file=sys.stderr)
         return False
 
 
@@ -413,11 +447,12 @@ def cmd_experiment(args) -> int:
     game = _game(args)
     if game is None:
         return EXIT_ERROR
-    conditions = tuple(c.strip() for c in args.conditions.split(";" if ";" in args.conditions else ","))
-    if ";" not in args.conditions and all(c in {ch.name for ch in game.model.channels} | {"joint"} for c in conditions):
-        pass
+    if args.conditions is None:
+        conditions = X.default_conditions(game)
+    else:  # `;` separates conditions that are themselves channel sets: "joint;speech,touch"
+        conditions = tuple(c.strip() for c in args.conditions.split(";" if ";" in args.conditions else ","))
     for c in conditions:
-        if not _check_channels(game, c):
+        if not _check_channels(game, c, "--conditions"):
             return EXIT_USAGE
     settings = _settings(game, args)
     seeds = list(range(args.seeds))

@@ -42,3 +42,36 @@ def test_a_state_no_form_covers_is_an_error_not_a_traceback(tmp_path):
     assert r.returncode == 1
     assert "Traceback" not in r.stderr
     assert f"{game}: the game did something impossible at run time: no logical form holds" in r.stderr
+
+
+import pytest  # noqa: E402
+
+
+@pytest.mark.parametrize("command, flag, value, message", [
+    ("train", "--dialogues", "0", "argument --dialogues: 0 is less than 1"),
+    ("train", "--window", "-3", "argument --window: -3 is less than 1"),
+    ("train", "--seed", "-1", "argument --seed: -1 is negative; a seed is 0 or more"),
+    ("train", "--alpha", "1.5", "argument --alpha: 1.5 is outside [0, 1]"),
+    ("train", "--gamma", "x", "argument --gamma: 'x' is not a number"),
+    ("simulate", "-n", "0", "argument -n: 0 is less than 1"),
+    ("experiment", "--seeds", "0", "argument --seeds: 0 is less than 1"),
+    ("experiment", "--jobs", "0", "argument --jobs: 0 is less than 1"),
+    ("sweep", "--window", "0", "argument --window: 0 is less than 1"),
+])
+def test_counts_seeds_and_rates_out_of_range_are_usage_errors(command, flag, value, message):
+    """`--dialogues 0` once trained nothing and printed NaN means; `--seed -1` was a traceback."""
+    r = rdsl(command, ROOT / "games" / "quiz.rdl", flag, value)
+    assert r.returncode == 2
+    assert message in r.stderr and "Traceback" not in r.stderr
+
+
+def test_experiment_conditions_default_to_joint_and_each_channel(tmp_path):
+    r = rdsl("experiment", ROOT / "games" / "quiz.rdl", "--seeds", "1", "--dialogues", "30", "--window", "10",
+             "--jobs", "1", "--out", tmp_path, "--json")
+    assert r.returncode == 0, r.stderr
+    result = json.loads(r.stdout)
+    assert result["condition_list"] == ["joint", "speech", "touch"]
+    assert set(result["differences"]) == {"joint_minus_speech", "joint_minus_touch", "joint_last_minus_first"}
+    assert all(d["paper"] is None for d in result["differences"].values())  # not the paper's conditions
+    bad = rdsl("experiment", ROOT / "games" / "quiz.rdl", "--conditions", "joint,gesture", "--out", tmp_path)
+    assert bad.returncode == 2 and "--conditions: unknown channel 'gesture'" in bad.stderr

@@ -26,6 +26,12 @@ PAPER = {"joint_minus_speech": 10.0, "joint_minus_gesture": 13.0, "joint_last_mi
 CONDITIONS = ("joint", "speech", "gesture")
 
 
+def default_conditions(game: CompiledGame) -> tuple[str, ...]:
+    """Joint beliefs, then each channel alone (the arm game's joint, speech, gesture)."""
+    names = tuple(ch.name for ch in game.model.channels)
+    return ("joint",) + names if len(names) > 1 else ("joint",)
+
+
 @dataclass(frozen=True)
 class Task:
     condition: str
@@ -213,13 +219,14 @@ def analyse(raw: dict, window: int, dialogues: int, seeds: list[int], conditions
         if not common:
             return
         m, lo, hi = ci95(np.array([xa[s] for s in common]) - np.array([xb[s] for s in common]))
-        diffs[name] = {"mean": m, "ci95": [lo, hi], "paper": PAPER.get(name)}
+        diffs[name] = {"mean": m, "ci95": [lo, hi], "paper": PAPER.get(name) if paper_setup else None}
 
-    if {"joint", "speech"} <= set(conditions):
-        paired("joint_minus_speech", "joint", "speech")
-    if {"joint", "gesture"} <= set(conditions):
-        paired("joint_minus_gesture", "joint", "gesture")
+    paper_setup = tuple(conditions) == CONDITIONS  # the paper's figures beside the paper's conditions only
+
     if "joint" in conditions:
+        for c in conditions:
+            if c != "joint":
+                paired(f"joint_minus_{c}", "joint", c)
         paired("joint_last_minus_first", "joint", "joint", "last_mean", "first_mean")
     return {"dialogues": dialogues, "seeds": len(seeds), "seed_list": seeds, "window": w,
             "conditions": per, "condition_list": list(conditions), "differences": diffs,
@@ -316,10 +323,9 @@ def table_text(results: dict) -> str:
     if results["differences"]:
         lines.append("")
         lines.append(f"{'difference':28} {'ours':>24} {'paper':>7}")
-        names = {"joint_minus_speech": "joint − speech (last)", "joint_minus_gesture": "joint − gesture (last)",
-                 "joint_last_minus_first": "joint: last − first"}
         for k, d in results["differences"].items():
             ours = f"{d['mean']:+7.2f} [{d['ci95'][0]:+6.2f}, {d['ci95'][1]:+6.2f}]"
             paper = f"{d['paper']:+.1f}" if d["paper"] is not None else ""
-            lines.append(f"{names.get(k, k):28} {ours:>24} {paper:>7}")
+            name = "joint: last − first" if k == "joint_last_minus_first" else f"joint − {k[len('joint_minus_'):]} (last)"
+            lines.append(f"{name:28} {ours:>24} {paper:>7}")
     return "\n".join(lines)

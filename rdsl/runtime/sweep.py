@@ -302,11 +302,16 @@ def _run(args, cli) -> int:
     game = cli._game(args)
     if game is None:
         return EXIT_ERROR
-    conditions = tuple(c.strip() for c in args.conditions.split(",") if c.strip())
+    if args.conditions is None:
+        from rdsl.runtime.experiment import default_conditions
+
+        conditions = default_conditions(game)
+    else:
+        conditions = tuple(c.strip() for c in args.conditions.split(",") if c.strip())
     if not conditions:
         raise SweepError("--conditions: give at least one")
     for c in conditions:
-        if not cli._check_channels(game, c):
+        if not cli._check_channels(game, c, "--conditions"):
             return EXIT_USAGE
     base = Settings.from_game(game, dialogues=args.dialogues)
     combos = combinations(grid)
