@@ -124,37 +124,22 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _count(text: str) -> int:
-    """A whole number, at least 1 (a flag's type: argparse reports a bad one as a usage error)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value} is less than 1")
-    return value
+def _flag_type(parse, what: str, ok, why: str):
+    """A flag's type: argparse reports a value it refuses as a usage error (exit 2)."""
+    def convert(text: str):
+        try:
+            value = parse(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {what}") from None
+        if not ok(value):
+            raise argparse.ArgumentTypeError(f"{value} {why}")
+        return value
+    return convert
 
 
-def _seed_value(text: str) -> int:
-    """A seed: a whole number, 0 or more (numpy's SeedSequence takes no negative one)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{value} is negative; a seed is 0 or more")
-    return value
-
-
-def _probability(text: str) -> float:
-    """A number in [0, 1]: a step size, a discount, an exploration rate or a decay."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"{value} is outside [0, 1]")
-    return value
+_count = _flag_type(int, "a whole number", lambda v: v >= 1, "is less than 1")
+_seed_value = _flag_type(int, "a whole number", lambda v: v >= 0, "is negative; a seed is 0 or more")  # as SeedSequence
+_probability = _flag_type(float, "a number", lambda v: 0.0 <= v <= 1.0, "is outside [0, 1]")  # rates and decays
 
 
 def _compile_flags(p: argparse.ArgumentParser) -> None:
