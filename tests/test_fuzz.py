@@ -86,9 +86,15 @@ def test_random_token_soup(tokens):
 
 
 # --------------------------------------------------------- (b) mutations of the game
+# The constructs the flagship game does not use (tables, `in`, `_`, `becomes`), mutated the same way.
+NEWER = [ROOT / "tests" / "fixtures" / "tables.rdl", ROOT / "tests" / "fixtures" / "any_act.rdl",
+         ROOT / "tests" / "games" / "becomes.rdl"]
+NEWER_LINES = [p.read_text(encoding="utf-8").splitlines(keepends=True) for p in NEWER]
+
+
 @st.composite
-def mutant(draw) -> str:
-    lines = list(LINES)
+def mutant(draw, base: list[str] | None = None) -> str:
+    lines = list(base if base is not None else LINES)
     for _ in range(draw(st.integers(1, 4))):
         op = draw(st.sampled_from(["delete line", "duplicate line", "swap lines", "delete chars",
                                    "insert chars", "replace token", "insert token"]))
@@ -122,6 +128,12 @@ def mutant(draw) -> str:
 @SLOW
 @given(mutant())
 def test_mutated_game(text):
+    check(text)
+
+
+@settings(FAST, max_examples=150)
+@given(st.sampled_from(NEWER_LINES).flatmap(lambda base: mutant(base)))
+def test_mutated_newer_constructs(text):
     check(text)
 
 

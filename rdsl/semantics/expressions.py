@@ -182,7 +182,8 @@ class StmtChecker:
             if n in c.belief_names:
                 return ("belief", n)
             if n in c.predicates:
-                return ("field", c.predicates[n].fields[0])
+                fields = c.predicates[n].fields
+                return ("field", fields[0]) if fields else INVALID  # no fields: its domain was reported
             if n in self.scope.symbols:
                 return ("sym", n)
             if n in c.forms:
@@ -232,6 +233,8 @@ class StmtChecker:
                 left = self._value(e.left, local, self.domain_of(right), self._what(right))
             elif e.op in ("==", "!="):
                 left = self.expr(e.left, local)
+                if left == INVALID and isinstance(e.right, A.Name) and not self._known(e.right.id, local):
+                    return INVALID  # `Broken == value`: the value's domain is the one already reported
                 right = self._value(e.right, local, self.domain_of(left), self._what(left))
             else:
                 left, right = self.expr(e.left, local), self.expr(e.right, local)
@@ -382,6 +385,8 @@ class StmtChecker:
     def _assign(self, s: A.Assign, local: set[str]) -> tuple | None:
         c = self.c
         dom, what = None, ""
+        if s.target in c.predicates and s.target not in local and not c.predicates[s.target].fields:
+            return None  # its domains were already reported: its values cannot be told apart from typos
         if s.target in c.variables and s.field is None:
             dom, what = c.variables[s.target].domain, f"'{s.target}'"
         elif s.target in c.predicates and s.target not in local:
