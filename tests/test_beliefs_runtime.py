@@ -355,3 +355,56 @@ def test_observations_outside_the_belief_are_ignored():
     assert not t.observe(0, 0, user_act(g, "Quiet()"), 0.9)  # not observed by this belief
     assert all(p is None for p in t.posteriors()) and t.estimate() == ()
     assert t.observes(0, say_red) and not t.observes(1, say_red)
+
+
+def numpy_star_reference(tracker, observations):
+    """The star path as numpy computes it (the arrays `enter` and the old `posteriors` used):
+    messages multiplied per slot in order, the prior times them, each row over its numpy sum."""
+    spec = tracker.spec
+    k = len(next(n for n in spec.nodes if n.name == spec.estimate).states)
+    ev = np.ones((spec.slots, k))
+    seen = np.zeros(spec.slots, dtype=bool)
+    for slot, channel, act, conf in observations:
+        node, value = tracker.routes[channel][act]
+        target, cpt = tracker.lift[node]
+        conf = np.array([conf])
+        other = (1.0 - conf) / (len(cpt) - 1)
+        ev[[slot]] *= other[:, None] + (conf - other)[:, None] * cpt[[value]]
+        seen[slot] = True
+    rows = np.flatnonzero(seen)
+    p = tracker.star * ev[rows]
+    p /= p.sum(axis=1, keepdims=True)
+    return {int(r): p[j] for j, r in enumerate(rows)}
+
+
+@pytest.mark.parametrize("name", ["arm", "wide"])  # 5 states, summed in order; 10, summed pairwise by numpy
+def test_star_path_gives_numpys_floats_exactly(name):
+    g = game(name)
+    spec = g.model.beliefs[0]
+    tracker = BeliefTracker(spec, frozenset(range(len(g.model.channels))))
+    assert tracker.star is not None
+    rng = np.random.default_rng(11)
+    routed = [(ch, act) for ch, r in tracker.routes.items() for act in r]
+    for trial in range(40):
+        tracker.reset()
+        obs = [(int(rng.integers(spec.slots)), *routed[int(rng.integers(len(routed)))], float(rng.beta(2, 2)))
+               for _ in range(int(rng.integers(1, 12)))]
+        for slot, channel, act, conf in obs:
+            tracker.observe(slot, channel, act, conf)
+        expected = numpy_star_reference(tracker, obs)
+        posts = tracker.posteriors()
+        assert {i for i, p in enumerate(posts) if p is not None} == set(expected)
+        for i, p in expected.items():
+            np.testing.assert_array_equal(posts[i], p)  # equal floats, not merely close
+
+
+def test_contradictory_evidence_is_a_game_runtime_error_that_names_the_slot():
+    from rdsl.runtime.env import DialogueEnv
+    from rdsl.runtime.evaluate import GameRuntimeError
+
+    g = game("contradiction")  # confusion(1.0) and confidence 1: two different answers in slot 1 rule out every state
+    env = DialogueEnv(g)
+    env.reset(0)
+    with pytest.raises(GameRuntimeError, match=r"slot 1 of belief 'heard' has probability 0\.0"):
+        for _ in range(10):
+            env.step(0)

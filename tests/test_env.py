@@ -404,3 +404,31 @@ def test_channel_subset_on_the_arm_game_feeds_only_its_channel():
         t = env.trackers["heard"]
         assert set(t.routes) == {[c.name for c in g.model.channels].index(spec)}
         assert {n for route in t.routes.values() for n, _ in route.values()} == {node}
+
+
+SWAP = """
+game swap
+domain K = {A, B}
+predicate Pair(x: K, y: K)
+predicate Phase = {start, done}
+p1 := Phase(start)
+p2 := Phase(done)
+goal p2
+system Swap() "Swap."
+system Stop() "Stop."
+allow p1: Swap(), Stop()
+on start { Pair := (A, B) }
+on system Swap() { Pair := (Pair.y, Pair.x) }
+on system Stop() { Phase := done }
+"""
+
+
+def test_a_tuple_assignment_reads_every_part_before_writing():
+    from runtime_helpers import game_from_text
+
+    g = game_from_text("swap", SWAP)
+    env = DialogueEnv(g, noise=False)
+    env.reset(0)
+    x, y = field(g, "Pair.x"), field(g, "Pair.y")
+    env.step(sys_act(g, "Swap()"))
+    assert [g.model.fields[i].domain.values[env.ctx.fields[i]] for i in (x, y)] == ["B", "A"]

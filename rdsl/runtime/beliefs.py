@@ -15,7 +15,8 @@ from operator import add, mul
 
 import numpy as np
 
-from rdsl.compiler.networks import CompiledNetwork, NetworkSpec, NodeSpec, chain
+from rdsl.compiler.networks import CompiledNetwork, NetworkError, NetworkSpec, NodeSpec, chain
+from rdsl.runtime.evaluate import GameRuntimeError
 from rdsl.semantics.model import BeliefSpec
 
 
@@ -167,7 +168,7 @@ class BeliefTracker:
         if self.star is not None:  # every message landed on the estimate node
             if self._cache is None:
                 self._summarise_star()
-            return [np.array(self._normalised(e)) if e is not None else None for e in self._ev]
+            return [np.array(self._normalised(e, i)) if e is not None else None for i, e in enumerate(self._ev)]
         if self._cache is not None:
             return self._posts
         q = self.spec.estimate
@@ -175,12 +176,12 @@ class BeliefTracker:
         if self.chained:
             evidence = {f"{n}[{i}]": self.evidence[n][i] for i in range(self.slots) for j, n in enumerate(self.nodes)
                         if self.has[i, j]}
-            posts = [self.net.posterior(f"{q}[{i}]", evidence) if observed[i] else None for i in range(self.slots)]
+            posts = [self._posterior(f"{q}[{i}]", evidence) if observed[i] else None for i in range(self.slots)]
         else:
             posts = []
             for i in range(self.slots):
                 ev = {n: self.evidence[n][i] for j, n in enumerate(self.nodes) if self.has[i, j]}
-                posts.append(self.net.posterior(q, ev) if ev else None)
+                posts.append(self._posterior(q, ev) if ev else None)
         self._posts = posts
         values, probs = [], []
         to_element, element_values = self.to_element, self.element_values
@@ -195,10 +196,17 @@ class BeliefTracker:
         self._cache = (tuple(values), math.prod(probs) if probs else 0.0)
         return posts
 
-    def _normalised(self, e: list[float]) -> list[float]:
+    def _normalised(self, e: list[float], slot: int = 0) -> list[float]:
         p = list(map(mul, self._prior, e))
-        z = reduce(add, p)  # in order, as numpy sums a short row (builtin sum compensates from 3.12 on)
+        z = _row_sum(p)
+        if not 0.0 < z < math.inf:
+            raise self._contradiction(slot, z)
         return [x / z for x in p]
+
+    def _contradiction(self, slot: int, z: float) -> GameRuntimeError:
+        return GameRuntimeError(
+            f"the evidence in slot {slot + 1} of belief '{self.spec.name}' has probability {z}: recognitions that "
+            "contradict each other where a CPT has zeros (such as confusion(1.0) with a confidence of 1)")
 
     def _summarise_star(self) -> None:
         """The estimate and score from per-slot (argmax, posterior), recomputing only changed slots."""
@@ -210,7 +218,9 @@ class BeliefTracker:
             top = tops[i]
             if top is None:  # _normalised, inline
                 p = list(map(mul, prior, e))
-                z = reduce(add, p)
+                z = _row_sum(p)
+                if not 0.0 < z < math.inf:
+                    raise self._contradiction(i, z)
                 p = [x / z for x in p]
                 m = max(p)
                 top = tops[i] = (p.index(m), m)  # the first of equal maxima, as argmax
@@ -219,6 +229,12 @@ class BeliefTracker:
                 values.append(element_values[element])
                 probs.append(top[1])
         self._cache = (tuple(values), math.prod(probs) if probs else 0.0)
+
+    def _posterior(self, node: str, evidence: dict) -> np.ndarray:
+        try:
+            return self.net.posterior(node, evidence)
+        except NetworkError as e:  # evidence the network rules out: the game's doing, not a bug
+            raise GameRuntimeError(f"belief '{self.spec.name}': {e}") from None
 
     def estimate(self) -> tuple:
         """The most probable value of each observed slot, dropping values outside the element domain."""
@@ -231,6 +247,12 @@ class BeliefTracker:
         if self._cache is None:
             self._summarise_star() if self.star is not None else self.posteriors()
         return self._cache[1]
+
+
+def _row_sum(p: list[float]) -> float:
+    """Σ p as numpy sums a row, so both paths give equal floats: in order below 8 states
+    (builtin `sum` compensates from Python 3.12 on), pairwise from 8."""
+    return reduce(add, p) if len(p) < 8 else float(np.add.reduce(np.array(p)))
 
 
 def _lifts(spec: BeliefSpec) -> dict[str, tuple[str, np.ndarray]]:

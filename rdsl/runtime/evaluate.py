@@ -351,11 +351,12 @@ class Compiler:
                     ctx.fields[i] = g(ctx)
                 return assign_one
             if value[0] in ("tuple", "list") and len(value) - 1 == len(fields):  # one value per field, no tuple built
-                parts = [(i, self._index_expr(v, i)) for i, v in zip(fields, value[1:])]
+                parts = [self._index_expr(v, i) for i, v in zip(fields, value[1:])]
 
                 def assign_parts(ctx):
-                    for i, g in parts:
-                        ctx.fields[i] = g(ctx)
+                    # every part is read before any field is written: `Pair := (Pair.y, Pair.x)` swaps
+                    for i, k in zip(fields, [g(ctx) for g in parts]):
+                        ctx.fields[i] = k
                 return assign_parts
             f, writers = self.expr(value), [self.writers[i] for i in fields]
 
