@@ -73,7 +73,8 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--seeds", type=_count, default=10, metavar="N", help="seeds 0..N-1 for every condition (default 10)")
     e.add_argument("--window", type=_count, default=1000, metavar="W")
     e.add_argument("--conditions", default=None, metavar="C,…",
-                   help="comma-separated channel conditions (default: joint, then each of the game's channels alone)")
+                   help="comma-separated channel conditions (default: joint, then each of the game's channels "
+                        "alone when it has more than one)")
     e.add_argument("--jobs", type=_count, default=None, metavar="N", help="parallel processes (default: the number of cores)")
     e.add_argument("--out", metavar="DIR", default=None, help="write results.json, results.csv and learning_curves.png (default out/experiment)")
     e.add_argument("--json", action="store_true", help="print the results as one JSON object (no progress bar)")
@@ -107,7 +108,7 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--dialogues", type=_count, default=None, metavar="N")
     sw.add_argument("--window", type=_count, default=1000, metavar="W")
     sw.add_argument("--conditions", default=None, metavar="C,…",
-                    help="default: joint, then each of the game's channels alone")
+                    help="default: joint, then each of the game's channels alone when it has more than one")
     sw.add_argument("--backend", choices=("local", "ray"), default="local")
     sw.add_argument("--address", metavar="ADDR", help="a Ray cluster's address (default: start a local one)")
     sw.add_argument("--jobs", type=_count, default=None, metavar="N")
@@ -435,7 +436,10 @@ def cmd_experiment(args) -> int:
     if args.conditions is None:
         conditions = X.default_conditions(game)
     else:  # `;` separates conditions that are themselves channel sets: "joint;speech,touch"
-        conditions = tuple(c.strip() for c in args.conditions.split(";" if ";" in args.conditions else ","))
+        conditions = tuple(c.strip() for c in args.conditions.split(";" if ";" in args.conditions else ",") if c.strip())
+        if not conditions:
+            print("rdsl: --conditions: give at least one", file=sys.stderr)
+            return EXIT_USAGE
     for c in conditions:
         if not _check_channels(game, c, "--conditions"):
             return EXIT_USAGE

@@ -54,3 +54,13 @@ def test_a_response_after_one_that_answers_everything_is_reported():
     g, warnings, _ = compile_file(FIXTURE, text=text)
     assert any("this response never runs" in w.message for w in warnings)
     assert not any("never runs" in w.message for w in compile_file(FIXTURE)[1])
+
+
+def test_otherwise_after_a_catch_all_response_is_reported():
+    text = FIXTURE.read_text(encoding="utf-8").replace(
+        "    respond Stop() { say No() }\n", "    respond Stop() { say No() }\n    otherwise { say No() }\n")
+    _, warnings, _ = compile_file(FIXTURE, text=text)
+    assert [w.message for w in warnings if w.code == "shadowed"] == [
+        "'otherwise' never runs: a 'respond' without 'when' answers every system act"]
+    guarded = text.replace("    respond _ {", "    respond _ when heard_acts < 5 {")
+    assert not [w for w in compile_file(FIXTURE, text=guarded)[1] if w.code == "shadowed"]

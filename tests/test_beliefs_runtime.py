@@ -402,7 +402,13 @@ def test_contradictory_evidence_is_a_game_runtime_error_that_names_the_slot():
     from rdsl.runtime.env import DialogueEnv
     from rdsl.runtime.evaluate import GameRuntimeError
 
-    g = game("contradiction")  # confusion(1.0) and confidence 1: two different answers in slot 1 rule out every state
+    from runtime_helpers import GAMES, game_from_text
+
+    # the wide game with certain recognition: confusion(1.0) and confidence 1, so two
+    # different answers in slot 1 rule out every state
+    text = (GAMES / "wide.rdl").read_text(encoding="utf-8").replace("error 0.3", "error 0").replace(
+        "Beta(5, 2) right, Beta(2, 5) wrong", "Fixed(1) right, Fixed(1) wrong").replace("confusion(0.8)", "confusion(1.0)")
+    g = game_from_text("contradiction", text)
     env = DialogueEnv(g)
     env.reset(0)
     with pytest.raises(GameRuntimeError, match=r"slot 1 of belief 'heard' has probability 0\.0"):

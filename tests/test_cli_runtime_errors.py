@@ -75,3 +75,10 @@ def test_experiment_conditions_default_to_joint_and_each_channel(tmp_path):
     assert all(d["paper"] is None for d in result["differences"].values())  # not the paper's conditions
     bad = rdsl("experiment", ROOT / "games" / "quiz.rdl", "--conditions", "joint,gesture", "--out", tmp_path)
     assert bad.returncode == 2 and "--conditions: unknown channel 'gesture'" in bad.stderr
+
+
+def test_sweep_grid_rates_and_empty_conditions_are_usage_errors():
+    grid = rdsl("sweep", ROOT / "games" / "quiz.rdl", "--grid", "gamma=0.9,5")
+    assert grid.returncode == 2 and "gamma must lie in [0, 1], not 5" in grid.stderr
+    empty = rdsl("experiment", ROOT / "games" / "quiz.rdl", "--conditions=")
+    assert empty.returncode == 2 and "--conditions: give at least one" in empty.stderr

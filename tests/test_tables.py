@@ -4,7 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 from rdsl.compiler.compile import compile_file
+from rdsl.diagnostics import RdslError
 from rdsl.runtime.env import DialogueEnv
 from rdsl.syntax import ast as A
 from rdsl.syntax.parser import parse_text
@@ -64,3 +67,22 @@ def test_a_variable_key_and_a_constant_key():
     env.reset(0)
     env.step(sys_act(g, "Ask()"))
     assert env.ctx.vars["count"] == 3  # options[Spider] + options[Capital] - 3
+
+
+def test_a_key_field_over_another_enumeration_reads_by_value():
+    """A field whose domain lists some of the keys, in another order, cannot index the table by
+    its value index: the general lookup reads by value."""
+    text = FIXTURE.read_text(encoding="utf-8").replace(
+        "predicate Question = Quiz", "domain Some = {Spider, Capital}\npredicate Question = Quiz\npredicate Pick = Some").replace(
+        "    count := options[Question]", "    count := options[Pick]\n    Pick := Capital")
+    g, _, _ = compile_file(FIXTURE, text=text)
+    env = DialogueEnv(g, noise=False)
+    env.reset(0)  # Pick starts at Spider: options[Spider] is 3
+    env.step(sys_act(g, "Ask()"))
+    assert env.ctx.vars["count"] == 3 and value(g, env, "Pick") == "Capital"
+    env.step(sys_act(g, "Next()"))
+    env.step(sys_act(g, "Ask()"))
+    assert env.ctx.vars["count"] == 3  # options[Capital]
+    other = text.replace("domain Some = {Spider, Capital}", "domain Some = {Spider, Capital, Moon}")
+    with pytest.raises(RdslError, match="'Pick' can be 'Moon', which 'options' has no entry for"):
+        compile_file(FIXTURE, text=other)

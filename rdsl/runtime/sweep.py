@@ -69,6 +69,8 @@ def parse_grid(specs: list[str]) -> dict[str, list]:
                 raise SweepError(f"--grid {spec}: {text.strip()!r} is not a finite number")
             if name in INTEGER_SETTINGS and v < 1:
                 raise SweepError(f"--grid {spec}: {name} must be at least 1")
+            if kind is float and not 0.0 <= v <= 1.0:  # rates, discounts and decays, as in the learning block
+                raise SweepError(f"--grid {spec}: {name} must lie in [0, 1], not {text.strip()}")
             if v in parsed:
                 raise SweepError(f"--grid {spec}: the value {text.strip()} is given twice")
             parsed.append(v)

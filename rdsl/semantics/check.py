@@ -276,6 +276,10 @@ class Checker:
                 self.error(e.span, f"'{e.key}' has two entries in the table '{t.name}'", code="duplicate")
                 ok = False
                 continue
+            if isinstance(e.value, A.Name) and e.value.id in {v.name for v in self._items(A.VarDecl)}:
+                self.error(e.value.span, f"a table's entries are constants; '{e.value.id}' is a variable", code="const")
+                ok = False
+                continue
             try:
                 v = eval_const(e.value, self.consts)
             except ValueError as err:
@@ -632,6 +636,9 @@ class Checker:
             local = _common_locals(binds)
             when = stmts.expr(r.when, local) if r.when is not None else None
             responses.append(Rule("system", tuple(acts), tuple(binds), when, stmts.block(r.body, local, side="user")))
+        if m.otherwise and self.acts["system"] and len(answered) == len(self.acts["system"]):
+            self.warning(m.otherwise[0].span, "'otherwise' never runs: a 'respond' without 'when' answers every system act",
+                         "remove it, or give that 'respond' a 'when'", code="shadowed")
         otherwise = stmts.block(m.otherwise, set(), side="user") if m.otherwise else ()
         on_start = stmts.block(m.on_start, set(), side="user-start") if m.on_start else ()
         return UserSpec(coherence, silence, tuple(responses), otherwise, on_start)
@@ -643,26 +650,37 @@ class Checker:
         if not decls:
             return RewardSpec(None, None, ())
         r = decls[0]
+        def amount(e: A.Expr) -> tuple:
+            """A reward's value: a number in every branch of its `if`s."""
+            ir = stmts.expr(e, set())
+            leaves = [ir]
+            while leaves:
+                x = leaves.pop()
+                if x[0] == "if":
+                    leaves += [x[2], x[3]]
+                elif stmts.kind(x) not in (None, "num"):
+                    self.error(e.span, f"a reward is a number, not {_KIND_WORDS[stmts.kind(x)]}", code="type")
+                    break
+            return ir
+
         acts = []
         for ra in r.acts:
             idx, binds = [], []
             for pat in ra.patterns:
                 a, b = self.match_acts(ra.side, pat, binding=False)
                 idx += a
-            acts.append((ra.side, tuple(idx), stmts.expr(ra.value, set())))
+            acts.append((ra.side, tuple(idx), amount(ra.value)))
         becomes = []
         for b in r.becomes:
-            cond, value = stmts.expr(b.condition, set()), stmts.expr(b.value, set())
+            cond = stmts.expr(b.condition, set())
             kind = stmts.kind(cond)
             if kind not in (None, "bool"):
                 self.error(b.condition.span, f"a 'becomes' condition is true or false, not {_KIND_WORDS[kind]}",
                            "compare it: x == value", code="type")
-            if stmts.kind(value) not in (None, "num"):
-                self.error(b.value.span, f"a reward is a number, not {_KIND_WORDS[stmts.kind(value)]}", code="type")
-            becomes.append((cond, value))
+            becomes.append((cond, amount(b.value)))
         return RewardSpec(
-            stmts.expr(r.turn, set()) if r.turn is not None else None,
-            stmts.expr(r.goal, set()) if r.goal is not None else None,
+            amount(r.turn) if r.turn is not None else None,
+            amount(r.goal) if r.goal is not None else None,
             tuple(acts),
             tuple(becomes),
         )

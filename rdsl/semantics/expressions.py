@@ -254,6 +254,14 @@ class StmtChecker:
         self.expect(k, table.key, key.span, what)
         if k == INVALID:
             return INVALID
+        dom = self.domain_of(k)
+        if isinstance(dom, D.EnumDomain):
+            extra = [v for v in dom.values if v not in table.key.values]
+            if extra:
+                self.c.error(key.span, f"{self._what(k)} can be {', '.join(repr(v) for v in extra[:3])}, which "
+                             f"'{table.name}' has no entry for", f"its keys are the values of {table.key.name}",
+                             code="table")
+                return INVALID
         return ("table", table.name, table.key.values, table.values, k)
 
     def _membership(self, e: A.Binary, local: set[str]) -> tuple:
