@@ -414,3 +414,31 @@ def test_contradictory_evidence_is_a_game_runtime_error_that_names_the_slot():
     with pytest.raises(GameRuntimeError, match=r"slot 1 of belief 'heard' has probability 0\.0"):
         for _ in range(10):
             env.step(0)
+
+
+def test_star_summary_matches_numpy_argmax_on_near_ties():
+    """The summary divides only the maximum; a smaller value that rounds to the same quotient
+    and comes first must still win, as numpy's argmax over p / z picks the first maximum."""
+    g = game("arm")
+    tracker = BeliefTracker(g.model.beliefs[0], frozenset({0, 1}))
+    prior = np.array(tracker._prior)
+    rng = np.random.default_rng(3)
+    collapsed = 0
+    for _ in range(3000):
+        base = rng.random() * 10.0 ** -rng.integers(0, 6)
+        steps = rng.integers(0, 3, size=len(prior))  # values 0-2 ulps apart: ties that division may merge
+        p = np.array([base] * len(prior))
+        for j, k in enumerate(steps):
+            for _ in range(k):
+                p[j] = np.nextafter(p[j], np.inf)
+        e = (p / prior).tolist()
+        tracker.reset()
+        tracker._ev[0] = e
+        tracker._tops[0] = None
+        tracker._summarise_star()
+        q = prior * np.array(e)
+        q = q / q.sum()
+        best = int(np.argmax(q))
+        assert tracker._tops[0] == (best, float(q[best]))
+        collapsed += int(np.argmax(prior * np.array(e)) != best)
+    assert collapsed > 0  # the case the check is for did occur

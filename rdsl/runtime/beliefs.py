@@ -10,7 +10,7 @@ repeated ones are independent observations (docs/runtime.md).
 from __future__ import annotations
 
 import math
-from functools import reduce
+from functools import partial, reduce
 from operator import add, mul
 
 import numpy as np
@@ -61,6 +61,7 @@ class BeliefTracker:
         # states, where numpy's per-call cost is most of the work
         if self.star is not None:
             self._prior = self.star.tolist()
+            self._row_sum = _row_sum(len(self._prior))
             self._rows = {node: [row.tolist() for row in cpt] for node, (_, cpt) in self.lift.items()}
         # evidence[node] is [slots × states]: the product of the likelihoods entered per slot
         self.evidence = {n: np.ones((self.slots, k)) for n, k in self.cards.items()}
@@ -198,7 +199,7 @@ class BeliefTracker:
 
     def _normalised(self, e: list[float], slot: int = 0) -> list[float]:
         p = list(map(mul, self._prior, e))
-        z = _row_sum(p)
+        z = self._row_sum(p)
         if not 0.0 < z < math.inf:
             raise self._contradiction(slot, z)
         return [x / z for x in p]
@@ -212,18 +213,25 @@ class BeliefTracker:
         """The estimate and score from per-slot (argmax, posterior), recomputing only changed slots."""
         values, probs = [], []
         to_element, element_values, tops, prior = self.to_element, self.element_values, self._tops, self._prior
+        row_sum = self._row_sum
         for i, e in enumerate(self._ev):
             if e is None:
                 continue
             top = tops[i]
-            if top is None:  # _normalised, inline
+            if top is None:
+                # argmax and max of the normalised row, as numpy's argmax over p / z gives them,
+                # dividing once: x -> x / z is monotone, so only a smaller value before the
+                # maximum can round to the same quotient (and then it is the first maximum)
                 p = list(map(mul, prior, e))
-                z = _row_sum(p)
+                z = row_sum(p)
                 if not 0.0 < z < math.inf:
                     raise self._contradiction(i, z)
-                p = [x / z for x in p]
                 m = max(p)
-                top = tops[i] = (p.index(m), m)  # the first of equal maxima, as argmax
+                b = p.index(m)
+                m /= z
+                if b and max(p[:b]) / z == m:
+                    b = next(j for j in range(b) if p[j] / z == m)
+                top = tops[i] = (b, m)
             element = to_element[top[0]]
             if element >= 0:
                 values.append(element_values[element])
@@ -249,10 +257,12 @@ class BeliefTracker:
         return self._cache[1]
 
 
-def _row_sum(p: list[float]) -> float:
-    """Σ p as numpy sums a row, so both paths give equal floats: in order below 8 states
-    (builtin `sum` compensates from Python 3.12 on), pairwise from 8."""
-    return reduce(add, p) if len(p) < 8 else float(np.add.reduce(np.array(p)))
+def _row_sum(k: int):
+    """Σ p over k states as numpy sums a row, so both paths give equal floats: in order below
+    8 states (builtin `sum` compensates from Python 3.12 on), pairwise from 8."""
+    if k < 8:
+        return partial(reduce, add)  # a C-level call
+    return lambda p: float(np.add.reduce(np.array(p)))
 
 
 def _lifts(spec: BeliefSpec) -> dict[str, tuple[str, np.ndarray]]:
