@@ -108,7 +108,8 @@ class QAgent:
         s, f, a = self._pending
         target = self._acc
         if state is not None:
-            target += self.settings.gamma**self._k * max(self.values(state, form))
+            nxt = self.q.get(state)  # an unseen state's values are all 0
+            target += self.settings.gamma**self._k * (max(nxt) if nxt is not None else 0.0)
         v = self.values(s, f)
         v[a] += self.alpha * (target - v[a])
         self._pending = None
