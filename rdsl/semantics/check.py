@@ -12,11 +12,12 @@ from typing import Any
 
 from rdsl.diagnostics import Diagnostic, RdslError, suggest
 from rdsl.semantics import domains as D
-from rdsl.semantics.expressions import _KIND_WORDS, Scope, StmtChecker
+from rdsl.semantics.expressions import KIND_WORDS, Scope, StmtChecker, show_value
 from rdsl.semantics.model import (
     Act, BeliefSpec, ChannelSpec, Field, Form, Model, NodeDef, ObserveSpec, Predicate,
     RewardSpec, Rule, Table, UserSpec, Variable,
 )
+from rdsl.semantics.tables import check_table
 from rdsl.semantics.templates import check_template
 from rdsl.syntax import ast as A
 from rdsl.syntax.parser import Program
@@ -229,7 +230,8 @@ class Checker:
                     self.error(c.value.span, str(e), code="const")
         for t in self._items(A.TableDecl):
             if self._unique("name", seen, t.name, t.span):
-                self._table(t, eval_const)
+                # a table with an error is kept as None, so its uses give no second diagnostic
+                self.tables[t.name] = check_table(self, t)
         for v in self._items(A.VarDecl):
             if not self._unique("name", seen, v.name, v.span):
                 continue
@@ -247,60 +249,9 @@ class Checker:
             if isinstance(init, list):
                 init = tuple(init)
             if not dom.contains(init):
-                self.error(v.init.span, f"the initial value {_show(init)} is outside the domain of '{v.name}'", code="out-of-domain")
+                self.error(v.init.span, f"the initial value {show_value(init)} is outside the domain of '{v.name}'", code="out-of-domain")
                 continue
             self.variables[v.name] = Variable(v.name, dom, init)
-
-    def _table(self, t: A.TableDecl, eval_const) -> None:
-        """A value of `t.domain` for every value of the key enumeration, each exactly once.
-        A table with an error is kept as None, so its uses give no second diagnostic."""
-        self.tables[t.name] = None
-        key = self._resolve_named(t.key.name, t.key.span)
-        dom = self.domain(t.domain, t.name if not isinstance(t.domain, A.DomainRef) else t.domain.name)
-        if key is None or dom is None:
-            return
-        if not isinstance(key, D.EnumDomain):
-            kind = {"range": "range", "seq": "sequence"}.get(key.kind, key.kind)
-            self.error(t.key.span, f"a table's keys are the values of an enumeration; '{t.key.name}' is a {kind} domain",
-                       code="table")
-            return
-        values: dict[str, Any] = {}
-        ok = True
-        for e in t.entries:
-            if e.key not in key.values:
-                hint = suggest(e.key, key.values) or f"the values are {', '.join(key.values)}"
-                self.error(e.span, f"'{e.key}' is not a value of {key.name}", hint, code="unknown-value")
-                ok = False
-                continue
-            if e.key in values:
-                self.error(e.span, f"'{e.key}' has two entries in the table '{t.name}'", code="duplicate")
-                ok = False
-                continue
-            if isinstance(e.value, A.Name) and e.value.id in {v.name for v in self._items(A.VarDecl)}:
-                self.error(e.value.span, f"a table's entries are constants; '{e.value.id}' is a variable", code="const")
-                ok = False
-                continue
-            try:
-                v = eval_const(e.value, self.consts)
-            except ValueError as err:
-                self.error(e.value.span, str(err), code="const")
-                ok = False
-                continue
-            v = tuple(v) if isinstance(v, list) else v
-            if not dom.contains(v):
-                hint = f"the values are {', '.join(dom.values)}" if isinstance(dom, D.EnumDomain) else None
-                self.error(e.value.span, f"{_show(v)} is outside the domain of the table '{t.name}'", hint, code="out-of-domain")
-                ok = False
-                continue
-            values[e.key] = v
-        missing = [k for k in key.values if k not in values]
-        if ok and missing:
-            self.error(t.span, f"the table '{t.name}' has no entry for {', '.join(repr(k) for k in missing[:4])}"
-                       + (f" and {len(missing) - 4} more" if len(missing) > 4 else ""),
-                       f"every value of {key.name} needs one", code="table")
-            return
-        if ok:
-            self.tables[t.name] = Table(t.name, key, dom, tuple(values[k] for k in key.values))
 
     # -- acts
     def _acts(self) -> None:
@@ -465,7 +416,7 @@ class Checker:
                 hint = suggest(str(value), cands) or (f"the values are {', '.join(cands)}" if 0 < len(cands) <= 12 else None)
                 if not pred.single:
                     hint = hint or f"write '{fld.name}' to bind the field, '_' to leave it free"
-                self.error(arg.span, f"{_show(value)} is not a value of {where}", hint, code="unknown-value")
+                self.error(arg.span, f"{show_value(value)} is not a value of {where}", hint, code="unknown-value")
                 return None
             term[fi] = {fld.domain.index(value)}
         return [term], bound
@@ -659,7 +610,7 @@ class Checker:
                 if x[0] == "if":
                     leaves += [x[2], x[3]]
                 elif stmts.kind(x) not in (None, "num"):
-                    self.error(e.span, f"a reward is a number, not {_KIND_WORDS[stmts.kind(x)]}", code="type")
+                    self.error(e.span, f"a reward is a number, not {KIND_WORDS[stmts.kind(x)]}", code="type")
                     break
             return ir
 
@@ -675,7 +626,7 @@ class Checker:
             cond = stmts.expr(b.condition, set())
             kind = stmts.kind(cond)
             if kind not in (None, "bool"):
-                self.error(b.condition.span, f"a 'becomes' condition is true or false, not {_KIND_WORDS[kind]}",
+                self.error(b.condition.span, f"a 'becomes' condition is true or false, not {KIND_WORDS[kind]}",
                            "compare it: x == value", code="type")
             becomes.append((cond, amount(b.value)))
         return RewardSpec(
@@ -772,14 +723,6 @@ def _pattern_text(p: A.ActPattern) -> str:
         return "_" if a.domain is None else f"_: {a.domain.name}"
 
     return f"{p.name}({', '.join(one(a) for a in p.args)})"
-
-
-def _show(v: Any) -> str:
-    if isinstance(v, str):
-        return f"'{v}'"
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(str(x) for x in v) + "]"
-    return str(v)
 
 
 def _stem(path: str) -> str:

@@ -123,7 +123,7 @@ class StmtChecker:
         else:
             got, want = self.kind(ir), _DOMAIN_KIND[type(dom)]
             if got is not None and got != want:
-                self.c.error(span, f"{what} takes {_KIND_WORDS[want]}, not {_KIND_WORDS[got]}", code="type")
+                self.c.error(span, f"{what} takes {KIND_WORDS[want]}, not {KIND_WORDS[got]}", code="type")
 
     def kind(self, ir: tuple) -> str | None:
         """What sort of value an expression gives (None when it cannot be told before running)."""
@@ -278,7 +278,7 @@ class StmtChecker:
         right = self.expr(e.right, local)
         kind = self.kind(right)
         if kind is not None and kind != "seq" and right != INVALID:
-            self.c.error(e.right.span, f"'{e.op}' tests membership in a sequence, not in {_KIND_WORDS[kind]}",
+            self.c.error(e.right.span, f"'{e.op}' tests membership in a sequence, not in {KIND_WORDS[kind]}",
                          "write the values as a list: x in [a, b]", code="type")
             return INVALID
         rdom = self.domain_of(right)
@@ -453,7 +453,16 @@ def _arith(op: str, a, b):
 
 
 _DOMAIN_KIND = {D.EnumDomain: "sym", D.RangeDomain: "num", D.SeqDomain: "seq"}
-_KIND_WORDS = {"sym": "a value of an enumeration", "num": "a number", "seq": "a sequence", "bool": "a truth value"}
+KIND_WORDS = {"sym": "a value of an enumeration", "num": "a number", "seq": "a sequence", "bool": "a truth value"}
+
+
+def show_value(v: Any) -> str:
+    """A constant as a message quotes it: 'happy', [a, b], 150."""
+    if isinstance(v, str):
+        return f"'{v}'"
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(str(x) for x in v) + "]"
+    return str(v)
 
 
 def _tuple(v: Any) -> Any:
