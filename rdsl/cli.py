@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE = 0, 1, 2
@@ -452,8 +453,10 @@ def cmd_experiment(args) -> int:
             (out / stale).unlink(missing_ok=True)
         except OSError:
             pass
+    started = time.perf_counter()
     with _bar(len(seeds) * len(conditions), "runs", not args.json) as advance:
         raw, failures = X.run(game, settings, seeds, conditions, jobs=jobs, progress=lambda t: advance())
+    seconds = time.perf_counter() - started
     results = X.analyse(raw, args.window, settings.dialogues, seeds, conditions, failures)
     results["game"] = game.name
     results["settings"] = {k: v for k, v in vars(settings).items()}
@@ -466,6 +469,9 @@ def cmd_experiment(args) -> int:
         print(json.dumps(results, indent=2))
     else:
         print(X.table_text(results))
+        turns = sum(int(data[1].sum()) for data in raw.values())
+        print(f"{len(raw)} runs, {turns:,} turns in {seconds:.1f} s on {jobs} process{'es' if jobs > 1 else ''} "
+              f"({turns / max(seconds, 1e-9):,.0f} turns/s)")
         print("wrote " + ", ".join(str(p) for p in paths))
     if failures:
         print(f"rdsl: {len(failures)} of {len(seeds) * len(conditions)} runs failed; the others' results are in {out} "

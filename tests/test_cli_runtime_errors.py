@@ -82,3 +82,16 @@ def test_sweep_grid_rates_and_empty_conditions_are_usage_errors():
     assert grid.returncode == 2 and "gamma must lie in [0, 1], not 5" in grid.stderr
     empty = rdsl("experiment", ROOT / "games" / "quiz.rdl", "--conditions=")
     assert empty.returncode == 2 and "--conditions: give at least one" in empty.stderr
+
+
+def test_experiment_reports_its_turns_per_second(tmp_path):
+    import re
+
+    r = rdsl("experiment", ROOT / "games" / "quiz.rdl", "--seeds", "2", "--dialogues", "40", "--window", "10",
+             "--jobs", "1", "--out", tmp_path)
+    assert r.returncode == 0, r.stderr
+    m = re.search(r"^6 runs, ([\d,]+) turns in [\d.]+ s on 1 process \(([\d,]+) turns/s\)$", r.stdout, re.M)
+    assert m, r.stdout
+    results = json.loads((tmp_path / "results.json").read_text())
+    expected = sum(c["mean_turns"] * 40 * 2 for c in results["conditions"].values())
+    assert int(m.group(1).replace(",", "")) == round(expected)
