@@ -470,7 +470,9 @@ def cmd_experiment(args) -> int:
     else:
         print(X.table_text(results))
         turns = sum(int(data[1].sum()) for data in raw.values())
-        print(f"{len(raw)} runs, {turns:,} turns in {seconds:.1f} s on {jobs} process{'es' if jobs > 1 else ''} "
+        used = min(jobs, len(seeds) * len(conditions))  # as the pool does
+        print(f"{len(raw)} run{'s' if len(raw) != 1 else ''}, {turns:,} turns in {seconds:.1f} s on {used} "
+              f"process{'es' if used > 1 else ''} "
               f"({turns / max(seconds, 1e-9):,.0f} turns/s)")
         print("wrote " + ", ".join(str(p) for p in paths))
     if failures:

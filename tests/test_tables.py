@@ -86,3 +86,12 @@ def test_a_key_field_over_another_enumeration_reads_by_value():
     other = text.replace("domain Some = {Spider, Capital}", "domain Some = {Spider, Capital, Moon}")
     with pytest.raises(RdslError, match="'Pick' can be 'Moon', which 'options' has no entry for"):
         compile_file(FIXTURE, text=other)
+
+
+def test_an_entry_named_like_a_variable_is_the_value_when_the_domain_has_it():
+    """Entries are constants, as `const` values are: `B` is Option's B, though a variable is named B."""
+    text = FIXTURE.read_text(encoding="utf-8").replace("var rounds: 0 .. 3 = 0", "var rounds: 0 .. 3 = 0\nvar B: Option = A")
+    g, warnings, _ = compile_file(FIXTURE, text=text)
+    key = next(i for i in parse_text(text).items if isinstance(i, A.TableDecl) and i.name == "key")
+    assert [e.value.id for e in key.entries] == ["A", "B", "C"]
+    assert any(w.code == "hidden-value" for w in warnings)

@@ -169,7 +169,7 @@ class BeliefTracker:
         if self.star is not None:  # every message landed on the estimate node
             if self._cache is None:
                 self._summarise_star()
-            return [np.array(self._normalised(e, i)) if e is not None else None for i, e in enumerate(self._ev)]
+            return [np.array(self._normalised(e)) if e is not None else None for e in self._ev]
         if self._cache is not None:
             return self._posts
         q = self.spec.estimate
@@ -197,11 +197,9 @@ class BeliefTracker:
         self._cache = (tuple(values), math.prod(probs) if probs else 0.0)
         return posts
 
-    def _normalised(self, e: list[float], slot: int = 0) -> list[float]:
+    def _normalised(self, e: list[float]) -> list[float]:
         p = list(map(mul, self._prior, e))
-        z = self._row_sum(p)
-        if not 0.0 < z < math.inf:
-            raise self._contradiction(slot, z)
+        z = self._row_sum(p)  # not 0: `_summarise_star` has already refused contradictory evidence
         return [x / z for x in p]
 
     def _contradiction(self, slot: int, z: float) -> GameRuntimeError:

@@ -602,13 +602,17 @@ class Checker:
             return RewardSpec(None, None, ())
         r = decls[0]
         def amount(e: A.Expr) -> tuple:
-            """A reward's value: a number in every branch of its `if`s."""
+            """A reward's value: a number in every branch of its `if`s and every operand of its arithmetic."""
             ir = stmts.expr(e, set())
             leaves = [ir]
             while leaves:
                 x = leaves.pop()
                 if x[0] == "if":
                     leaves += [x[2], x[3]]
+                elif x[0] == "neg" or (x[0] == "bin" and x[1] in ("+", "-", "*", "/", "%")):
+                    leaves += list(x[2:]) if x[0] == "bin" else [x[1]]
+                elif x[0] == "call" and x[1] in ("abs", "min", "max"):
+                    leaves += list(x[2:])
                 elif stmts.kind(x) not in (None, "num"):
                     self.error(e.span, f"a reward is a number, not {KIND_WORDS[stmts.kind(x)]}", code="type")
                     break

@@ -254,11 +254,16 @@ class StmtChecker:
         self.expect(k, table.key, key.span, what)
         if k == INVALID:
             return INVALID
-        dom = self.domain_of(k)
-        if isinstance(dom, D.EnumDomain):
-            extra = [v for v in dom.values if v not in table.key.values]
+        leaves = [k]
+        while leaves:  # a field or variable, or one in any branch of an `if`
+            x = leaves.pop()
+            if x[0] == "if":
+                leaves += [x[2], x[3]]
+                continue
+            dom = self.domain_of(x)
+            extra = [v for v in dom.values if v not in table.key.values] if isinstance(dom, D.EnumDomain) else []
             if extra:
-                self.c.error(key.span, f"{self._what(k)} can be {', '.join(repr(v) for v in extra[:3])}, which "
+                self.c.error(key.span, f"{self._what(x)} can be {', '.join(repr(v) for v in extra[:3])}, which "
                              f"'{table.name}' has no entry for", f"its keys are the values of {table.key.name}",
                              code="table")
                 return INVALID

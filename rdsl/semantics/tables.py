@@ -60,7 +60,7 @@ def _entry(c: "Checker", t: A.TableDecl, e: A.TableEntry, key: D.EnumDomain, dom
     if e.key in seen:
         c.error(e.span, f"'{e.key}' has two entries in the table '{t.name}'", code="duplicate")
         return None
-    if isinstance(e.value, A.Name) and e.value.id in variables:
+    if isinstance(e.value, A.Name) and e.value.id in variables and not dom.contains(e.value.id):
         c.error(e.value.span, f"a table's entries are constants; '{e.value.id}' is a variable", code="const")
         return None
     try:
