@@ -442,3 +442,24 @@ def test_star_summary_matches_numpy_argmax_on_near_ties():
         assert tracker._tops[0] == (best, float(q[best]))
         collapsed += int(np.argmax(prior * np.array(e)) != best)
     assert collapsed > 0  # the case the check is for did occur
+
+
+def test_contradictory_evidence_on_a_chained_belief_is_a_game_runtime_error():
+    """The network path (no star shortcut): pgmpy-style inference that rules out every state
+    reports the belief, instead of the network's own ValueError."""
+    from rdsl.runtime.env import DialogueEnv
+    from rdsl.runtime.evaluate import GameRuntimeError
+    from runtime_helpers import GAMES, game_from_text
+
+    text = (GAMES / "chained.rdl").read_text(encoding="utf-8").replace(
+        "        say Say(red)\n        say Say(blue)\n        say Say(green)\n", "        say Say(draw(Colour))\n").replace(
+        "    error 0.2\n    confidence Beta(5, 2) right, Beta(2, 5) wrong", "    error 0\n    confidence Fixed(1) right, Fixed(1) wrong").replace(
+        "confusion(0.8)", "confusion(1.0)")
+    g = game_from_text("chained", text)
+    env = DialogueEnv(g, channels="voice")
+    assert env.trackers["heard"].star is None
+    env.reset(0)
+    with pytest.raises(GameRuntimeError, match="belief 'heard': evidence on"):
+        for _ in range(20):
+            env.step(0)
+            env.trackers["heard"].estimate()
