@@ -244,15 +244,17 @@ class BeliefTracker:
 
     def estimate(self) -> tuple:
         """The most probable value of each observed slot, dropping values outside the element domain."""
-        if self._cache is None:
-            self._summarise_star() if self.star is not None else self.posteriors()
-        return self._cache[0]
+        return self._summary()[0]
 
     def score(self) -> float:
         """b(s) = ∏ p(X_i = estimate_i) over the estimated slots (the paper's belief, unnormalised over s)."""
+        return self._summary()[1]
+
+    def _summary(self) -> tuple:
+        """(estimate, score), computed when evidence has changed since the last call."""
         if self._cache is None:
             self._summarise_star() if self.star is not None else self.posteriors()
-        return self._cache[1]
+        return self._cache
 
 
 def _row_sum(k: int):

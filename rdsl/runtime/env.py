@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import operator
 from collections.abc import Callable, Sequence
+from functools import partial
 from itertools import repeat
 from dataclasses import dataclass, field
 from typing import Any
@@ -283,7 +284,7 @@ class DialogueEnv:
                 right, wrong, error = dists[ci]
                 options = self.confusions[(ci, u)] if error > 0 else []
                 heard = {u, *options}
-                beliefs = [(b, t.routes[ci]) for b, t in enumerate(self.trackers.values())
+                beliefs = [(b, t.routes[ci]) for b, t in enumerate(self._trackers)
                            if ci in t.routes and heard & t.routes[ci].keys()]
                 row.append((ci, error, options, right, wrong, beliefs))
             self.plans.append(row)
@@ -293,8 +294,7 @@ class DialogueEnv:
         if kind == "Beta":
             return self.rng.beta_sampler(params[0], params[1])
         if kind == "Uniform":
-            lo, hi, random = params[0], params[1], self.rng.random
-            return lambda: lo + (hi - lo) * random()
+            return partial(self.rng.uniform, params[0], params[1])
         return repeat(params[0]).__next__
 
     def _bind_draws(self) -> None:
@@ -316,13 +316,12 @@ class DialogueEnv:
         counters: list[list[int]] | None = None
         pending: list[dict] | None = None  # per belief: node -> [(slot, value, confidence)], nodes in order of first use
         perceived, confidences = [], []
-        random, plans = self.rng.random, self._plans
+        random, integers, plans = self.rng.random, self.rng.integers, self._plans
         for pos, u in enumerate(said):
             best, best_conf = u, -1.0
             for ci, error, options, n_options, right, wrong, beliefs in plans[u]:
                 if random() < error and n_options:
-                    k = int(random() * n_options)
-                    heard, conf = options[k if k < n_options else n_options - 1], wrong()
+                    heard, conf = options[integers(n_options)], wrong()
                 else:
                     heard, conf = u, right()
                 if rec is not None:

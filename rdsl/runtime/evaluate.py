@@ -93,13 +93,12 @@ def _writer(dom: D.Domain, label: str) -> Callable[[Any], int]:
                 raise GameRuntimeError(f"{label}: {v!r} is not a value of {dom.name}") from None
         return write_enum
     if isinstance(dom, D.RangeDomain):
-        low, step, top = dom.low, dom.step, dom.size - 1
+        snap = dom.snap
 
         def write(v):
             if v.__class__ is not float and (isinstance(v, bool) or not isinstance(v, (int, float))):
                 raise GameRuntimeError(f"{label}: {v!r} is not a number")
-            i = int(round((v - low) / step))  # RangeDomain.snap, inline: a belief score is written every turn
-            return 0 if i < 0 else top if i > top else i
+            return snap(v)
         return write
 
     def write(v):
@@ -340,12 +339,12 @@ class Compiler:
             fields, value = s[1], s[2]
             if len(fields) == 1:
                 i = fields[0]
-                k = _constant(self._index_expr(value, i))
+                g = self._index_expr(value, i)
+                k = _constant(g)
                 if k is not None:
                     def assign_constant(ctx):
                         ctx.fields[i] = k
                     return assign_constant
-                g = self._index_expr(value, i)
 
                 def assign_one(ctx):
                     ctx.fields[i] = g(ctx)
