@@ -1,0 +1,788 @@
+"""Source generation: a compiled game's rules, user model, reward and beliefs as numba-compilable Python.
+
+Each game gets one generated module (cached on disk under its content hash, see
+`kernel.py`). Its functions mirror the interpreter's closures (`rdsl/runtime/evaluate.py`)
+statement by statement, with every expression's type resolved here, once:
+
+- numbers, booleans and enumeration values are float64 (an enumeration value is its
+  symbol id; ids are given in the order of the names, so `<` on values is `<` on ids);
+- a sequence is a 1-D float64 array;
+- a dialogue's state is a tuple of arrays, `E` (fields, variables, beliefs, the user's
+  turn, the simulation's random streams).
+
+What the generator cannot express identically raises `Unsupported` with the reason,
+and the interpreter runs that game instead.
+"""
+
+from __future__ import annotations
+
+import keyword
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from rdsl.compiler.game import CompiledGame
+from rdsl.semantics import domains as D
+
+NUMS = ("bool", "int", "float", "num")
+SAID_CAPACITY = 1 << 16  # user acts in one turn
+E_FIELDS = ("fl, xv, qv, ql, bev, bhas, bfresh, btop, btopv, best, bestn, bscore, bok, "
+            "rng, ub, us, bb, bs, bp, said, sn")
+
+
+class Unsupported(Exception):
+    """A construct the compiled backend does not run (the interpreter does)."""
+
+
+@dataclass(frozen=True)
+class Seq:
+    element: str | None  # a scalar type, or None for the empty sequence
+
+
+def _seq_of(dom: D.Domain) -> str:
+    return _scalar_type(dom.element)
+
+
+def _scalar_type(dom: D.Domain) -> str:
+    if isinstance(dom, D.EnumDomain):
+        return "sym"
+    if isinstance(dom, D.RangeDomain):
+        return "int" if isinstance(dom.low, int) and isinstance(dom.step, int) else "float"
+    raise Unsupported(f"sequences of sequences ({dom.name})")
+
+
+def domain_type(dom: D.Domain):
+    return Seq(_seq_of(dom)) if isinstance(dom, D.SeqDomain) else _scalar_type(dom)
+
+
+def value_type(v: Any):
+    if isinstance(v, bool):
+        return "bool"
+    if isinstance(v, int):
+        return "int"
+    if isinstance(v, float):
+        return "float"
+    if isinstance(v, str):
+        return "sym"
+    if isinstance(v, (tuple, list)):
+        return Seq(_unify_all([value_type(x) for x in v]) if v else None)
+    raise Unsupported(f"the value {v!r}")
+
+
+def _unify(a, b):
+    if a == b:
+        return a
+    if isinstance(a, Seq) and isinstance(b, Seq):
+        if a.element is None or b.element is None:
+            return a if b.element is None else b
+        return Seq(_unify(a.element, b.element))
+    if a in NUMS and b in NUMS:
+        return "num"
+    raise Unsupported(f"a value that may be {a} or {b}")
+
+
+def _arith(a: str, b: str) -> str:
+    """The type of a + b, a - b, a * b, a % b on numbers: int with int (booleans count as int), else float."""
+    if a in ("int", "bool") and b in ("int", "bool"):
+        return "int"
+    if "num" in (a, b):
+        return "num"
+    return "float"
+
+
+def _unify_all(types):
+    t = types[0]
+    for u in types[1:]:
+        t = _unify(t, u)
+    return t
+
+
+def _walk_strings(x, out: set) -> None:
+    if isinstance(x, str):
+        out.add(x)
+    elif isinstance(x, (tuple, list)):
+        for y in x:
+            _walk_strings(y, out)
+
+
+class Generator:
+    """Builds the module source for one compiled game; `tables` are the arrays it refers to."""
+
+    def __init__(self, game: CompiledGame):
+        self.game = game
+        m = self.m = game.model
+        strings: set[str] = set()
+        for d in list(m.domains) + [f.domain for f in m.fields] + [v.domain for v in m.variables] + \
+                [b.element for b in m.beliefs]:
+            self._domain_strings(d, strings)
+        _walk_strings([a.args for a in m.system_acts + m.user_acts], strings)
+        _walk_strings([v.init for v in m.variables], strings)
+        _walk_strings([r.binds for r in m.rules + m.user.responses], strings)
+        _walk_strings(self._all_ir(), strings)
+        self.symbols = sorted(strings)
+        self.sym = {s: i for i, s in enumerate(self.symbols)}
+        self.tables: dict[str, np.ndarray] = {}
+        self.lines: list[str] = []
+        self._n = 0
+        self.scalar_vars = {v.name: j for j, v in enumerate(x for x in m.variables if not isinstance(x.domain, D.SeqDomain))}
+        self.seq_vars = {v.name: j for j, v in enumerate(x for x in m.variables if isinstance(x.domain, D.SeqDomain))}
+        self.var_domain = {v.name: v.domain for v in m.variables}
+        self.belief_index = {b.name: i for i, b in enumerate(m.beliefs)}
+
+    @staticmethod
+    def _domain_strings(d: D.Domain, out: set) -> None:
+        if isinstance(d, D.EnumDomain):
+            out.update(d.values)
+        elif isinstance(d, D.SeqDomain):
+            Generator._domain_strings(d.element, out)
+
+    def _all_ir(self) -> list:
+        m = self.m
+        out: list = [r.when for r in m.rules + m.user.responses] + [r.body for r in m.rules + m.user.responses]
+        out += [m.user.otherwise, m.user.on_start, m.reward.turn, m.reward.goal, m.reward.becomes,
+                [v for _, _, v in m.reward.acts], [b.start for b in m.beliefs]]
+        return out
+
+    # ------------------------------------------------------------ helpers
+    def fresh(self, stem: str = "t") -> str:
+        self._n += 1
+        return f"{stem}{self._n}"
+
+    def table(self, values, dtype=np.float64, stem: str = "T") -> str:
+        arr = np.ascontiguousarray(np.array(values, dtype=dtype))
+        for name, existing in self.tables.items():
+            if name.startswith(stem) and existing.dtype == arr.dtype and existing.shape == arr.shape \
+                    and np.array_equal(existing, arr, equal_nan=True):
+                return name
+        name = f"{stem}{len(self.tables)}"
+        self.tables[name] = arr
+        return name
+
+    def sym_id(self, s: str) -> float:
+        return float(self.sym[s])
+
+    def scalar(self, v: Any) -> str:
+        if isinstance(v, str):
+            return repr(self.sym_id(v))
+        if isinstance(v, (bool, int, float)):
+            return repr(float(v))
+        raise Unsupported(f"the value {v!r}")
+
+    def sym_table(self, dom: D.EnumDomain) -> str:
+        return self.table([self.sym_id(v) for v in dom.values], stem="S")
+
+    def to_index_table(self, dom: D.EnumDomain) -> str:
+        """Symbol id -> the value's index in the domain, -1 for symbols outside it."""
+        t = np.full(len(self.symbols), -1, dtype=np.int64)
+        for i, v in enumerate(dom.values):
+            t[self.sym[v]] = i
+        return self.table(t, np.int64, stem="X")
+
+    def range_values(self, dom: D.RangeDomain) -> str:
+        if dom.size > 1_000_000:
+            raise Unsupported(f"a range of {dom.size} values ({dom.name})")
+        return self.table([float(dom.value(i)) for i in range(dom.size)], stem="R")
+
+    def element_values(self, dom: D.Domain) -> str:
+        if isinstance(dom, D.EnumDomain):
+            return self.sym_table(dom)
+        return self.range_values(dom)
+
+    def domain_values(self, dom: D.Domain) -> str:
+        if isinstance(dom, D.SeqDomain):
+            raise Unsupported(f"drawing a sequence of {dom.name}")
+        return self.element_values(dom)
+
+    # ------------------------------------------------------------ expressions
+    def truth(self, code: str, t) -> str:
+        if t == "bool":
+            return code
+        if t in NUMS:
+            return f"({code} != 0.0)"
+        if isinstance(t, Seq):
+            return f"(len({code}) > 0)"
+        return f"({code} >= 0.0)"  # a symbol: a non-empty name is true
+
+    def expr(self, ir: tuple, env: dict) -> tuple[str, Any]:
+        handler = getattr(self, "e_" + ir[0], None)
+        if handler is None:
+            raise Unsupported(f"the expression {ir[0]!r}")
+        return handler(ir, env)
+
+    def e_const(self, ir, env):
+        v = ir[1]
+        t = value_type(v)
+        if isinstance(t, Seq):
+            if not v:
+                return "np.empty(0)", t
+            return f"{self.table([self.scalar_float(x) for x in v])}.copy()", t
+        return self.scalar(v), t
+
+    def scalar_float(self, v):
+        if isinstance(v, str):
+            return self.sym_id(v)
+        if isinstance(v, (bool, int, float)):
+            return float(v)
+        raise Unsupported(f"a nested sequence {v!r}")
+
+    e_sym = e_const
+
+    def e_var(self, ir, env):
+        name = ir[1]
+        if name in self.seq_vars:
+            j = self.seq_vars[name]
+            return f"qv[{j}, :ql[{j}]]", domain_type(self.var_domain[name])
+        return f"xv[{self.scalar_vars[name]}]", domain_type(self.var_domain[name])
+
+    def e_local(self, ir, env):
+        if ir[1] not in env:
+            raise Unsupported(f"the local {ir[1]!r} outside its binding")
+        return env[ir[1]]
+
+    def e_field(self, ir, env):
+        i = ir[1]
+        dom = self.m.fields[i].domain
+        if isinstance(dom, D.EnumDomain):
+            return f"{self.sym_table(dom)}[fl[{i}]]", "sym"
+        if isinstance(dom, D.RangeDomain):
+            return f"{self.range_values(dom)}[fl[{i}]]", _scalar_type(dom)
+        values = self.element_values(dom.element)
+        return f"seq_decode(fl[{i}], {dom.min_length}, {dom.element.size}, {values})", domain_type(dom)
+
+    def e_belief(self, ir, env):
+        b = self.belief_index[ir[1]]
+        return f"belief_estimate({b}, E)", Seq(_scalar_type(self.m.beliefs[b].element))
+
+    def e_belief_score(self, ir, env):
+        return f"belief_score({self.belief_index[ir[1]]}, E)", "float"
+
+    def e_confidence(self, ir, env):
+        return "conf", "float"
+
+    def e_draw(self, ir, env):
+        dom = next(d for d in self.m.domains if d.name == ir[1])
+        t = domain_type(dom)
+        return f"{self.domain_values(dom)}[integers(rng, ub, us, {dom.size})]", t
+
+    def e_call(self, ir, env):
+        fn, args = ir[1], [self.expr(a, env) for a in ir[2:]]
+        if fn == "len":
+            (code, t), = args
+            if not isinstance(t, Seq):
+                raise Unsupported(f"len of a {t}")
+            return f"float(len({code}))", "int"
+        if fn == "abs":
+            (code, t), = args
+            if t not in NUMS:
+                raise Unsupported(f"abs of a {t}")
+            return f"abs({code})", "num" if t == "bool" else t
+        if len(args) == 1:
+            code, t = args[0]
+            if not isinstance(t, Seq) or t.element is None:
+                raise Unsupported(f"{fn} of a {t}")
+            return f"seq_max({code}, {fn == 'max'})", t.element
+        t = _unify_all([a[1] for a in args])
+        if isinstance(t, Seq):
+            raise Unsupported(f"{fn} of sequences")
+        code = args[0][0]
+        for c, _ in args[1:]:
+            code = f"v{fn}({code}, {c})"
+        return code, t
+
+    def e_not(self, ir, env):
+        code, t = self.expr(ir[1], env)
+        return f"(not {self.truth(code, t)})", "bool"
+
+    def e_neg(self, ir, env):
+        code, t = self.expr(ir[1], env)
+        if t not in NUMS:
+            raise Unsupported(f"minus a {t}")
+        return f"(-{code})", "num" if t == "bool" else t
+
+    def e_if(self, ir, env):
+        c, tc = self.expr(ir[1], env)
+        a, ta = self.expr(ir[2], env)
+        b, tb = self.expr(ir[3], env)
+        return f"({a} if {self.truth(c, tc)} else {b})", _unify(ta, tb)
+
+    def e_index(self, ir, env):
+        o, to = self.expr(ir[1], env)
+        i, ti = self.expr(ir[2], env)
+        if not isinstance(to, Seq):
+            raise Unsupported(f"indexing a {to}")
+        element = to.element or "num"
+        if ti in ("int", "bool"):
+            return f"seq_item({o}, {i})", element
+        if ti == "float":
+            return f"float_index({o}, {i})", element
+        raise Unsupported(f"an index that may be {ti}")
+
+    def e_slice(self, ir, env):
+        o, to = self.expr(ir[1], env)
+        if not isinstance(to, Seq):
+            raise Unsupported(f"slicing a {to}")
+        bounds = []
+        for b in (ir[2], ir[3]):
+            if b is None:
+                bounds += ["0.0", "False"]
+                continue
+            code, t = self.expr(b, env)
+            if t not in ("int", "bool"):
+                raise Unsupported(f"a slice bound that is a {t}")
+            bounds += [code, "True"]
+        return f"seq_slice({o}, {bounds[0]}, {bounds[2]}, {bounds[1]}, {bounds[3]})", to
+
+    def e_table(self, ir, env):
+        _, name, keys, values, key = ir
+        types = [value_type(v) for v in values]
+        t = _unify_all(types)
+        if isinstance(t, Seq):
+            raise Unsupported(f"the table {name} of sequences")
+        vals = [self.scalar_float(v) for v in values]
+        if key[0] == "field" and getattr(self.m.fields[key[1]].domain, "values", None) == tuple(keys):
+            return f"{self.table(vals)}[fl[{key[1]}]]", t
+        k, tk = self.expr(key, env)
+        if tk != "sym":
+            raise Unsupported(f"the table {name} keyed by a {tk}")
+        lookup = np.full(len(self.symbols), np.nan)
+        present = np.zeros(len(self.symbols), dtype=np.bool_)
+        for kk, v in zip(keys, vals):
+            lookup[self.sym[kk]] = v
+            present[self.sym[kk]] = True
+        return f"table_get({self.table(lookup)}, {self.table(present, np.bool_, 'P')}, {k})", t
+
+    def e_list(self, ir, env):
+        items = [self.expr(x, env) for x in ir[1:]]
+        if not items:
+            return "np.empty(0)", Seq(None)
+        t = _unify_all([x[1] for x in items])
+        if isinstance(t, Seq):
+            raise Unsupported("a sequence of sequences")
+        if all(x[0] in ("sym", "const") for x in ir[1:]):
+            return f"{self.table([self.scalar_float(x[1]) for x in ir[1:]])}.copy()", Seq(t)
+        return f"np.array([{', '.join('float(' + c + ')' for c, _ in items)}])", Seq(t)
+
+    e_tuple = e_list
+
+    def e_bin(self, ir, env):
+        op = ir[1]
+        a, ta = self.expr(ir[2], env)
+        b, tb = self.expr(ir[3], env)
+        if op in ("and", "or"):
+            if ta != "bool" or tb != "bool":
+                raise Unsupported(f"'{op}' of a {ta} and a {tb}")
+            return f"({a} {op} {b})", "bool"
+        if op in ("in", "not in"):
+            if not isinstance(tb, Seq):
+                raise Unsupported(f"'{op}' a {tb}")
+            if isinstance(ta, Seq):
+                raise Unsupported(f"'{op}' with a sequence on the left")
+            same = tb.element is None or (ta == "sym") == (tb.element == "sym")
+            test = f"seq_has({b}, {a})" if same else f"(seq_has({b}, {a}) and False)"
+            return (test if op == "in" else f"(not {test})"), "bool"
+        if op in ("==", "!="):
+            if isinstance(ta, Seq) and isinstance(tb, Seq):
+                comparable = ta.element is None or tb.element is None or \
+                    (ta.element == "sym") == (tb.element == "sym")
+                test = f"seq_eq({a}, {b})" if comparable else f"(seq_eq({a}, {b}) and False)"
+            elif isinstance(ta, Seq) or isinstance(tb, Seq) or (ta == "sym") != (tb == "sym"):
+                test = self._never(a, b)
+            else:
+                test = f"({a} == {b})"
+            return (test if op == "==" else f"(not {test})"), "bool"
+        if op in ("<", "<=", ">", ">="):
+            if isinstance(ta, Seq) or isinstance(tb, Seq) or (ta == "sym") != (tb == "sym"):
+                raise Unsupported(f"'{op}' between a {ta} and a {tb}")
+            return f"({a} {op} {b})", "bool"
+        if op == "+":
+            if isinstance(ta, Seq) or isinstance(tb, Seq):
+                ea = ta.element if isinstance(ta, Seq) else ta
+                eb = tb.element if isinstance(tb, Seq) else tb
+                a = a if isinstance(ta, Seq) else f"one({a})"
+                b = b if isinstance(tb, Seq) else f"one({b})"
+                element = ea if eb is None else eb if ea is None else _unify(ea, eb)
+                return f"cat({a}, {b})", Seq(element)
+        if ta not in NUMS or tb not in NUMS:
+            raise Unsupported(f"'{op}' between a {ta} and a {tb}")
+        if op == "/":
+            return f"divide({a}, {b})", "float"
+        if op == "%":
+            return f"modulo({a}, {b})", _arith(ta, tb)
+        if op in ("+", "-", "*"):
+            return f"({a} {op} {b})", _arith(ta, tb)
+        raise Unsupported(f"the operator {op!r}")
+
+    def _never(self, a: str, b: str) -> str:
+        """Values of different kinds are never equal; both sides still run (they may draw)."""
+        return f"never({a}, {b})"
+
+    # ------------------------------------------------------------ statements
+    def emit(self, depth: int, line: str) -> None:
+        self.lines.append("    " * depth + line)
+
+    def block(self, stmts, env: dict, depth: int) -> None:
+        if not stmts:
+            self.emit(depth, "pass")
+        for s in stmts:
+            handler = getattr(self, "s_" + s[0], None)
+            if handler is None:
+                raise Unsupported(f"the statement {s[0]!r}")
+            handler(s, env, depth)
+
+    def fail(self, depth: int, message: str) -> None:
+        self.emit(depth, f"raise GameRuntimeError({message!r})")
+
+    def s_assign_var(self, s, env, depth):
+        name, (code, t) = s[1], self.expr(s[2], env)
+        dom = self.var_domain[name]
+        if isinstance(dom, D.SeqDomain):
+            j = self.seq_vars[name]
+            if not isinstance(t, Seq):
+                return self.fail(depth, f"{name}: not a sequence of {dom.name}")
+            v = self.fresh()
+            self.emit(depth, f"{v} = {code}")
+            self.emit(depth, f"if not {self.seq_check(v, dom)}:")
+            self.fail(depth + 1, f"{name}: a value outside {dom.name}")
+            self.emit(depth, f"ql[{j}] = len({v})")
+            self.emit(depth, f"qv[{j}, :len({v})] = {v}")
+            return
+        j = self.scalar_vars[name]
+        if isinstance(dom, D.EnumDomain):
+            if t != "sym":
+                return self.fail(depth, f"{name}: not a value of {dom.name}")
+            v = self.fresh()
+            self.emit(depth, f"{v} = {code}")
+            self.emit(depth, f"if {self.to_index_table(dom)}[int({v})] < 0:")
+            self.fail(depth + 1, f"{name}: not a value of {dom.name}")
+            self.emit(depth, f"xv[{j}] = {v}")
+            return
+        if t not in ("int", "float", "num"):
+            return self.fail(depth, f"{name}: not a number")
+        self.emit(depth, f"xv[{j}] = {self.range_values(dom)}[{self.snap(code, dom)}]")
+
+    def snap(self, code: str, dom: D.RangeDomain) -> str:
+        return f"snap({code}, {float(dom.low)!r}, {float(dom.step)!r}, {dom.size})"
+
+    def seq_check(self, v: str, dom: D.SeqDomain) -> str:
+        el = dom.element
+        if isinstance(el, D.EnumDomain):
+            return f"seq_valid({v}, {dom.min_length}, {dom.max_length}, {el.size}, {self.to_index_table(el)}, 0.0, 1.0, True)"
+        return (f"seq_valid({v}, {dom.min_length}, {dom.max_length}, {el.size}, NO_INDEX, {float(el.low)!r}, "
+                f"{float(el.step)!r}, False)")
+
+    def field_index(self, code: str, t, i: int, depth: int) -> str:
+        """Lines that encode a value for field i; returns the variable holding its index."""
+        f = self.m.fields[i]
+        dom = f.domain
+        k = self.fresh("k")
+        if isinstance(dom, D.EnumDomain):
+            if t != "sym":
+                self.fail(depth, f"{f.label}: not a value of {dom.name}")
+                self.emit(depth, f"{k} = 0")
+                return k
+            self.emit(depth, f"{k} = {self.to_index_table(dom)}[int({code})]")
+            self.emit(depth, f"if {k} < 0:")
+            self.fail(depth + 1, f"{f.label}: not a value of {dom.name}")
+            return k
+        if isinstance(dom, D.RangeDomain):
+            if t not in ("int", "float", "num"):
+                self.fail(depth, f"{f.label}: not a number")
+                self.emit(depth, f"{k} = 0")
+                return k
+            self.emit(depth, f"{k} = {self.snap(code, dom)}")
+            return k
+        if not isinstance(t, Seq):
+            self.fail(depth, f"{f.label}: not a sequence of {dom.name}")
+            self.emit(depth, f"{k} = 0")
+            return k
+        el = dom.element
+        offsets = self.table([dom._offset(n) for n in range(dom.min_length, dom.max_length + 1)], np.int64, "O")
+        if isinstance(el, D.EnumDomain):
+            args = f"{self.to_index_table(el)}, 0.0, 1.0, True"
+        else:
+            args = f"NO_INDEX, {float(el.low)!r}, {float(el.step)!r}, False"
+        self.emit(depth, f"{k} = seq_encode({code}, {dom.min_length}, {dom.max_length}, {el.size}, {offsets}, {args})")
+        self.emit(depth, f"if {k} < 0:")
+        self.fail(depth + 1, f"{f.label}: a value outside {dom.name}")
+        return k
+
+    def s_assign_fields(self, s, env, depth):
+        fields, value = s[1], s[2]
+        if len(fields) == 1:
+            code, t = self.expr(value, env)
+            k = self.field_index(code, t, fields[0], depth)
+            self.emit(depth, f"fl[{fields[0]}] = {k}")
+            return
+        if value[0] in ("tuple", "list") and len(value) - 1 == len(fields):
+            parts = [self.expr(v, env) for v in value[1:]]
+            held = []
+            for (code, t), i in zip(parts, fields):
+                v = self.fresh()
+                self.emit(depth, f"{v} = {code}")
+                held.append(self.field_index(v, t, i, depth))
+            for i, k in zip(fields, held):
+                self.emit(depth, f"fl[{i}] = {k}")
+            return
+        if value[0] == "if":
+            code, t = self.expr(value[1], env)
+            self.emit(depth, f"if {self.truth(code, t)}:")
+            self.s_assign_fields(("assign_fields", fields, value[2]), env, depth + 1)
+            self.emit(depth, "else:")
+            self.s_assign_fields(("assign_fields", fields, value[3]), env, depth + 1)
+            return
+        code, t = self.expr(value, env)
+        if not isinstance(t, Seq) or t.element is None:
+            raise Unsupported(f"assigning a {t} to several fields")
+        v = self.fresh()
+        self.emit(depth, f"{v} = {code}")
+        held = []
+        for j, i in enumerate(fields):  # zip: as many fields as the sequence has values
+            k = self.fresh("k")
+            self.emit(depth, f"{k} = -1")
+            self.emit(depth, f"if len({v}) > {j}:")
+            inner = self.field_index(f"{v}[{j}]", t.element, i, depth + 1)
+            self.emit(depth + 1, f"{k} = {inner}")
+            held.append(k)
+        for i, k in zip(fields, held):
+            self.emit(depth, f"if {k} >= 0:")
+            self.emit(depth + 1, f"fl[{i}] = {k}")
+
+    def s_if(self, s, env, depth):
+        code, t = self.expr(s[1], env)
+        self.emit(depth, f"if {self.truth(code, t)}:")
+        self.block(s[2], env, depth + 1)
+        if s[3]:
+            self.emit(depth, "else:")
+            self.block(s[3], env, depth + 1)
+
+    def s_choose(self, s, env, depth):
+        u, acc = self.fresh("u"), self.fresh("acc")
+        self.emit(depth, f"{u} = uniform(rng, ub, us)")
+        self.emit(depth, f"{acc} = 0.0")
+        branches = list(s[1])
+        for n, (p, body) in enumerate(branches):
+            code, t = self.expr(p, env)
+            if t not in NUMS:
+                raise Unsupported(f"a choose weight that is a {t}")
+            self.emit(depth, f"{acc} += {code}")
+            if n == len(branches) - 1:
+                self.block(body, env, depth)
+                break
+            self.emit(depth, f"if {u} < {acc}:")
+            self.block(body, env, depth + 1)
+            self.emit(depth, "else:")
+            depth += 1
+
+    def s_for(self, s, env, depth):
+        name, (code, t), body = s[1], self.expr(s[2], env), s[3]
+        if not isinstance(t, Seq):
+            raise Unsupported(f"'for' over a {t}")
+        items, i = self.fresh("it"), self.fresh("i")
+        local = self.fresh("L")
+        self.emit(depth, f"{items} = np.copy({code})")
+        self.emit(depth, f"for {i} in range(len({items})):")
+        self.emit(depth + 1, f"{local} = {items}[{i}]")
+        self.block(body, {**env, name: (local, t.element or "num")}, depth + 1)
+
+    def s_say(self, s, env, depth):
+        name, args = s[1], [self.expr(a, env) for a in s[2]]
+        candidates = [(i, a.args) for i, a in enumerate(self.m.user_acts) if a.name == name and len(a.args) == len(args)]
+        if not args:
+            if not candidates:
+                return self.fail(depth, f"the user says {name}(), which is not a user act")
+            self.emit(depth, f"push(said, sn, {candidates[0][0]})")
+            return
+        if len(args) == 1 and args[0][1] == "sym":
+            lookup = np.full(len(self.symbols), -1, dtype=np.int64)
+            for i, (v,) in reversed(candidates):
+                if isinstance(v, str):
+                    lookup[self.sym[v]] = i
+            k = self.fresh("k")
+            self.emit(depth, f"{k} = {self.table(lookup, np.int64, 'A')}[int({args[0][0]})]")
+            self.emit(depth, f"if {k} < 0:")
+            self.fail(depth + 1, f"the user says {name}(…), which is not a user act")
+            self.emit(depth, f"push(said, sn, {k})")
+            return
+        held = []
+        for code, t in args:
+            if isinstance(t, Seq):
+                raise Unsupported("a user act with a sequence argument")
+            v = self.fresh()
+            self.emit(depth, f"{v} = {code}")
+            held.append((v, t))
+        k = self.fresh("k")
+        self.emit(depth, f"{k} = -1")
+        first = True
+        for i, values in candidates:
+            tests = []
+            for (v, t), x in zip(held, values):
+                if (t == "sym") != isinstance(x, str):
+                    tests = None
+                    break
+                tests.append(f"{v} == {self.scalar(x)}")
+            if tests is None:
+                continue
+            self.emit(depth, f"{'if' if first else 'elif'} {' and '.join(tests)}:")
+            self.emit(depth + 1, f"{k} = {i}")
+            first = False
+        self.emit(depth, f"if {k} < 0:")
+        self.fail(depth + 1, f"the user says {name}(…), which is not a user act")
+        self.emit(depth, f"push(said, sn, {k})")
+
+    def s_reset(self, s, env, depth):
+        self.emit(depth, f"belief_reset({self.belief_index[s[1]]}, E)")
+
+    # ------------------------------------------------------------ rules
+    def rule_dispatch(self, rules, act_var: str, depth: int, then=None) -> None:
+        """Each rule's occurrences of the act in order, its pattern variables bound from tables;
+        `then(depth)` after a body that ran (the user model stops at its first response)."""
+        for r in rules:
+            counts = np.zeros(self._n_acts(r), dtype=np.int64)
+            for a in r.acts:
+                counts[a] += 1
+            most = int(counts.max()) if len(counts) else 0
+            if most == 0:
+                continue
+            names = sorted({n for binds in r.binds for n, _ in binds})
+            o = self.fresh("o")
+            self.emit(depth, f"for {o} in range({self.table(counts, np.int64, 'C')}[{act_var}]):")
+            env = {}
+            for n in names:
+                values = np.full((most, len(counts)), np.nan)
+                kinds = set()
+                seen = np.zeros(len(counts), dtype=np.int64)
+                for a, binds in zip(r.acts, r.binds):
+                    d = dict(binds)
+                    if n in d:
+                        values[seen[a], a] = self.scalar_float(d[n])
+                        kinds.add(value_type(d[n]))
+                    seen[a] += 1
+                t = _unify_all(sorted(kinds, key=str))
+                local = self.fresh("L")
+                self.emit(depth + 1, f"{local} = {self.table(values, stem='B')}[{o}, {act_var}]")
+                env[n] = (local, t)
+            inner = depth + 1
+            if r.when is not None:
+                code, t = self.expr(r.when, env)
+                self.emit(inner, f"if {self.truth(code, t)}:")
+                inner += 1
+            self.block(r.body, env, inner)
+            if then is not None:
+                then(inner)
+
+    def _n_acts(self, r) -> int:
+        return len(self.m.system_acts) if r.trigger == "system" else len(self.m.user_acts)
+
+    def reward_items(self, side: str, act_var: str, depth: int) -> None:
+        n = len(self.m.system_acts) if side == "system" else len(self.m.user_acts)
+        for s, acts, value in self.m.reward.acts:
+            if s != side:
+                continue
+            counts = np.zeros(n, dtype=np.int64)
+            for a in acts:
+                counts[a] += 1
+            code, t = self.number(value)
+            o = self.fresh("o")
+            self.emit(depth, f"for {o} in range({self.table(counts, np.int64, 'C')}[{act_var}]):")
+            self.emit(depth + 1, f"reward += {code}")
+
+    def number(self, ir) -> tuple[str, str]:
+        code, t = self.expr(ir, {})
+        if t not in NUMS:
+            raise Unsupported(f"a reward that is a {t}")
+        return code, t
+
+    # ------------------------------------------------------------ the module
+    def function(self, header: str, body) -> None:
+        self.lines.append("")
+        self.lines.append("@njit(cache=True)")
+        self.lines.append(header)
+        self.emit(1, f"{E_FIELDS} = E")
+        body()
+
+    def module(self) -> str:
+        m = self.m
+        self.lines = []
+        start_rules = [r for r in m.rules if r.trigger == "start"]
+
+        def on_start():
+            self.emit(1, "conf = 1.0")
+            for r in start_rules:
+                self.block(r.body, {}, 1)
+            self.block(m.user.on_start, {}, 1)
+        self.function("def on_start(E):", on_start)
+
+        def system():
+            self.emit(1, "conf = 1.0")
+            if m.reward.turn is not None:
+                self.emit(1, f"reward += {self.number(m.reward.turn)[0]}")
+            self.reward_items("system", "act", 1)
+            self.rule_dispatch([r for r in m.rules if r.trigger == "system"], "act", 1)
+            self.emit(1, "return reward")
+        self.function("def system(act, E, reward):", system)
+
+        def respond():
+            self.emit(1, "conf = 1.0")
+            self.emit(1, "sn[0] = 0")
+            self.emit(1, f"if uniform(rng, ub, us) < {float(m.user.coherence)!r}:")
+            self.emit(2, "matched = False")
+
+            def matched(depth):
+                self.emit(depth, "matched = True")
+                self.emit(depth, "break")
+            for r in m.user.responses:
+                self.emit(2, "if not matched:")
+                self.rule_dispatch([r], "act", 3, then=matched)
+            self.emit(2, "if not matched:")
+            self.block(m.user.otherwise, {}, 3)
+            self.emit(1, "else:")
+            self.emit(2, f"push(said, sn, integers(rng, ub, us, {len(m.user_acts)}))")
+            self.emit(1, "return sn[0]")
+        self.function("def respond(act, E):", respond)
+
+        def user():
+            self.reward_items("user", "u", 1)
+            self.rule_dispatch([r for r in m.rules if r.trigger == "user"], "u", 1)
+            self.emit(1, "return reward")
+        self.function("def user(u, conf, E, reward):", user)
+
+        def end_turn():
+            self.emit(1, "conf = 1.0")
+            for r in m.rules:
+                if r.trigger != "turn":
+                    continue
+                if r.when is None:
+                    self.block(r.body, {}, 1)
+                    continue
+                code, t = self.expr(r.when, {})
+                self.emit(1, f"if {self.truth(code, t)}:")
+                self.block(r.body, {}, 2)
+        self.function("def end_turn(E):", end_turn)
+
+        def becomes():
+            self.emit(1, "conf = 1.0")
+            self.emit(1, "paid = 0.0")
+            for k, (cond, value) in enumerate(m.reward.becomes):
+                code, t = self.expr(cond, {})
+                self.emit(1, f"now = {self.truth(code, t)}")
+                self.emit(1, f"if pay and now and not held[{k}]:")
+                self.emit(2, f"paid += {self.number(value)[0]}")
+                self.emit(1, f"held[{k}] = now")
+            self.emit(1, "return paid")
+        self.function("def becomes(E, held, pay):", becomes)
+
+        def goal_reward():
+            self.emit(1, "conf = 1.0")
+            if m.reward.goal is not None:
+                self.emit(1, f"reward += {self.number(m.reward.goal)[0]}")
+            self.emit(1, "return reward")
+        self.function("def goal_reward(E, reward):", goal_reward)
+
+        def starts():
+            self.emit(1, "conf = 1.0")
+            for b, spec in enumerate(m.beliefs):
+                self.emit(1, f"out[{b}] = {('int(' + self.number(spec.start)[0] + ')') if spec.start is not None else '0'}")
+        self.function("def belief_starts(E, out):", starts)
+        body = "\n".join(self.lines)
+        return body

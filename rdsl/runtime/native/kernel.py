@@ -1,0 +1,438 @@
+"""The compiled backend: a game's generated module, built once per content and cached on disk, and its driver.
+
+`load(game)` writes the module that `codegen.Generator` and `template.TEMPLATE` make
+for the game (with its tables beside it, as .npz), imports it, and lets numba compile
+it, or load what it compiled before (`cache=True`: the machine code sits in the
+module's `__pycache__`). The folder is named by a hash of everything the machine code
+depends on: the generated source, the tables, this package's sources and numba's
+version, so a changed game or a changed rdsl never meets a stale kernel.
+
+`Kernel.train` runs the same training loop as `rdsl.runtime.train.train`, in chunks of
+dialogues between which it reports progress and asks whether to stop, and it hands
+back the same random streams (`Draws`), agent (`QAgent`) and trace.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import io
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from rdsl.compiler.game import CompiledGame
+from rdsl.runtime.agent import QAgent, Settings
+from rdsl.runtime.draws import BLOCK, Draws
+from rdsl.runtime.env import DialogueEnv, parse_channels
+from rdsl.runtime.native import codegen, support, template
+from rdsl.runtime.native.codegen import E_FIELDS, SAID_CAPACITY, Unsupported
+
+FORM_CACHE_LIMIT = 1 << 24  # the form cache is an array over the constrained fields' values up to this size
+TRACE_CHUNK = 1 << 16
+
+
+def cache_root() -> Path:
+    env = os.environ.get("RDSL_CACHE")
+    if env:
+        return Path(env) / "kernels"
+    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "rdsl" / "kernels"
+
+
+# ------------------------------------------------------------------ the game's tables
+class Layout:
+    """What the generated module reads, worked out from a `DialogueEnv` of the game (its channel
+    plans, belief trackers and form index), so both backends share one reading of the model."""
+
+    def __init__(self, game: CompiledGame):
+        self.game = game
+        env = self.env = DialogueEnv(game, None, trace=False)
+        m = game.model
+        self.gen = codegen.Generator(game)
+        self.tables: dict[str, np.ndarray] = {}
+        self.scalars: dict[str, int] = {}
+        for t in env._trackers:
+            if t.star is None:
+                raise Unsupported(f"the belief '{t.spec.name}' is not star-shaped (its network runs on the interpreter)")
+        self._plans(env)
+        self._beliefs(env)
+        self._forms(env)
+        self._agent(game)
+        self._variables(m)
+        self.scalars.update(N_SYSTEM=len(m.system_acts), N_CHANNELS=len(m.channels), N_BECOMES=len(m.reward.becomes),
+                            SILENCE=-1 if m.user.silence is None else m.user.silence, N_BELIEFS=len(m.beliefs))
+
+    def _plans(self, env: DialogueEnv) -> None:
+        starts, ch, err, opt_start, opt = [0], [], [], [0], []
+        cols: dict[str, list] = {k: [] for k in ("RK", "RA", "RB", "RJ", "WK", "WA", "WB", "WJ")}
+        self.betas: list[tuple[float, float]] = []  # in the order DialogueEnv._bind_draws creates the streams
+        for row in env.plans:
+            for ci, error, options, right, wrong, _ in row:
+                ch.append(ci)
+                err.append(error)
+                opt.extend(options)
+                opt_start.append(len(opt))
+                for side, dist in (("R", right), ("W", wrong)):
+                    kind, params = dist
+                    j = 0
+                    if kind == "Beta":
+                        key = (float(params[0]), float(params[1]))
+                        if key not in self.betas:
+                            self.betas.append(key)
+                        j = self.betas.index(key)
+                    a = float(params[0])
+                    b = float(params[1]) if len(params) > 1 else 0.0
+                    cols[side + "K"].append({"Fixed": 0, "Beta": 1, "Uniform": 2}[kind])
+                    cols[side + "A"].append(a)
+                    cols[side + "B"].append(b)
+                    cols[side + "J"].append(j)
+            starts.append(len(ch))
+        t = self.tables
+        t["PL_START"] = np.array(starts, dtype=np.int64)
+        t["PL_CH"] = np.array(ch, dtype=np.int64).reshape(-1)
+        t["PL_ERR"] = np.array(err, dtype=np.float64).reshape(-1)
+        t["PL_OPT_START"] = np.array(opt_start, dtype=np.int64)
+        t["PL_OPT"] = np.array(opt + [0], dtype=np.int64)
+        for k, v in cols.items():
+            t["PL_" + k] = np.array(v, dtype=np.int64 if k[1] in "KJ" else np.float64).reshape(-1)
+        for k in ("PL_CH", "PL_ERR", *("PL_" + c for c in cols)):
+            if len(t[k]) == 0:
+                t[k] = np.zeros(1, dtype=t[k].dtype)
+        self.beta_params = np.array(self.betas or [(1.0, 1.0)], dtype=np.float64)
+
+    def _beliefs(self, env: DialogueEnv) -> None:
+        trackers = env._trackers
+        nb = max(len(trackers), 1)
+        smax = max([t.slots for t in trackers] + [1])
+        kmax = max([len(t._prior) for t in trackers] + [1])
+        if kmax > support.MAX_STATES:
+            raise Unsupported(f"a belief slot of {kmax} states (the compiled backend sums up to {support.MAX_STATES})")
+        nmax = max([len(t.nodes) for t in trackers] + [1])
+        vmax = max([max(t.cards.values()) for t in trackers] + [1])
+        t = self.tables
+        t["SLOTS"] = np.array([tr.slots for tr in trackers] + [0] * (nb - len(trackers)), dtype=np.int64)
+        t["K"] = np.array([len(tr._prior) for tr in trackers] + [1] * (nb - len(trackers)), dtype=np.int64)
+        prior, to_value = np.zeros((nb, kmax)), np.zeros((nb, kmax))
+        keep = np.zeros((nb, kmax), dtype=np.bool_)
+        node_k = np.ones((nb, nmax), dtype=np.int64)
+        node_lift = np.zeros((nb, nmax), dtype=np.bool_)
+        node_rows = np.zeros((nb, nmax, vmax, kmax))
+        for b, tr in enumerate(trackers):
+            prior[b, :len(tr._prior)] = tr._prior
+            values = self.gen.tables[self.gen.element_values(tr.spec.element)]
+            for j, e in enumerate(tr.to_element):
+                if e >= 0:
+                    keep[b, j] = True
+                    to_value[b, j] = values[e]
+            for n, name in enumerate(tr.nodes):
+                node_k[b, n] = tr.cards[name]
+                rows = tr._rows.get(name)
+                if rows is not None:
+                    node_lift[b, n] = True
+                    node_rows[b, n, :len(rows), :len(rows[0])] = rows
+        t.update(PRIOR=prior, TO_VALUE=to_value, KEEP=keep, NODE_K=node_k, NODE_LIFT=node_lift, NODE_ROWS=node_rows)
+        self.shape = (nb, smax, kmax)
+
+    def routes(self, channels: frozenset[int]) -> tuple[np.ndarray, np.ndarray]:
+        """Per belief, channel and user act: the observed node (or -1) and its value, for these channels."""
+        m = self.game.model
+        env = DialogueEnv(self.game, channels, trace=False)
+        nb = max(len(m.beliefs), 1)
+        node = np.full((nb, max(len(m.channels), 1), max(len(m.user_acts), 1)), -1, dtype=np.int64)
+        value = np.zeros_like(node)
+        for b, tr in enumerate(env._trackers):
+            for ci, by_act in tr.routes.items():
+                for act, (name, v) in by_act.items():
+                    node[b, ci, act] = tr.node_index[name]
+                    value[b, ci, act] = v
+        return node, value
+
+    def _forms(self, env: DialogueEnv) -> None:
+        m, space = self.game.model, self.game.space
+        term_start, lit_start, lit_field, lit_offset, sets = [0], [0], [], [], []
+        size = 0
+        for form_terms in env.form_terms:
+            for term in form_terms:
+                for f, allowed in term:
+                    n = m.fields[f].domain.size
+                    row = np.zeros(n, dtype=np.bool_)
+                    row[list(allowed)] = True
+                    lit_field.append(f)
+                    lit_offset.append(size)
+                    sets.append(row)
+                    size += n
+                lit_start.append(len(lit_field))
+            term_start.append(len(lit_start) - 1)
+        sizes = [m.fields[f].domain.size for f in env.constrained]
+        strides, acc = [], 1
+        for n in reversed(sizes):
+            strides.append(acc)
+            acc *= n
+        strides.reverse()
+        self.form_cache_size = acc if acc <= FORM_CACHE_LIMIT else 0
+        w_start, w_field, w_weight, offsets = [0], [], [], []
+        for offset, weights in env.radix:
+            offsets.append(offset)
+            for f, w in weights:
+                w_field.append(f)
+                w_weight.append(w)
+            w_start.append(len(w_field))
+        i64 = np.int64
+        self.tables.update(
+            FORM_ORDER=np.array(space.order, dtype=i64), TERM_START=np.array(term_start, dtype=i64),
+            LIT_START=np.array(lit_start, dtype=i64), LIT_FIELD=np.array(lit_field or [0], dtype=i64),
+            LIT_OFFSET=np.array(lit_offset or [0], dtype=i64),
+            LIT_SETS=np.concatenate(sets) if sets else np.zeros(1, dtype=np.bool_),
+            KEY_FIELDS=np.array(env.constrained, dtype=i64).reshape(-1), KEY_STRIDES=np.array(strides, dtype=i64).reshape(-1),
+            FORM_OFFSET=np.array(offsets, dtype=i64), W_START=np.array(w_start, dtype=i64),
+            W_FIELD=np.array(w_field or [0], dtype=i64), W_WEIGHT=np.array(w_weight or [0], dtype=i64))
+        self.scalars["GOAL"] = -1 if m.goal is None else m.goal
+
+    def _agent(self, game: CompiledGame) -> None:
+        allowed = [np.flatnonzero(row).tolist() for row in game.mask]
+        starts, acts = [0], []
+        pos = np.zeros(game.mask.shape, dtype=np.int64)
+        for f, a in enumerate(allowed):
+            acts.extend(a)
+            starts.append(len(acts))
+            for i, x in enumerate(a):
+                pos[f, x] = i
+        self.width = max([len(a) for a in allowed] + [1])
+        self.tables.update(AL_START=np.array(starts, dtype=np.int64), AL_N=np.array([len(a) for a in allowed], dtype=np.int64),
+                           AL_ACTS=np.array(acts or [0], dtype=np.int64), POS=pos,
+                           DECIDES=np.array([len(a) > 1 for a in allowed], dtype=np.bool_))
+
+    def _variables(self, m) -> None:
+        gen = self.gen
+        scalars = [v for v in m.variables if v.name in gen.scalar_vars]
+        seqs = [v for v in m.variables if v.name in gen.seq_vars]
+        self.tables["XV_INIT"] = np.array([gen.scalar_float(v.init) for v in scalars] or [0.0])
+        width = max([v.domain.max_length for v in seqs] + [1])
+        init = np.zeros((max(len(seqs), 1), width))
+        lengths = np.zeros(max(len(seqs), 1), dtype=np.int64)
+        for j, v in enumerate(seqs):
+            init[j, :len(v.init)] = [gen.scalar_float(x) for x in v.init]
+            lengths[j] = len(v.init)
+        self.tables.update(QV_INIT=init, QL_INIT=lengths, NO_INDEX=np.zeros(1, dtype=np.int64))
+
+
+# ------------------------------------------------------------------ the module
+def _package_hash() -> str:
+    h = hashlib.sha256()
+    for mod in (codegen, support, template, sys.modules[__name__]):
+        h.update(Path(mod.__file__).read_bytes())
+    import numba
+
+    h.update(numba.__version__.encode())
+    return h.hexdigest()
+
+
+def source(layout: Layout) -> tuple[str, dict[str, np.ndarray]]:
+    """The module's text and its tables."""
+    body = layout.gen.module()
+    tables = {**layout.gen.tables, **layout.tables}
+    unpack = f"{E_FIELDS} = E"
+    lines = ["# Generated by rdsl for the game '%s' (%s): do not edit." % (layout.game.name, layout.game.source_hash),
+             "import math", "import os", "", "import numpy as np", "from numba import njit", "",
+             "from rdsl.runtime.evaluate import GameRuntimeError",
+             "from rdsl.runtime.native.support import *  # noqa: F403", "",
+             "_T = np.load(os.path.join(os.path.dirname(__file__), 'tables.npz'), allow_pickle=False)"]
+    lines += [f"{name} = _T[{name!r}]" for name in sorted(tables)]
+    lines += [f"{name} = {value}" for name, value in sorted(layout.scalars.items())]
+    text = "\n".join(lines) + "\n" + body + "\n" + template.TEMPLATE.replace("FIELDS = E", unpack)
+    return text, tables
+
+
+_LOADED: dict[str, object] = {}
+
+
+def load(game: CompiledGame) -> "Kernel":
+    """The game's kernel (built, or found in the cache); `Unsupported` when the game needs the interpreter."""
+    layout = Layout(game)
+    text, tables = source(layout)
+    buf = io.BytesIO()
+    np.savez(buf, **tables)
+    key = hashlib.sha256(text.encode() + buf.getvalue() + _package_hash().encode()).hexdigest()[:24]
+    module = _LOADED.get(key)
+    if module is None:
+        folder = cache_root() / key
+        if not (folder / "kernel.py").exists():
+            folder.parent.mkdir(parents=True, exist_ok=True, mode=0o700)  # numba's cache holds pickles: ours alone
+            tmp = Path(tempfile.mkdtemp(prefix=".build-", dir=folder.parent))
+            (tmp / "tables.npz").write_bytes(buf.getvalue())
+            (tmp / "kernel.py").write_text(text)
+            try:
+                os.rename(tmp, folder)
+            except OSError:  # another process built it first
+                for p in tmp.iterdir():
+                    p.unlink()
+                tmp.rmdir()
+        spec = importlib.util.spec_from_file_location(f"rdsl_kernel_{key}", folder / "kernel.py")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[spec.name] = module  # numba finds a cached function's module by its name
+        spec.loader.exec_module(module)
+        _LOADED[key] = module
+    return Kernel(game, layout, module)
+
+
+class Kernel:
+    def __init__(self, game: CompiledGame, layout: Layout, module):
+        self.game, self.layout, self.module = game, layout, module
+
+    def frame(self, env_draws: Draws) -> tuple:
+        """The arrays of one dialogue's state (E), and the simulation's streams exported into them."""
+        lay, m = self.layout, self.game.model
+        nb, smax, kmax = lay.shape
+        qinit = lay.tables["QV_INIT"]
+        betas = _export(env_draws, lay.betas)
+        return (np.zeros(len(m.fields), dtype=np.int64), lay.tables["XV_INIT"].copy(), qinit.copy(),
+                lay.tables["QL_INIT"].copy(), np.ones((nb, smax, kmax)), np.zeros((nb, smax), dtype=np.bool_),
+                np.zeros((nb, smax), dtype=np.bool_), np.zeros((nb, smax), dtype=np.int64), np.zeros((nb, smax)),
+                np.zeros((nb, smax)), np.zeros(nb, dtype=np.int64), np.zeros(nb), np.zeros(nb, dtype=np.bool_),
+                env_draws.rng, *betas, np.zeros(SAID_CAPACITY, dtype=np.int64), np.zeros(1, dtype=np.int64))
+
+    def warm(self) -> float:
+        """Compile (or load from the cache) the training loop; the seconds it took."""
+        start = time.perf_counter()
+        self.train(Settings.from_game(self.game, dialogues=1), 0, "joint")
+        return time.perf_counter() - start
+
+    def train(self, settings: Settings, seed: int = 0, channels: str = "joint",
+              progress: Callable[[int], None] | None = None, resume=None,
+              should_stop: Callable[[], bool] | None = None):
+        from rdsl.runtime.train import TrainResult, Trace, streams
+
+        game, lay = self.game, self.layout
+        n = settings.dialogues
+        rewards, turns = np.zeros(n), np.zeros(n, dtype=np.int64)
+        agent = QAgent(game, settings)
+        first, t_start = 0, 0
+        states_done = codes_done = np.zeros(0, dtype=np.int64)
+        ends_done = np.zeros(0, dtype=np.int64)
+        if resume is None:
+            env_rng, agent_rng = streams(seed)
+        else:
+            first = resume.done
+            rewards[:first], turns[:first] = resume.rewards, resume.turns
+            agent.load_table(game, resume.states, resume.q)
+            env_rng, agent_rng = resume.env_draws, resume.agent_draws
+            if resume.trace is not None:
+                states_done, codes_done, ends_done = resume.trace.states, resume.trace.codes, resume.trace.ends
+                t_start = resume.trace.start
+            else:
+                t_start = first
+        for a, b in lay.betas:  # the streams the interpreter binds at its first reset, in its order
+            env_rng.beta_sampler(a, b)
+        frame = self.frame(env_rng)
+        route_node, route_value = lay.routes(parse_channels(game, channels))
+        qkeys, qval, qn = _export_q(agent, lay.width)
+        aub, aus = _export_uniform(agent_rng)
+        fcache = np.full(lay.form_cache_size, -1, dtype=np.int64)
+        # the trace: what came before this call, then this call's turns
+        cap = max(TRACE_CHUNK, 4 * settings.max_turns)
+        ts, tc, tn = np.zeros(cap, dtype=np.int64), np.zeros(cap, dtype=np.int64), np.zeros(1, dtype=np.int64)
+        te = np.zeros(max(n - first, 0), dtype=np.int64)
+        parts_s, parts_c = [states_done], [codes_done]
+        base = len(codes_done)  # trace entries before the current block
+        s = settings
+        ep, chunk = first, 16
+        start = time.perf_counter()
+        run = self.module.run
+        while ep < n:
+            if should_stop is not None and should_stop():
+                break
+            t0 = time.perf_counter()
+            stop = min(n, ep + chunk)
+            reached, qval = run(ep, stop, frame, route_node, route_value, s.max_turns, s.alpha, s.alpha_decay,
+                                s.alpha_min, s.gamma, s.epsilon, s.epsilon_decay, s.epsilon_min, agent_rng.rng,
+                                aub, aus, qkeys, qval, qn, rewards, turns, ts, tc, tn, te, first, fcache)
+            te[ep - first:reached - first] += base
+            if progress is not None:
+                for i in range(ep, reached):
+                    progress(i + 1)
+            if reached < stop:  # the trace block is full: keep it, and go on in an empty one
+                parts_s.append(ts[:tn[0]].copy())
+                parts_c.append(tc[:tn[0]].copy())
+                base += int(tn[0])
+                tn[0] = 0
+            elif time.perf_counter() - t0 < 0.05:
+                chunk = min(chunk * 2, 1 << 14)
+            ep = reached
+        seconds = time.perf_counter() - start
+        parts_s.append(ts[:tn[0]].copy())
+        parts_c.append(tc[:tn[0]].copy())
+        _import_uniform(env_rng, frame[14], frame[15])
+        _import_betas(env_rng, lay.betas, frame[16], frame[17])
+        _import_uniform(agent_rng, aub, aus)
+        al_n = lay.tables["AL_N"]
+        agent.q = {}
+        for state, row in _ordered(qkeys):
+            agent.q[int(state)] = qval[int(row), :int(al_n[game.space.decode(int(state))[0]])].tolist()
+        trace = Trace(np.concatenate(parts_s), np.concatenate(parts_c),
+                      np.concatenate([ends_done, te[:ep - first]]), t_start)
+        return TrainResult(rewards[:ep], turns[:ep], agent, settings, seed, channels, seconds,
+                           (env_rng, agent_rng), trace)
+
+
+def _ordered(qkeys):
+    """The typed dict's (state, row) pairs in the order the rows were made (the interpreter's insertion order)."""
+    return sorted(qkeys.items(), key=lambda kv: kv[1])
+
+
+# ------------------------------------------------------------------ streams and values across the boundary
+def _export_uniform(draws: Draws) -> tuple[np.ndarray, np.ndarray]:
+    u = draws._uniform
+    block = np.zeros(BLOCK)
+    filled = len(u.block)
+    block[:filled] = u.block
+    return block, np.array([u.position, filled], dtype=np.int64)
+
+
+def _export(draws: Draws, betas: list[tuple[float, float]]) -> tuple:
+    ub, us = _export_uniform(draws)
+    nb = max(len(betas), 1)
+    bb, bs = np.zeros((nb, BLOCK)), np.zeros((nb, 2), dtype=np.int64)
+    for j, key in enumerate(betas):
+        stream = draws._beta[key]
+        bb[j, :len(stream.block)] = stream.block
+        bs[j] = (stream.position, len(stream.block))
+    params = np.array(betas or [(1.0, 1.0)], dtype=np.float64)
+    return ub, us, bb, bs, params
+
+
+def _import_uniform(draws: Draws, block: np.ndarray, state: np.ndarray) -> None:
+    from rdsl.runtime.draws import _Stream
+
+    rng = draws.rng
+    if state[1] == 0:
+        return
+    draws._uniform = _Stream(lambda: rng.random(BLOCK).tolist(), block[:state[1]].tolist(), int(state[0]))
+    draws.random = draws._uniform.next
+
+
+def _import_betas(draws: Draws, betas, blocks: np.ndarray, states: np.ndarray) -> None:
+    from rdsl.runtime.draws import _Stream
+
+    rng = draws.rng
+    for j, (a, b) in enumerate(betas):
+        if states[j, 1] == 0:
+            continue
+        draws._beta[(a, b)] = _Stream(lambda a=a, b=b: rng.beta(a, b, BLOCK).tolist(), blocks[j, :states[j, 1]].tolist(),
+                                      int(states[j, 0]))
+
+
+def _export_q(agent: QAgent, width: int):
+    from numba import types
+    from numba.typed import Dict
+
+    qkeys = Dict.empty(key_type=types.int64, value_type=types.int64)
+    qval = np.zeros((max(2 * len(agent.q), 1024), width))
+    for row, (state, values) in enumerate(agent.q.items()):
+        qkeys[state] = row
+        qval[row, :len(values)] = values
+    return qkeys, qval, np.array([len(agent.q)], dtype=np.int64)

@@ -1,0 +1,470 @@
+"""The compiled backend's generic kernels: random streams, sequences, star beliefs, forms, the agent.
+
+Every function here mirrors one piece of the interpreter (`rdsl/runtime/draws.py`,
+`evaluate.py`, `beliefs.py`, `env.py`, `agent.py`) operation for operation, so that
+the floats come out equal: the same draws in the same order, the same products and
+sums in the same order, `math.pow` where Python computes `float ** int`.
+
+Values: numbers, booleans and enumeration values (as symbol ids, sorted as their
+names sort) are float64; a sequence is a 1-D float64 array.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from rdsl.runtime.draws import BLOCK
+from rdsl.runtime.evaluate import GameRuntimeError
+
+# ------------------------------------------------------------------ random streams
+# A stream is a block and its state: s[0] the position, s[1] how much of the block is filled.
+
+
+@njit(cache=True)
+def uniform(rng, block, s):
+    p = s[0]
+    if p >= s[1]:
+        block[:] = rng.random(BLOCK)
+        s[1] = BLOCK
+        p = 0
+    s[0] = p + 1
+    return block[p]
+
+
+@njit(cache=True)
+def integers(rng, block, s, n):
+    k = int(uniform(rng, block, s) * n)
+    return k if k < n else n - 1
+
+
+@njit(cache=True)
+def beta(rng, blocks, states, params, j):
+    p = states[j, 0]
+    if p >= states[j, 1]:
+        blocks[j, :] = rng.beta(params[j, 0], params[j, 1], BLOCK)
+        states[j, 1] = BLOCK
+        p = 0
+    states[j, 0] = p + 1
+    return blocks[j, p]
+
+
+@njit(cache=True)
+def confidence(kind, a, b, j, rng, ub, us, bb, bs, bp):
+    """A channel's confidence: 0 fixed at a, 1 Beta (stream j), 2 Uniform(a, b) on the uniform stream."""
+    if kind == 1:
+        return beta(rng, bb, bs, bp, j)
+    if kind == 2:
+        return a + (b - a) * uniform(rng, ub, us)
+    return a
+
+
+# ------------------------------------------------------------------ numbers
+@njit(cache=True)
+def snap(v, low, step, size):
+    """RangeDomain.snap: the index of the nearest value, clamped (round half to even, as Python)."""
+    i = int(np.rint((v - low) / step))
+    return min(max(i, 0), size - 1)
+
+
+@njit(cache=True)
+def range_index(v, low, step, size):
+    """RangeDomain.index, -1 where the interpreter raises."""
+    k = (v - low) / step
+    if not math.isfinite(k):
+        return -1
+    i = int(np.rint(k))
+    if abs(k - i) > 1e-9 or not 0 <= i < size:
+        return -1
+    return i
+
+
+@njit(cache=True)
+def divide(a, b):
+    if b == 0:
+        raise GameRuntimeError("division by zero")
+    return a / b
+
+
+@njit(cache=True)
+def modulo(a, b):
+    """Python's float %: the sign of the divisor."""
+    if b == 0:
+        raise ZeroDivisionError("modulo by zero")
+    r = math.fmod(a, b)
+    if r != 0.0:
+        if (b < 0) != (r < 0):
+            r += b
+    else:
+        r = math.copysign(0.0, b)
+    return r
+
+
+@njit(cache=True)
+def vmax(a, b):
+    return b if b > a else a
+
+
+@njit(cache=True)
+def vmin(a, b):
+    return b if b < a else a
+
+
+# ------------------------------------------------------------------ sequences
+@njit(cache=True)
+def one(x):
+    out = np.empty(1)
+    out[0] = x
+    return out
+
+
+@njit(cache=True)
+def cat(a, b):
+    out = np.empty(len(a) + len(b))
+    out[:len(a)] = a
+    out[len(a):] = b
+    return out
+
+
+@njit(cache=True)
+def seq_eq(a, b):
+    if len(a) != len(b):
+        return False
+    for i in range(len(a)):
+        if a[i] != b[i]:
+            return False
+    return True
+
+
+@njit(cache=True)
+def seq_has(a, x):
+    for i in range(len(a)):
+        if a[i] == x:
+            return True
+    return False
+
+
+@njit(cache=True)
+def seq_item(a, i):
+    n = len(a)
+    k = int(i)
+    if k < 0:
+        k += n
+    if not 0 <= k < n:
+        raise GameRuntimeError("index outside a sequence")
+    return a[k]
+
+
+@njit(cache=True)
+def _bound(i, n):
+    k = int(i)
+    if k < 0:
+        k += n
+        if k < 0:
+            k = 0
+    elif k > n:
+        k = n
+    return k
+
+
+@njit(cache=True)
+def seq_slice(a, lo, hi, has_lo, has_hi):
+    """a[lo:hi] with Python's bounds (negative from the end, clamped)."""
+    n = len(a)
+    i = _bound(lo, n) if has_lo else 0
+    j = _bound(hi, n) if has_hi else n
+    if j < i:
+        j = i
+    return a[i:j].copy()
+
+
+@njit(cache=True)
+def seq_max(a, largest):
+    if len(a) == 0:
+        raise ValueError("max() or min() of an empty sequence")
+    best = a[0]
+    for i in range(1, len(a)):
+        if (a[i] > best) if largest else (a[i] < best):
+            best = a[i]
+    return best
+
+
+@njit(cache=True)
+def seq_decode(code, min_length, k, values):
+    """SeqDomain.value: element values (symbol ids or numbers) of a sequence's index."""
+    n = min_length
+    while code >= k ** n:
+        code -= k ** n
+        n += 1
+    out = np.empty(n)
+    for j in range(n - 1, -1, -1):
+        d = code % k
+        code //= k
+        out[j] = values[d]
+    return out
+
+
+@njit(cache=True)
+def seq_encode(a, min_length, max_length, k, offsets, to_index, low, step, is_enum):
+    """SeqDomain.index; -1 where the interpreter raises (a length or an element outside the domain)."""
+    n = len(a)
+    if not min_length <= n <= max_length:
+        return -1
+    code = 0
+    for j in range(n):
+        if is_enum:
+            s = int(a[j])
+            d = to_index[s] if 0 <= s < len(to_index) and a[j] == s else -1
+        else:
+            d = range_index(a[j], low, step, k)
+        if d < 0:
+            return -1
+        code = code * k + d
+    return offsets[n - min_length] + code
+
+
+@njit(cache=True)
+def seq_valid(a, min_length, max_length, k, to_index, low, step, is_enum):
+    offsets = np.zeros(max_length - min_length + 1, dtype=np.int64)
+    return seq_encode(a, min_length, max_length, k, offsets, to_index, low, step, is_enum) >= 0
+
+
+# ------------------------------------------------------------------ star beliefs
+@njit(cache=True)
+def row_sum(p, k):
+    """Σ p[:k] as `rdsl.runtime.beliefs._row_sum`: in order below 8 states, numpy's pairwise sum from 8."""
+    if k < 8:
+        z = p[0]
+        for i in range(1, k):
+            z += p[i]
+        return z
+    return _pairwise(p, 0, k)
+
+
+MAX_STATES = 128  # numpy sums longer rows by recursion, which numba's cache cannot hold
+
+
+@njit(cache=True)
+def _pairwise(a, start, n):
+    """numpy's pairwise_sum (numpy/core/src/umath/loops_utils.h) up to its block size, 128, as
+    `np.add.reduce` sums a contiguous row."""
+    if n < 8:
+        res = 0.0
+        for i in range(n):
+            res += a[start + i]
+        return res
+    r = a[start:start + 8].copy()
+    i = 8
+    while i < n - (n % 8):
+        for j in range(8):
+            r[j] += a[start + i + j]
+        i += 8
+    res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+    while i < n:
+        res += a[start + i]
+        i += 1
+    return res
+
+
+@njit(cache=True)
+def star_enter(ev, has, fresh, b, slot, k_node, rows, lifted, v, c, k):
+    """`BeliefTracker._enter_star` for one recognition: value v of a node of k_node states, confidence c."""
+    o = (1.0 - c) / (k_node - 1) if k_node > 1 else 1.0
+    if lifted:
+        d = c - o
+        if has[b, slot]:
+            for x in range(k):
+                ev[b, slot, x] = ev[b, slot, x] * (o + d * rows[v, x])
+        else:
+            for x in range(k):
+                ev[b, slot, x] = o + d * rows[v, x]
+    else:
+        if has[b, slot]:
+            for x in range(k):
+                ev[b, slot, x] = ev[b, slot, x] * (c if x == v else o)
+        else:
+            for x in range(k):
+                ev[b, slot, x] = c if x == v else o
+    has[b, slot] = True
+    fresh[b, slot] = False
+
+
+@njit(cache=True)
+def star_summarise(b, slots, k, prior, ev, has, fresh, top, topv, to_value, keep, est, est_n, score):
+    """`BeliefTracker._summarise_star`: per slot (argmax, posterior), recomputed where evidence changed;
+    the estimate (element values of the slots whose argmax is kept) and the product of their posteriors."""
+    n = 0
+    prob = 1.0
+    p = np.empty(k)
+    for i in range(slots):
+        if not has[b, i]:
+            continue
+        if not fresh[b, i]:
+            for x in range(k):
+                p[x] = prior[b, x] * ev[b, i, x]
+            z = row_sum(p, k)
+            if not (0.0 < z < math.inf):
+                raise GameRuntimeError("the evidence in a slot of a belief has probability 0: recognitions that "
+                                       "contradict each other where a CPT has zeros")
+            m = p[0]
+            for x in range(1, k):
+                if p[x] > m:
+                    m = p[x]
+            best = 0
+            while p[best] != m:
+                best += 1
+            m /= z
+            if best:
+                lower = p[0]
+                for x in range(1, best):
+                    if p[x] > lower:
+                        lower = p[x]
+                if lower / z == m:
+                    best = 0
+                    while p[best] / z != m:
+                        best += 1
+            top[b, i] = best
+            topv[b, i] = m
+            fresh[b, i] = True
+        j = top[b, i]
+        if keep[b, j]:
+            est[b, n] = to_value[b, j]
+            prob *= topv[b, i]
+            n += 1
+    est_n[b] = n
+    score[b] = prob if n else 0.0
+
+
+# ------------------------------------------------------------------ forms
+@njit(cache=True)
+def holds(form, fl, term_start, lit_start, lit_field, lit_offset, lit_sets):
+    """Whether a form's DNF holds: some term whose every literal has its field's value in its set."""
+    for t in range(term_start[form], term_start[form + 1]):
+        ok = True
+        for li in range(lit_start[t], lit_start[t + 1]):
+            if not lit_sets[lit_offset[li] + fl[lit_field[li]]]:
+                ok = False
+                break
+        if ok:
+            return True
+    return False
+
+
+@njit(cache=True)
+def locate(fl, cache, key_fields, key_strides, order, goal, term_start, lit_start, lit_field, lit_offset,
+           lit_sets, offsets, w_start, w_field, w_weight, out):
+    """The current form, state id and whether the goal holds (out[0], out[1], out[2]); the form and the
+    goal depend on the constrained fields alone, so they are cached by those fields' values."""
+    key = 0
+    for j in range(len(key_fields)):
+        key += fl[key_fields[j]] * key_strides[j]
+    hit = cache[key] if len(cache) else -2
+    if hit < 0:
+        form = -1
+        for i in order:
+            if holds(i, fl, term_start, lit_start, lit_field, lit_offset, lit_sets):
+                form = i
+                break
+        if form < 0:
+            raise GameRuntimeError("no logical form holds in the state")
+        at_goal = goal >= 0 and holds(goal, fl, term_start, lit_start, lit_field, lit_offset, lit_sets)
+        hit = form * 2 + (1 if at_goal else 0)
+        if len(cache):
+            cache[key] = hit
+    form = hit // 2
+    state = offsets[form]
+    for j in range(w_start[form], w_start[form + 1]):
+        state += fl[w_field[j]] * w_weight[j]
+    out[0] = form
+    out[1] = state
+    out[2] = hit % 2
+
+
+# ------------------------------------------------------------------ the agent
+@njit(cache=True)
+def choose(state, form, epsilon, al_start, al_n, al_acts, qkeys, qv, rng, ub, us):
+    """`QAgent.choose` (exploring)."""
+    n = al_n[form]
+    base = al_start[form]
+    if n == 1:
+        return al_acts[base]
+    if uniform(rng, ub, us) < epsilon:
+        return al_acts[base + integers(rng, ub, us, n)]
+    if state not in qkeys:
+        return al_acts[base]
+    row = qkeys[state]
+    best = 0
+    m = qv[row, 0]
+    for i in range(1, n):
+        if qv[row, i] > m:
+            m = qv[row, i]
+            best = i
+    return al_acts[base + best]
+
+
+@njit(cache=True)
+def q_row(qkeys, qv, qn, state, n):
+    """The row of a state's values, created (zeros) when it has none; the table grows by doubling."""
+    if state in qkeys:
+        return qkeys[state], qv
+    row = qn[0]
+    if row >= qv.shape[0]:
+        bigger = np.zeros((2 * qv.shape[0] + 16, qv.shape[1]))
+        bigger[:row] = qv[:row]
+        qv = bigger
+    for i in range(n):
+        qv[row, i] = 0.0
+    qkeys[state] = row
+    qn[0] = row + 1
+    return row, qv
+
+
+@njit(cache=True)
+def q_close(qkeys, qv, qn, pending, acc, k, nxt, nxt_form, alpha, gamma, al_n):
+    """`QAgent._close`: the semi-Markov update of the pending decision (state, form, act position)."""
+    target = acc
+    if nxt_form >= 0:  # a next decision to bootstrap from (an unseen state's values are all 0)
+        best = 0.0
+        if nxt in qkeys:
+            row = qkeys[nxt]
+            n = al_n[nxt_form]
+            best = qv[row, 0]
+            for i in range(1, n):
+                if qv[row, i] > best:
+                    best = qv[row, i]
+        target += math.pow(gamma, float(k)) * best  # float: numba raises to an int by multiplying
+    row, qv = q_row(qkeys, qv, qn, pending[0], al_n[pending[1]])
+    a = pending[2]
+    qv[row, a] += alpha * (target - qv[row, a])
+    return qv
+
+
+# ------------------------------------------------------------------ small pieces of generated code
+@njit(cache=True)
+def never(a, b):
+    """`a == b` for values of different kinds: never equal, once both have been computed."""
+    return False
+
+
+@njit(cache=True)
+def float_index(a, i):
+    raise GameRuntimeError("a sequence index must be a whole number, not a decimal")
+
+
+@njit(cache=True)
+def table_get(values, present, key):
+    k = int(key)
+    if not (0 <= k < len(present) and present[k]):
+        raise GameRuntimeError("a table has no entry for that key")
+    return values[k]
+
+
+@njit(cache=True)
+def push(said, sn, act):
+    n = sn[0]
+    if n >= len(said):
+        raise GameRuntimeError("the user says more than 65,536 acts in one turn")
+    said[n] = act
+    sn[0] = n + 1
