@@ -28,7 +28,10 @@ from rdsl.semantics import domains as D
 NUMS = ("bool", "int", "float", "num")
 SAID_CAPACITY = 1 << 16  # user acts in one turn
 E_FIELDS = ("fl, xv, qv, ql, bev, bhas, bfresh, btop, btopv, best, bestn, bscore, bok, "
-            "rng, ub, us, bb, bs, bp, said, sn")
+            "rng, ub, us, bb, bs, bp, said, sn, scratch, err")
+ENV_STREAM = ("rng", "ub", "us")
+AGENT_STREAM = ("arng", "aub", "aus")
+STAR_ARGS = "SLOTS, K, PRIOR, bev, bhas, bfresh, btop, btopv, TO_VALUE, KEEP, best, bestn, bscore, bok, scratch, err"
 
 
 class Unsupported(Exception):
@@ -129,6 +132,7 @@ class Generator:
         self.seq_vars = {v.name: j for j, v in enumerate(x for x in m.variables if isinstance(x.domain, D.SeqDomain))}
         self.var_domain = {v.name: v.domain for v in m.variables}
         self.belief_index = {b.name: i for i, b in enumerate(m.beliefs)}
+        self.reads_belief = False  # whether the statement being generated reads a belief
 
     @staticmethod
     def _domain_strings(d: D.Domain, out: set) -> None:
@@ -204,13 +208,13 @@ class Generator:
             return f"(len({code}) > 0)"
         return f"({code} >= 0.0)"  # a symbol: a non-empty name is true
 
-    def expr(self, ir: tuple, env: dict) -> tuple[str, Any]:
+    def expr(self, ir: tuple, env: dict, d: int) -> tuple[str, Any]:
         handler = getattr(self, "e_" + ir[0], None)
         if handler is None:
             raise Unsupported(f"the expression {ir[0]!r}")
-        return handler(ir, env)
+        return handler(ir, env, d)
 
-    def e_const(self, ir, env):
+    def e_const(self, ir, env, d):
         v = ir[1]
         t = value_type(v)
         if isinstance(t, Seq):
@@ -228,19 +232,19 @@ class Generator:
 
     e_sym = e_const
 
-    def e_var(self, ir, env):
+    def e_var(self, ir, env, d):
         name = ir[1]
         if name in self.seq_vars:
             j = self.seq_vars[name]
             return f"qv[{j}, :ql[{j}]]", domain_type(self.var_domain[name])
         return f"xv[{self.scalar_vars[name]}]", domain_type(self.var_domain[name])
 
-    def e_local(self, ir, env):
+    def e_local(self, ir, env, d):
         if ir[1] not in env:
             raise Unsupported(f"the local {ir[1]!r} outside its binding")
         return env[ir[1]]
 
-    def e_field(self, ir, env):
+    def e_field(self, ir, env, d):
         i = ir[1]
         dom = self.m.fields[i].domain
         if isinstance(dom, D.EnumDomain):
@@ -250,23 +254,48 @@ class Generator:
         values = self.element_values(dom.element)
         return f"seq_decode(fl[{i}], {dom.min_length}, {dom.element.size}, {values})", domain_type(dom)
 
-    def e_belief(self, ir, env):
+    def e_belief(self, ir, env, d):
         b = self.belief_index[ir[1]]
-        return f"belief_estimate({b}, E)", Seq(_scalar_type(self.m.beliefs[b].element))
+        self.reads_belief = True
+        return f"star_estimate({b}, {STAR_ARGS})", Seq(_scalar_type(self.m.beliefs[b].element))
 
-    def e_belief_score(self, ir, env):
-        return f"belief_score({self.belief_index[ir[1]]}, E)", "float"
+    def e_belief_score(self, ir, env, d):
+        b = self.belief_index[ir[1]]
+        self.reads_belief = True
+        return f"star_score({b}, {STAR_ARGS})", "float"
 
-    def e_confidence(self, ir, env):
+    def e_confidence(self, ir, env, d):
         return "conf", "float"
 
-    def e_draw(self, ir, env):
-        dom = next(d for d in self.m.domains if d.name == ir[1])
+    def e_draw(self, ir, env, d):
+        dom = next(x for x in self.m.domains if x.name == ir[1])
         t = domain_type(dom)
-        return f"{self.domain_values(dom)}[integers(rng, ub, us, {dom.size})]", t
+        k = self.integers(d, str(dom.size), ENV_STREAM)
+        return f"{self.domain_values(dom)}[{k}]", t
 
-    def e_call(self, ir, env):
-        fn, args = ir[1], [self.expr(a, env) for a in ir[2:]]
+    def uniform(self, d: int, stream: tuple[str, str, str]) -> str:
+        """Lines that take the next number of a uniform stream (`Draws.random`); its variable."""
+        rng, block, state = stream
+        v = self.fresh("u")
+        self.emit(d, f"if {state}[0] >= {state}[1]:")
+        self.emit(d + 1, f"uniform_block({rng}, {block})")
+        self.emit(d + 1, f"{state}[1] = BLOCK")
+        self.emit(d + 1, f"{state}[0] = 0")
+        self.emit(d, f"{v} = {block}[{state}[0]]")
+        self.emit(d, f"{state}[0] += 1")
+        return v
+
+    def integers(self, d: int, n: str, stream) -> str:
+        """`Draws.integers(n)`: uniform on 0..n-1."""
+        u = self.uniform(d, stream)
+        k = self.fresh("k")
+        self.emit(d, f"{k} = int({u} * {n})")
+        self.emit(d, f"if {k} >= {n}:")
+        self.emit(d + 1, f"{k} = {n} - 1")
+        return k
+
+    def e_call(self, ir, env, d):
+        fn, args = ir[1], [self.expr(a, env, d) for a in ir[2:]]
         if fn == "len":
             (code, t), = args
             if not isinstance(t, Seq):
@@ -290,25 +319,46 @@ class Generator:
             code = f"v{fn}({code}, {c})"
         return code, t
 
-    def e_not(self, ir, env):
-        code, t = self.expr(ir[1], env)
+    def e_not(self, ir, env, d):
+        code, t = self.expr(ir[1], env, d)
         return f"(not {self.truth(code, t)})", "bool"
 
-    def e_neg(self, ir, env):
-        code, t = self.expr(ir[1], env)
+    def e_neg(self, ir, env, d):
+        code, t = self.expr(ir[1], env, d)
         if t not in NUMS:
             raise Unsupported(f"minus a {t}")
         return f"(-{code})", "num" if t == "bool" else t
 
-    def e_if(self, ir, env):
-        c, tc = self.expr(ir[1], env)
-        a, ta = self.expr(ir[2], env)
-        b, tb = self.expr(ir[3], env)
-        return f"({a} if {self.truth(c, tc)} else {b})", _unify(ta, tb)
+    def e_if(self, ir, env, d):
+        """A conditional; a branch that needs statements (a draw) becomes an `if` statement, so only
+        the chosen branch runs, as in the interpreter."""
+        c, tc = self.expr(ir[1], env, d)
+        (a, ta), pre_a = self.capture(lambda: self.expr(ir[2], env, d + 1))
+        (b, tb), pre_b = self.capture(lambda: self.expr(ir[3], env, d + 1))
+        t = _unify(ta, tb)
+        if not pre_a and not pre_b:
+            return f"({a} if {self.truth(c, tc)} else {b})", t
+        v = self.fresh()
+        self.emit(d, f"if {self.truth(c, tc)}:")
+        self.lines += pre_a
+        self.emit(d + 1, f"{v} = {a}")
+        self.emit(d, "else:")
+        self.lines += pre_b
+        self.emit(d + 1, f"{v} = {b}")
+        return v, t
 
-    def e_index(self, ir, env):
-        o, to = self.expr(ir[1], env)
-        i, ti = self.expr(ir[2], env)
+    def capture(self, fn):
+        """fn()'s result, and the lines it emitted (taken out of the output)."""
+        saved, self.lines = self.lines, []
+        try:
+            result = fn()
+        finally:
+            captured, self.lines = self.lines, saved
+        return result, captured
+
+    def e_index(self, ir, env, d):
+        o, to = self.expr(ir[1], env, d)
+        i, ti = self.expr(ir[2], env, d)
         if not isinstance(to, Seq):
             raise Unsupported(f"indexing a {to}")
         element = to.element or "num"
@@ -318,8 +368,8 @@ class Generator:
             return f"float_index({o}, {i})", element
         raise Unsupported(f"an index that may be {ti}")
 
-    def e_slice(self, ir, env):
-        o, to = self.expr(ir[1], env)
+    def e_slice(self, ir, env, d):
+        o, to = self.expr(ir[1], env, d)
         if not isinstance(to, Seq):
             raise Unsupported(f"slicing a {to}")
         bounds = []
@@ -327,13 +377,13 @@ class Generator:
             if b is None:
                 bounds += ["0.0", "False"]
                 continue
-            code, t = self.expr(b, env)
+            code, t = self.expr(b, env, d)
             if t not in ("int", "bool"):
                 raise Unsupported(f"a slice bound that is a {t}")
             bounds += [code, "True"]
         return f"seq_slice({o}, {bounds[0]}, {bounds[2]}, {bounds[1]}, {bounds[3]})", to
 
-    def e_table(self, ir, env):
+    def e_table(self, ir, env, d):
         _, name, keys, values, key = ir
         types = [value_type(v) for v in values]
         t = _unify_all(types)
@@ -342,7 +392,7 @@ class Generator:
         vals = [self.scalar_float(v) for v in values]
         if key[0] == "field" and getattr(self.m.fields[key[1]].domain, "values", None) == tuple(keys):
             return f"{self.table(vals)}[fl[{key[1]}]]", t
-        k, tk = self.expr(key, env)
+        k, tk = self.expr(key, env, d)
         if tk != "sym":
             raise Unsupported(f"the table {name} keyed by a {tk}")
         lookup = np.full(len(self.symbols), np.nan)
@@ -352,8 +402,8 @@ class Generator:
             present[self.sym[kk]] = True
         return f"table_get({self.table(lookup)}, {self.table(present, np.bool_, 'P')}, {k})", t
 
-    def e_list(self, ir, env):
-        items = [self.expr(x, env) for x in ir[1:]]
+    def e_list(self, ir, env, d):
+        items = [self.expr(x, env, d) for x in ir[1:]]
         if not items:
             return "np.empty(0)", Seq(None)
         t = _unify_all([x[1] for x in items])
@@ -365,14 +415,24 @@ class Generator:
 
     e_tuple = e_list
 
-    def e_bin(self, ir, env):
+    def e_bin(self, ir, env, d):
         op = ir[1]
-        a, ta = self.expr(ir[2], env)
-        b, tb = self.expr(ir[3], env)
+        a, ta = self.expr(ir[2], env, d)
+        if op in ("and", "or"):
+            (b, tb), pre_b = self.capture(lambda: self.expr(ir[3], env, d + 1))
+        else:
+            b, tb = self.expr(ir[3], env, d)
         if op in ("and", "or"):
             if ta != "bool" or tb != "bool":
                 raise Unsupported(f"'{op}' of a {ta} and a {tb}")
-            return f"({a} {op} {b})", "bool"
+            if not pre_b:
+                return f"({a} {op} {b})", "bool"
+            v = self.fresh()  # the right side needs statements: they run only when it is read
+            self.emit(d, f"{v} = {a}")
+            self.emit(d, f"if {'' if op == 'and' else 'not '}{v}:")
+            self.lines += pre_b
+            self.emit(d + 1, f"{v} = {b}")
+            return v, "bool"
         if op in ("in", "not in"):
             if not isinstance(tb, Seq):
                 raise Unsupported(f"'{op}' a {tb}")
@@ -399,9 +459,11 @@ class Generator:
             if isinstance(ta, Seq) or isinstance(tb, Seq):
                 ea = ta.element if isinstance(ta, Seq) else ta
                 eb = tb.element if isinstance(tb, Seq) else tb
-                a = a if isinstance(ta, Seq) else f"one({a})"
-                b = b if isinstance(tb, Seq) else f"one({b})"
                 element = ea if eb is None else eb if ea is None else _unify(ea, eb)
+                if not isinstance(tb, Seq):
+                    return f"cat_item({a}, {b})", Seq(element)
+                if not isinstance(ta, Seq):
+                    return f"item_cat({a}, {b})", Seq(element)
                 return f"cat({a}, {b})", Seq(element)
         if ta not in NUMS or tb not in NUMS:
             raise Unsupported(f"'{op}' between a {ta} and a {tb}")
@@ -428,13 +490,23 @@ class Generator:
             handler = getattr(self, "s_" + s[0], None)
             if handler is None:
                 raise Unsupported(f"the statement {s[0]!r}")
+            self.reads_belief = False
             handler(s, env, depth)
+            self.check_beliefs(depth)
+
+    def check_beliefs(self, depth: int) -> None:
+        """After a statement that read a belief: the interpreter's error for contradictory evidence."""
+        if self.reads_belief:
+            self.emit(depth, "if err[0]:")
+            self.fail(depth + 1, "the evidence in a slot of a belief has probability 0: recognitions that contradict "
+                      "each other where a CPT has zeros (such as confusion(1.0) with a confidence of 1)")
+            self.reads_belief = False
 
     def fail(self, depth: int, message: str) -> None:
         self.emit(depth, f"raise GameRuntimeError({message!r})")
 
     def s_assign_var(self, s, env, depth):
-        name, (code, t) = s[1], self.expr(s[2], env)
+        name, (code, t) = s[1], self.expr(s[2], env, depth)
         dom = self.var_domain[name]
         if isinstance(dom, D.SeqDomain):
             j = self.seq_vars[name]
@@ -510,12 +582,12 @@ class Generator:
     def s_assign_fields(self, s, env, depth):
         fields, value = s[1], s[2]
         if len(fields) == 1:
-            code, t = self.expr(value, env)
+            code, t = self.expr(value, env, depth)
             k = self.field_index(code, t, fields[0], depth)
             self.emit(depth, f"fl[{fields[0]}] = {k}")
             return
         if value[0] in ("tuple", "list") and len(value) - 1 == len(fields):
-            parts = [self.expr(v, env) for v in value[1:]]
+            parts = [self.expr(v, env, depth) for v in value[1:]]
             held = []
             for (code, t), i in zip(parts, fields):
                 v = self.fresh()
@@ -525,13 +597,13 @@ class Generator:
                 self.emit(depth, f"fl[{i}] = {k}")
             return
         if value[0] == "if":
-            code, t = self.expr(value[1], env)
+            code, t = self.expr(value[1], env, depth)
             self.emit(depth, f"if {self.truth(code, t)}:")
             self.s_assign_fields(("assign_fields", fields, value[2]), env, depth + 1)
             self.emit(depth, "else:")
             self.s_assign_fields(("assign_fields", fields, value[3]), env, depth + 1)
             return
-        code, t = self.expr(value, env)
+        code, t = self.expr(value, env, depth)
         if not isinstance(t, Seq) or t.element is None:
             raise Unsupported(f"assigning a {t} to several fields")
         v = self.fresh()
@@ -549,7 +621,7 @@ class Generator:
             self.emit(depth + 1, f"fl[{i}] = {k}")
 
     def s_if(self, s, env, depth):
-        code, t = self.expr(s[1], env)
+        code, t = self.expr(s[1], env, depth)
         self.emit(depth, f"if {self.truth(code, t)}:")
         self.block(s[2], env, depth + 1)
         if s[3]:
@@ -557,12 +629,11 @@ class Generator:
             self.block(s[3], env, depth + 1)
 
     def s_choose(self, s, env, depth):
-        u, acc = self.fresh("u"), self.fresh("acc")
-        self.emit(depth, f"{u} = uniform(rng, ub, us)")
+        u, acc = self.uniform(depth, ENV_STREAM), self.fresh("acc")
         self.emit(depth, f"{acc} = 0.0")
         branches = list(s[1])
         for n, (p, body) in enumerate(branches):
-            code, t = self.expr(p, env)
+            code, t = self.expr(p, env, depth)
             if t not in NUMS:
                 raise Unsupported(f"a choose weight that is a {t}")
             self.emit(depth, f"{acc} += {code}")
@@ -575,7 +646,7 @@ class Generator:
             depth += 1
 
     def s_for(self, s, env, depth):
-        name, (code, t), body = s[1], self.expr(s[2], env), s[3]
+        name, (code, t), body = s[1], self.expr(s[2], env, depth), s[3]
         if not isinstance(t, Seq):
             raise Unsupported(f"'for' over a {t}")
         items, i = self.fresh("it"), self.fresh("i")
@@ -586,7 +657,7 @@ class Generator:
         self.block(body, {**env, name: (local, t.element or "num")}, depth + 1)
 
     def s_say(self, s, env, depth):
-        name, args = s[1], [self.expr(a, env) for a in s[2]]
+        name, args = s[1], [self.expr(a, env, depth) for a in s[2]]
         candidates = [(i, a.args) for i, a in enumerate(self.m.user_acts) if a.name == name and len(a.args) == len(args)]
         if not args:
             if not candidates:
@@ -631,9 +702,8 @@ class Generator:
         self.emit(depth, f"push(said, sn, {k})")
 
     def s_reset(self, s, env, depth):
-        self.emit(depth, f"belief_reset({self.belief_index[s[1]]}, E)")
+        self.emit(depth, f"belief_reset({self.belief_index[s[1]]}, SLOTS, bhas, bfresh, bok)")
 
-    # ------------------------------------------------------------ rules
     def rule_dispatch(self, rules, act_var: str, depth: int, then=None) -> None:
         """Each rule's occurrences of the act in order, its pattern variables bound from tables;
         `then(depth)` after a body that ran (the user model stops at its first response)."""
@@ -664,8 +734,12 @@ class Generator:
                 env[n] = (local, t)
             inner = depth + 1
             if r.when is not None:
-                code, t = self.expr(r.when, env)
-                self.emit(inner, f"if {self.truth(code, t)}:")
+                self.reads_belief = False
+                code, t = self.expr(r.when, env, inner)
+                when = self.fresh("w")
+                self.emit(inner, f"{when} = {self.truth(code, t)}")
+                self.check_beliefs(inner)
+                self.emit(inner, f"if {when}:")
                 inner += 1
             self.block(r.body, env, inner)
             if then is not None:
@@ -682,107 +756,141 @@ class Generator:
             counts = np.zeros(n, dtype=np.int64)
             for a in acts:
                 counts[a] += 1
-            code, t = self.number(value)
             o = self.fresh("o")
             self.emit(depth, f"for {o} in range({self.table(counts, np.int64, 'C')}[{act_var}]):")
+            self.reads_belief = False
+            code, t = self.number(value, depth + 1)
             self.emit(depth + 1, f"reward += {code}")
+            self.check_beliefs(depth + 1)
 
-    def number(self, ir) -> tuple[str, str]:
-        code, t = self.expr(ir, {})
+    def number(self, ir, depth: int) -> tuple[str, str]:
+        code, t = self.expr(ir, {}, depth)
         if t not in NUMS:
             raise Unsupported(f"a reward that is a {t}")
         return code, t
 
-    # ------------------------------------------------------------ the module
-    def function(self, header: str, body) -> None:
-        self.lines.append("")
-        self.lines.append("@njit(cache=True)")
-        self.lines.append(header)
-        self.emit(1, f"{E_FIELDS} = E")
-        body()
 
-    def module(self) -> str:
+    # ------------------------------------------------------------ the parts of the turn
+    def part(self, make) -> list[str]:
+        """The lines one part of the turn needs, at depth 0."""
+        _, lines = self.capture(make)
+        return lines or ["pass"]
+
+    def when(self, ir, env: dict, depth: int) -> str:
+        """A rule's condition, in a variable (its draws and belief checks come first)."""
+        self.reads_belief = False
+        code, t = self.expr(ir, env, depth)
+        w = self.fresh("w")
+        self.emit(depth, f"{w} = {self.truth(code, t)}")
+        self.check_beliefs(depth)
+        return w
+
+    def add_reward(self, ir, depth: int, target: str = "reward") -> None:
+        self.reads_belief = False
+        self.emit(depth, f"{target} += {self.number(ir, depth)[0]}")
+        self.check_beliefs(depth)
+
+    def parts(self) -> dict[str, list[str]]:
+        """Each marker of `template.RUN` and its lines."""
         m = self.m
-        self.lines = []
-        start_rules = [r for r in m.rules if r.trigger == "start"]
+        out = {}
 
         def on_start():
-            self.emit(1, "conf = 1.0")
-            for r in start_rules:
-                self.block(r.body, {}, 1)
-            self.block(m.user.on_start, {}, 1)
-        self.function("def on_start(E):", on_start)
+            for r in m.rules:
+                if r.trigger == "start":  # the interpreter runs start rules' bodies (a `when` is not read)
+                    self.block(r.body, {}, 0)
+            self.block(m.user.on_start, {}, 0)
+
+        def becomes_init():
+            for k, (cond, _) in enumerate(m.reward.becomes):
+                self.emit(0, f"held[{k}] = {self.when(cond, {}, 0)}")
 
         def system():
-            self.emit(1, "conf = 1.0")
             if m.reward.turn is not None:
-                self.emit(1, f"reward += {self.number(m.reward.turn)[0]}")
-            self.reward_items("system", "act", 1)
-            self.rule_dispatch([r for r in m.rules if r.trigger == "system"], "act", 1)
-            self.emit(1, "return reward")
-        self.function("def system(act, E, reward):", system)
+                self.add_reward(m.reward.turn, 0)
+            self.reward_items("system", "act", 0)
+            self.rule_dispatch([r for r in m.rules if r.trigger == "system"], "act", 0)
 
         def respond():
-            self.emit(1, "conf = 1.0")
-            self.emit(1, "sn[0] = 0")
-            self.emit(1, f"if uniform(rng, ub, us) < {float(m.user.coherence)!r}:")
-            self.emit(2, "matched = False")
+            self.emit(0, "sn[0] = 0")
+            u = self.uniform(0, ENV_STREAM)
+            self.emit(0, f"if {u} < {float(m.user.coherence)!r}:")
+            self.emit(1, "matched = False")
 
             def matched(depth):
                 self.emit(depth, "matched = True")
                 self.emit(depth, "break")
             for r in m.user.responses:
-                self.emit(2, "if not matched:")
-                self.rule_dispatch([r], "act", 3, then=matched)
-            self.emit(2, "if not matched:")
-            self.block(m.user.otherwise, {}, 3)
-            self.emit(1, "else:")
-            self.emit(2, f"push(said, sn, integers(rng, ub, us, {len(m.user_acts)}))")
-            self.emit(1, "return sn[0]")
-        self.function("def respond(act, E):", respond)
+                self.emit(1, "if not matched:")
+                self.rule_dispatch([r], "act", 2, then=matched)
+            self.emit(1, "if not matched:")
+            self.block(m.user.otherwise, {}, 2)
+            self.emit(0, "else:")
+            k = self.integers(1, str(len(m.user_acts)), ENV_STREAM)
+            self.emit(1, f"push(said, sn, {k})")
 
         def user():
-            self.reward_items("user", "u", 1)
-            self.rule_dispatch([r for r in m.rules if r.trigger == "user"], "u", 1)
-            self.emit(1, "return reward")
-        self.function("def user(u, conf, E, reward):", user)
+            self.reward_items("user", "u", 0)
+            self.rule_dispatch([r for r in m.rules if r.trigger == "user"], "u", 0)
 
         def end_turn():
-            self.emit(1, "conf = 1.0")
             for r in m.rules:
                 if r.trigger != "turn":
                     continue
                 if r.when is None:
-                    self.block(r.body, {}, 1)
+                    self.block(r.body, {}, 0)
                     continue
-                code, t = self.expr(r.when, {})
-                self.emit(1, f"if {self.truth(code, t)}:")
-                self.block(r.body, {}, 2)
-        self.function("def end_turn(E):", end_turn)
+                self.emit(0, f"if {self.when(r.when, {}, 0)}:")
+                self.block(r.body, {}, 1)
 
         def becomes():
-            self.emit(1, "conf = 1.0")
-            self.emit(1, "paid = 0.0")
+            if not m.reward.becomes:
+                return
+            paid = self.fresh("paid")
+            self.emit(0, f"{paid} = 0.0")
             for k, (cond, value) in enumerate(m.reward.becomes):
-                code, t = self.expr(cond, {})
-                self.emit(1, f"now = {self.truth(code, t)}")
-                self.emit(1, f"if pay and now and not held[{k}]:")
-                self.emit(2, f"paid += {self.number(value)[0]}")
-                self.emit(1, f"held[{k}] = now")
-            self.emit(1, "return paid")
-        self.function("def becomes(E, held, pay):", becomes)
+                now = self.when(cond, {}, 0)
+                self.emit(0, f"if {now} and not held[{k}]:")
+                self.add_reward(value, 1, paid)
+                self.emit(0, f"held[{k}] = {now}")
+            self.emit(0, f"reward += {paid}")
 
-        def goal_reward():
-            self.emit(1, "conf = 1.0")
+        def goal():
             if m.reward.goal is not None:
-                self.emit(1, f"reward += {self.number(m.reward.goal)[0]}")
-            self.emit(1, "return reward")
-        self.function("def goal_reward(E, reward):", goal_reward)
+                self.add_reward(m.reward.goal, 0)
 
         def starts():
-            self.emit(1, "conf = 1.0")
             for b, spec in enumerate(m.beliefs):
-                self.emit(1, f"out[{b}] = {('int(' + self.number(spec.start)[0] + ')') if spec.start is not None else '0'}")
-        self.function("def belief_starts(E, out):", starts)
-        body = "\n".join(self.lines)
-        return body
+                if spec.start is None:
+                    self.emit(0, f"starts[{b}] = 0")
+                    continue
+                self.reads_belief = False
+                self.emit(0, f"starts[{b}] = int({self.number(spec.start, 0)[0]})")
+                self.check_beliefs(0)
+
+        for name, make in (("ON_START", on_start), ("BECOMES_INIT", becomes_init), ("SYSTEM", system),
+                           ("RESPOND", respond), ("USER", user), ("END_TURN", end_turn), ("BECOMES", becomes),
+                           ("GOAL", goal), ("STARTS", starts)):
+            out[name] = self.part(make)
+        out["AGENT_UNIFORM"] = self.part(lambda: self.emit(0, f"explore_u = {self.uniform(0, AGENT_STREAM)}"))
+        out["AGENT_INTEGERS"] = self.part(
+            lambda: self.emit(0, f"explore_k = {self.integers(0, 'n_allowed', AGENT_STREAM)}"))
+        out["PERCEIVE_UNIFORM"] = self.part(lambda: self.emit(0, f"perceive_u = {self.uniform(0, ENV_STREAM)}"))
+        out["PERCEIVE_INTEGERS"] = self.part(
+            lambda: self.emit(0, f"perceive_k = {self.integers(0, 'n_options', ENV_STREAM)}"))
+        out["CONFIDENCE_UNIFORM"] = self.part(
+            lambda: self.emit(0, f"confidence_u = {self.uniform(0, ENV_STREAM)}"))
+        return out
+
+
+def fill(template: str, parts: dict[str, list[str]]) -> str:
+    """The template with each `#@NAME` line replaced by its part, indented to the marker."""
+    out = []
+    for line in template.split("\n"):
+        stripped = line.strip()
+        if stripped.startswith("#@"):
+            indent = line[:len(line) - len(line.lstrip())]
+            out.extend(indent + x if x else x for x in parts[stripped[2:]])
+        else:
+            out.append(line)
+    return "\n".join(out)

@@ -14,51 +14,29 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, objmode
 
 from rdsl.runtime.draws import BLOCK
 from rdsl.runtime.evaluate import GameRuntimeError
 
 # ------------------------------------------------------------------ random streams
 # A stream is a block and its state: s[0] the position, s[1] how much of the block is filled.
+# The generated loop takes numbers in place; these refill a block, drawn by numpy itself
+# (numba's own Generator gives the same numbers, but two to four times slower).
 
 
 @njit(cache=True)
-def uniform(rng, block, s):
-    p = s[0]
-    if p >= s[1]:
-        block[:] = rng.random(BLOCK)
-        s[1] = BLOCK
-        p = 0
-    s[0] = p + 1
-    return block[p]
+def uniform_block(rng, block):
+    with objmode(fresh="float64[:]"):
+        fresh = rng.random(BLOCK)
+    block[:] = fresh
 
 
 @njit(cache=True)
-def integers(rng, block, s, n):
-    k = int(uniform(rng, block, s) * n)
-    return k if k < n else n - 1
-
-
-@njit(cache=True)
-def beta(rng, blocks, states, params, j):
-    p = states[j, 0]
-    if p >= states[j, 1]:
-        blocks[j, :] = rng.beta(params[j, 0], params[j, 1], BLOCK)
-        states[j, 1] = BLOCK
-        p = 0
-    states[j, 0] = p + 1
-    return blocks[j, p]
-
-
-@njit(cache=True)
-def confidence(kind, a, b, j, rng, ub, us, bb, bs, bp):
-    """A channel's confidence: 0 fixed at a, 1 Beta (stream j), 2 Uniform(a, b) on the uniform stream."""
-    if kind == 1:
-        return beta(rng, bb, bs, bp, j)
-    if kind == 2:
-        return a + (b - a) * uniform(rng, ub, us)
-    return a
+def beta_block(rng, block, a, b):
+    with objmode(fresh="float64[:]"):
+        fresh = rng.beta(a, b, BLOCK)
+    block[:] = fresh
 
 
 # ------------------------------------------------------------------ numbers
@@ -129,6 +107,22 @@ def cat(a, b):
 
 
 @njit(cache=True)
+def cat_item(a, x):
+    out = np.empty(len(a) + 1)
+    out[:len(a)] = a
+    out[len(a)] = x
+    return out
+
+
+@njit(cache=True)
+def item_cat(x, b):
+    out = np.empty(len(b) + 1)
+    out[0] = x
+    out[1:] = b
+    return out
+
+
+@njit(cache=True)
 def seq_eq(a, b):
     if len(a) != len(b):
         return False
@@ -177,7 +171,7 @@ def seq_slice(a, lo, hi, has_lo, has_hi):
     j = _bound(hi, n) if has_hi else n
     if j < i:
         j = i
-    return a[i:j].copy()
+    return a[i:j]
 
 
 @njit(cache=True)
@@ -227,8 +221,18 @@ def seq_encode(a, min_length, max_length, k, offsets, to_index, low, step, is_en
 
 @njit(cache=True)
 def seq_valid(a, min_length, max_length, k, to_index, low, step, is_enum):
-    offsets = np.zeros(max_length - min_length + 1, dtype=np.int64)
-    return seq_encode(a, min_length, max_length, k, offsets, to_index, low, step, is_enum) >= 0
+    """Whether SeqDomain.index accepts the sequence."""
+    n = len(a)
+    if not min_length <= n <= max_length:
+        return False
+    for j in range(n):
+        if is_enum:
+            s = int(a[j])
+            if not (0 <= s < len(to_index) and a[j] == s and to_index[s] >= 0):
+                return False
+        elif range_index(a[j], low, step, k) < 0:
+            return False
+    return True
 
 
 # ------------------------------------------------------------------ star beliefs
@@ -255,13 +259,21 @@ def _pairwise(a, start, n):
         for i in range(n):
             res += a[start + i]
         return res
-    r = a[start:start + 8].copy()
+    r0, r1, r2, r3 = a[start], a[start + 1], a[start + 2], a[start + 3]
+    r4, r5, r6, r7 = a[start + 4], a[start + 5], a[start + 6], a[start + 7]
     i = 8
     while i < n - (n % 8):
-        for j in range(8):
-            r[j] += a[start + i + j]
+        j = start + i
+        r0 += a[j]
+        r1 += a[j + 1]
+        r2 += a[j + 2]
+        r3 += a[j + 3]
+        r4 += a[j + 4]
+        r5 += a[j + 5]
+        r6 += a[j + 6]
+        r7 += a[j + 7]
         i += 8
-    res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
     while i < n:
         res += a[start + i]
         i += 1
@@ -292,12 +304,55 @@ def star_enter(ev, has, fresh, b, slot, k_node, rows, lifted, v, c, k):
 
 
 @njit(cache=True)
-def star_summarise(b, slots, k, prior, ev, has, fresh, top, topv, to_value, keep, est, est_n, score):
+def belief_reset(b, slots, has, fresh, ok):
+    for i in range(slots[b]):
+        has[b, i] = False
+        fresh[b, i] = False
+    ok[b] = False
+
+
+@njit(cache=True)
+def enter_pending(pend, pconf, pdone, n, ev, has, fresh, ok, node_k, node_rows, node_lift, k):
+    """Routed recognitions (belief, node, slot, value; confidence), node by node in order of first use
+    (`BeliefTracker.enter_groups`: products of floats depend on their order)."""
+    pdone[:n] = False
+    for i in range(n):
+        if pdone[i]:
+            continue
+        b, node = pend[i, 0], pend[i, 1]
+        for j in range(i, n):
+            if not pdone[j] and pend[j, 0] == b and pend[j, 1] == node:
+                star_enter(ev, has, fresh, b, pend[j, 2], node_k[b, node], node_rows[b, node], node_lift[b, node],
+                           pend[j, 3], pconf[j], k[b])
+                pdone[j] = True
+        ok[b] = False
+
+
+@njit(cache=True)
+def star_estimate(b, slots, k, prior, ev, has, fresh, top, topv, to_value, keep, est, est_n, score, ok, scratch, err):
+    """The belief's estimate (a view of est[b]), summarised when its evidence changed."""
+    if not ok[b]:
+        if not star_summarise(b, slots[b], k[b], prior, ev, has, fresh, top, topv, to_value, keep, est, est_n, score,
+                              scratch):
+            err[0] = 1
+            est_n[b] = 0
+        ok[b] = True
+    return est[b, :est_n[b]]
+
+
+@njit(cache=True)
+def star_score(b, slots, k, prior, ev, has, fresh, top, topv, to_value, keep, est, est_n, score, ok, scratch, err):
+    star_estimate(b, slots, k, prior, ev, has, fresh, top, topv, to_value, keep, est, est_n, score, ok, scratch, err)
+    return score[b]
+
+
+@njit(cache=True)
+def star_summarise(b, slots, k, prior, ev, has, fresh, top, topv, to_value, keep, est, est_n, score, p):
     """`BeliefTracker._summarise_star`: per slot (argmax, posterior), recomputed where evidence changed;
-    the estimate (element values of the slots whose argmax is kept) and the product of their posteriors."""
+    the estimate (element values of the slots whose argmax is kept) and the product of their posteriors.
+    False when a slot's evidence has probability 0 (or overflows)."""
     n = 0
     prob = 1.0
-    p = np.empty(k)
     for i in range(slots):
         if not has[b, i]:
             continue
@@ -306,8 +361,7 @@ def star_summarise(b, slots, k, prior, ev, has, fresh, top, topv, to_value, keep
                 p[x] = prior[b, x] * ev[b, i, x]
             z = row_sum(p, k)
             if not (0.0 < z < math.inf):
-                raise GameRuntimeError("the evidence in a slot of a belief has probability 0: recognitions that "
-                                       "contradict each other where a CPT has zeros")
+                return False
             m = p[0]
             for x in range(1, k):
                 if p[x] > m:
@@ -335,6 +389,7 @@ def star_summarise(b, slots, k, prior, ev, has, fresh, top, topv, to_value, keep
             n += 1
     est_n[b] = n
     score[b] = prob if n else 0.0
+    return True
 
 
 # ------------------------------------------------------------------ forms
@@ -356,7 +411,8 @@ def holds(form, fl, term_start, lit_start, lit_field, lit_offset, lit_sets):
 def locate(fl, cache, key_fields, key_strides, order, goal, term_start, lit_start, lit_field, lit_offset,
            lit_sets, offsets, w_start, w_field, w_weight, out):
     """The current form, state id and whether the goal holds (out[0], out[1], out[2]); the form and the
-    goal depend on the constrained fields alone, so they are cached by those fields' values."""
+    goal depend on the constrained fields alone, so they are cached by those fields' values.
+    False when no form holds."""
     key = 0
     for j in range(len(key_fields)):
         key += fl[key_fields[j]] * key_strides[j]
@@ -368,7 +424,7 @@ def locate(fl, cache, key_fields, key_strides, order, goal, term_start, lit_star
                 form = i
                 break
         if form < 0:
-            raise GameRuntimeError("no logical form holds in the state")
+            return False
         at_goal = goal >= 0 and holds(goal, fl, term_start, lit_start, lit_field, lit_offset, lit_sets)
         hit = form * 2 + (1 if at_goal else 0)
         if len(cache):
@@ -380,65 +436,75 @@ def locate(fl, cache, key_fields, key_strides, order, goal, term_start, lit_star
     out[0] = form
     out[1] = state
     out[2] = hit % 2
+    return True
 
 
 # ------------------------------------------------------------------ the agent
+# QAgent's dict of values per state: an open-addressing table (keys, rows), rows in the order made.
+
+
 @njit(cache=True)
-def choose(state, form, epsilon, al_start, al_n, al_acts, qkeys, qv, rng, ub, us):
-    """`QAgent.choose` (exploring)."""
-    n = al_n[form]
-    base = al_start[form]
-    if n == 1:
-        return al_acts[base]
-    if uniform(rng, ub, us) < epsilon:
-        return al_acts[base + integers(rng, ub, us, n)]
-    if state not in qkeys:
-        return al_acts[base]
-    row = qkeys[state]
+def _home(state, mask):
+    return ((state * 0x9E3779B1) ^ (state >> 16)) & mask
+
+
+@njit(cache=True)
+def h_find(keys, state):
+    mask = len(keys) - 1
+    i = _home(state, mask)
+    while keys[i] != -1:
+        if keys[i] == state:
+            return i
+        i = (i + 1) & mask
+    return -1
+
+
+@njit(cache=True)
+def h_insert(keys, rows, state, row):
+    mask = len(keys) - 1
+    i = _home(state, mask)
+    while keys[i] != -1:
+        i = (i + 1) & mask
+    keys[i] = state
+    rows[i] = row
+
+
+@njit(cache=True)
+def rehash(keys, rows):
+    bigger = np.full(2 * len(keys), -1, dtype=np.int64)
+    bigger_rows = np.zeros(2 * len(keys), dtype=np.int64)
+    for i in range(len(keys)):
+        if keys[i] != -1:
+            h_insert(bigger, bigger_rows, keys[i], rows[i])
+    return bigger, bigger_rows
+
+
+@njit(cache=True)
+def grow_rows(q):
+    bigger = np.zeros((2 * q.shape[0], q.shape[1]))
+    bigger[:q.shape[0]] = q
+    return bigger
+
+
+@njit(cache=True)
+def q_argmax(q, row, n):
+    """The first best act (`v.index(max(v))`)."""
     best = 0
-    m = qv[row, 0]
+    m = q[row, 0]
     for i in range(1, n):
-        if qv[row, i] > m:
-            m = qv[row, i]
+        if q[row, i] > m:
+            m = q[row, i]
             best = i
-    return al_acts[base + best]
+    return best
 
 
 @njit(cache=True)
-def q_row(qkeys, qv, qn, state, n):
-    """The row of a state's values, created (zeros) when it has none; the table grows by doubling."""
-    if state in qkeys:
-        return qkeys[state], qv
-    row = qn[0]
-    if row >= qv.shape[0]:
-        bigger = np.zeros((2 * qv.shape[0] + 16, qv.shape[1]))
-        bigger[:row] = qv[:row]
-        qv = bigger
-    for i in range(n):
-        qv[row, i] = 0.0
-    qkeys[state] = row
-    qn[0] = row + 1
-    return row, qv
-
-
-@njit(cache=True)
-def q_close(qkeys, qv, qn, pending, acc, k, nxt, nxt_form, alpha, gamma, al_n):
-    """`QAgent._close`: the semi-Markov update of the pending decision (state, form, act position)."""
-    target = acc
-    if nxt_form >= 0:  # a next decision to bootstrap from (an unseen state's values are all 0)
-        best = 0.0
-        if nxt in qkeys:
-            row = qkeys[nxt]
-            n = al_n[nxt_form]
-            best = qv[row, 0]
-            for i in range(1, n):
-                if qv[row, i] > best:
-                    best = qv[row, i]
-        target += math.pow(gamma, float(k)) * best  # float: numba raises to an int by multiplying
-    row, qv = q_row(qkeys, qv, qn, pending[0], al_n[pending[1]])
-    a = pending[2]
-    qv[row, a] += alpha * (target - qv[row, a])
-    return qv
+def q_max(q, row, n):
+    m = q[row, 0]
+    for i in range(1, n):
+        if q[row, i] > m:
+            m = q[row, i]
+    return m
 
 
 # ------------------------------------------------------------------ small pieces of generated code

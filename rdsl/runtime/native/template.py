@@ -1,118 +1,25 @@
-"""The part of every generated module that is the same for all games: beliefs, perception, the training loop.
+"""The training loop every generated module shares, with markers where the game's own code goes.
 
-It reads the game's tables as module globals (PL_* the channel plans, SLOTS/K/PRIOR/…
-the star beliefs, FORM_*/LIT_* the logical forms, AL_*/POS/DECIDES the agent's masks)
-and calls the generated functions (`on_start`, `system`, `respond`, `user`, `end_turn`,
-`becomes`, `goal_reward`, `belief_starts`). Each piece mirrors `rdsl/runtime/env.py`,
-`beliefs.py` and `agent.py`, in the same order of draws and of floating-point operations.
+`#@NAME` lines are replaced by the lines `codegen.Generator` makes for that part of the
+turn, indented to the marker. Everything a turn does is in this one function: numba
+(0.57 and later) pays tens of nanoseconds for each call to a function that takes the
+Generator or that may raise, so draws are written out in place (`uniform_block` and
+`beta_block` only refill a block of 2048 numbers), and the helpers the loop calls
+(`rdsl/runtime/native/support.py`) neither raise nor allocate on their common paths.
+
+Each part mirrors `rdsl/runtime/env.py` (`reset`, `step`, `_perceive`, `_locate`) and
+`rdsl/runtime/agent.py` (`choose`, `observe`, `_close`), in the same order of draws and
+of floating-point operations.
 """
 
-TEMPLATE = '''
-
-@njit(cache=True)
-def belief_reset(b, E):
-    FIELDS = E
-    for i in range(SLOTS[b]):
-        bhas[b, i] = False
-        bfresh[b, i] = False
-    bok[b] = False
-
-
-@njit(cache=True)
-def belief_summary(b, E):
-    FIELDS = E
-    if not bok[b]:
-        star_summarise(b, SLOTS[b], K[b], PRIOR, bev, bhas, bfresh, btop, btopv, TO_VALUE, KEEP, best, bestn,
-                       bscore)
-        bok[b] = True
-
-
-@njit(cache=True)
-def belief_estimate(b, E):
-    belief_summary(b, E)
-    FIELDS = E
-    return best[b, :bestn[b]]
-
-
-@njit(cache=True)
-def belief_score(b, E):
-    belief_summary(b, E)
-    FIELDS = E
-    return bscore[b]
-
-
-@njit(cache=True)
-def perceive(E, route_node, route_value, n_said, perceived, confs, starts, counters, pend, pconf, pdone):
-    """`DialogueEnv._perceive`: each act through every channel that carries it; the recognitions
-    that concern a belief gathered per belief and node (nodes in order of first use), then entered."""
-    FIELDS = E
-    if n_said == 0:
-        if SILENCE >= 0:
-            perceived[0] = SILENCE
-            confs[0] = 1.0
-            return 1
-        return 0
-    started = False
-    n_pend = 0
-    for pos in range(n_said):
-        u = said[pos]
-        top = u
-        top_conf = -1.0
-        for k in range(PL_START[u], PL_START[u + 1]):
-            ci = PL_CH[k]
-            n_options = PL_OPT_START[k + 1] - PL_OPT_START[k]
-            if uniform(rng, ub, us) < PL_ERR[k] and n_options:
-                heard = PL_OPT[PL_OPT_START[k] + integers(rng, ub, us, n_options)]
-                conf = confidence(PL_WK[k], PL_WA[k], PL_WB[k], PL_WJ[k], rng, ub, us, bb, bs, bp)
-            else:
-                heard = u
-                conf = confidence(PL_RK[k], PL_RA[k], PL_RB[k], PL_RJ[k], rng, ub, us, bb, bs, bp)
-            for b in range(N_BELIEFS):
-                node = route_node[b, ci, heard]
-                if node < 0:
-                    continue
-                if not started:
-                    belief_starts(E, starts)
-                    counters[:, :] = 0
-                    started = True
-                slot = starts[b] + counters[b, ci]
-                counters[b, ci] += 1
-                if 0 <= slot < SLOTS[b]:
-                    if n_pend >= pend.shape[0]:
-                        raise GameRuntimeError("more than 65,536 recognitions for beliefs in one turn")
-                    pend[n_pend, 0] = b
-                    pend[n_pend, 1] = node
-                    pend[n_pend, 2] = slot
-                    pend[n_pend, 3] = route_value[b, ci, heard]
-                    pconf[n_pend] = conf
-                    n_pend += 1
-            if conf > top_conf:
-                top = heard
-                top_conf = conf
-        perceived[pos] = top
-        confs[pos] = top_conf if top_conf >= 0 else 1.0
-    # node by node in order of first use (products of floats depend on their order)
-    pdone[:n_pend] = False
-    for i in range(n_pend):
-        if pdone[i]:
-            continue
-        b, node = pend[i, 0], pend[i, 1]
-        for j in range(i, n_pend):
-            if not pdone[j] and pend[j, 0] == b and pend[j, 1] == node:
-                star_enter(bev, bhas, bfresh, b, pend[j, 2], NODE_K[b, node], NODE_ROWS[b, node], NODE_LIFT[b, node],
-                           pend[j, 3], pconf[j], K[b])
-                pdone[j] = True
-        bok[b] = False
-    return n_said
-
-
+RUN = '''
 @njit(cache=True)
 def run(ep0, ep1, E, route_node, route_value, max_turns, alpha0, alpha_decay, alpha_min, gamma, eps0, eps_decay,
-        eps_min, arng, aub, aus, qkeys, qval, qn, rewards, turns, ts, tc, tn, te, te0, fcache):
-    """Dialogues ep0 .. ep1-1 of a training run (`rdsl.runtime.train.train`); returns the next
-    dialogue and the value table (a new array when it grew). It stops early when the trace
+        eps_min, arng, aub, aus, hkeys, hrows, qval, qn, rewards, turns, ts, tc, tn, te, te0, fcache):
+    """Dialogues ep0 .. ep1-1 of a training run (`rdsl.runtime.train.train`). Returns the next
+    dialogue and the agent's tables (new arrays when they grew); it stops early when the trace
     may not hold another dialogue."""
-    FIELDS = E
+    #@UNPACK
     loc = np.zeros(3, dtype=np.int64)
     perceived = np.empty(len(said), dtype=np.int64)
     confs = np.empty(len(said))
@@ -124,26 +31,27 @@ def run(ep0, ep1, E, route_node, route_value, max_turns, alpha0, alpha_decay, al
     held = np.zeros(max(N_BECOMES, 1), dtype=np.bool_)
     for ep in range(ep0, ep1):
         if tn[0] + max_turns > len(ts):
-            return ep, qval
+            return ep, qval, hkeys, hrows
         epsilon = max(eps_min, eps0 * math.pow(eps_decay, float(ep)))
         alpha = max(alpha_min, alpha0 * math.pow(alpha_decay, float(ep)))
-        # reset: fields at their first values, variables at their initial values, beliefs empty
+        # DialogueEnv.reset: fields at their first values, variables at their initial values, beliefs empty
         fl[:] = 0
         xv[:] = XV_INIT
         qv[:, :] = QV_INIT
         ql[:] = QL_INIT
         for b in range(N_BELIEFS):
-            belief_reset(b, E)
-        on_start(E)
-        for k in range(N_BECOMES):
-            held[k] = False
-        if N_BECOMES:
-            becomes(E, held, False)
-        locate(fl, fcache, KEY_FIELDS, KEY_STRIDES, FORM_ORDER, GOAL, TERM_START, LIT_START, LIT_FIELD, LIT_OFFSET,
-               LIT_SETS, FORM_OFFSET, W_START, W_FIELD, W_WEIGHT, loc)
-        state, form = loc[1], loc[0]
-        pending = np.zeros(2, dtype=np.int64)
-        pending_act = 0
+            belief_reset(b, SLOTS, bhas, bfresh, bok)
+        conf = 1.0
+        #@ON_START
+        #@BECOMES_INIT
+        if not locate(fl, fcache, KEY_FIELDS, KEY_STRIDES, FORM_ORDER, GOAL, TERM_START, LIT_START, LIT_FIELD,
+                      LIT_OFFSET, LIT_SETS, FORM_OFFSET, W_START, W_FIELD, W_WEIGHT, loc):
+            raise GameRuntimeError("no logical form holds in the state")
+        state = loc[1]
+        form = loc[0]
+        p_state = 0
+        p_form = 0
+        p_act = 0
         has_pending = False
         acc = 0.0
         steps = 0
@@ -151,37 +59,123 @@ def run(ep0, ep1, E, route_node, route_value, max_turns, alpha0, alpha_decay, al
         n_turns = 0
         done = False
         while not done:
-            act = choose(state, form, epsilon, AL_START, AL_N, AL_ACTS, qkeys, qval, arng, aub, aus)
+            # QAgent.choose, exploring
+            n_allowed = AL_N[form]
+            base = AL_START[form]
+            if n_allowed == 1:
+                act = AL_ACTS[base]
+            else:
+                #@AGENT_UNIFORM
+                if explore_u < epsilon:
+                    #@AGENT_INTEGERS
+                    act = AL_ACTS[base + explore_k]
+                else:
+                    slot = h_find(hkeys, state)
+                    if slot < 0:
+                        act = AL_ACTS[base]
+                    else:
+                        act = AL_ACTS[base + q_argmax(qval, hrows[slot], n_allowed)]
             ts[tn[0]] = state
             tc[tn[0]] = form * N_SYSTEM + act
             tn[0] += 1
-            # the turn (DialogueEnv.step)
-            reward = system(act, E, 0.0)
-            n_said = respond(act, E)
-            n_perceived = perceive(E, route_node, route_value, n_said, perceived, confs, starts, counters, pend,
-                                   pconf, pdone)
+            # DialogueEnv.step
+            reward = 0.0
+            conf = 1.0
+            #@SYSTEM
+            #@RESPOND
+            n_said = sn[0]
+            # DialogueEnv._perceive: each act through every channel that carries it
+            n_perceived = 0
+            if n_said == 0:
+                if SILENCE >= 0:
+                    perceived[0] = SILENCE
+                    confs[0] = 1.0
+                    n_perceived = 1
+            else:
+                started = False
+                n_pend = 0
+                for pos in range(n_said):
+                    said_u = said[pos]
+                    top = said_u
+                    top_conf = -1.0
+                    for k in range(PL_START[said_u], PL_START[said_u + 1]):
+                        ci = PL_CH[k]
+                        n_options = PL_OPT_START[k + 1] - PL_OPT_START[k]
+                        #@PERCEIVE_UNIFORM
+                        if perceive_u < PL_ERR[k] and n_options:
+                            #@PERCEIVE_INTEGERS
+                            heard = PL_OPT[PL_OPT_START[k] + perceive_k]
+                            kind, ca, cb, cj = PL_WK[k], PL_WA[k], PL_WB[k], PL_WJ[k]
+                        else:
+                            heard = said_u
+                            kind, ca, cb, cj = PL_RK[k], PL_RA[k], PL_RB[k], PL_RJ[k]
+                        # the confidence: fixed, Beta (its own stream) or Uniform (the uniform stream)
+                        if kind == 1:
+                            if bs[cj, 0] >= bs[cj, 1]:
+                                beta_block(rng, bb[cj], bp[cj, 0], bp[cj, 1])
+                                bs[cj, 1] = BLOCK
+                                bs[cj, 0] = 0
+                            c = bb[cj, bs[cj, 0]]
+                            bs[cj, 0] += 1
+                        elif kind == 2:
+                            #@CONFIDENCE_UNIFORM
+                            c = ca + (cb - ca) * confidence_u
+                        else:
+                            c = ca
+                        for b in range(N_BELIEFS):
+                            node = route_node[b, ci, heard]
+                            if node < 0:
+                                continue
+                            if not started:
+                                conf = 1.0
+                                #@STARTS
+                                counters[:, :] = 0
+                                started = True
+                            slot = starts[b] + counters[b, ci]
+                            counters[b, ci] += 1
+                            if 0 <= slot < SLOTS[b]:
+                                if n_pend >= pend.shape[0]:
+                                    raise GameRuntimeError("more than 65,536 recognitions for beliefs in one turn")
+                                pend[n_pend, 0] = b
+                                pend[n_pend, 1] = node
+                                pend[n_pend, 2] = slot
+                                pend[n_pend, 3] = route_value[b, ci, heard]
+                                pconf[n_pend] = c
+                                n_pend += 1
+                        if c > top_conf:
+                            top = heard
+                            top_conf = c
+                    perceived[pos] = top
+                    confs[pos] = top_conf if top_conf >= 0 else 1.0
+                n_perceived = n_said
+                if n_pend:
+                    enter_pending(pend, pconf, pdone, n_pend, bev, bhas, bfresh, bok, NODE_K, NODE_ROWS, NODE_LIFT, K)
             for i in range(n_perceived):
-                reward = user(perceived[i], confs[i], E, reward)
-            end_turn(E)
-            if N_BECOMES:
-                reward += becomes(E, held, True)
+                u = perceived[i]
+                conf = confs[i]
+                #@USER
+            conf = 1.0
+            #@END_TURN
+            #@BECOMES
             n_turns += 1
-            locate(fl, fcache, KEY_FIELDS, KEY_STRIDES, FORM_ORDER, GOAL, TERM_START, LIT_START, LIT_FIELD,
-                   LIT_OFFSET, LIT_SETS, FORM_OFFSET, W_START, W_FIELD, W_WEIGHT, loc)
-            nxt, next_form = loc[1], loc[0]
+            if not locate(fl, fcache, KEY_FIELDS, KEY_STRIDES, FORM_ORDER, GOAL, TERM_START, LIT_START, LIT_FIELD,
+                          LIT_OFFSET, LIT_SETS, FORM_OFFSET, W_START, W_FIELD, W_WEIGHT, loc):
+                raise GameRuntimeError("no logical form holds in the state")
+            nxt = loc[1]
+            next_form = loc[0]
             if loc[2]:
                 done = True
-                reward = goal_reward(E, reward)
+                #@GOAL
             elif n_turns >= max_turns:
                 done = True
-            # the agent (QAgent.observe)
+            # QAgent.observe
             if DECIDES[form]:
                 if has_pending:
-                    qval = q_close(qkeys, qval, qn, pending_row(pending, pending_act), acc, steps, state, form, alpha,
-                                 gamma, AL_N)
-                pending[0] = state
-                pending[1] = form
-                pending_act = POS[form, act]
+                    c_state, c_form = state, form
+                    #@CLOSE
+                p_state = state
+                p_form = form
+                p_act = POS[form, act]
                 has_pending = True
                 acc = 0.0
                 steps = 0
@@ -189,21 +183,38 @@ def run(ep0, ep1, E, route_node, route_value, max_turns, alpha0, alpha_decay, al
                 acc += math.pow(gamma, float(steps)) * reward
                 steps += 1
             if done and has_pending:
-                qval = q_close(qkeys, qval, qn, pending_row(pending, pending_act), acc, steps, 0, -1, alpha, gamma, AL_N)
+                c_state, c_form = 0, -1
+                #@CLOSE
                 has_pending = False
-            state, form = nxt, next_form
+            state = nxt
+            form = next_form
             total += reward
         rewards[ep] = total
         turns[ep] = n_turns
         te[ep - te0] = tn[0]
-    return ep1, qval
+    return ep1, qval, hkeys, hrows
+'''
 
-
-@njit(cache=True)
-def pending_row(pending, act):
-    out = np.empty(3, dtype=np.int64)
-    out[0] = pending[0]
-    out[1] = pending[1]
-    out[2] = act
-    return out
+CLOSE = '''
+# QAgent._close: the semi-Markov update of the pending decision, bootstrapping from (c_state, c_form)
+target = acc
+if c_form >= 0:
+    slot = h_find(hkeys, c_state)
+    if slot >= 0:
+        target += math.pow(gamma, float(steps)) * q_max(qval, hrows[slot], AL_N[c_form])
+    else:
+        target += math.pow(gamma, float(steps)) * 0.0
+slot = h_find(hkeys, p_state)
+if slot >= 0:
+    row = hrows[slot]
+else:
+    row = qn[0]
+    if row >= qval.shape[0]:
+        qval = grow_rows(qval)
+    if 2 * (row + 1) > len(hkeys):
+        hkeys, hrows = rehash(hkeys, hrows)
+    qval[row, :] = 0.0
+    h_insert(hkeys, hrows, p_state, row)
+    qn[0] = row + 1
+qval[row, p_act] += alpha * (target - qval[row, p_act])
 '''
