@@ -71,12 +71,13 @@ class RunData(tuple):
         return d
 
 
-def train_task(game: CompiledGame, settings: Settings, condition: str, seed: int) -> Outcome:
-    """The one task function of every backend (local pool, Ray): never raises for a failed run."""
+def train_task(game: CompiledGame, settings: Settings, condition: str, seed: int,
+               backend: str = "compiled") -> Outcome:
+    """The one task function of every runner (local pool, Ray): never raises for a failed run."""
     from rdsl.runtime.evaluate import GameRuntimeError
 
     try:
-        result = train(game, settings, seed=seed, channels=condition)
+        result = train(game, settings, seed=seed, channels=condition, backend=backend)
     except GameRuntimeError as e:
         return Outcome(error=f"the game did something impossible at run time: {e}")
     except Exception as e:  # any other failure of this run: reported with its settings, the others go on
@@ -91,17 +92,32 @@ Item = tuple[Settings, str, int]
 _WORKER: dict = {}
 
 
-def _init_worker(game_dir: str) -> None:
+def _init_worker(game_dir: str, backend: str = "compiled") -> None:
     _WORKER["game"] = CompiledGame.load(game_dir)
+    _WORKER["backend"] = backend
 
 
 def _run_item(indexed: tuple[int, Item]) -> tuple[int, Outcome]:
     i, (settings, condition, seed) = indexed
-    return i, train_task(_WORKER["game"], settings, condition, seed)
+    return i, train_task(_WORKER["game"], settings, condition, seed, _WORKER["backend"])
+
+
+def prepare(game: CompiledGame, backend: str) -> str | None:
+    """Before a run's workers start: compile the game's kernel once (each worker then loads it from
+    the cache). Returns why the interpreter runs instead, when it does."""
+    if backend != "compiled":
+        return None
+    from rdsl.runtime.native import kernel_for
+
+    kernel, why = kernel_for(game)
+    if kernel is not None:
+        kernel.warm()
+    return why
 
 
 def run_local(game: CompiledGame, items: list[Item], jobs: int = 1, workdir: Path | None = None,
-              on_outcome: Callable[[int, Outcome], None] | None = None, order: list[int] | None = None) -> list[Outcome]:
+              on_outcome: Callable[[int, Outcome], None] | None = None, order: list[int] | None = None,
+              backend: str = "compiled") -> list[Outcome]:
     """Run every item in a spawn process pool (or in this process when jobs <= 1); outcomes in item order.
 
     Workers load the compiled game saved to a temporary folder: no recompilation, no pickled
@@ -123,12 +139,12 @@ def run_local(game: CompiledGame, items: list[Item], jobs: int = 1, workdir: Pat
     if jobs <= 1:
         for i in order:
             settings, condition, seed = items[i]
-            done(i, train_task(game, settings, condition, seed))
+            done(i, train_task(game, settings, condition, seed, backend))
         return [out[i] for i in range(len(items))]
     with tempfile.TemporaryDirectory(dir=workdir) as tmp:
         game.save(tmp)
         pool = ProcessPoolExecutor(min(jobs, max(1, len(items))), mp_context=mp.get_context("spawn"),
-                                   initializer=_init_worker, initargs=(tmp,))
+                                   initializer=_init_worker, initargs=(tmp, backend))
         try:
             futures = {pool.submit(_run_item, (i, items[i])): i for i in order}
             for f in as_completed(futures):
@@ -155,15 +171,16 @@ def describe(error: str, **settings) -> str:
 
 def run(game: CompiledGame, settings: Settings, seeds: list[int], conditions: tuple[str, ...] = CONDITIONS,
         jobs: int = 1, workdir: Path | None = None,
-        progress: Callable[[Task], None] | None = None) -> tuple[dict, list[dict]]:
+        progress: Callable[[Task], None] | None = None, backend: str = "compiled") -> tuple[dict, list[dict]]:
     """Train every (condition, seed). Returns the finished tasks' (rewards, turns, seconds) in task
     order and the failed ones as {"condition", "seed", "error"}, also in task order."""
     tasks = [Task(c, s) for c in conditions for s in seeds]
     items = [(settings, t.condition, t.seed) for t in tasks]
     # later conditions (single channels) make longer dialogues: start them first to pack the pool
     order = sorted(range(len(tasks)), key=lambda i: -conditions.index(tasks[i].condition))
+    prepare(game, backend)
     outcomes = run_local(game, items, jobs, workdir, order=order,
-                         on_outcome=(lambda i, o: progress(tasks[i])) if progress else None)
+                         on_outcome=(lambda i, o: progress(tasks[i])) if progress else None, backend=backend)
     raw = {t: RunData.of(o, game) for t, o in zip(tasks, outcomes) if o.ok}
     failures = [{"condition": t.condition, "seed": t.seed, "error": o.error} for t, o in zip(tasks, outcomes) if not o.ok]
     return raw, failures

@@ -68,9 +68,21 @@ def streams(seed: int) -> tuple[Draws, Draws]:
 
 def train(game: CompiledGame, settings: Settings, seed: int = 0, channels: str = "joint",
           progress: Callable[[int], None] | None = None, resume: "Checkpoint | None" = None,
-          should_stop: Callable[[], bool] | None = None) -> TrainResult:
+          should_stop: Callable[[], bool] | None = None, backend: str = "compiled") -> TrainResult:
     """Train for `settings.dialogues` dialogues, or from a checkpoint on; `should_stop` is asked
-    between dialogues, and a stopped run returns what a checkpoint needs to continue it exactly."""
+    between dialogues (between chunks of them on the compiled backend), and a stopped run returns
+    what a checkpoint needs to continue it exactly.
+
+    `backend` "compiled" runs the game's numba kernel where it can (`rdsl.runtime.native`), else
+    the interpreter; "interp" always the interpreter. Both give the same bytes for the same seed."""
+    if backend == "compiled":
+        from rdsl.runtime.native import kernel_for
+
+        kernel, _ = kernel_for(game)
+        if kernel is not None:
+            return kernel.train(settings, seed, channels, progress=progress, resume=resume, should_stop=should_stop)
+    elif backend != "interp":
+        raise ValueError(f"unknown backend {backend!r} (compiled or interp)")
     env = DialogueEnv(game, channels, max_turns=settings.max_turns, trace=False)
     agent = QAgent(game, settings)
     n = settings.dialogues

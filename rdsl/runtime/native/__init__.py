@@ -1,0 +1,35 @@
+"""The compiled backend: each game's turn and learning loop generated as Python source and compiled by numba.
+
+`kernel_for(game)` gives the game's `Kernel` (`kernel.py`), or None with the reason
+when it cannot run: numba is not importable, or the game uses a construct that only
+the interpreter runs (`codegen.Unsupported`). The interpreter (`rdsl/runtime/env.py`)
+is the reference: for the same seed both write the same bytes (tests/test_backends.py).
+"""
+
+from __future__ import annotations
+
+BACKENDS = ("compiled", "interp")
+_KERNELS: dict[tuple[int, str], tuple[object, str | None]] = {}
+
+
+def kernel_for(game):
+    """(kernel, None), or (None, why the interpreter runs instead); loaded once per game and process."""
+    key = (id(game), game.source_hash)
+    hit = _KERNELS.get(key)
+    if hit is None:
+        hit = _KERNELS[key] = _load(game)
+    return hit
+
+
+def _load(game):
+    try:
+        import numba  # noqa: F401
+    except ImportError as e:  # a platform without numba's wheels: the interpreter is complete without it
+        return None, f"numba cannot be imported ({e})"
+    from rdsl.runtime.native.codegen import Unsupported
+    from rdsl.runtime.native.kernel import load
+
+    try:
+        return load(game), None
+    except Unsupported as e:
+        return None, f"the compiled backend does not run {e}"

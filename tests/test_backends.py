@@ -1,0 +1,121 @@
+"""The compiled backend writes the interpreter's bytes: every game, every channel condition, resumed runs too."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rdsl.compiler.compile import compile_file
+from rdsl.runtime import experiment
+from rdsl.runtime.agent import Settings
+from rdsl.runtime.evaluate import GameRuntimeError
+from rdsl.runtime.experiment import default_conditions
+from rdsl.runtime.native import kernel_for
+from rdsl.runtime.train import train, write_outputs
+
+ROOT = Path(__file__).resolve().parent.parent
+GAMES = sorted(ROOT.glob("games/*.rdl")) + [ROOT / "docs" / "tutorial" / "colours.rdl"] + \
+    sorted(ROOT.glob("tests/games/*.rdl"))
+INTERPRETED = {"chained.rdl": "is not star-shaped"}  # games the compiled backend hands to the interpreter, and why
+DIALOGUES = {"arm_imitation.rdl": 300}
+OUTPUTS = ("policy.npz", "curve.csv", "summary.json", "policy_usage.npz")
+
+
+def _game(path: Path):
+    return compile_file(path)[0]
+
+
+def _conditions(game) -> list[str]:
+    return list(dict.fromkeys(default_conditions(game)))
+
+
+def _run(game, backend: str, condition: str, out: Path, dialogues: int, seed: int = 3) -> dict:
+    settings = Settings.from_game(game, dialogues=dialogues)
+    result = train(game, settings, seed=seed, channels=condition, backend=backend)
+    write_outputs(out, game, result, window=50)
+    env_draws, agent_draws = result.streams
+    return {"env": env_draws.state(), "agent": agent_draws.state()}
+
+
+@pytest.mark.parametrize("path", GAMES, ids=[p.name for p in GAMES])
+def test_both_backends_write_the_same_files(path, tmp_path):
+    game = _game(path)
+    kernel, why = kernel_for(game)
+    if path.name in INTERPRETED:
+        assert kernel is None and INTERPRETED[path.name] in why
+        return
+    assert kernel is not None, why
+    n = DIALOGUES.get(path.name, 400)
+    for condition in _conditions(game):
+        a, b = tmp_path / f"interp-{condition}", tmp_path / f"compiled-{condition}"
+        try:
+            streams_a = _run(game, "interp", condition, a, n)
+        except GameRuntimeError:  # the game does something impossible: so must the kernel
+            with pytest.raises(GameRuntimeError):
+                _run(game, "compiled", condition, b, n)
+            continue
+        streams_b = _run(game, "compiled", condition, b, n)
+        for name in OUTPUTS:
+            assert (a / name).read_bytes() == (b / name).read_bytes(), f"{path.name} {condition}: {name} differs"
+        assert streams_a == streams_b, f"{path.name} {condition}: the random streams end elsewhere"
+
+
+def test_the_equality_is_not_vacuous(tmp_path):
+    """Another seed gives other files: the comparison above would see a backend that ignored its input."""
+    game = _game(ROOT / "games" / "arm_imitation.rdl")
+    _run(game, "compiled", "joint", tmp_path / "a", 200, seed=3)
+    _run(game, "compiled", "joint", tmp_path / "b", 200, seed=4)
+    assert (tmp_path / "a" / "curve.csv").read_bytes() != (tmp_path / "b" / "curve.csv").read_bytes()
+
+
+@pytest.mark.parametrize("stop_after", [1, 3])
+def test_a_stopped_compiled_run_resumes_to_the_same_bytes(tmp_path, stop_after):
+    from rdsl.runtime.train import load_checkpoint, save_checkpoint
+
+    game = _game(ROOT / "games" / "arm_imitation.rdl")
+    settings = Settings.from_game(game, dialogues=2000)
+    whole = train(game, settings, seed=5, channels="speech", backend="interp")
+    write_outputs(tmp_path / "whole", game, whole, window=100)
+    asked = []
+
+    def should_stop() -> bool:
+        asked.append(1)
+        return len(asked) > stop_after
+
+    part = train(game, settings, seed=5, channels="speech", backend="compiled", should_stop=should_stop)
+    assert 0 < len(part.rewards) < settings.dialogues
+    save_checkpoint(tmp_path / "checkpoint.npz", game, part, window=100)
+    checkpoint = load_checkpoint(tmp_path / "checkpoint.npz", game)
+    rest = train(game, settings, seed=5, channels="speech", backend="compiled", resume=checkpoint)
+    write_outputs(tmp_path / "resumed", game, rest, window=100)
+    for name in OUTPUTS:
+        assert (tmp_path / "whole" / name).read_bytes() == (tmp_path / "resumed" / name).read_bytes(), name
+
+
+def test_an_interpreted_checkpoint_resumes_on_the_compiled_backend(tmp_path):
+    from rdsl.runtime.train import load_checkpoint, save_checkpoint
+
+    game = _game(ROOT / "games" / "quiz.rdl")
+    settings = Settings.from_game(game, dialogues=600)
+    whole = train(game, settings, seed=2, backend="compiled")
+    asked = []
+    part = train(game, settings, seed=2, backend="interp", should_stop=lambda: asked.append(1) or len(asked) > 250)
+    save_checkpoint(tmp_path / "checkpoint.npz", game, part)
+    rest = train(game, settings, seed=2, backend="compiled", resume=load_checkpoint(tmp_path / "checkpoint.npz", game))
+    assert np.array_equal(whole.rewards, rest.rewards) and np.array_equal(whole.turns, rest.turns)
+    assert whole.agent.q == rest.agent.q
+
+
+def test_the_experiment_gives_the_same_results_on_both_backends(tmp_path):
+    game = _game(ROOT / "games" / "arm_imitation.rdl")
+    settings = Settings.from_game(game, dialogues=150)
+    out = {}
+    for backend in ("interp", "compiled"):
+        raw, failures = experiment.run(game, settings, [0, 1], ("joint", "gesture"), jobs=1, backend=backend)
+        assert not failures
+        results = experiment.analyse(raw, 50, 150, [0, 1], ("joint", "gesture"), failures)
+        out[backend] = json.dumps(results, sort_keys=True)
+    assert out["interp"] == out["compiled"]
