@@ -55,6 +55,7 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--json", action="store_true", help="print the summary as one JSON object (no progress bar)")
     t.add_argument("--resume", metavar="DIR", help="continue the interrupted run whose checkpoint is in DIR "
                    "(its settings, seed and channels; outputs go to --out or DIR)")
+    _backend_flag(t)
 
     s = sub.add_parser("simulate", help="print simulated dialogues in the style of the paper's Table 2", epilog=EPILOG,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -66,6 +67,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--max-turns", type=_count, default=None, metavar="N")
     s.add_argument("--unbind", action="append", default=[], metavar="FIELD")
     s.add_argument("--json", action="store_true", help="print the dialogues as JSON")
+    _backend_flag(s, "dialogues printed turn by turn always run on the interpreter, which gives the same dialogues")
 
     e = sub.add_parser("experiment", help="the paper's Section 4.3: joint, speech-only and gesture-only beliefs over seeds",
                        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -79,6 +81,7 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--jobs", type=_count, default=None, metavar="N", help="parallel processes (default: the number of cores)")
     e.add_argument("--out", metavar="DIR", default=None, help="write results.json, results.csv and learning_curves.png (default out/experiment)")
     e.add_argument("--json", action="store_true", help="print the results as one JSON object (no progress bar)")
+    _backend_flag(e)
     f = sub.add_parser("fmt", help="print game files in canonical form (or check or rewrite them)", epilog=EPILOG,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     f.add_argument("files", nargs="+", metavar="FILE")
@@ -110,7 +113,10 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--window", type=_count, default=1000, metavar="W")
     sw.add_argument("--conditions", default=None, metavar="C,…",
                     help="default: joint, then each of the game's channels alone when it has more than one")
-    sw.add_argument("--backend", choices=("local", "ray"), default="local")
+    sw.add_argument("--backend", choices=("compiled", "interp", "local", "ray"), default="compiled",
+                    help="compiled (default) or interp, as for train; local and ray are the old spelling of --runner")
+    sw.add_argument("--runner", choices=("local", "ray"), default=None,
+                    help="local: a process pool (default); ray: Ray tasks, on a cluster with --address")
     sw.add_argument("--address", metavar="ADDR", help="a Ray cluster's address (default: start a local one)")
     sw.add_argument("--jobs", type=_count, default=None, metavar="N")
     sw.add_argument("--out", metavar="DIR", default=None)
@@ -124,6 +130,29 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("--json", action="store_true")
     rp.set_defaults(face="rdsl.faces.report")
     return p
+
+
+def _backend_flag(parser, note: str = "") -> None:
+    parser.add_argument("--backend", choices=("compiled", "interp"), default="compiled",
+                        help="compiled: the game's numba kernel (default; the interpreter where it cannot run); "
+                             "interp: the Python interpreter. Both give the same bytes" + (f"; {note}" if note else ""))
+
+
+def _prepare_backend(game, backend: str, quiet: bool = False) -> None:
+    """Before a run on the compiled backend: say once why the interpreter runs instead, or that the
+    game is being compiled (the first time only; the kernel is cached)."""
+    if backend != "compiled":
+        return
+    from rdsl.runtime.native import kernel_for
+
+    kernel, why = kernel_for(game)
+    if kernel is None:
+        print(f"rdsl: note: {why}; running the interpreter", file=sys.stderr)
+        return
+    if not kernel.cached and not quiet:
+        print(f"rdsl: compiling {game.name} for the compiled backend (once: the kernel is cached in "
+              f"{kernel.folder})", file=sys.stderr)
+    kernel.warm()
 
 
 def _flag_type(parse, what: str, ok, why: str):
@@ -352,11 +381,12 @@ def cmd_train(args) -> int:
     previous = {sig: signal.signal(sig, lambda signum, frame: caught.append(signum))
                 for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
+        _prepare_backend(game, args.backend, args.json)
         with _bar(settings.dialogues, "training", not args.json) as advance:
             if checkpoint is not None:
                 advance(checkpoint.done)
             result = train(game, settings, seed=seed, channels=channels, progress=lambda i: advance(),
-                           resume=checkpoint, should_stop=lambda: bool(caught))
+                           resume=checkpoint, should_stop=lambda: bool(caught), backend=args.backend)
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
@@ -453,9 +483,11 @@ def cmd_experiment(args) -> int:
             (out / stale).unlink(missing_ok=True)
         except OSError:
             pass
+    _prepare_backend(game, args.backend, args.json)
     started = time.perf_counter()
     with _bar(len(seeds) * len(conditions), "runs", not args.json) as advance:
-        raw, failures = X.run(game, settings, seeds, conditions, jobs=jobs, progress=lambda t: advance())
+        raw, failures = X.run(game, settings, seeds, conditions, jobs=jobs, progress=lambda t: advance(),
+                              backend=args.backend)
     seconds = time.perf_counter() - started
     results = X.analyse(raw, args.window, settings.dialogues, seeds, conditions, failures)
     results["game"] = game.name
@@ -472,7 +504,7 @@ def cmd_experiment(args) -> int:
         turns = sum(int(data[1].sum()) for data in raw.values())
         used = min(jobs, len(seeds) * len(conditions))  # as the pool does
         print(f"{len(raw)} run{'s' if len(raw) != 1 else ''}, {turns:,} turns in {seconds:.1f} s on {used} "
-              f"process{'es' if used > 1 else ''} "
+              f"process{'es' if used > 1 else ''}, {args.backend} backend "
               f"({turns / max(seconds, 1e-9):,.0f} turns/s)")
         print("wrote " + ", ".join(str(p) for p in paths))
     if failures:

@@ -63,6 +63,28 @@ def test_both_backends_write_the_same_files(path, tmp_path):
         assert streams_a == streams_b, f"{path.name} {condition}: the random streams end elsewhere"
 
 
+def test_the_compiled_backend_takes_only_allowed_acts():
+    game = _game(ROOT / "games" / "arm_imitation.rdl")
+    result = train(game, Settings.from_game(game, dialogues=1500), seed=0, backend="compiled")
+    n_acts = game.mask.shape[1]
+    forms, acts = np.divmod(result.trace.codes, n_acts)
+    assert len(acts) == int(result.turns.sum()) > 10_000
+    assert game.mask[forms, acts].all()
+
+
+def test_run_time_errors_say_what_the_interpreter_says():
+    from rdsl.runtime.evaluate import GameRuntimeError
+
+    game = _game(ROOT / "tests" / "games" / "one_eye.rdl")
+    messages = {}
+    for backend in ("interp", "compiled"):
+        with pytest.raises(GameRuntimeError) as e:
+            train(game, Settings.from_game(game, dialogues=50), seed=0, channels="voice", backend=backend)
+        messages[backend] = str(e.value)
+    assert messages["compiled"] == messages["interp"]
+    assert "index 0 outside a sequence of length 0" in messages["compiled"]
+
+
 def test_the_equality_is_not_vacuous(tmp_path):
     """Another seed gives other files: the comparison above would see a backend that ignored its input."""
     game = _game(ROOT / "games" / "arm_imitation.rdl")
@@ -119,3 +141,41 @@ def test_the_experiment_gives_the_same_results_on_both_backends(tmp_path):
         results = experiment.analyse(raw, 50, 150, [0, 1], ("joint", "gesture"), failures)
         out[backend] = json.dumps(results, sort_keys=True)
     assert out["interp"] == out["compiled"]
+
+
+STUCK = """
+game stuck
+predicate Phase = {start, middle, end}
+p1 := Phase(start)
+p3 := Phase(end)
+goal p3
+system Go() "Go."
+allow p1: Go()
+on system Go() { Phase := middle }
+"""
+
+
+def _messages(game, **kw) -> dict[str, str]:
+    out = {}
+    for backend in ("interp", "compiled"):
+        with pytest.raises(GameRuntimeError) as e:
+            train(game, Settings.from_game(game, dialogues=20), seed=0, backend=backend, **kw)
+        out[backend] = str(e.value)
+    return out
+
+
+def test_no_form_holds_says_the_state_on_both_backends(tmp_path):
+    path = tmp_path / "stuck.rdl"
+    path.write_text(STUCK)
+    messages = _messages(_game(path))
+    assert messages["compiled"] == messages["interp"] == "no logical form holds in the state Phase(middle)"
+
+
+def test_contradictory_evidence_names_the_slot_on_both_backends(tmp_path):
+    text = (ROOT / "tests" / "games" / "wide.rdl").read_text().replace("error 0.3", "error 0").replace(
+        "Beta(5, 2) right, Beta(2, 5) wrong", "Fixed(1) right, Fixed(1) wrong").replace("confusion(0.8)", "confusion(1.0)")
+    path = tmp_path / "contradiction.rdl"
+    path.write_text(text)
+    messages = _messages(_game(path))
+    assert messages["compiled"] == messages["interp"]
+    assert "slot 1 of belief 'heard' has probability 0.0" in messages["compiled"]

@@ -90,7 +90,8 @@ def test_experiment_reports_its_turns_per_second(tmp_path):
     r = rdsl("experiment", ROOT / "games" / "quiz.rdl", "--seeds", "2", "--dialogues", "40", "--window", "10",
              "--jobs", "1", "--out", tmp_path)
     assert r.returncode == 0, r.stderr
-    m = re.search(r"^6 runs, ([\d,]+) turns in [\d.]+ s on 1 process \(([\d,]+) turns/s\)$", r.stdout, re.M)
+    m = re.search(r"^6 runs, ([\d,]+) turns in [\d.]+ s on 1 process, compiled backend \(([\d,]+) turns/s\)$",
+                  r.stdout, re.M)
     assert m, r.stdout
     results = json.loads((tmp_path / "results.json").read_text())
     expected = sum(c["mean_turns"] * 40 * 2 for c in results["conditions"].values())

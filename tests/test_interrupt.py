@@ -13,8 +13,13 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 GAME = ROOT / "games" / "arm_imitation.rdl"
-DIALOGUES = 6000
-ARGS = ["--dialogues", str(DIALOGUES), "--window", "100", "--seed", "11"]
+# long enough on each backend to be stopped part-way: the compiled one runs about 15 times faster
+DIALOGUES = {"interp": 6000, "compiled": 120_000}
+BACKENDS = ("interp", "compiled")
+
+
+def args(backend: str) -> list[str]:
+    return ["--dialogues", str(DIALOGUES[backend]), "--window", "100", "--seed", "11", "--backend", backend]
 
 
 def cpu_seconds(pid: int) -> float:
@@ -29,20 +34,31 @@ def rdsl(*args):
 
 @pytest.fixture(scope="module")
 def uninterrupted(tmp_path_factory):
-    out = tmp_path_factory.mktemp("full")
-    r = subprocess.run(rdsl("train", GAME, *ARGS, "--out", out, "--json"), capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
-    return out
+    """Per backend: the uninterrupted run's folder, and the CPU seconds a run costs before it trains
+    (start-up, compiling the game, and loading the kernel from the cache it has just filled)."""
+    runs = {}
+    for backend in BACKENDS:
+        out = tmp_path_factory.mktemp(f"full-{backend}")
+        r = subprocess.run(rdsl("train", GAME, *args(backend), "--out", out, "--json"), capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+        before = os.times()
+        r = subprocess.run(rdsl("train", GAME, "--dialogues", "1", "--backend", backend), capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+        after = os.times()
+        runs[backend] = out, (after.children_user - before.children_user) + (after.children_system - before.children_system)
+    return runs
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-def test_signal_then_resume_is_identical(tmp_path, uninterrupted, sig, code):
+def test_signal_then_resume_is_identical(tmp_path, uninterrupted, sig, code, backend):
+    full, start_up = uninterrupted[backend]
     out = tmp_path / "run"
-    proc = subprocess.Popen(rdsl("train", GAME, *ARGS, "--out", out, "--json"), stdout=subprocess.PIPE,
+    proc = subprocess.Popen(rdsl("train", GAME, *args(backend), "--out", out, "--json"), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-    # signal once it is training: compiling costs about 0.5 s of CPU, the training several seconds
+    # signal once it is training: start-up costs `start_up` CPU seconds, the training several seconds
     deadline = time.monotonic() + 60
-    while proc.poll() is None and cpu_seconds(proc.pid) < 1.5 and time.monotonic() < deadline:
+    while proc.poll() is None and cpu_seconds(proc.pid) < start_up + 1.0 and time.monotonic() < deadline:
         time.sleep(0.05)
     proc.send_signal(sig)
     stdout, stderr = proc.communicate(timeout=120)
@@ -52,13 +68,14 @@ def test_signal_then_resume_is_identical(tmp_path, uninterrupted, sig, code):
     assert not (out / "policy.npz").exists(), "an interrupted run must not leave a policy that looks complete"
     with np.load(out / "checkpoint.npz", allow_pickle=False) as z:
         done = json.loads(str(z["meta"]))["done"]
-    assert 0 < done < DIALOGUES
+    assert 0 < done < DIALOGUES[backend]
 
-    r = subprocess.run(rdsl("train", GAME, "--resume", out, "--json"), capture_output=True, text=True)
+    r = subprocess.run(rdsl("train", GAME, "--resume", out, "--json", "--backend", backend), capture_output=True,
+                       text=True)
     assert r.returncode == 0, r.stderr
-    assert json.loads(r.stdout)["dialogues"] == DIALOGUES
+    assert json.loads(r.stdout)["dialogues"] == DIALOGUES[backend]
     for name in ("policy.npz", "curve.csv", "summary.json"):
-        assert (out / name).read_bytes() == (uninterrupted / name).read_bytes(), name
+        assert (out / name).read_bytes() == (full / name).read_bytes(), name
     assert not (out / "checkpoint.npz").exists(), "a finished run removes its checkpoint"
 
 

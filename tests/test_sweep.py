@@ -100,7 +100,7 @@ def test_results_do_not_depend_on_jobs(local):
 @pytest.mark.skipif(importlib.util.find_spec("ray") is None,
                     reason="Ray is not installed (pip install 'rdsl[ray]'): the Ray backend is not tested")
 def test_ray_backend_gives_byte_identical_results(local, tmp_path):
-    p = rdsl("sweep", GAME, *TINY, "--backend", "ray", "--jobs", "2", "--out", tmp_path, "--json", timeout=180)
+    p = rdsl("sweep", GAME, *TINY, "--runner", "ray", "--jobs", "2", "--out", tmp_path, "--json", timeout=180)
     assert p.returncode == 0, p.stderr
     a = local[1][0]
     for name in ("results.json", "results.csv"):
@@ -111,7 +111,7 @@ def test_ray_backend_gives_byte_identical_results(local, tmp_path):
 def test_ray_backend_without_ray_says_how_to_install_it(tmp_path):
     (tmp_path / "ray.py").write_text("raise ImportError('no ray here')\n")
     env = dict(ENV, PYTHONPATH=f"{tmp_path}{os.pathsep}{ENV.get('PYTHONPATH', '')}")
-    p = rdsl("sweep", GAME, *TINY, "--backend", "ray", "--out", tmp_path / "out", env=env)
+    p = rdsl("sweep", GAME, *TINY, "--runner", "ray", "--out", tmp_path / "out", env=env)
     assert p.returncode == 1
     assert "pip install 'rdsl[ray]'" in p.stderr and "Traceback" not in p.stderr
 

@@ -41,7 +41,7 @@ def arm_run():
     mp = pytest.MonkeyPatch()
     mp.setattr(DialogueEnv, "step", guarded)
     try:
-        result = T.train(g, Settings.from_game(g, dialogues=1500), seed=0)
+        result = T.train(g, Settings.from_game(g, dialogues=1500), seed=0, backend="interp")  # steps DialogueEnv
     finally:
         mp.undo()
     return g, result, checked

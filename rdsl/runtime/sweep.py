@@ -1,10 +1,10 @@
 """`rdsl sweep`: every combination of learning settings × condition × seed, on a process pool or on Ray.
 
 Each task is one training run, seeded by its own seed, with the game's learning settings
-and the combination's values put over them. The local backend is the process pool of
-`rdsl experiment` (rdsl.runtime.experiment.run_local); the Ray backend runs the same task
+and the combination's values put over them. The local runner is the process pool of
+`rdsl experiment` (rdsl.runtime.experiment.run_local); the Ray runner runs the same task
 function (experiment.train_task) as Ray tasks. Outcomes are gathered by task index, so
-the results depend neither on the backend nor on the number of jobs.
+the results depend neither on the runner, nor on the backend, nor on the number of jobs.
 
 Files in --out: runs.jsonl grows by one line per finished or failed task as it arrives;
 results.json and results.csv are written at the end (results.json says whether the sweep is
@@ -28,7 +28,7 @@ import numpy as np
 
 from rdsl.compiler.game import CompiledGame, _atomic_write
 from rdsl.runtime.agent import Settings
-from rdsl.runtime.experiment import Outcome, ci95, describe, run_local, train_task, window_means
+from rdsl.runtime.experiment import Outcome, ci95, describe, prepare, run_local, train_task, window_means
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE = 0, 1, 2
 FORMAT, VERSION = "rdsl-sweep", 1
@@ -104,7 +104,7 @@ def make_tasks(combos: list[dict], conditions: tuple[str, ...], seeds: list[int]
 _RAY_GAMES: dict[str, CompiledGame] = {}
 
 
-def _ray_train(files: dict, settings: Settings, condition: str, seed: int) -> Outcome:
+def _ray_train(files: dict, settings: Settings, condition: str, seed: int, backend: str = "compiled") -> Outcome:
     """The Ray task: the compiled game comes as its saved files (cached per worker process)."""
     import tempfile
 
@@ -114,20 +114,20 @@ def _ray_train(files: dict, settings: Settings, condition: str, seed: int) -> Ou
             for name in ("game.json", "game.npz"):
                 (Path(d) / name).write_bytes(files[name])
             game = _RAY_GAMES[files["source_hash"]] = CompiledGame.load(d)
-    return train_task(game, settings, condition, seed)
+    return train_task(game, settings, condition, seed, backend)
 
 
 def _import_ray():
     try:
         import ray
     except ImportError:
-        raise SweepError("--backend ray needs Ray, which is not installed here: pip install 'rdsl[ray]'",
+        raise SweepError("--runner ray needs Ray, which is not installed here: pip install 'rdsl[ray]'",
                          EXIT_ERROR) from None
     return ray
 
 
 def run_ray(game: CompiledGame, items: list[tuple[Settings, str, int]], address: str | None, jobs: int | None,
-            on_outcome: Callable[[int, Outcome], None]) -> list[Outcome]:
+            on_outcome: Callable[[int, Outcome], None], backend: str = "compiled") -> list[Outcome]:
     """Every item as a Ray task on the cluster at `address`, or on a local Ray started (and stopped) here."""
     import logging
     import tempfile
@@ -152,7 +152,7 @@ def run_ray(game: CompiledGame, items: list[tuple[Settings, str, int]], address:
         files["source_hash"] = game.source_hash
         ref = ray.put(files)
         remote = ray.remote(num_cpus=1, max_retries=0)(_ray_train)
-        pending = {remote.remote(ref, *item): i for i, item in enumerate(items)}
+        pending = {remote.remote(ref, *item, backend): i for i, item in enumerate(items)}
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1)
             for r in ready:
@@ -297,9 +297,15 @@ def _run(args, cli) -> int:
                         ("--dialogues", args.dialogues)):
         if value is not None and value < 1:
             raise SweepError(f"{flag} must be at least 1")
-    if args.address and args.backend != "ray":
-        raise SweepError("--address is for --backend ray")
-    if args.backend == "ray":
+    if args.backend in ("local", "ray"):  # the old spelling of --runner
+        if args.runner not in (None, args.backend):
+            raise SweepError(f"--backend {args.backend} and --runner {args.runner}: --backend local|ray is the old "
+                             "spelling of --runner; give one")
+        args.runner, args.backend = args.backend, "compiled"
+    args.runner = args.runner or "local"
+    if args.address and args.runner != "ray":
+        raise SweepError("--address is for --runner ray")
+    if args.runner == "ray":
         _import_ray()  # before compiling: a missing extra is the first thing to say
     game = cli._game(args)
     if game is None:
@@ -343,13 +349,15 @@ def _run(args, cli) -> int:
             advance()
 
         try:
-            if args.backend == "ray":
-                run_ray(game, items, args.address, args.jobs, arrived)
+            if args.runner == "ray":
+                run_ray(game, items, args.address, args.jobs, arrived, args.backend)
             else:
                 # the pool gets the longest tasks first; order changes nothing but the time
                 order = sorted(range(len(tasks)), key=lambda i: (-dialogues[tasks[i].group],
                                                                  -conditions.index(tasks[i].condition)))
-                run_local(game, items, args.jobs or os.cpu_count() or 1, order=order, on_outcome=arrived)
+                prepare(game, args.backend)
+                run_local(game, items, args.jobs or os.cpu_count() or 1, order=order, on_outcome=arrived,
+                          backend=args.backend)
         except KeyboardInterrupt:
             interrupted = True
 

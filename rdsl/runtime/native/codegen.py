@@ -28,10 +28,15 @@ from rdsl.semantics import domains as D
 NUMS = ("bool", "int", "float", "num")
 SAID_CAPACITY = 1 << 16  # user acts in one turn
 E_FIELDS = ("fl, xv, qv, ql, bev, bhas, bfresh, btop, btopv, best, bestn, bscore, bok, "
-            "rng, ub, us, bb, bs, bp, said, sn, scratch, err")
+            "rng, ub, us, bb, bs, bp, said, sn, scratch, err, errv")
 ENV_STREAM = ("rng", "ub", "us")
 AGENT_STREAM = ("arng", "aub", "aus")
-STAR_ARGS = "SLOTS, K, PRIOR, bev, bhas, bfresh, btop, btopv, TO_VALUE, KEEP, best, bestn, bscore, bok, scratch, err"
+STAR_ARGS = ("SLOTS, K, PRIOR, bev, bhas, bfresh, btop, btopv, TO_VALUE, KEEP, best, bestn, bscore, bok, scratch, "
+             "err, errv")
+
+
+CONTRADICTION = ("the evidence in slot {0} of belief {1} has probability {2}: recognitions that contradict each "
+                 "other where a CPT has zeros (such as confusion(1.0) with a confidence of 1)")
 
 
 class Unsupported(Exception):
@@ -133,6 +138,7 @@ class Generator:
         self.var_domain = {v.name: v.domain for v in m.variables}
         self.belief_index = {b.name: i for i, b in enumerate(m.beliefs)}
         self.reads_belief = False  # whether the statement being generated reads a belief
+        self.errors: list[tuple[str, tuple]] = [(CONTRADICTION, ("int", "belief", "float"))]  # "@0" is the belief's
 
     @staticmethod
     def _domain_strings(d: D.Domain, out: set) -> None:
@@ -363,9 +369,9 @@ class Generator:
             raise Unsupported(f"indexing a {to}")
         element = to.element or "num"
         if ti in ("int", "bool"):
-            return f"seq_item({o}, {i})", element
+            return f"seq_item({o}, {i}, errv)", element
         if ti == "float":
-            return f"float_index({o}, {i})", element
+            return f"float_index({o}, {i}, errv)", element
         raise Unsupported(f"an index that may be {ti}")
 
     def e_slice(self, ir, env, d):
@@ -400,7 +406,11 @@ class Generator:
         for kk, v in zip(keys, vals):
             lookup[self.sym[kk]] = v
             present[self.sym[kk]] = True
-        return f"table_get({self.table(lookup)}, {self.table(present, np.bool_, 'P')}, {k})", t
+        v = self.fresh()
+        self.emit(d, f"{v} = {k}")
+        self.emit(d, f"if not table_has({self.table(present, np.bool_, 'P')}, {v}):")
+        self.fail(d + 1, f"the table '{name}' has no entry for {{0}}", [(v, "sym")])
+        return f"{self.table(lookup)}[int({v})]", t
 
     def e_list(self, ir, env, d):
         items = [self.expr(x, env, d) for x in ir[1:]]
@@ -495,15 +505,43 @@ class Generator:
             self.check_beliefs(depth)
 
     def check_beliefs(self, depth: int) -> None:
-        """After a statement that read a belief: the interpreter's error for contradictory evidence."""
+        """After a statement that read a belief: the interpreter's error for contradictory evidence
+        (errv holds the slot, the belief and the evidence's probability)."""
         if self.reads_belief:
             self.emit(depth, "if err[0]:")
-            self.fail(depth + 1, "the evidence in a slot of a belief has probability 0: recognitions that contradict "
-                      "each other where a CPT has zeros (such as confusion(1.0) with a confidence of 1)")
+            self.emit(depth + 1, "raise GameRuntimeError('@0')")
             self.reads_belief = False
 
-    def fail(self, depth: int, message: str) -> None:
-        self.emit(depth, f"raise GameRuntimeError({message!r})")
+    def fail(self, depth: int, template: str, values=()) -> None:
+        """Raise the interpreter's GameRuntimeError here. The message is formatted in Python from
+        `template` and the values the lines store in errv (`kernel.Kernel.message`): numba raises
+        constant messages only."""
+        kinds = []
+        for j, (code, t) in enumerate(values):
+            if isinstance(t, Seq):  # a sequence does not fit in errv: the message says what it was
+                template = template.replace(f"{{{j}}}", "a sequence")
+                kinds.append("float")
+                continue
+            self.emit(depth, f"errv[{j}] = float({code})")
+            kinds.append(t)
+        self.errors.append((template, tuple(kinds)))
+        self.emit(depth, f"raise GameRuntimeError('@{len(self.errors) - 1}')")
+
+    def seq_failure(self, depth: int, label: str, v: str, dom: D.SeqDomain) -> None:
+        """Why SeqDomain.index refuses v, as the interpreter says it."""
+        el = dom.element
+        p = self.fresh("p")
+        if isinstance(el, D.EnumDomain):
+            args = f"{self.to_index_table(el)}, 0.0, 1.0, True"
+            bad = f"{label}: {{0}} is not a value of {el.name}"
+        else:
+            args = f"NO_INDEX, {float(el.low)!r}, {float(el.step)!r}, False"
+            bad = f"{label}: {{0}} is not a value of {el.name} ({el.describe()})"
+        self.emit(depth, f"{p} = seq_problem({v}, {dom.min_length}, {dom.max_length}, {el.size}, {args}, errv)")
+        self.emit(depth, f"if {p} == 1:")
+        self.fail(depth + 1, f"{label}: a sequence of length {{0}} is outside {dom.name} "
+                             f"(length {dom.min_length}..{dom.max_length})", [(f"errv[0]", "int")])
+        self.fail(depth, bad, [("errv[0]", _seq_of(dom))])
 
     def s_assign_var(self, s, env, depth):
         name, (code, t) = s[1], self.expr(s[2], env, depth)
@@ -511,26 +549,26 @@ class Generator:
         if isinstance(dom, D.SeqDomain):
             j = self.seq_vars[name]
             if not isinstance(t, Seq):
-                return self.fail(depth, f"{name}: not a sequence of {dom.name}")
+                return self.fail(depth, f"{name}: {{0}} is not a sequence of {dom.name}", [(code, t)])
             v = self.fresh()
             self.emit(depth, f"{v} = {code}")
             self.emit(depth, f"if not {self.seq_check(v, dom)}:")
-            self.fail(depth + 1, f"{name}: a value outside {dom.name}")
+            self.seq_failure(depth + 1, name, v, dom)
             self.emit(depth, f"ql[{j}] = len({v})")
             self.emit(depth, f"qv[{j}, :len({v})] = {v}")
             return
         j = self.scalar_vars[name]
         if isinstance(dom, D.EnumDomain):
             if t != "sym":
-                return self.fail(depth, f"{name}: not a value of {dom.name}")
+                return self.fail(depth, f"{name}: {{0}} is not a value of {dom.name}", [(code, t)])
             v = self.fresh()
             self.emit(depth, f"{v} = {code}")
             self.emit(depth, f"if {self.to_index_table(dom)}[int({v})] < 0:")
-            self.fail(depth + 1, f"{name}: not a value of {dom.name}")
+            self.fail(depth + 1, f"{name}: {{0}} is not a value of {dom.name}", [(v, t)])
             self.emit(depth, f"xv[{j}] = {v}")
             return
         if t not in ("int", "float", "num"):
-            return self.fail(depth, f"{name}: not a number")
+            return self.fail(depth, f"{name}: {{0}} is not a number", [(code, t)])
         self.emit(depth, f"xv[{j}] = {self.range_values(dom)}[{self.snap(code, dom)}]")
 
     def snap(self, code: str, dom: D.RangeDomain) -> str:
@@ -550,22 +588,24 @@ class Generator:
         k = self.fresh("k")
         if isinstance(dom, D.EnumDomain):
             if t != "sym":
-                self.fail(depth, f"{f.label}: not a value of {dom.name}")
+                self.fail(depth, f"{f.label}: {{0}} is not a value of {dom.name}", [(code, t)])
                 self.emit(depth, f"{k} = 0")
                 return k
-            self.emit(depth, f"{k} = {self.to_index_table(dom)}[int({code})]")
+            v = self.fresh()
+            self.emit(depth, f"{v} = {code}")
+            self.emit(depth, f"{k} = {self.to_index_table(dom)}[int({v})]")
             self.emit(depth, f"if {k} < 0:")
-            self.fail(depth + 1, f"{f.label}: not a value of {dom.name}")
+            self.fail(depth + 1, f"{f.label}: {{0}} is not a value of {dom.name}", [(v, t)])
             return k
         if isinstance(dom, D.RangeDomain):
             if t not in ("int", "float", "num"):
-                self.fail(depth, f"{f.label}: not a number")
+                self.fail(depth, f"{f.label}: {{0}} is not a number", [(code, t)])
                 self.emit(depth, f"{k} = 0")
                 return k
             self.emit(depth, f"{k} = {self.snap(code, dom)}")
             return k
         if not isinstance(t, Seq):
-            self.fail(depth, f"{f.label}: not a sequence of {dom.name}")
+            self.fail(depth, f"{f.label}: {{0}} is not a sequence of {dom.name}", [(code, t)])
             self.emit(depth, f"{k} = 0")
             return k
         el = dom.element
@@ -574,9 +614,11 @@ class Generator:
             args = f"{self.to_index_table(el)}, 0.0, 1.0, True"
         else:
             args = f"NO_INDEX, {float(el.low)!r}, {float(el.step)!r}, False"
-        self.emit(depth, f"{k} = seq_encode({code}, {dom.min_length}, {dom.max_length}, {el.size}, {offsets}, {args})")
+        v = self.fresh()
+        self.emit(depth, f"{v} = {code}")
+        self.emit(depth, f"{k} = seq_encode({v}, {dom.min_length}, {dom.max_length}, {el.size}, {offsets}, {args})")
         self.emit(depth, f"if {k} < 0:")
-        self.fail(depth + 1, f"{f.label}: a value outside {dom.name}")
+        self.seq_failure(depth + 1, f.label, v, dom)
         return k
 
     def s_assign_fields(self, s, env, depth):
@@ -669,10 +711,11 @@ class Generator:
             for i, (v,) in reversed(candidates):
                 if isinstance(v, str):
                     lookup[self.sym[v]] = i
-            k = self.fresh("k")
-            self.emit(depth, f"{k} = {self.table(lookup, np.int64, 'A')}[int({args[0][0]})]")
+            k, v = self.fresh("k"), self.fresh()
+            self.emit(depth, f"{v} = {args[0][0]}")
+            self.emit(depth, f"{k} = {self.table(lookup, np.int64, 'A')}[int({v})]")
             self.emit(depth, f"if {k} < 0:")
-            self.fail(depth + 1, f"the user says {name}(…), which is not a user act")
+            self.fail(depth + 1, f"the user says {name}({{0}}), which is not a user act", [(v, "name")])
             self.emit(depth, f"push(said, sn, {k})")
             return
         held = []
@@ -698,7 +741,9 @@ class Generator:
             self.emit(depth + 1, f"{k} = {i}")
             first = False
         self.emit(depth, f"if {k} < 0:")
-        self.fail(depth + 1, f"the user says {name}(…), which is not a user act")
+        shown = ", ".join(f"{{{j}}}" for j in range(len(held)))
+        self.fail(depth + 1, f"the user says {name}({shown}), which is not a user act",
+                  [(v, "name" if t == "sym" else t) for v, t in held])
         self.emit(depth, f"push(said, sn, {k})")
 
     def s_reset(self, s, env, depth):

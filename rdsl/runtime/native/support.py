@@ -39,6 +39,22 @@ def beta_block(rng, block, a, b):
     block[:] = fresh
 
 
+_STOP: list = [None]  # the running train()'s should_stop, asked before each dialogue
+
+
+def _ask_stop() -> bool:
+    ask = _STOP[0]
+    return ask is not None and bool(ask())
+
+
+@njit(cache=True)
+def stop_requested():
+    """`should_stop()` of the run, called from the loop before each dialogue (as the interpreter asks)."""
+    with objmode(answer="boolean"):
+        answer = _ask_stop()
+    return answer
+
+
 # ------------------------------------------------------------------ numbers
 @njit(cache=True)
 def snap(v, low, step, size):
@@ -140,14 +156,19 @@ def seq_has(a, x):
     return False
 
 
+INDEX_ERROR = "@index"  # kernel.Kernel.message formats it from errv: the index, the length
+
+
 @njit(cache=True)
-def seq_item(a, i):
+def seq_item(a, i, errv):
     n = len(a)
     k = int(i)
     if k < 0:
         k += n
     if not 0 <= k < n:
-        raise GameRuntimeError("index outside a sequence")
+        errv[0] = i
+        errv[1] = n
+        raise GameRuntimeError("@index")
     return a[k]
 
 
@@ -217,6 +238,25 @@ def seq_encode(a, min_length, max_length, k, offsets, to_index, low, step, is_en
             return -1
         code = code * k + d
     return offsets[n - min_length] + code
+
+
+@njit(cache=True)
+def seq_problem(a, min_length, max_length, k, to_index, low, step, is_enum, errv):
+    """Why SeqDomain.index refuses a sequence: 1 its length (errv[0]), 2 its first bad element (errv[0])."""
+    n = len(a)
+    if not min_length <= n <= max_length:
+        errv[0] = n
+        return 1
+    for j in range(n):
+        if is_enum:
+            s = int(a[j])
+            ok = 0 <= s < len(to_index) and a[j] == s and to_index[s] >= 0
+        else:
+            ok = range_index(a[j], low, step, k) >= 0
+        if not ok:
+            errv[0] = a[j]
+            return 2
+    return 0
 
 
 @njit(cache=True)
@@ -329,20 +369,27 @@ def enter_pending(pend, pconf, pdone, n, ev, has, fresh, ok, node_k, node_rows, 
 
 
 @njit(cache=True)
-def star_estimate(b, slots, k, prior, ev, has, fresh, top, topv, to_value, keep, est, est_n, score, ok, scratch, err):
+def star_estimate(b, slots, k, prior, ev, has, fresh, top, topv, to_value, keep, est, est_n, score, ok, scratch, err,
+                  errv):
     """The belief's estimate (a view of est[b]), summarised when its evidence changed."""
     if not ok[b]:
-        if not star_summarise(b, slots[b], k[b], prior, ev, has, fresh, top, topv, to_value, keep, est, est_n, score,
-                              scratch):
+        slot = star_summarise(b, slots[b], k[b], prior, ev, has, fresh, top, topv, to_value, keep, est, est_n, score,
+                              scratch)
+        if slot >= 0:  # contradictory evidence: the caller raises, with the slot, the belief and the probability
             err[0] = 1
+            errv[0] = slot + 1
+            errv[1] = b
+            errv[2] = scratch[k[b]] if len(scratch) > k[b] else 0.0
             est_n[b] = 0
         ok[b] = True
     return est[b, :est_n[b]]
 
 
 @njit(cache=True)
-def star_score(b, slots, k, prior, ev, has, fresh, top, topv, to_value, keep, est, est_n, score, ok, scratch, err):
-    star_estimate(b, slots, k, prior, ev, has, fresh, top, topv, to_value, keep, est, est_n, score, ok, scratch, err)
+def star_score(b, slots, k, prior, ev, has, fresh, top, topv, to_value, keep, est, est_n, score, ok, scratch, err,
+               errv):
+    star_estimate(b, slots, k, prior, ev, has, fresh, top, topv, to_value, keep, est, est_n, score, ok, scratch, err,
+                  errv)
     return score[b]
 
 
@@ -350,7 +397,7 @@ def star_score(b, slots, k, prior, ev, has, fresh, top, topv, to_value, keep, es
 def star_summarise(b, slots, k, prior, ev, has, fresh, top, topv, to_value, keep, est, est_n, score, p):
     """`BeliefTracker._summarise_star`: per slot (argmax, posterior), recomputed where evidence changed;
     the estimate (element values of the slots whose argmax is kept) and the product of their posteriors.
-    False when a slot's evidence has probability 0 (or overflows)."""
+    -1, or the first slot whose evidence has probability 0 (or overflows), with that probability in p[k]."""
     n = 0
     prob = 1.0
     for i in range(slots):
@@ -361,7 +408,8 @@ def star_summarise(b, slots, k, prior, ev, has, fresh, top, topv, to_value, keep
                 p[x] = prior[b, x] * ev[b, i, x]
             z = row_sum(p, k)
             if not (0.0 < z < math.inf):
-                return False
+                p[k] = z
+                return i
             m = p[0]
             for x in range(1, k):
                 if p[x] > m:
@@ -389,7 +437,7 @@ def star_summarise(b, slots, k, prior, ev, has, fresh, top, topv, to_value, keep
             n += 1
     est_n[b] = n
     score[b] = prob if n else 0.0
-    return True
+    return -1
 
 
 # ------------------------------------------------------------------ forms
@@ -515,16 +563,17 @@ def never(a, b):
 
 
 @njit(cache=True)
-def float_index(a, i):
-    raise GameRuntimeError("a sequence index must be a whole number, not a decimal")
+def float_index(a, i, errv):
+    """Python refuses a float index, whole or not (a TypeError, which the interpreter reports so)."""
+    errv[0] = i
+    errv[1] = len(a)
+    raise GameRuntimeError("@float-index")
 
 
 @njit(cache=True)
-def table_get(values, present, key):
+def table_has(present, key):
     k = int(key)
-    if not (0 <= k < len(present) and present[k]):
-        raise GameRuntimeError("a table has no entry for that key")
-    return values[k]
+    return 0 <= k < len(present) and present[k]
 
 
 @njit(cache=True)
@@ -534,3 +583,42 @@ def push(said, sn, act):
         raise GameRuntimeError("the user says more than 65,536 acts in one turn")
     said[n] = act
     sn[0] = n + 1
+
+
+# ------------------------------------------------------------------ batched beliefs
+@njit(cache=True)
+def star_posteriors(prior, ev, has, k, out):
+    """The posteriors of many slots (or of one slot in many dialogues) at once: row i of `ev` is a
+    slot's product of messages, and out[i] = prior · ev[i] / Σ, as `BeliefTracker.posteriors` gives
+    them. Rows without evidence are left as they are; False when a row has probability 0."""
+    for i in range(ev.shape[0]):
+        if not has[i]:
+            continue
+        for x in range(k):
+            out[i, x] = prior[x] * ev[i, x]
+        z = row_sum(out[i], k)
+        if not (0.0 < z < math.inf):
+            return False
+        for x in range(k):
+            out[i, x] = out[i, x] / z
+    return True
+
+
+@njit(cache=True)
+def star_messages(ev, has, slots, k_nodes, rows, values, confs, k):
+    """Recognitions entered as messages on many slots at once: recognition j, on slot slots[j], is value
+    values[j] of a node with k_nodes[j] states whose CPT rows are rows[j] (`BeliefTracker._enter_star`)."""
+    for j in range(len(slots)):
+        s = slots[j]
+        c = confs[j]
+        kn = k_nodes[j]
+        o = (1.0 - c) / (kn - 1) if kn > 1 else 1.0
+        d = c - o
+        v = values[j]
+        if has[s]:
+            for x in range(k):
+                ev[s, x] = ev[s, x] * (o + d * rows[j, v, x])
+        else:
+            for x in range(k):
+                ev[s, x] = o + d * rows[j, v, x]
+            has[s] = True

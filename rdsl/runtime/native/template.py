@@ -15,10 +15,10 @@ of floating-point operations.
 RUN = '''
 @njit(cache=True)
 def run(ep0, ep1, E, route_node, route_value, max_turns, alpha0, alpha_decay, alpha_min, gamma, eps0, eps_decay,
-        eps_min, arng, aub, aus, hkeys, hrows, qval, qn, rewards, turns, ts, tc, tn, te, te0, fcache):
+        eps_min, arng, aub, aus, hkeys, hrows, qval, qn, rewards, turns, ts, tc, tn, te, te0, fcache, ask):
     """Dialogues ep0 .. ep1-1 of a training run (`rdsl.runtime.train.train`). Returns the next
     dialogue and the agent's tables (new arrays when they grew); it stops early when the trace
-    may not hold another dialogue."""
+    may not hold another dialogue, and returns -(next dialogue) - 1 when asked to stop."""
     #@UNPACK
     loc = np.zeros(3, dtype=np.int64)
     perceived = np.empty(len(said), dtype=np.int64)
@@ -32,6 +32,8 @@ def run(ep0, ep1, E, route_node, route_value, max_turns, alpha0, alpha_decay, al
     for ep in range(ep0, ep1):
         if tn[0] + max_turns > len(ts):
             return ep, qval, hkeys, hrows
+        if ask and stop_requested():  # train()'s should_stop, before each dialogue
+            return -ep - 1, qval, hkeys, hrows
         epsilon = max(eps_min, eps0 * math.pow(eps_decay, float(ep)))
         alpha = max(alpha_min, alpha0 * math.pow(alpha_decay, float(ep)))
         # DialogueEnv.reset: fields at their first values, variables at their initial values, beliefs empty
@@ -46,7 +48,7 @@ def run(ep0, ep1, E, route_node, route_value, max_turns, alpha0, alpha_decay, al
         #@BECOMES_INIT
         if not locate(fl, fcache, KEY_FIELDS, KEY_STRIDES, FORM_ORDER, GOAL, TERM_START, LIT_START, LIT_FIELD,
                       LIT_OFFSET, LIT_SETS, FORM_OFFSET, W_START, W_FIELD, W_WEIGHT, loc):
-            raise GameRuntimeError("no logical form holds in the state")
+            raise GameRuntimeError("@no-form")
         state = loc[1]
         form = loc[0]
         p_state = 0
@@ -160,7 +162,7 @@ def run(ep0, ep1, E, route_node, route_value, max_turns, alpha0, alpha_decay, al
             n_turns += 1
             if not locate(fl, fcache, KEY_FIELDS, KEY_STRIDES, FORM_ORDER, GOAL, TERM_START, LIT_START, LIT_FIELD,
                           LIT_OFFSET, LIT_SETS, FORM_OFFSET, W_START, W_FIELD, W_WEIGHT, loc):
-                raise GameRuntimeError("no logical form holds in the state")
+                raise GameRuntimeError("@no-form")
             nxt = loc[1]
             next_form = loc[0]
             if loc[2]:
