@@ -109,14 +109,15 @@ def bench_beliefs(repeat: int) -> None:
     ev, has, out = np.ones((spec.slots, k)), np.zeros(spec.slots, dtype=np.bool_), np.zeros((spec.slots, k))
 
     @njit
-    def update(n):  # one turn's 14 recognitions entered, then the 7 posteriors
-        for _ in range(n):
+    def update(n, prior, ev, has, out, slots, k_nodes, rows_per, values, confs, k):
+        for _ in range(n):  # one turn's 14 recognitions entered, then the 7 posteriors
             has[:] = False
             support.star_messages(ev, has, slots, k_nodes, rows_per, values, confs, k)
             support.star_posteriors(prior, ev, has, k, out)
 
-    update(1)
-    ours = min(timeit.repeat(lambda: update(1000), number=1, repeat=repeat)) / 1000 * 1e6
+    args = (prior, ev, has, out, slots, k_nodes, rows_per, values, confs, k)
+    update(1, *args)
+    ours = min(timeit.repeat(lambda: update(1000, *args), number=1, repeat=repeat)) / 1000 * 1e6
     reference = _interpreter_posteriors(tracker, slots, nodes, values, confs)
     assert np.max(np.abs(out - reference)) <= 1e-12, "the batched path disagrees with the interpreter's"
     line = f"3. belief update of one arm turn ({spec.slots} slots × speech, gesture): compiled {ours:.2f} µs"

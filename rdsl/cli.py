@@ -149,10 +149,11 @@ def _prepare_backend(game, backend: str, quiet: bool = False) -> None:
     if kernel is None:
         print(f"rdsl: note: {why}; running the interpreter", file=sys.stderr)
         return
-    if not kernel.cached and not quiet:
-        print(f"rdsl: compiling {game.name} for the compiled backend (once: the kernel is cached in "
-              f"{kernel.folder})", file=sys.stderr)
-    kernel.warm()
+    if not kernel.cached:
+        if not quiet:
+            print(f"rdsl: compiling {game.name} for the compiled backend (once: the kernel is cached in "
+                  f"{kernel.folder})", file=sys.stderr)
+        kernel.warm()
 
 
 def _flag_type(parse, what: str, ok, why: str):

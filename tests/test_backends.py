@@ -179,3 +179,24 @@ def test_contradictory_evidence_names_the_slot_on_both_backends(tmp_path):
     messages = _messages(_game(path))
     assert messages["compiled"] == messages["interp"]
     assert "slot 1 of belief 'heard' has probability 0.0" in messages["compiled"]
+
+
+def test_without_numba_the_interpreter_runs_and_says_so_once(tmp_path):
+    import subprocess
+    import sys
+
+    game = ROOT / "games" / "quiz.rdl"
+    args = ["train", str(game), "--dialogues", "200", "--window", "50", "--seed", "1"]
+    blocked = ("import sys; sys.modules['numba'] = None\n"  # as on a platform without numba's wheels
+               "from rdsl.cli import main; sys.exit(main(sys.argv[1:]))")
+    without = subprocess.run([sys.executable, "-c", blocked, *args, "--out", str(tmp_path / "without")],
+                             capture_output=True, text=True, cwd=ROOT)
+    assert without.returncode == 0, without.stderr
+    assert without.stderr.count("numba cannot be imported") == 1, without.stderr
+    assert "running the interpreter" in without.stderr
+    with_numba = subprocess.run([sys.executable, "-m", "rdsl.cli", *args, "--out", str(tmp_path / "with")],
+                                capture_output=True, text=True, cwd=ROOT)
+    assert with_numba.returncode == 0, with_numba.stderr
+    assert "numba cannot be imported" not in with_numba.stderr
+    for name in OUTPUTS:
+        assert (tmp_path / "without" / name).read_bytes() == (tmp_path / "with" / name).read_bytes(), name

@@ -110,9 +110,17 @@ def prepare(game: CompiledGame, backend: str) -> str | None:
     from rdsl.runtime.native import kernel_for
 
     kernel, why = kernel_for(game)
-    if kernel is not None:
+    if kernel is not None and not kernel.cached:
         kernel.warm()
     return why
+
+
+def _preload_plotting() -> None:
+    """matplotlib's import (about a second), in a thread while the workers train."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot  # noqa: F401
 
 
 def run_local(game: CompiledGame, items: list[Item], jobs: int = 1, workdir: Path | None = None,
@@ -141,6 +149,8 @@ def run_local(game: CompiledGame, items: list[Item], jobs: int = 1, workdir: Pat
             settings, condition, seed = items[i]
             done(i, train_task(game, settings, condition, seed, backend))
         return [out[i] for i in range(len(items))]
+    if backend == "compiled" and _kernel_runs(game):
+        return _run_threads(game, items, jobs, order, done, out)
     with tempfile.TemporaryDirectory(dir=workdir) as tmp:
         game.save(tmp)
         pool = ProcessPoolExecutor(min(jobs, max(1, len(items))), mp_context=mp.get_context("spawn"),
@@ -163,6 +173,29 @@ def run_local(game: CompiledGame, items: list[Item], jobs: int = 1, workdir: Pat
     return [out[i] for i in range(len(items))]
 
 
+def _kernel_runs(game: CompiledGame) -> bool:
+    from rdsl.runtime.native import kernel_for
+
+    return kernel_for(game)[0] is not None
+
+
+def _run_threads(game: CompiledGame, items: list[Item], jobs: int, order: list[int], done, out: dict) -> list[Outcome]:
+    """The compiled backend's learners side by side in threads of this process: the kernel releases
+    the GIL, so they use every core without starting a process (and numba) per worker."""
+    from concurrent.futures import ThreadPoolExecutor, as_completed
+
+    with ThreadPoolExecutor(min(jobs, max(1, len(items)))) as pool:
+        futures = {pool.submit(train_task, game, *items[i], "compiled"): i for i in order}
+        try:
+            for f in as_completed(futures):
+                done(futures[f], f.result())  # train_task never raises for a failed run
+        except BaseException:
+            for f in futures:
+                f.cancel()
+            raise
+    return [out[i] for i in range(len(items))]
+
+
 def describe(error: str, **settings) -> str:
     """A failed task in one line, with the settings that name it."""
     where = ", ".join(f"{k} {v}" for k, v in settings.items())
@@ -178,7 +211,10 @@ def run(game: CompiledGame, settings: Settings, seeds: list[int], conditions: tu
     items = [(settings, t.condition, t.seed) for t in tasks]
     # later conditions (single channels) make longer dialogues: start them first to pack the pool
     order = sorted(range(len(tasks)), key=lambda i: -conditions.index(tasks[i].condition))
+    import threading
+
     prepare(game, backend)
+    threading.Thread(target=_preload_plotting, daemon=True).start()
     outcomes = run_local(game, items, jobs, workdir, order=order,
                          on_outcome=(lambda i, o: progress(tasks[i])) if progress else None, backend=backend)
     raw = {t: RunData.of(o, game) for t, o in zip(tasks, outcomes) if o.ok}
@@ -192,9 +228,9 @@ def ci95(values: np.ndarray) -> tuple[float, float, float]:
     m = float(values.mean())
     if len(values) < 2:
         return m, m, m
-    from scipy.stats import t
+    from scipy.special import stdtrit  # what scipy.stats.t.ppf computes, without importing scipy.stats (1 s)
 
-    half = float(t.ppf(0.975, len(values) - 1) * values.std(ddof=1) / math.sqrt(len(values)))
+    half = float(stdtrit(len(values) - 1, 0.975) * values.std(ddof=1) / math.sqrt(len(values)))
     return m, m - half, m + half
 
 

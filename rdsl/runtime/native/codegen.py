@@ -106,6 +106,10 @@ def _unify_all(types):
     return t
 
 
+def _freeze(v: Any) -> Any:
+    return tuple(_freeze(x) for x in v) if isinstance(v, (list, tuple)) else v
+
+
 def _walk_strings(x, out: set) -> None:
     if isinstance(x, str):
         out.add(x)
@@ -621,17 +625,47 @@ class Generator:
         self.seq_failure(depth + 1, f.label, v, dom)
         return k
 
+    def constant_index(self, ir, i: int, env: dict, depth: int):
+        """The value index a constant (or a conditional between constants) encodes to in field i, as
+        code, or None: encoded here, once, as the interpreter's `_index_expr` does."""
+        if ir[0] in ("sym", "const"):
+            if isinstance(ir[1], bool):  # not a number to a range: the interpreter refuses it when it runs
+                return None
+            try:
+                return str(self.m.fields[i].domain.index(_freeze(ir[1])) if not isinstance(
+                    self.m.fields[i].domain, D.RangeDomain) else self.m.fields[i].domain.snap(ir[1]))
+            except (D.DomainError, TypeError):
+                return None
+        if ir[0] == "if":
+            a, b = self.constant_index(ir[2], i, env, depth), self.constant_index(ir[3], i, env, depth)
+            if a is not None and b is not None:
+                code, t = self.expr(ir[1], env, depth)
+                return f"({a} if {self.truth(code, t)} else {b})"
+        return None
+
     def s_assign_fields(self, s, env, depth):
         fields, value = s[1], s[2]
         if len(fields) == 1:
+            folded = self.constant_index(value, fields[0], env, depth)
+            if folded is not None:
+                self.emit(depth, f"fl[{fields[0]}] = {folded}")
+                return
             code, t = self.expr(value, env, depth)
             k = self.field_index(code, t, fields[0], depth)
             self.emit(depth, f"fl[{fields[0]}] = {k}")
             return
         if value[0] in ("tuple", "list") and len(value) - 1 == len(fields):
-            parts = [self.expr(v, env, depth) for v in value[1:]]
+            parts = []
+            for v, i in zip(value[1:], fields):
+                folded = self.constant_index(v, i, env, depth)
+                parts.append((folded, "index") if folded is not None else self.expr(v, env, depth))
             held = []
             for (code, t), i in zip(parts, fields):
+                if t == "index":  # read now, in order, like the other parts
+                    v = self.fresh("k")
+                    self.emit(depth, f"{v} = {code}")
+                    held.append(v)
+                    continue
                 v = self.fresh()
                 self.emit(depth, f"{v} = {code}")
                 held.append(self.field_index(v, t, i, depth))

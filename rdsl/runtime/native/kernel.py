@@ -21,10 +21,12 @@ import os
 import sys
 import tempfile
 import time
+import warnings
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
+from numba.core.errors import NumbaWarning
 
 from rdsl.compiler.game import CompiledGame
 from rdsl.runtime.agent import QAgent, Settings
@@ -34,6 +36,10 @@ from rdsl.runtime.evaluate import GameRuntimeError
 from rdsl.runtime.native import codegen, support, template
 from rdsl.runtime.native.codegen import E_FIELDS, SAID_CAPACITY, Unsupported
 
+# the loop releases the GIL (learners run side by side in threads) and takes it back for the
+# moment a block of random numbers is drawn by numpy: numba warns that that part is serial
+warnings.filterwarnings("ignore", message="Code running in object mode won't allow parallel execution",
+                        category=NumbaWarning)
 FORM_CACHE_LIMIT = 1 << 24  # the form cache is an array over the constrained fields' values up to this size
 TRACE_CHUNK = 1 << 16
 
@@ -378,7 +384,7 @@ class Kernel:
         start = time.perf_counter()
         run = self.module.run
         stopped = False
-        support._STOP[0] = should_stop
+        support._STOP.ask = should_stop
         try:
             while ep < n and not stopped:
                 t0 = time.perf_counter()
@@ -405,7 +411,7 @@ class Kernel:
                     chunk = min(chunk * 2, 1 << 14)
                 ep = reached
         finally:
-            support._STOP[0] = None
+            support._STOP.ask = None
         seconds = time.perf_counter() - start
         parts_s.append(ts[:tn[0]].copy())
         parts_c.append(tc[:tn[0]].copy())

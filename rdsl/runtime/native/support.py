@@ -12,6 +12,7 @@ names sort) are float64; a sequence is a 1-D float64 array.
 from __future__ import annotations
 
 import math
+import threading
 
 import numpy as np
 from numba import njit, objmode
@@ -39,11 +40,11 @@ def beta_block(rng, block, a, b):
     block[:] = fresh
 
 
-_STOP: list = [None]  # the running train()'s should_stop, asked before each dialogue
+_STOP = threading.local()  # per thread (learners run side by side): the running train()'s should_stop
 
 
 def _ask_stop() -> bool:
-    ask = _STOP[0]
+    ask = getattr(_STOP, "ask", None)
     return ask is not None and bool(ask())
 
 

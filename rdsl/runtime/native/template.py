@@ -13,7 +13,7 @@ of floating-point operations.
 """
 
 RUN = '''
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def run(ep0, ep1, E, route_node, route_value, max_turns, alpha0, alpha_decay, alpha_min, gamma, eps0, eps_decay,
         eps_min, arng, aub, aus, hkeys, hrows, qval, qn, rewards, turns, ts, tc, tn, te, te0, fcache, ask):
     """Dialogues ep0 .. ep1-1 of a training run (`rdsl.runtime.train.train`). Returns the next
