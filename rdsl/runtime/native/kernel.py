@@ -146,17 +146,19 @@ class Layout:
         self.shape = (nb, smax, kmax)
 
     def routes(self, channels: frozenset[int]) -> tuple[np.ndarray, np.ndarray]:
-        """Per belief, channel and user act: the observed node (or -1) and its value, for these channels."""
+        """Per belief, channel and user act: the observed node (or -1) and its value, for these channels,
+        as `BeliefTracker.routes` has them (a later `observe` of the same act and channel wins)."""
         m = self.game.model
-        env = DialogueEnv(self.game, channels, trace=False)
         nb = max(len(m.beliefs), 1)
         node = np.full((nb, max(len(m.channels), 1), max(len(m.user_acts), 1)), -1, dtype=np.int64)
         value = np.zeros_like(node)
-        for b, tr in enumerate(env._trackers):
-            for ci, by_act in tr.routes.items():
-                for act, (name, v) in by_act.items():
-                    node[b, ci, act] = tr.node_index[name]
-                    value[b, ci, act] = v
+        for b, spec in enumerate(m.beliefs):
+            index = {n.name: i for i, n in enumerate(spec.nodes)}
+            for o in spec.observes:
+                if o.channel in channels:
+                    for act, v in zip(o.acts, o.values):
+                        node[b, o.channel, act] = index[o.node]
+                        value[b, o.channel, act] = v
         return node, value
 
     def _forms(self, env: DialogueEnv) -> None:
@@ -492,6 +494,12 @@ def _import_betas(draws: Draws, betas, blocks: np.ndarray, states: np.ndarray) -
                                       int(states[j, 0]))
 
 
+def _home(state: int, mask: int) -> int:
+    """`support._home` in Python integers (numpy scalars would warn of the product's intended wrap-around)."""
+    bits = mask.bit_length()
+    return ((state * int(support.GOLDEN)) % 2**64) >> (64 - bits) if bits else 0
+
+
 def _export_q(agent: QAgent, width: int):
     """QAgent's values as the kernel's hash table (keys, rows), value rows and row count."""
     size = 1024
@@ -501,7 +509,7 @@ def _export_q(agent: QAgent, width: int):
     qval = np.zeros((max(2 * len(agent.q), 1024), width))
     mask = size - 1
     for row, (state, values) in enumerate(agent.q.items()):
-        i = support._home.py_func(state, mask)
+        i = _home(state, mask)
         while keys[i] != -1:
             i = (i + 1) & mask
         keys[i], rows[i] = state, row

@@ -22,22 +22,22 @@ from rdsl.runtime.evaluate import GameRuntimeError
 
 # ------------------------------------------------------------------ random streams
 # A stream is a block and its state: s[0] the position, s[1] how much of the block is filled.
-# The generated loop takes numbers in place; these refill a block, drawn by numpy itself
-# (numba's own Generator gives the same numbers, but two to four times slower).
+# The generated loop takes numbers in place; these refill a block with numba's Generator, which
+# gives numpy's numbers bit for bit (tests/test_backends.py). numpy itself, called in object
+# mode, draws a block faster, but object mode takes the GIL, and learners side by side in
+# threads then wait on each other: 30 arm runs on 2 threads took 8.5 s that way, 7.8 s this way.
 
 
 @njit(cache=True)
 def uniform_block(rng, block):
-    with objmode(fresh="float64[:]"):
-        fresh = rng.random(BLOCK)
-    block[:] = fresh
+    for i in range(BLOCK):
+        block[i] = rng.random()
 
 
 @njit(cache=True)
 def beta_block(rng, block, a, b):
-    with objmode(fresh="float64[:]"):
-        fresh = rng.beta(a, b, BLOCK)
-    block[:] = fresh
+    for i in range(BLOCK):
+        block[i] = rng.beta(a, b)
 
 
 _STOP = threading.local()  # per thread (learners run side by side): the running train()'s should_stop
@@ -492,9 +492,20 @@ def locate(fl, cache, key_fields, key_strides, order, goal, term_start, lit_star
 # QAgent's dict of values per state: an open-addressing table (keys, rows), rows in the order made.
 
 
+GOLDEN = np.uint64(11400714819323198485)  # 2**64 / φ: Fibonacci hashing takes the product's high bits
+
+
 @njit(cache=True)
 def _home(state, mask):
-    return ((state * 0x9E3779B1) ^ (state >> 16)) & mask
+    """A state id's home slot in a table of mask + 1 (a power of two) slots. State ids are mixed-radix
+    codes whose low bits are far from uniform; the high bits of their product with 2**64/φ are."""
+    bits = 0
+    while (1 << bits) <= mask:
+        bits += 1
+    if bits == 0:
+        return 0
+    h = np.uint64(state) * GOLDEN
+    return np.int64(h >> np.uint64(64 - bits))
 
 
 @njit(cache=True)
