@@ -150,7 +150,7 @@ def _prepare_backend(game, backend: str, quiet: bool = False) -> None:
         print(f"rdsl: note: {why}; running the interpreter", file=sys.stderr)
         return
     if not kernel.cached:
-        if not quiet:
+        if not quiet and sys.stderr.isatty():  # a note for a person waiting, as the progress bar is
             print(f"rdsl: compiling {game.name} for the compiled backend (once: the kernel is cached in "
                   f"{kernel.folder})", file=sys.stderr)
         kernel.warm()

@@ -12,7 +12,7 @@ from rdsl.compiler.game import CompiledGame, build_space
 from rdsl.compiler.statespace import StateSpaceError, StateSpaceTooLarge
 from rdsl.diagnostics import Diagnostic, RdslError
 from rdsl.semantics.check import check_program
-from rdsl.semantics.model import BeliefSpec, Model
+from rdsl.semantics.model import Model
 from rdsl.syntax.ast import NOWHERE, Span
 from rdsl.syntax.parser import Program, load_program
 
@@ -109,22 +109,14 @@ def unbind_fields(model: Model, labels: tuple[str, ...], span: Span) -> Model:
     return replace(model, forms=forms)
 
 
-def network_specs(belief: BeliefSpec):
-    """The per-slot template and, where the belief chains its slots, the whole chain."""
-    from rdsl.compiler.networks import NetworkSpec, NodeSpec
-
-    nodes = tuple(NodeSpec(n.name, n.states, n.parents, np.array(n.cpt, dtype=float)) for n in belief.nodes)
-    return NetworkSpec(belief.name, nodes)
-
-
 def _verify_networks(model: Model, span: Span) -> list[Diagnostic]:
     """pgmpy's own check_model on every network template (imports pgmpy: slow)."""
-    from rdsl.compiler.networks import NetworkError, validate_with_pgmpy
+    from rdsl.compiler.networks import NetworkError, belief_template, validate_with_pgmpy
 
     out = []
     for b in model.beliefs:
         try:
-            validate_with_pgmpy(network_specs(b))
+            validate_with_pgmpy(belief_template(b))
         except NetworkError as e:
             out.append(Diagnostic("error", f"belief '{b.name}': pgmpy rejects the network: {e}", span, code="network"))
     return out

@@ -241,6 +241,23 @@ def chain(
 # --------------------------------------------------------------------------- checks
 
 
+def belief_template(belief) -> NetworkSpec:
+    """A checked belief's (`rdsl.semantics.model.BeliefSpec`) network for one slot: the one place the
+    model's nodes become a NetworkSpec, for the compiler's checks and the runtime's inference alike."""
+    nodes = tuple(NodeSpec(n.name, n.states, n.parents, np.array(n.cpt, dtype=float)) for n in belief.nodes)
+    return NetworkSpec(belief.name, nodes)
+
+
+def belief_network(belief) -> NetworkSpec:
+    """The network a belief's inference runs on: its slot template, chained across slots where it says so."""
+    template = belief_template(belief)
+    if not belief.chains:
+        return template
+    link = {child: parent for child, parent, _ in belief.chains}
+    transition = {child: np.array(cpt, dtype=float) for child, _, cpt in belief.chains}
+    return chain(template, belief.slots, link, transition)
+
+
 def _find_cycles(graph: Mapping[str, list[str]], order: Iterable[str]) -> list[list[str]]:
     """Distinct elementary cycles met by a DFS (one per back edge), each as a closed path."""
     white, grey, black = 0, 1, 2

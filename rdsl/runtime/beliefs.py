@@ -15,24 +15,17 @@ from operator import add, mul
 
 import numpy as np
 
-from rdsl.compiler.networks import CompiledNetwork, NetworkError, NetworkSpec, NodeSpec, chain
+from rdsl.compiler.networks import CompiledNetwork, NetworkError, belief_network, belief_template
 from rdsl.runtime.evaluate import GameRuntimeError
 from rdsl.semantics.model import BeliefSpec
 
 
-def template_spec(spec: BeliefSpec) -> NetworkSpec:
-    nodes = tuple(NodeSpec(n.name, n.states, n.parents, np.array(n.cpt, dtype=float)) for n in spec.nodes)
-    return NetworkSpec(spec.name, nodes)
-
-
-def chained_spec(spec: BeliefSpec) -> NetworkSpec:
-    link = {child: parent for child, parent, _ in spec.chains}
-    transition = {child: np.array(cpt, dtype=float) for child, _, cpt in spec.chains}
-    return chain(template_spec(spec), spec.slots, link, transition)
+template_spec = belief_template  # the names the benchmarks and tests know
+chained_spec = belief_network
 
 
 def compile_network(spec: BeliefSpec) -> CompiledNetwork:
-    return CompiledNetwork.from_spec(chained_spec(spec) if spec.chains else template_spec(spec))
+    return CompiledNetwork.from_spec(belief_network(spec))
 
 
 class BeliefTracker:

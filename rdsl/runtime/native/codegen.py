@@ -16,7 +16,6 @@ and the interpreter runs that game instead.
 
 from __future__ import annotations
 
-import keyword
 from dataclasses import dataclass
 from typing import Any
 
@@ -544,7 +543,7 @@ class Generator:
         self.emit(depth, f"{p} = seq_problem({v}, {dom.min_length}, {dom.max_length}, {el.size}, {args}, errv)")
         self.emit(depth, f"if {p} == 1:")
         self.fail(depth + 1, f"{label}: a sequence of length {{0}} is outside {dom.name} "
-                             f"(length {dom.min_length}..{dom.max_length})", [(f"errv[0]", "int")])
+                             f"(length {dom.min_length}..{dom.max_length})", [("errv[0]", "int")])
         self.fail(depth, bad, [("errv[0]", _seq_of(dom))])
 
     def s_assign_var(self, s, env, depth):
