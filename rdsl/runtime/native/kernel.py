@@ -347,87 +347,118 @@ class Kernel:
     def train(self, settings: Settings, seed: int = 0, channels: str = "joint",
               progress: Callable[[int], None] | None = None, resume=None,
               should_stop: Callable[[], bool] | None = None):
-        from rdsl.runtime.train import TrainResult, Trace, streams
-
-        game, lay = self.game, self.layout
-        n = settings.dialogues
-        rewards, turns = np.zeros(n), np.zeros(n, dtype=np.int64)
-        agent = QAgent(game, settings)
-        first, t_start = 0, 0
-        states_done = codes_done = np.zeros(0, dtype=np.int64)
-        ends_done = np.zeros(0, dtype=np.int64)
-        if resume is None:
-            env_rng, agent_rng = streams(seed)
-        else:
-            first = resume.done
-            rewards[:first], turns[:first] = resume.rewards, resume.turns
-            agent.load_table(game, resume.states, resume.q)
-            env_rng, agent_rng = resume.env_draws, resume.agent_draws
-            if resume.trace is not None:
-                states_done, codes_done, ends_done = resume.trace.states, resume.trace.codes, resume.trace.ends
-                t_start = resume.trace.start
-            else:
-                t_start = first
+        """`rdsl.runtime.train.train` on the kernel: the same arguments, the same TrainResult."""
+        start = _Start(self.game, settings, seed, resume)
+        lay = self.layout
         for a, b in lay.betas:  # the streams the interpreter binds at its first reset, in its order
-            env_rng.beta_sampler(a, b)
-        frame = self.frame(env_rng)
-        route_node, route_value = lay.routes(parse_channels(game, channels))
-        hkeys, hrows, qval, qn = _export_q(agent, lay.width)
-        aub, aus = _export_uniform(agent_rng)
+            start.env_rng.beta_sampler(a, b)
+        frame = self.frame(start.env_rng)
+        route_node, route_value = lay.routes(parse_channels(self.game, channels))
+        hkeys, hrows, qval, qn = _export_q(start.agent, lay.width)
+        aub, aus = _export_uniform(start.agent_rng)
         fcache = np.full(lay.form_cache_size, -1, dtype=np.int64)
-        # the trace: what came before this call, then this call's turns
-        cap = max(TRACE_CHUNK, 4 * settings.max_turns)
-        ts, tc, tn = np.zeros(cap, dtype=np.int64), np.zeros(cap, dtype=np.int64), np.zeros(1, dtype=np.int64)
-        te = np.zeros(max(n - first, 0), dtype=np.int64)
-        parts_s, parts_c = [states_done], [codes_done]
-        base = len(codes_done)  # trace entries before the current block
-        s = settings
-        ep, chunk = first, 16
-        start = time.perf_counter()
-        run = self.module.run
-        stopped = False
+        trace = _TraceBlocks(start, settings)
+        s, n, first = settings, settings.dialogues, start.first
+        ep, chunk, stopped = first, 16, False
+        began = time.perf_counter()
         support._STOP.ask = should_stop
         try:
             while ep < n and not stopped:
                 t0 = time.perf_counter()
                 stop = min(n, ep + chunk)
                 try:
-                    reached, qval, hkeys, hrows = run(
+                    reached, qval, hkeys, hrows = self.module.run(
                         ep, stop, frame, route_node, route_value, s.max_turns, s.alpha, s.alpha_decay, s.alpha_min,
-                        s.gamma, s.epsilon, s.epsilon_decay, s.epsilon_min, agent_rng.rng, aub, aus, hkeys, hrows,
-                        qval, qn, rewards, turns, ts, tc, tn, te, first, fcache, should_stop is not None)
+                        s.gamma, s.epsilon, s.epsilon_decay, s.epsilon_min, start.agent_rng.rng, aub, aus, hkeys,
+                        hrows, qval, qn, start.rewards, start.turns, trace.states, trace.codes, trace.used,
+                        trace.ends, first, fcache, should_stop is not None)
                 except GameRuntimeError as e:
                     raise GameRuntimeError(self.message(str(e), frame)) from None
-                if reached < 0:
+                if reached < 0:  # asked to stop before dialogue -reached - 1
                     reached, stopped = -reached - 1, True
-                te[ep - first:reached - first] += base
+                trace.ended(ep, reached)
                 if progress is not None:
                     for i in range(ep, reached):
                         progress(i + 1)
-                if reached < stop and not stopped:  # the trace block is full: keep it, and go on in an empty one
-                    parts_s.append(ts[:tn[0]].copy())
-                    parts_c.append(tc[:tn[0]].copy())
-                    base += int(tn[0])
-                    tn[0] = 0
-                elif time.perf_counter() - t0 < 0.05:
+                if reached < stop and not stopped:  # the trace block is full: keep it, go on in an empty one
+                    trace.flush()
+                elif time.perf_counter() - t0 < 0.05:  # calls of about 0.1 s: progress and signals stay prompt
                     chunk = min(chunk * 2, 1 << 14)
                 ep = reached
         finally:
             support._STOP.ask = None
-        seconds = time.perf_counter() - start
-        parts_s.append(ts[:tn[0]].copy())
-        parts_c.append(tc[:tn[0]].copy())
-        _import_uniform(env_rng, frame[14], frame[15])  # the frame's streams (E_FIELDS: ub, us, bb, bs)
-        _import_betas(env_rng, lay.betas, frame[16], frame[17])
-        _import_uniform(agent_rng, aub, aus)
-        al_n = lay.tables["AL_N"]
-        agent.q = {}
-        for state, row in _ordered(hkeys, hrows):
-            agent.q[state] = qval[row, :int(al_n[game.space.decode(state)[0]])].tolist()
-        trace = Trace(np.concatenate(parts_s), np.concatenate(parts_c),
-                      np.concatenate([ends_done, te[:ep - first]]), t_start)
-        return TrainResult(rewards[:ep], turns[:ep], agent, settings, seed, channels, seconds,
-                           (env_rng, agent_rng), trace)
+        seconds = time.perf_counter() - began
+        _import_uniform(start.env_rng, frame[14], frame[15])  # the frame's streams (E_FIELDS: ub, us, bb, bs)
+        _import_betas(start.env_rng, lay.betas, frame[16], frame[17])
+        _import_uniform(start.agent_rng, aub, aus)
+        start.agent.q = self._values(hkeys, hrows, qval)
+        from rdsl.runtime.train import TrainResult
+
+        return TrainResult(start.rewards[:ep], start.turns[:ep], start.agent, settings, seed, channels, seconds,
+                           (start.env_rng, start.agent_rng), trace.result(ep))
+
+    def _values(self, hkeys: np.ndarray, hrows: np.ndarray, qval: np.ndarray) -> dict[int, list[float]]:
+        """The kernel's table as QAgent's dict: its states in the order they got values, each with its
+        allowed acts' values."""
+        al_n, space = self.layout.tables["AL_N"], self.game.space
+        return {state: qval[row, :int(al_n[space.decode(state)[0]])].tolist() for state, row in _ordered(hkeys, hrows)}
+
+
+class _Start:
+    """Where a run starts: from nothing (the seed's streams), or from a checkpoint."""
+
+    def __init__(self, game: CompiledGame, settings: Settings, seed: int, resume):
+        from rdsl.runtime.train import streams
+
+        n = settings.dialogues
+        self.rewards, self.turns = np.zeros(n), np.zeros(n, dtype=np.int64)
+        self.agent = QAgent(game, settings)
+        self.first, self.trace_start = 0, 0
+        self.trace = (np.zeros(0, dtype=np.int64),) * 3  # states, codes, ends
+        if resume is None:
+            self.env_rng, self.agent_rng = streams(seed)
+            return
+        self.first = resume.done
+        self.rewards[:self.first], self.turns[:self.first] = resume.rewards, resume.turns
+        self.agent.load_table(game, resume.states, resume.q)
+        self.env_rng, self.agent_rng = resume.env_draws, resume.agent_draws
+        if resume.trace is not None:
+            self.trace = (resume.trace.states, resume.trace.codes, resume.trace.ends)
+            self.trace_start = resume.trace.start
+        else:
+            self.trace_start = self.first
+
+
+class _TraceBlocks:
+    """The robot's turns (train.Trace): what came before this call, then blocks the kernel fills."""
+
+    def __init__(self, start: _Start, settings: Settings):
+        cap = max(TRACE_CHUNK, 4 * settings.max_turns)
+        self.states, self.codes = np.zeros(cap, dtype=np.int64), np.zeros(cap, dtype=np.int64)
+        self.used = np.zeros(1, dtype=np.int64)
+        self.ends = np.zeros(max(settings.dialogues - start.first, 0), dtype=np.int64)
+        self.first, self.start = start.first, start.trace_start
+        self.done_states, self.done_codes = [start.trace[0]], [start.trace[1]]
+        self.done_ends = start.trace[2]
+        self.base = len(start.trace[1])  # entries before the current block
+
+    def ended(self, ep: int, reached: int) -> None:
+        """Dialogues ep..reached-1 ended: their ends were written relative to the block."""
+        self.ends[ep - self.first:reached - self.first] += self.base
+
+    def flush(self) -> None:
+        k = int(self.used[0])
+        self.done_states.append(self.states[:k].copy())
+        self.done_codes.append(self.codes[:k].copy())
+        self.base += k
+        self.used[0] = 0
+
+    def result(self, ep: int):
+        from rdsl.runtime.train import Trace
+
+        self.flush()
+        return Trace(np.concatenate(self.done_states), np.concatenate(self.done_codes),
+                     np.concatenate([self.done_ends, self.ends[:ep - self.first]]), self.start)
 
 
 def _shown(value: float, kind, symbols: list[str], game: CompiledGame) -> str:
