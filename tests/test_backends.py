@@ -143,16 +143,6 @@ def test_the_experiment_gives_the_same_results_on_both_backends(tmp_path):
     assert out["interp"] == out["compiled"]
 
 
-STUCK = """
-game stuck
-predicate Phase = {start, middle, end}
-p1 := Phase(start)
-p3 := Phase(end)
-goal p3
-system Go() "Go."
-allow p1: Go()
-on system Go() { Phase := middle }
-"""
 
 
 def _messages(game, **kw) -> dict[str, str]:
@@ -165,6 +155,8 @@ def _messages(game, **kw) -> dict[str, str]:
 
 
 def test_no_form_holds_says_the_state_on_both_backends(tmp_path):
+    from test_cli_runtime_errors import STUCK
+
     path = tmp_path / "stuck.rdl"
     path.write_text(STUCK)
     messages = _messages(_game(path))
