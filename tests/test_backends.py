@@ -192,3 +192,38 @@ def test_without_numba_the_interpreter_runs_and_says_so_once(tmp_path):
     assert "numba cannot be imported" not in with_numba.stderr
     for name in OUTPUTS:
         assert (tmp_path / "without" / name).read_bytes() == (tmp_path / "with" / name).read_bytes(), name
+
+
+def test_an_unusable_kernel_cache_runs_the_interpreter_and_says_why(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    args = ["train", str(ROOT / "games" / "quiz.rdl"), "--dialogues", "100", "--window", "20"]
+    r = subprocess.run([sys.executable, "-m", "rdsl.cli", *args, "--out", str(tmp_path / "a")], capture_output=True,
+                       text=True, cwd=ROOT, env={**os.environ, "RDSL_CACHE": str(blocker / "cache")})
+    assert r.returncode == 0, r.stderr
+    assert r.stderr.count("cannot be used") == 1 and "running the interpreter" in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr
+    ok = subprocess.run([sys.executable, "-m", "rdsl.cli", *args, "--out", str(tmp_path / "b")], capture_output=True,
+                        text=True, cwd=ROOT)
+    assert ok.returncode == 0, ok.stderr
+    assert (tmp_path / "a" / "curve.csv").read_bytes() == (tmp_path / "b" / "curve.csv").read_bytes()
+
+
+def test_a_damaged_kernel_folder_is_built_again(tmp_path, monkeypatch):
+    from rdsl.runtime.native import kernel
+
+    monkeypatch.setenv("RDSL_CACHE", str(tmp_path))
+    game = _game(ROOT / "tests" / "games" / "semi.rdl")
+    first = kernel.load(game)
+    tables = first.folder / "tables.npz"
+    good = tables.read_bytes()
+    tables.write_bytes(good[: len(good) // 2])  # a build cut short
+    monkeypatch.setattr(kernel, "_LOADED", {})
+    again = kernel.load(game)
+    assert again.folder == first.folder and tables.read_bytes() == good
+    settings = Settings.from_game(game, dialogues=30)
+    assert np.array_equal(again.train(settings, 1).rewards, train(game, settings, seed=1, backend="interp").rewards)

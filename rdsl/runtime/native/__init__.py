@@ -27,9 +27,11 @@ def _load(game):
     except ImportError as e:  # a platform without numba's wheels: the interpreter is complete without it
         return None, f"numba cannot be imported ({e})"
     from rdsl.runtime.native.codegen import Unsupported
-    from rdsl.runtime.native.kernel import load
+    from rdsl.runtime.native.kernel import CacheError, load
 
     try:
         return load(game), None
     except Unsupported as e:
         return None, f"the compiled backend does not run {e}"
+    except CacheError as e:
+        return None, str(e)

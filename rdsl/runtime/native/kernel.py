@@ -18,6 +18,7 @@ import hashlib
 import importlib.util
 import io
 import os
+import shutil
 import sys
 import tempfile
 import time
@@ -263,8 +264,13 @@ def source(layout: Layout) -> tuple[str, dict[str, np.ndarray]]:
 _LOADED: dict[str, object] = {}
 
 
+class CacheError(Exception):
+    """The kernel cache cannot be written or read: the interpreter runs instead (the message says where)."""
+
+
 def load(game: CompiledGame) -> "Kernel":
-    """The game's kernel (built, or found in the cache); `Unsupported` when the game needs the interpreter."""
+    """The game's kernel (built, or found in the cache); `Unsupported` when the game needs the interpreter,
+    `CacheError` when the cache folder cannot be used."""
     layout = Layout(game)
     text, tables = source(layout)
     buf = io.BytesIO()
@@ -273,23 +279,36 @@ def load(game: CompiledGame) -> "Kernel":
     module = _LOADED.get(key)
     if module is None:
         folder = cache_root() / key
-        if not (folder / "kernel.py").exists():
-            folder.parent.mkdir(parents=True, exist_ok=True, mode=0o700)  # numba's own cache files: this user's alone
-            tmp = Path(tempfile.mkdtemp(prefix=".build-", dir=folder.parent))
-            (tmp / "tables.npz").write_bytes(buf.getvalue())
-            (tmp / "kernel.py").write_text(text)
+        try:
+            module = _import(folder, key, text, buf.getvalue())
+        except Exception:  # a folder left damaged (a full disk, a killed build): built again, once
             try:
-                os.rename(tmp, folder)
-            except OSError:  # another process built it first
-                for p in tmp.iterdir():
-                    p.unlink()
-                tmp.rmdir()
-        spec = importlib.util.spec_from_file_location(f"rdsl_kernel_{key}", folder / "kernel.py")
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[spec.name] = module  # numba finds a cached function's module by its name
-        spec.loader.exec_module(module)  # our own generated file, from our cache folder
+                shutil.rmtree(folder, ignore_errors=True)
+                module = _import(folder, key, text, buf.getvalue())
+            except OSError as e:
+                raise CacheError(f"the kernel cache {cache_root()} cannot be used ({e.strerror or e})") from None
         _LOADED[key] = module
     return Kernel(game, layout, module)
+
+
+def _import(folder: Path, key: str, text: str, tables: bytes):
+    """The generated module in `folder`, written there first (whole, by one rename) when it is not."""
+    if not (folder / "kernel.py").exists():
+        folder.parent.mkdir(parents=True, exist_ok=True, mode=0o700)  # numba's own cache files: this user's alone
+        tmp = Path(tempfile.mkdtemp(prefix=".build-", dir=folder.parent))
+        (tmp / "tables.npz").write_bytes(tables)
+        (tmp / "kernel.py").write_text(text)
+        try:
+            os.rename(tmp, folder)
+        except OSError:  # another process built it first
+            shutil.rmtree(tmp, ignore_errors=True)
+    if (folder / "kernel.py").read_text() != text:
+        raise OSError(f"{folder / 'kernel.py'} is not the kernel it should be")
+    spec = importlib.util.spec_from_file_location(f"rdsl_kernel_{key}", folder / "kernel.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # numba finds a cached function's module by its name
+    spec.loader.exec_module(module)  # our own generated file, from our cache folder
+    return module
 
 
 class Kernel:
