@@ -217,8 +217,10 @@ def test_a_damaged_kernel_folder_is_built_again(tmp_path, monkeypatch):
     from rdsl.runtime.native import kernel
 
     monkeypatch.setenv("RDSL_CACHE", str(tmp_path))
+    monkeypatch.setattr(kernel, "_LOADED", {})  # not the kernel this process loaded from the usual cache
     game = _game(ROOT / "tests" / "games" / "semi.rdl")
     first = kernel.load(game)
+    assert first.folder.parent == tmp_path / "kernels"
     tables = first.folder / "tables.npz"
     good = tables.read_bytes()
     tables.write_bytes(good[: len(good) // 2])  # a build cut short
