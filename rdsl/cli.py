@@ -504,9 +504,13 @@ def cmd_experiment(args) -> int:
         print(X.table_text(results))
         turns = sum(int(data[1].sum()) for data in raw.values())
         used = min(jobs, len(seeds) * len(conditions))  # as the pool does
-        print(f"{len(raw)} run{'s' if len(raw) != 1 else ''}, {turns:,} turns in {seconds:.1f} s on {used} "
-              f"process{'es' if used > 1 else ''}, {args.backend} backend "
-              f"({turns / max(seconds, 1e-9):,.0f} turns/s)")
+        from rdsl.runtime.native import kernel_for
+
+        # the kernel's learners run side by side as threads of this process, the interpreter's in processes
+        threads = used > 1 and args.backend == "compiled" and kernel_for(game)[0] is not None
+        where = f"{used} thread{'s' if used > 1 else ''}" if threads else f"{used} process{'es' if used > 1 else ''}"
+        print(f"{len(raw)} run{'s' if len(raw) != 1 else ''}, {turns:,} turns in {seconds:.1f} s on {where}, "
+              f"{args.backend} backend ({turns / max(seconds, 1e-9):,.0f} turns/s)")
         print("wrote " + ", ".join(str(p) for p in paths))
     if failures:
         print(f"rdsl: {len(failures)} of {len(seeds) * len(conditions)} runs failed; the others' results are in {out} "
