@@ -1,14 +1,19 @@
 """Source generation: a compiled game's rules, user model, reward and beliefs as numba-compilable Python.
 
 Each game gets one generated module (cached on disk under its content hash, see
-`kernel.py`). Its functions mirror the interpreter's closures (`rdsl/runtime/evaluate.py`)
-statement by statement, with every expression's type resolved here, once:
+`kernel.py`): the training loop of `template.RUN` with the game's parts written in at its
+markers (`Generator.parts`). The parts mirror the interpreter's closures
+(`rdsl/runtime/evaluate.py`) statement by statement, with every expression's type resolved
+here, once:
 
 - numbers, booleans and enumeration values are float64 (an enumeration value is its
   symbol id; ids are given in the order of the names, so `<` on values is `<` on ids);
 - a sequence is a 1-D float64 array;
 - a dialogue's state is a tuple of arrays, `E` (fields, variables, beliefs, the user's
-  turn, the simulation's random streams).
+  turn, the simulation's random streams), unpacked once at the top of the loop;
+- a random draw is written out in place (`uniform`, `integers`); an expression that needs one
+  inside a branch (`if … then … else`, `and`, `or`) becomes statements, so that only what the
+  interpreter evaluates draws.
 
 What the generator cannot express identically raises `Unsupported` with the reason,
 and the interpreter runs that game instead.
@@ -489,7 +494,8 @@ class Generator:
         raise Unsupported(f"the operator {op!r}")
 
     def _never(self, a: str, b: str) -> str:
-        """Values of different kinds are never equal; both sides still run (they may draw)."""
+        """Values of different kinds are never equal; both sides are still evaluated, as the interpreter
+        evaluates them (reading a belief may find contradictory evidence)."""
         return f"never({a}, {b})"
 
     # ------------------------------------------------------------ statements
