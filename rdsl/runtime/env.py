@@ -395,18 +395,23 @@ class DialogueEnv:
 
     # ------------------------------------------------------------ reading
     def describe_fields(self) -> str:
-        m, ctx = self.model, self.ctx
-        parts = []
-        for p in m.predicates:
-            values = [m.fields[i].domain.value(ctx.fields[i]) for i in p.fields]
-            parts.append(f"{p.name}({', '.join(_short(v) for v in values)})")
-        return " ∧ ".join(parts)
+        return describe_fields(self.model, self.ctx.fields)
 
     def variables(self) -> dict[str, Any]:
         return dict(self.ctx.vars)
 
 
 _NO_LOCALS: dict = {}
+
+
+def describe_fields(model, fields) -> str:
+    """The state as predicates with their values, e.g. `Phase(asking) ∧ Answer(green, 1)`; `fields` holds
+    value indices (a list, or the compiled backend's array)."""
+    parts = []
+    for p in model.predicates:
+        values = [model.fields[i].domain.value(int(fields[i])) for i in p.fields]
+        parts.append(f"{p.name}({', '.join(_short(v) for v in values)})")
+    return " ∧ ".join(parts)
 
 
 def _short(v: Any) -> str:

@@ -32,7 +32,7 @@ from numba.core.errors import NumbaWarning
 from rdsl.compiler.game import CompiledGame
 from rdsl.runtime.agent import QAgent, Settings
 from rdsl.runtime.draws import BLOCK, Draws
-from rdsl.runtime.env import DialogueEnv, parse_channels
+from rdsl.runtime.env import DialogueEnv, describe_fields, parse_channels
 from rdsl.runtime.evaluate import GameRuntimeError
 from rdsl.runtime.native import codegen, support, template
 from rdsl.runtime.native.codegen import E_FIELDS, SAID_CAPACITY, Unsupported
@@ -325,12 +325,7 @@ class Kernel:
         if text == "@float-index":
             return f"index {float(errv[0])!r} outside a sequence of length {int(errv[1])}"
         if text == "@no-form":
-            from rdsl.runtime.env import _short
-
-            m = self.game.model
-            parts = [f"{p.name}({', '.join(_short(m.fields[i].domain.value(int(fields[i]))) for i in p.fields)})"
-                     for p in m.predicates]
-            return "no logical form holds in the state " + " ∧ ".join(parts)
+            return "no logical form holds in the state " + describe_fields(self.game.model, fields)
         if text.startswith("@") and text[1:].isdigit():
             template, kinds = self.layout.gen.errors[int(text[1:])]
             if int(text[1:]) == 0:
