@@ -229,3 +229,14 @@ def test_a_damaged_kernel_folder_is_built_again(tmp_path, monkeypatch):
     assert again.folder == first.folder and tables.read_bytes() == good
     settings = Settings.from_game(game, dialogues=30)
     assert np.array_equal(again.train(settings, 1).rewards, train(game, settings, seed=1, backend="interp").rewards)
+
+
+def test_without_the_form_cache_the_kernel_finds_the_same_forms(monkeypatch):
+    """A game whose constrained fields have too many values for the cache classifies every state anew."""
+    game = _game(ROOT / "games" / "arm_imitation.rdl")
+    kernel, _ = kernel_for(game)
+    monkeypatch.setattr(kernel.layout, "form_cache_size", 0)
+    settings = Settings.from_game(game, dialogues=300)
+    uncached = kernel.train(settings, 2, "speech")
+    reference = train(game, settings, seed=2, channels="speech", backend="interp")
+    assert np.array_equal(uncached.rewards, reference.rewards) and uncached.agent.q == reference.agent.q

@@ -41,7 +41,7 @@ from rdsl.runtime.native.codegen import E_FIELDS, SAID_CAPACITY, Unsupported
 # moment a block of random numbers is drawn by numpy: numba warns that that part is serial
 warnings.filterwarnings("ignore", message="Code running in object mode won't allow parallel execution",
                         category=NumbaWarning)
-FORM_CACHE_LIMIT = 1 << 24  # the form cache is an array over the constrained fields' values up to this size
+FORM_CACHE_LIMIT = 1 << 21  # the form cache: an array over the constrained fields' values, up to 16 MiB a learner
 TRACE_CHUNK = 1 << 16
 
 
