@@ -586,9 +586,10 @@ class Generator:
     def seq_check(self, v: str, dom: D.SeqDomain) -> str:
         el = dom.element
         if isinstance(el, D.EnumDomain):
-            return f"seq_valid({v}, {dom.min_length}, {dom.max_length}, {el.size}, {self.to_index_table(el)}, 0.0, 1.0, True)"
-        return (f"seq_valid({v}, {dom.min_length}, {dom.max_length}, {el.size}, NO_INDEX, {float(el.low)!r}, "
-                f"{float(el.step)!r}, False)")
+            return (f"seq_problem({v}, {dom.min_length}, {dom.max_length}, {el.size}, {self.to_index_table(el)}, "
+                    f"0.0, 1.0, True, errv) == 0")
+        return (f"seq_problem({v}, {dom.min_length}, {dom.max_length}, {el.size}, NO_INDEX, {float(el.low)!r}, "
+                f"{float(el.step)!r}, False, errv) == 0")
 
     def field_index(self, code: str, t, i: int, depth: int) -> str:
         """Lines that encode a value for field i; returns the variable holding its index."""

@@ -59,7 +59,7 @@ class Layout:
 
     def __init__(self, game: CompiledGame):
         self.game = game
-        env = self.env = DialogueEnv(game, None, trace=False)
+        env = DialogueEnv(game, None, trace=False)
         m = game.model
         self.gen = codegen.Generator(game)
         self.tables: dict[str, np.ndarray] = {}
@@ -541,8 +541,7 @@ def _import_betas(draws: Draws, betas, blocks: np.ndarray, states: np.ndarray) -
 
 def _home(state: int, mask: int) -> int:
     """`support._home` in Python integers (numpy scalars would warn of the product's intended wrap-around)."""
-    bits = mask.bit_length()
-    return ((state * int(support.GOLDEN)) % 2**64) >> (64 - bits) if bits else 0
+    return (((state * int(support.GOLDEN)) % 2**64) >> 32) & mask
 
 
 def _export_q(agent: QAgent, width: int):

@@ -109,13 +109,6 @@ def vmin(a, b):
 
 # ------------------------------------------------------------------ sequences
 @njit(cache=True)
-def one(x):
-    out = np.empty(1)
-    out[0] = x
-    return out
-
-
-@njit(cache=True)
 def cat(a, b):
     out = np.empty(len(a) + len(b))
     out[:len(a)] = a
@@ -155,9 +148,6 @@ def seq_has(a, x):
         if a[i] == x:
             return True
     return False
-
-
-INDEX_ERROR = "@index"  # kernel.Kernel.message formats it from errv: the index, the length
 
 
 @njit(cache=True)
@@ -243,7 +233,8 @@ def seq_encode(a, min_length, max_length, k, offsets, to_index, low, step, is_en
 
 @njit(cache=True)
 def seq_problem(a, min_length, max_length, k, to_index, low, step, is_enum, errv):
-    """Why SeqDomain.index refuses a sequence: 1 its length (errv[0]), 2 its first bad element (errv[0])."""
+    """Why SeqDomain.index refuses a sequence: 0 it does not, 1 its length (errv[0]), 2 its first bad
+    element (errv[0])."""
     n = len(a)
     if not min_length <= n <= max_length:
         errv[0] = n
@@ -258,22 +249,6 @@ def seq_problem(a, min_length, max_length, k, to_index, low, step, is_enum, errv
             errv[0] = a[j]
             return 2
     return 0
-
-
-@njit(cache=True)
-def seq_valid(a, min_length, max_length, k, to_index, low, step, is_enum):
-    """Whether SeqDomain.index accepts the sequence."""
-    n = len(a)
-    if not min_length <= n <= max_length:
-        return False
-    for j in range(n):
-        if is_enum:
-            s = int(a[j])
-            if not (0 <= s < len(to_index) and a[j] == s and to_index[s] >= 0):
-                return False
-        elif range_index(a[j], low, step, k) < 0:
-            return False
-    return True
 
 
 # ------------------------------------------------------------------ star beliefs
@@ -497,15 +472,11 @@ GOLDEN = np.uint64(11400714819323198485)  # 2**64 / φ: Fibonacci hashing takes 
 
 @njit(cache=True)
 def _home(state, mask):
-    """A state id's home slot in a table of mask + 1 (a power of two) slots. State ids are mixed-radix
-    codes whose low bits are far from uniform; the high bits of their product with 2**64/φ are."""
-    bits = 0
-    while (1 << bits) <= mask:
-        bits += 1
-    if bits == 0:
-        return 0
+    """A state id's home slot in a table of mask + 1 (a power of two, at most 2**32) slots. State ids
+    are mixed-radix codes whose low bits are far from uniform; the upper half of their product with
+    2**64/φ is not."""
     h = np.uint64(state) * GOLDEN
-    return np.int64(h >> np.uint64(64 - bits))
+    return np.int64(h >> np.uint64(32)) & mask
 
 
 @njit(cache=True)
