@@ -161,7 +161,8 @@ class DialogueGymEnv(gymnasium.Env):
             if self.masked_reward is not None:
                 reward = float(self.masked_reward)
             else:
-                reward = float(core.turn_reward(core.ctx)) if core.turn_reward is not None else 0.0
+                turn = core.run.turn_reward
+                reward = float(turn(core.ctx)) if turn is not None else 0.0
             core.turns += 1
             if core.turns >= core.max_turns:
                 core.done = core.truncated = True

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from rdsl.runtime.env import DialogueEnv
+from rdsl.semantics import ir as I
 from rdsl.syntax import ast as A
 from rdsl.syntax.format import format_module
 from rdsl.syntax.parser import parse_text
@@ -62,7 +63,7 @@ def test_names_that_begin_with_a_word_operator_are_names(name):
         "    said := said + [c]", f"    said := said + [c]\n    {name} := b")
     g = game_from_text("member", text)
     rule = next(r for r in g.model.rules if r.trigger == "system")
-    assert ("assign_var", name, ("sym", "b")) in rule.body
+    assert I.AssignVar(name, I.Sym("b")) in rule.body
 
 
 def test_membership_at_run_time():

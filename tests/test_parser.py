@@ -10,6 +10,7 @@ import pytest
 
 from rdsl.compiler.compile import compile_file
 from rdsl.semantics import domains as D
+from rdsl.semantics import ir as I
 from rdsl.syntax import ast as A
 from rdsl.syntax.parser import load_program, parse_text
 
@@ -54,10 +55,10 @@ def flat(rows) -> list[float]:
 
 def fold(ir):
     """The value of a constant IR expression (the checker may or may not fold it itself)."""
-    if ir[0] == "const":
-        return ir[1]
-    if ir[0] == "neg":
-        return -fold(ir[1])
+    if isinstance(ir, I.Const):
+        return ir.value
+    if isinstance(ir, I.Neg):
+        return -fold(ir.operand)
     raise AssertionError(f"not a constant: {ir}")
 
 
@@ -382,24 +383,39 @@ def test_rules_and_user_model_compile():
     tell = m.rules[2]
     assert tell.acts == (sys_["Tell(red)"], sys_["Tell(green)"], sys_["Tell(blue)"])
     assert tell.binds == ((("c", "red"),), (("c", "green"),), (("c", "blue"),))
-    op, cond, then, orelse = tell.body[0]
-    assert op == "if" and cond == ("bin", "==", ("local", "c"), ("sym", "red"))
-    assert then == (("assign_fields", (idx["Answer.sure"],), ("sym", "yes")),)
-    (nested,) = orelse
-    assert nested[0] == "if" and nested[1] == ("bin", "==", ("local", "c"), ("sym", "green"))
-    assert nested[2] == (("assign_fields", (idx["Answer.colour"], idx["Answer.sure"]),
-                          ("tuple", ("sym", "green"), ("sym", "no"))),)
-    assert nested[3] == (("assign_fields", (idx["Phase"],), ("sym", "done")),)
+    (first,) = tell.body
+    assert isinstance(first, I.IfStmt) and first.cond == I.Binary("==", I.Local("c"), I.Sym("red"))
+    assert first.then == (I.AssignFields((idx["Answer.sure"],), I.Sym("yes")),)
+    (nested,) = first.orelse
+    assert isinstance(nested, I.IfStmt) and nested.cond == I.Binary("==", I.Local("c"), I.Sym("green"))
+    assert nested.then == (I.AssignFields((idx["Answer.colour"], idx["Answer.sure"]),
+                                          I.TupleOf((I.Sym("green"), I.Sym("no")))),)
+    assert nested.orelse == (I.AssignFields((idx["Phase"],), I.Sym("done")),)
     assert m.rules[3].acts == (sys_["Stop()"], sys_["Ask()"])
-    assert m.rules[1].when == ("bin", "<", ("var", "count"), ("const", 3))  # the constant is folded
+    assert m.rules[1].when == I.Binary("<", I.Var("count"), I.Const(3))  # the constant is folded
     assert m.user.coherence == 0.8
     assert m.user.silence == usr["Nothing()"]
-    assert m.user.otherwise == (("say", "Nothing", ()),)
+    assert m.user.otherwise == (I.Say("Nothing", ()),)
     ask, tell_r = m.user.responses
     (choose,) = ask.body
-    assert choose[0] == "choose" and [p for p, _ in choose[1]] == [("const", 0.5), ("const", 0.3), ("const", 0.2)]
-    assert tell_r.when == ("bin", "!=", ("local", "c"), ("sym", "blue"))
-    assert tell_r.body[0] == ("for", "x", ("var", "said"), (("say", "Say", (("local", "x"),)),))
+    assert isinstance(choose, I.Choose)
+    assert [c.probability for c in choose.choices] == [I.Const(0.5), I.Const(0.3), I.Const(0.2)]
+    assert tell_r.when == I.Binary("!=", I.Local("c"), I.Sym("blue"))
+    assert tell_r.body[0] == I.For("x", I.Var("said"), (I.Say("Say", (I.Local("x"),)),))
+
+
+def test_every_node_carries_the_span_of_its_text():
+    """The checker gives each IR node the place of the text it came from (the runtime's errors name it)."""
+    game, _, program = compiled("rules.rdl")
+    text = program.sources.texts[program.path].splitlines()
+    tell = game.model.rules[2]
+    first = tell.body[0]
+    assert text[first.span.line - 1][first.span.column - 1:].startswith("if ")
+    cond = first.cond
+    assert text[cond.span.line - 1][cond.span.column - 1:].startswith("c == red")
+    for node in I.walk(game.model.rules[1].body + game.model.rules[2].body):
+        assert node.span.line > 0, node
+    assert tell.span.line > 0 and text[tell.span.line - 1].startswith("on system")
 
 
 # ------------------------------------------------------------------ channels and beliefs
@@ -440,7 +456,7 @@ def test_belief_ast():
 def test_belief_cpts_lower_correctly():
     game, _, _ = compiled("beliefs.rdl")
     (b,) = game.model.beliefs
-    assert b.slots == 2 and b.start == ("const", 0) and b.estimate == "True"
+    assert b.slots == 2 and b.start == I.Const(0) and b.estimate == "True"
     assert b.element.values == ("circle", "square")
     assert b.to_element == (-1, 0, 1)  # `none` is not a Shape
     nodes = {n.name: n for n in b.nodes}
@@ -478,14 +494,14 @@ def test_reward_and_learning():
     game, _, _ = compiled("reward_learning.rdl")
     reward = game.model.reward
     assert fold(reward.turn) == -1
-    assert reward.goal == ("bin", "+", ("const", 10), ("var", "score"))
+    assert reward.goal == I.Binary("+", I.Const(10), I.Var("score"))
     assert [(side, acts, fold(v)) for side, acts, v in reward.acts] == [("system", (1,), -2), ("system", (0, 1), 0.5)]
     assert dict(game.model.learning) == {
         "dialogues": (500, None, None), "max_turns": (20, None, None), "alpha": (0.2, None, None),
         "gamma": (0.95, None, None), "epsilon": (0.5, 0.99, 0.05), "seed": (7, None, None),
     }
     (rule,) = game.model.rules
-    assert rule.body[0][2] == ("if", ("bin", "==", ("field", 0), ("sym", "one")), ("sym", "two"), ("sym", "three"))
+    assert rule.body[0].value == I.Cond(I.Binary("==", I.FieldValue(0), I.Sym("one")), I.Sym("two"), I.Sym("three"))
 
 
 # ------------------------------------------------------------------ imports and comments

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from rdsl.compiler.game import CompiledGame, build_space
+from rdsl.compiler.program import lower
 from rdsl.compiler.statespace import StateSpaceError, StateSpaceTooLarge
 from rdsl.diagnostics import Diagnostic, RdslError
 from rdsl.semantics.check import check_program
@@ -78,6 +79,7 @@ def compile_program(program: Program, *, budget: int = DEFAULT_STATE_BUDGET, ver
     mask.setflags(write=False)
     game = CompiledGame(model, source_hash(program, unbind), mask, tuple(d.to_json() for d in out if not d.is_error))
     object.__setattr__(game, "_space", space)
+    object.__setattr__(game, "_program", lower(model, space))
     return game, out
 
 

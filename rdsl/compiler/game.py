@@ -16,18 +16,22 @@ from typing import Any
 
 import numpy as np
 
+from rdsl.compiler import program as P
 from rdsl.compiler.statespace import FieldSpec, FormSpec, StateSpace
 from rdsl.semantics import domains as D
+from rdsl.semantics import ir as I
 from rdsl.semantics import model as M
+from rdsl.syntax.ast import Span
 
 FORMAT = "rdsl-compiled-game"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: expressions are typed nodes with their spans
 
 # Only these types may be rebuilt from a file: loading never instantiates anything else.
 _TYPES = {cls.__name__: cls for cls in (
     M.Field, M.Predicate, M.Act, M.Form, M.Variable, M.Rule, M.UserSpec, M.ChannelSpec,
     M.ObserveSpec, M.NodeDef, M.BeliefSpec, M.RewardSpec, M.Model,
-    D.EnumDomain, D.RangeDomain, D.SeqDomain,
+    D.EnumDomain, D.RangeDomain, D.SeqDomain, Span, *I.NODE_TYPES,
+    P.Program, P.Handler, P.Rules, P.User, P.Distribution, P.Channel, P.Becomes, P.ActReward, P.Reward, P.FormIndex, P.Setting,
 )}
 
 
@@ -49,6 +53,15 @@ class CompiledGame:
         if cached is None:
             cached = build_space(self.model, budget=None)
             object.__setattr__(self, "_space", cached)
+        return cached
+
+    @property
+    def program(self) -> P.Program:
+        """The lowered program both backends execute (`rdsl.compiler.program`)."""
+        cached = self.__dict__.get("_program")
+        if cached is None:
+            cached = P.lower(self.model, self.space)
+            object.__setattr__(self, "_program", cached)
         return cached
 
     @property
@@ -89,6 +102,7 @@ class CompiledGame:
         doc = {
             "format": FORMAT, "version": FORMAT_VERSION, "game": self.model.name,
             "source_hash": self.source_hash, "warnings": list(self.warnings), "model": to_json(self.model),
+            "program": to_json(self.program),
         }
         _atomic_write(out / "game.json", json.dumps(doc, indent=1, sort_keys=True).encode("utf-8"))
         buf = _npz_bytes(mask=self.mask, source_hash=np.array(self.source_hash))
@@ -120,13 +134,17 @@ class CompiledGame:
         if arrays_hash != doc.get("source_hash"):
             raise GameFileError(f"{npath}: belongs to another compilation than {jpath.name}")
         try:
-            model = from_json(doc["model"])
+            model, program = from_json(doc["model"]), from_json(doc["program"])
         except (KeyError, TypeError, ValueError, RecursionError) as e:
             raise GameFileError(f"{jpath}: damaged model ({type(e).__name__}: {str(e)[:200]})") from None
         if not isinstance(model, M.Model) or mask.shape != (len(model.forms), len(model.system_acts)):
             raise GameFileError(f"{jpath}: damaged model")
         mask.setflags(write=False)
-        return cls(model, doc["source_hash"], mask, tuple(doc.get("warnings", ())))
+        game = cls(model, doc["source_hash"], mask, tuple(doc.get("warnings", ())))
+        if program != game.program:  # a file edited by hand, or written by another rdsl: never run it half-right
+            raise GameFileError(f"{jpath}: the program does not match the model (damaged); recompile the game")
+        object.__setattr__(game, "_program", program)  # the one read from the file, spans and all
+        return game
 
 
 def build_space(model: M.Model, budget: int | None) -> StateSpace:
@@ -139,9 +157,8 @@ def build_space(model: M.Model, budget: int | None) -> StateSpace:
 def to_json(x: Any) -> Any:
     if dataclasses.is_dataclass(x) and not isinstance(x, type):
         out = {"@": type(x).__name__}
-        for f in dataclasses.fields(x):
-            if f.compare:
-                out[f.name] = to_json(getattr(x, f.name))
+        for f in dataclasses.fields(x):  # spans too: they take no part in equality, but errors name them
+            out[f.name] = to_json(getattr(x, f.name))
         return out
     if isinstance(x, (tuple, list)):
         return [to_json(v) for v in x]

@@ -222,7 +222,7 @@ class Player:
 
         form = env.form
         bound = {m.fields[f].label: _short(m.fields[f].domain.value(fields[f])) for f in m.forms[form].bound}
-        holding = [i for i in space.order if env._holds(i, fields)]
+        holding = [i for i in space.order if env.run.holds(i, fields)]
         beliefs = {}
         for name, tracker in env.ctx.beliefs.items():
             spec = tracker.spec
@@ -297,7 +297,7 @@ class Player:
         if env.truncated:
             self.say(f"cut at the turn limit: {env.turns} turns, reward {self.total:.1f}")
         else:
-            goal = m.forms[env.goal].name if env.goal is not None else m.forms[env.form].name
+            goal = m.forms[m.goal].name if m.goal is not None else m.forms[env.form].name
             self.say(f"goal reached ({goal}): {env.turns} turns, reward {self.total:.1f}")
         if self.json:
             self.emit(self.end("truncated" if env.truncated else "goal"))

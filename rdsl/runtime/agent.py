@@ -31,14 +31,15 @@ class Settings:
     @staticmethod
     def game_seed(game: CompiledGame) -> int | None:
         """The `seed` of the game's learning block: the run's seed when the command line gives none."""
-        value = dict(game.model.learning).get("seed")
-        return int(value[0]) if value is not None else None
+        value = game.program.setting("seed")
+        return int(value) if value is not None else None
 
     @classmethod
     def from_game(cls, game: CompiledGame, **overrides) -> "Settings":
         s = cls()
         values = {}
-        for name, (value, decay, minimum) in game.model.learning:
+        for setting in game.program.learning:
+            name, value, decay, minimum = setting.name, setting.value, setting.decay, setting.minimum
             if name in ("dialogues", "max_turns"):
                 values[name] = int(value)
             elif name in ("alpha", "epsilon", "gamma"):

@@ -12,7 +12,8 @@ import operator
 from typing import Any, Callable
 
 from rdsl.semantics import domains as D
-from rdsl.semantics.model import Model
+from rdsl.semantics import ir as I
+from rdsl.compiler.program import Program
 
 
 class GameRuntimeError(RuntimeError):
@@ -123,100 +124,121 @@ def _constant(f: Fn) -> Any:
 
 
 class Compiler:
-    """Builds closures for a model's expressions and statements."""
+    """Builds closures for a program's expressions and statements."""
 
-    def __init__(self, model: Model):
-        self.model = model
-        self.readers = [_reader(f.domain) for f in model.fields]
-        self.writers = [_writer(f.domain, f.label) for f in model.fields]
-        self.var_domains = {v.name: v.domain for v in model.variables}
-        self.domains = {d.name: d for d in model.domains}
-        self.user_act_index = {(a.name, a.args): i for i, a in enumerate(model.user_acts)}
+    def __init__(self, program: Program):
+        self.fields = program.fields
+        self.readers = [_reader(f.domain) for f in program.fields]
+        self.writers = [_writer(f.domain, f.label) for f in program.fields]
+        self.var_domains = {v.name: v.domain for v in program.variables}
+        self.domains = {d.name: d for d in program.domains}
+        self.user_act_index = {(a.name, a.args): i for i, a in enumerate(program.user_acts)}
 
     # ------------------------------------------------------------ expressions
-    def expr(self, ir: tuple) -> Fn:
-        op = ir[0]
-        if op in ("const", "sym"):
-            return _Constant(_freeze(ir[1]))
-        if op == "var":
-            name = ir[1]
-            return lambda ctx: ctx.vars[name]
-        if op == "local":
-            name = ir[1]
-            return lambda ctx: ctx.locals[name]
-        if op == "field":
-            i, read = ir[1], self.readers[ir[1]]
-            return lambda ctx: read(ctx.fields[i])
-        if op == "belief":
-            name = ir[1]
-            return lambda ctx: ctx.beliefs[name].estimate()
-        if op == "belief_score":
-            name = ir[1]
-            return lambda ctx: ctx.beliefs[name].score()
-        if op == "confidence":
-            return lambda ctx: ctx.conf
-        if op == "draw":
-            dom = self.domains[ir[1]]
-            size, value = dom.size, dom.value
-            return lambda ctx: value(int(ctx.rng.integers(size)))
-        if op == "call":
-            if ir[1] == "len" and len(ir) == 3 and ir[2][0] in ("var", "belief"):  # the usual length tests
-                name = ir[2][1]
-                if ir[2][0] == "var":
-                    return lambda ctx: len(ctx.vars[name])
+    def expr(self, node: I.Node) -> Fn:
+        return getattr(self, "e_" + node.op)(node)
+
+    def e_const(self, node: I.Const) -> Fn:
+        return _Constant(_freeze(node.value))
+
+    def e_sym(self, node: I.Sym) -> Fn:
+        return _Constant(node.name)
+
+    def e_var(self, node: I.Var) -> Fn:
+        name = node.name
+        return lambda ctx: ctx.vars[name]
+
+    def e_local(self, node: I.Local) -> Fn:
+        name = node.name
+        return lambda ctx: ctx.locals[name]
+
+    def e_field(self, node: I.FieldValue) -> Fn:
+        i, read = node.field, self.readers[node.field]
+        return lambda ctx: read(ctx.fields[i])
+
+    def e_belief(self, node: I.BeliefEstimate) -> Fn:
+        name = node.belief
+        return lambda ctx: ctx.beliefs[name].estimate()
+
+    def e_belief_score(self, node: I.BeliefScore) -> Fn:
+        name = node.belief
+        return lambda ctx: ctx.beliefs[name].score()
+
+    def e_confidence(self, node: I.Confidence) -> Fn:
+        return lambda ctx: ctx.conf
+
+    def e_draw(self, node: I.Draw) -> Fn:
+        dom = self.domains[node.domain]
+        size, value = dom.size, dom.value
+        return lambda ctx: value(int(ctx.rng.integers(size)))
+
+    def e_call(self, node: I.Call) -> Fn:
+        if node.fn == "len" and len(node.args) == 1:  # the usual length tests
+            (arg,) = node.args
+            if isinstance(arg, I.Var):
+                name = arg.name
+                return lambda ctx: len(ctx.vars[name])
+            if isinstance(arg, I.BeliefEstimate):
+                name = arg.belief
                 return lambda ctx: len(ctx.beliefs[name].estimate())
-            return self._call(ir[1], [self.expr(a) for a in ir[2:]])
-        if op == "bin" and ir[1] in ("in", "not in"):
-            return self._membership(ir)
-        if op == "bin":
-            fast = self._compare_field(ir)
-            if fast is not None:
-                return fast
-            return self._bin(ir[1], self.expr(ir[2]), self.expr(ir[3]))
-        if op == "not":
-            f = self.expr(ir[1])
-            return lambda ctx: not f(ctx)
-        if op == "neg":
-            f = self.expr(ir[1])
-            return lambda ctx: -f(ctx)
-        if op == "if":
-            c, t, e = self.expr(ir[1]), self.expr(ir[2]), self.expr(ir[3])
-            return lambda ctx: t(ctx) if c(ctx) else e(ctx)
-        if op == "index":
-            o, i = self.expr(ir[1]), self.expr(ir[2])
+        return self._call(node.fn, [self.expr(a) for a in node.args])
 
-            def index(ctx):
-                seq, k = o(ctx), i(ctx)
-                try:
-                    return seq[k]
-                except (IndexError, TypeError):
-                    raise GameRuntimeError(f"index {k!r} outside a sequence of length {len(seq) if hasattr(seq, '__len__') else '?'}") from None
-            return index
-        if op == "slice":
-            o = self.expr(ir[1])
-            lo = self.expr(ir[2]) if ir[2] is not None else None
-            hi = self.expr(ir[3]) if ir[3] is not None else None
-            if lo is None and hi is not None:
-                return lambda ctx: o(ctx)[:hi(ctx)]
-            if hi is None and lo is not None:
-                return lambda ctx: o(ctx)[lo(ctx):]
-            lo, hi = lo or (lambda ctx: None), hi or (lambda ctx: None)
-            return lambda ctx: o(ctx)[lo(ctx):hi(ctx)]
-        if op == "table":
-            return self._table(ir)
-        if op in ("list", "tuple"):
-            items = [self.expr(x) for x in ir[1:]]
-            return lambda ctx: tuple(f(ctx) for f in items)
-        raise AssertionError(f"unknown IR {op!r}")
+    def e_bin(self, node: I.Binary) -> Fn:
+        if node.operator in ("in", "not in"):
+            return self._membership(node)
+        fast = self._compare_field(node)
+        if fast is not None:
+            return fast
+        return self._bin(node.operator, self.expr(node.left), self.expr(node.right))
 
-    def _table(self, ir: tuple) -> Fn:
+    def e_not(self, node: I.Not) -> Fn:
+        f = self.expr(node.operand)
+        return lambda ctx: not f(ctx)
+
+    def e_neg(self, node: I.Neg) -> Fn:
+        f = self.expr(node.operand)
+        return lambda ctx: -f(ctx)
+
+    def e_if(self, node: I.Cond) -> Fn:
+        c, t, e = self.expr(node.cond), self.expr(node.then), self.expr(node.orelse)
+        return lambda ctx: t(ctx) if c(ctx) else e(ctx)
+
+    def e_index(self, node: I.Index) -> Fn:
+        o, i = self.expr(node.obj), self.expr(node.index)
+
+        def index(ctx):
+            seq, k = o(ctx), i(ctx)
+            try:
+                return seq[k]
+            except (IndexError, TypeError):
+                raise GameRuntimeError(f"index {k!r} outside a sequence of length {len(seq) if hasattr(seq, '__len__') else '?'}") from None
+        return index
+
+    def e_slice(self, node: I.Slice) -> Fn:
+        o = self.expr(node.obj)
+        lo = self.expr(node.low) if node.low is not None else None
+        hi = self.expr(node.high) if node.high is not None else None
+        if lo is None and hi is not None:
+            return lambda ctx: o(ctx)[:hi(ctx)]
+        if hi is None and lo is not None:
+            return lambda ctx: o(ctx)[lo(ctx):]
+        lo, hi = lo or (lambda ctx: None), hi or (lambda ctx: None)
+        return lambda ctx: o(ctx)[lo(ctx):hi(ctx)]
+
+    def e_list(self, node: I.ListOf | I.TupleOf) -> Fn:
+        items = [self.expr(x) for x in node.items]
+        return lambda ctx: tuple(f(ctx) for f in items)
+
+    e_tuple = e_list
+
+    def e_table(self, node: I.TableEntry) -> Fn:
         """A table entry; keyed by a field over the same values, it is the field's value index."""
-        _, name, keys, values, key = ir
-        values = tuple(_freeze(v) for v in values)
-        if key[0] in ("sym", "const"):
-            return _Constant(values[keys.index(key[1])])
-        if key[0] == "field" and getattr(self.model.fields[key[1]].domain, "values", None) == tuple(keys):
-            i = key[1]
+        name, keys, key = node.table, node.keys, node.key
+        values = tuple(_freeze(v) for v in node.values)
+        if isinstance(key, (I.Sym, I.Const)):
+            return _Constant(values[keys.index(_symbol(key))])
+        if isinstance(key, I.FieldValue) and getattr(self.fields[key.field].domain, "values", None) == tuple(keys):
+            i = key.field
             return lambda ctx: values[ctx.fields[i]]
         by_key, k = dict(zip(keys, values)), self.expr(key)
 
@@ -228,13 +250,15 @@ class Compiler:
                 raise GameRuntimeError(f"the table '{name}' has no entry for {v!r}") from None
         return lookup
 
-    def _membership(self, ir: tuple) -> Fn:
+    def _membership(self, node: I.Binary) -> Fn:
         """`x in s`; a field in a list of its values tests the value index against a set."""
-        op, left, right = ir[1], ir[2], ir[3]
-        if left[0] == "field" and right[0] == "list" and all(x[0] in ("sym", "const") for x in right[1:]):
-            dom = self.model.fields[left[1]].domain
+        op, left, right = node.operator, node.left, node.right
+        if (isinstance(left, I.FieldValue) and isinstance(right, I.ListOf)
+                and all(isinstance(x, (I.Sym, I.Const)) for x in right.items)):
+            dom = self.fields[left.field].domain
             if isinstance(dom, D.EnumDomain):
-                i, ks = left[1], frozenset(dom.index(x[1]) for x in right[1:] if dom.contains(x[1]))
+                values = [_symbol(x) for x in right.items]
+                i, ks = left.field, frozenset(dom.index(v) for v in values if dom.contains(v))
                 if op == "in":
                     return lambda ctx: ctx.fields[i] in ks
                 return lambda ctx: ctx.fields[i] not in ks
@@ -248,17 +272,19 @@ class Compiler:
                 raise GameRuntimeError(f"'{op}' needs a sequence, not {seq!r}") from None
         return member
 
-    def _compare_field(self, ir: tuple) -> Fn | None:
+    def _compare_field(self, node: I.Binary) -> Fn | None:
         """`Field == value` on an enumeration compares indices: no decoding on the hot path."""
-        op, left, right = ir[1], ir[2], ir[3]
-        if op not in ("==", "!=") or left[0] != "field" or right[0] not in ("sym", "const"):
+        op, left, right = node.operator, node.left, node.right
+        if op not in ("==", "!="):
+            return None
+        if not (isinstance(left, I.FieldValue) and isinstance(right, (I.Sym, I.Const))):
             left, right = right, left
-        if op not in ("==", "!=") or left[0] != "field" or right[0] not in ("sym", "const"):
+        if not (isinstance(left, I.FieldValue) and isinstance(right, (I.Sym, I.Const))):
             return None
-        dom = self.model.fields[left[1]].domain
-        if not isinstance(dom, D.EnumDomain) or not dom.contains(right[1]):
+        dom = self.fields[left.field].domain
+        if not isinstance(dom, D.EnumDomain) or not dom.contains(_symbol(right)):
             return None
-        i, k = left[1], dom.index(right[1])
+        i, k = left.field, dom.index(_symbol(right))
         if op == "==":
             return lambda ctx: ctx.fields[i] == k
         return lambda ctx: ctx.fields[i] != k
@@ -290,24 +316,24 @@ class Compiler:
         g = {"min": min, "max": max}[fn]
         return lambda ctx: g(*(f(ctx) for f in args))
 
-    def _index_expr(self, ir: tuple, field: int) -> Fn:
+    def _index_expr(self, node: I.Node, field: int) -> Fn:
         """An expression whose value is assigned to `field`, as the value index it encodes to:
         constants (and the branches of a conditional) are encoded once, here."""
         write = self.writers[field]
-        if ir[0] in ("const", "sym"):
+        if isinstance(node, (I.Const, I.Sym)):
             try:
-                k = write(_freeze(ir[1]))
+                k = write(_freeze(_symbol(node)))
             except GameRuntimeError:  # not for us to report before the statement runs
                 pass
             else:
                 return _Constant(k)
-        if ir[0] == "if":
-            c, t, e = self.expr(ir[1]), self._index_expr(ir[2], field), self._index_expr(ir[3], field)
+        if isinstance(node, I.Cond):
+            c, t, e = self.expr(node.cond), self._index_expr(node.then, field), self._index_expr(node.orelse, field)
             kt, ke = _constant(t), _constant(e)
             if kt is not None and ke is not None:
                 return lambda ctx: kt if c(ctx) else ke
             return lambda ctx: t(ctx) if c(ctx) else e(ctx)
-        f = self.expr(ir)
+        f = self.expr(node)
         return lambda ctx: write(f(ctx))
 
     # ------------------------------------------------------------ statements
@@ -323,107 +349,118 @@ class Compiler:
                 p(ctx)
         return run
 
-    def stmt(self, s: tuple) -> Proc:
-        op = s[0]
-        if op == "assign_var":
-            name, f = s[1], self.expr(s[2])
-            write = _writer(self.var_domains[name], name)
-            dom = self.var_domains[name]
+    def stmt(self, node: I.Node) -> Proc:
+        return getattr(self, "s_" + node.op)(node)
 
-            def assign_var(ctx):
+    def s_assign_var(self, node: I.AssignVar) -> Proc:
+        name, f = node.name, self.expr(node.value)
+        write = _writer(self.var_domains[name], name)
+        dom = self.var_domains[name]
+
+        def assign_var(ctx):
+            v = f(ctx)
+            idx = write(v)
+            ctx.vars[name] = dom.value(idx) if isinstance(dom, D.RangeDomain) else v
+        return assign_var
+
+    def s_assign_fields(self, node: I.AssignFields) -> Proc:
+        fields, value = node.fields, node.value
+        if len(fields) == 1:
+            i = fields[0]
+            g = self._index_expr(value, i)
+            k = _constant(g)
+            if k is not None:
+                def assign_constant(ctx):
+                    ctx.fields[i] = k
+                return assign_constant
+
+            def assign_one(ctx):
+                ctx.fields[i] = g(ctx)
+            return assign_one
+        if isinstance(value, (I.TupleOf, I.ListOf)) and len(value.items) == len(fields):  # one value per field, no tuple built
+            parts = [self._index_expr(v, i) for i, v in zip(fields, value.items)]
+
+            def assign_parts(ctx):
+                # every part is read before any field is written: `Pair := (Pair.y, Pair.x)` swaps
+                for i, k in zip(fields, [g(ctx) for g in parts]):
+                    ctx.fields[i] = k
+            return assign_parts
+        f, writers = self.expr(value), [self.writers[i] for i in fields]
+
+        def assign_many(ctx):
+            values = f(ctx)
+            for i, w, v in zip(fields, writers, values):
+                ctx.fields[i] = w(v)
+        return assign_many
+
+    def s_if(self, node: I.IfStmt) -> Proc:
+        c, t, e = self.expr(node.cond), self.block(node.then), self.block(node.orelse)
+
+        def if_(ctx):
+            if c(ctx):
+                t(ctx)
+            else:
+                e(ctx)
+        return if_
+
+    def s_choose(self, node: I.Choose) -> Proc:
+        probs = [self.expr(c.probability) for c in node.choices]
+        bodies = [self.block(c.body) for c in node.choices]
+
+        def choose(ctx):
+            u, acc = ctx.rng.random(), 0.0
+            for p, body in zip(probs, bodies):
+                acc += p(ctx)
+                if u < acc:
+                    body(ctx)
+                    return
+            bodies[-1](ctx)
+        return choose
+
+    def s_for(self, node: I.For) -> Proc:
+        name, it, body = node.var, self.expr(node.iterable), self.block(node.body)
+
+        def for_(ctx):
+            # the loop variable lives in a copy: the dicts of pattern bindings are shared
+            outer = ctx.locals
+            inner = ctx.locals = dict(outer)
+            try:
+                for v in it(ctx):
+                    inner[name] = v
+                    body(ctx)
+            finally:
+                ctx.locals = outer
+        return for_
+
+    def s_say(self, node: I.Say) -> Proc:
+        name, args = node.act, [self.expr(a) for a in node.args]
+        table = self.user_act_index
+        if len(args) <= 1:  # the common case: index by the argument's value alone
+            by_value = {key[1][0] if key[1] else None: i for key, i in table.items() if key[0] == name and len(key[1]) == len(args)}
+            f = args[0] if args else (lambda ctx: None)
+
+            def say_one(ctx):
                 v = f(ctx)
-                idx = write(v)
-                ctx.vars[name] = dom.value(idx) if isinstance(dom, D.RangeDomain) else v
-            return assign_var
-        if op == "assign_fields":
-            fields, value = s[1], s[2]
-            if len(fields) == 1:
-                i = fields[0]
-                g = self._index_expr(value, i)
-                k = _constant(g)
-                if k is not None:
-                    def assign_constant(ctx):
-                        ctx.fields[i] = k
-                    return assign_constant
-
-                def assign_one(ctx):
-                    ctx.fields[i] = g(ctx)
-                return assign_one
-            if value[0] in ("tuple", "list") and len(value) - 1 == len(fields):  # one value per field, no tuple built
-                parts = [self._index_expr(v, i) for i, v in zip(fields, value[1:])]
-
-                def assign_parts(ctx):
-                    # every part is read before any field is written: `Pair := (Pair.y, Pair.x)` swaps
-                    for i, k in zip(fields, [g(ctx) for g in parts]):
-                        ctx.fields[i] = k
-                return assign_parts
-            f, writers = self.expr(value), [self.writers[i] for i in fields]
-
-            def assign_many(ctx):
-                values = f(ctx)
-                for i, w, v in zip(fields, writers, values):
-                    ctx.fields[i] = w(v)
-            return assign_many
-        if op == "if":
-            c, t, e = self.expr(s[1]), self.block(s[2]), self.block(s[3])
-
-            def if_(ctx):
-                if c(ctx):
-                    t(ctx)
-                else:
-                    e(ctx)
-            return if_
-        if op == "choose":
-            probs = [self.expr(p) for p, _ in s[1]]
-            bodies = [self.block(b) for _, b in s[1]]
-
-            def choose(ctx):
-                u, acc = ctx.rng.random(), 0.0
-                for p, body in zip(probs, bodies):
-                    acc += p(ctx)
-                    if u < acc:
-                        body(ctx)
-                        return
-                bodies[-1](ctx)
-            return choose
-        if op == "for":
-            name, it, body = s[1], self.expr(s[2]), self.block(s[3])
-
-            def for_(ctx):
-                # the loop variable lives in a copy: the dicts of pattern bindings are shared
-                outer = ctx.locals
-                inner = ctx.locals = dict(outer)
                 try:
-                    for v in it(ctx):
-                        inner[name] = v
-                        body(ctx)
-                finally:
-                    ctx.locals = outer
-            return for_
-        if op == "say":
-            name, args = s[1], [self.expr(a) for a in s[2]]
-            table = self.user_act_index
-            if len(args) <= 1:  # the common case: index by the argument's value alone
-                by_value = {key[1][0] if key[1] else None: i for key, i in table.items() if key[0] == name and len(key[1]) == len(args)}
-                f = args[0] if args else (lambda ctx: None)
+                    ctx.said.append(by_value[v])
+                except (KeyError, TypeError):
+                    raise GameRuntimeError(f"the user says {name}({'' if v is None else v}), which is not a user act") from None
+            return say_one
 
-                def say_one(ctx):
-                    v = f(ctx)
-                    try:
-                        ctx.said.append(by_value[v])
-                    except (KeyError, TypeError):
-                        raise GameRuntimeError(f"the user says {name}({'' if v is None else v}), which is not a user act") from None
-                return say_one
+        def say(ctx):
+            key = (name, tuple(f(ctx) for f in args))
+            try:
+                ctx.said.append(table[key])
+            except KeyError:
+                raise GameRuntimeError(f"the user says {name}({', '.join(map(str, key[1]))}), which is not a user act") from None
+        return say
 
-            def say(ctx):
-                key = (name, tuple(f(ctx) for f in args))
-                try:
-                    ctx.said.append(table[key])
-                except KeyError:
-                    raise GameRuntimeError(f"the user says {name}({', '.join(map(str, key[1]))}), which is not a user act") from None
-            return say
-        if op == "reset":
-            name = s[1]
-            return lambda ctx: ctx.beliefs[name].reset()
-        raise AssertionError(f"unknown statement {op!r}")
+    def s_reset(self, node: I.Reset) -> Proc:
+        name = node.belief
+        return lambda ctx: ctx.beliefs[name].reset()
 
+
+
+def _symbol(node: I.Const | I.Sym) -> Any:
+    """The value a constant or an enumeration value stands for."""
+    return node.name if isinstance(node, I.Sym) else node.value

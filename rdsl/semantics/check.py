@@ -12,6 +12,7 @@ from typing import Any
 
 from rdsl.diagnostics import Diagnostic, RdslError, suggest
 from rdsl.semantics import domains as D
+from rdsl.semantics import ir as I
 from rdsl.semantics.expressions import KIND_WORDS, Scope, StmtChecker, show_value
 from rdsl.semantics.model import (
     Act, BeliefSpec, ChannelSpec, Field, Form, Model, NodeDef, ObserveSpec, Predicate,
@@ -537,7 +538,7 @@ class Checker:
             body = stmts.block(r.body, local, side="rule")
             if isinstance(r.trigger, A.TriggerAct):
                 self._unused_bindings(r.trigger, local, (when, body))
-            out.append(Rule(trigger, tuple(acts), tuple(binds), when, body))
+            out.append(Rule(trigger, tuple(acts), tuple(binds), when, body, span=r.span))
         return tuple(out)
 
     def _unused_bindings(self, trigger: A.TriggerAct, local: set[str], ir) -> None:
@@ -586,7 +587,8 @@ class Checker:
                     answered.setdefault(a, r.span)
             local = _common_locals(binds)
             when = stmts.expr(r.when, local) if r.when is not None else None
-            responses.append(Rule("system", tuple(acts), tuple(binds), when, stmts.block(r.body, local, side="user")))
+            responses.append(Rule("system", tuple(acts), tuple(binds), when, stmts.block(r.body, local, side="user"),
+                                  span=r.span))
         if m.otherwise and self.acts["system"] and len(answered) == len(self.acts["system"]):
             self.warning(m.otherwise[0].span, "'otherwise' never runs: a 'respond' without 'when' answers every system act",
                          "remove it, or give that 'respond' a 'when'", code="shadowed")
@@ -601,18 +603,20 @@ class Checker:
         if not decls:
             return RewardSpec(None, None, ())
         r = decls[0]
-        def amount(e: A.Expr) -> tuple:
+        def amount(e: A.Expr) -> I.Node:
             """A reward's value: a number in every branch of its `if`s and every operand of its arithmetic."""
             ir = stmts.expr(e, set())
             leaves = [ir]
             while leaves:
                 x = leaves.pop()
-                if x[0] == "if":
-                    leaves += [x[2], x[3]]
-                elif x[0] == "neg" or (x[0] == "bin" and x[1] in ("+", "-", "*", "/", "%")):
-                    leaves += list(x[2:]) if x[0] == "bin" else [x[1]]
-                elif x[0] == "call" and x[1] in ("abs", "min", "max"):
-                    leaves += list(x[2:])
+                if isinstance(x, I.Cond):
+                    leaves += [x.then, x.orelse]
+                elif isinstance(x, I.Neg):
+                    leaves.append(x.operand)
+                elif isinstance(x, I.Binary) and x.operator in ("+", "-", "*", "/", "%"):
+                    leaves += [x.left, x.right]
+                elif isinstance(x, I.Call) and x.fn in ("abs", "min", "max"):
+                    leaves += list(x.args)
                 elif stmts.kind(x) not in (None, "num"):
                     self.error(e.span, f"a reward is a number, not {KIND_WORDS[stmts.kind(x)]}", code="type")
                     break
@@ -697,15 +701,7 @@ def _dedupe(terms: list[dict]) -> list[dict]:
 
 
 def _locals_used(ir) -> set[str]:
-    out: set[str] = set()
-    stack = [ir]
-    while stack:
-        x = stack.pop()
-        if isinstance(x, tuple):
-            if len(x) == 2 and x[0] == "local" and isinstance(x[1], str):
-                out.add(x[1])
-            stack.extend(x)
-    return out
+    return {x.name for x in I.walk(ir) if isinstance(x, I.Local)}
 
 
 def _common_locals(binds: list[tuple[tuple[str, Any], ...]]) -> set[str]:

@@ -1,12 +1,6 @@
-"""Expressions and statements: AST to the IR the runtime executes.
+"""Expressions and statements: AST to the IR the runtime executes (`rdsl.semantics.ir`).
 
-The IR is tuples: ("const", v), ("sym", name), ("var", name), ("local", name),
-("field", i), ("belief", name), ("belief_score", name), ("draw", domain), ("confidence",),
-("call", fn, *args), ("bin", op, l, r), ("not", e), ("neg", e), ("if", c, t, e),
-("index", o, i), ("slice", o, lo, hi), ("list", *items), ("tuple", *items),
-("table", name, keys, values, key).
-Statements: ("assign_var", name, e), ("assign_fields", (i, ...), e), ("if", c, then, else),
-("choose", ((p, body), ...)), ("for", name, e, body), ("say", act, (args)), ("reset", belief).
+Every node carries the span of the text it came from, so the runtime can point at it.
 """
 
 from __future__ import annotations
@@ -16,6 +10,8 @@ from typing import TYPE_CHECKING, Any
 
 from rdsl.diagnostics import suggest
 from rdsl.semantics import domains as D
+from rdsl.semantics import ir as I
+from rdsl.semantics.ir import INVALID
 from rdsl.syntax import ast as A
 
 if TYPE_CHECKING:
@@ -24,9 +20,6 @@ if TYPE_CHECKING:
 FUNCTIONS = {"len": (1, 1), "min": (2, 8), "max": (2, 8), "abs": (1, 1), "draw": (1, 1), "belief": (1, 1),
              "confidence": (0, 0)}
 _ARITH = {"+", "-", "*", "/", "%"}
-# What an expression that was already reported lowers to: later checks ignore it, so
-# one mistake gives one diagnostic. It never reaches the runtime (the check fails).
-INVALID = ("invalid",)
 
 
 def eval_const(e: A.Expr, consts: dict[str, Any]) -> Any:
@@ -97,82 +90,78 @@ class StmtChecker:
         self.scope = scope
 
     # ------------------------------------------------------------ expressions
-    def domain_of(self, ir: tuple) -> D.Domain | None:
-        if ir[0] == "field":
-            return self.c.fields[ir[1]].domain
-        if ir[0] == "var":
-            return self.c.variables[ir[1]].domain
-        if ir[0] == "table":
-            return self.c.tables[ir[1]].domain
+    def domain_of(self, ir: I.Node) -> D.Domain | None:
+        if isinstance(ir, I.FieldValue):
+            return self.c.fields[ir.field].domain
+        if isinstance(ir, I.Var):
+            return self.c.variables[ir.name].domain
+        if isinstance(ir, I.TableEntry):
+            return self.c.tables[ir.table].domain
         return None
 
-    def expect(self, ir: tuple, dom: D.Domain | None, span: A.Span, what: str) -> None:
+    def expect(self, ir: I.Node, dom: D.Domain | None, span: A.Span, what: str) -> None:
         """Report an enumeration value that the expected domain does not have."""
         if dom is None or ir == INVALID:
             return
-        if ir[0] == "if":
-            self.expect(ir[2], dom, span, what)
-            self.expect(ir[3], dom, span, what)
-        elif ir[0] == "sym" and isinstance(dom, D.EnumDomain) and not dom.contains(ir[1]):
-            hint = suggest(ir[1], dom.values) or f"the values are {', '.join(dom.values)}"
-            self.c.error(span, f"'{ir[1]}' is not a value of {what}", hint, code="unknown-value")
-        elif ir[0] == "const" and not isinstance(ir[1], str) and not dom.contains(_tuple(ir[1])) and not isinstance(dom, D.RangeDomain):
-            self.c.error(span, f"{ir[1]!r} is outside the domain of {what}", code="out-of-domain")
-        elif ir[0] == "const" and isinstance(dom, D.RangeDomain) and isinstance(ir[1], (int, float)) and not dom.low <= ir[1] <= dom.high:
-            self.c.error(span, f"{ir[1]!r} is outside the domain of {what} ({dom.describe()})", code="out-of-domain")
+        if isinstance(ir, I.Cond):
+            self.expect(ir.then, dom, span, what)
+            self.expect(ir.orelse, dom, span, what)
+        elif isinstance(ir, I.Sym) and isinstance(dom, D.EnumDomain) and not dom.contains(ir.name):
+            hint = suggest(ir.name, dom.values) or f"the values are {', '.join(dom.values)}"
+            self.c.error(span, f"'{ir.name}' is not a value of {what}", hint, code="unknown-value")
+        elif isinstance(ir, I.Const) and not isinstance(ir.value, str) and not dom.contains(_tuple(ir.value)) and not isinstance(dom, D.RangeDomain):
+            self.c.error(span, f"{ir.value!r} is outside the domain of {what}", code="out-of-domain")
+        elif isinstance(ir, I.Const) and isinstance(dom, D.RangeDomain) and isinstance(ir.value, (int, float)) and not dom.low <= ir.value <= dom.high:
+            self.c.error(span, f"{ir.value!r} is outside the domain of {what} ({dom.describe()})", code="out-of-domain")
         else:
             got, want = self.kind(ir), _DOMAIN_KIND[type(dom)]
             if got is not None and got != want:
                 self.c.error(span, f"{what} takes {KIND_WORDS[want]}, not {KIND_WORDS[got]}", code="type")
 
-    def kind(self, ir: tuple) -> str | None:
+    def kind(self, ir: I.Node) -> str | None:
         """What sort of value an expression gives (None when it cannot be told before running)."""
-        op = ir[0]
-        if op == "const":
-            v = ir[1]
+        if isinstance(ir, I.Const):
+            v = ir.value
             return ("bool" if isinstance(v, bool) else "num" if isinstance(v, (int, float))
                     else "sym" if isinstance(v, str) else "seq" if isinstance(v, (tuple, list)) else None)
-        if op == "sym":
+        if isinstance(ir, I.Sym):
             return "sym"
-        if op in ("field", "var", "table"):
+        if isinstance(ir, (I.FieldValue, I.Var, I.TableEntry)):
             return _DOMAIN_KIND[type(self.domain_of(ir))]
-        if op == "draw":
-            return _DOMAIN_KIND[type(self.c.domains[ir[1]])]
-        if op in ("belief", "slice", "list"):
+        if isinstance(ir, I.Draw):
+            return _DOMAIN_KIND[type(self.c.domains[ir.domain])]
+        if isinstance(ir, (I.BeliefEstimate, I.Slice, I.ListOf)):
             return "seq"
-        if op in ("belief_score", "neg", "confidence"):
+        if isinstance(ir, (I.BeliefScore, I.Neg, I.Confidence)):
             return "num"
-        if op == "not":
+        if isinstance(ir, I.Not):
             return "bool"
-        if op == "call":
-            return "num" if ir[1] in ("len", "abs") else self.kind(ir[2])
-        if op == "if":
-            a, b = self.kind(ir[2]), self.kind(ir[3])
+        if isinstance(ir, I.Call):
+            return "num" if ir.fn in ("len", "abs") else self.kind(ir.args[0])
+        if isinstance(ir, I.Cond):
+            a, b = self.kind(ir.then), self.kind(ir.orelse)
             return a if a == b else None
-        if op == "bin":
-            if ir[1] in ("==", "!=", "<", "<=", ">", ">=", "in", "not in", "and", "or"):
+        if isinstance(ir, I.Binary):
+            if ir.operator in ("==", "!=", "<", "<=", ">", ">=", "in", "not in", "and", "or"):
                 return "bool"
-            a, b = self.kind(ir[2]), self.kind(ir[3])
-            if ir[1] == "+" and "seq" in (a, b):
+            a, b = self.kind(ir.left), self.kind(ir.right)
+            if ir.operator == "+" and "seq" in (a, b):
                 return "seq"
             return "num" if a == b == "num" else None
         return None
 
-    def expr(self, e: A.Expr, local: set[str]) -> tuple:
-        c = self.c
-        if isinstance(e, A.Num):
-            return ("const", e.value)
-        if isinstance(e, A.Str):
-            return ("const", e.value)
+    def expr(self, e: A.Expr, local: set[str]) -> I.Node:
+        c, at = self.c, e.span
+        if isinstance(e, (A.Num, A.Str)):
+            return I.Const(e.value, span=at)
         if isinstance(e, A.Name):
             n = e.id
             if n in local:
-                return ("local", n)
+                return I.Local(n, span=at)
             if n in c.consts:
-                v = c.consts[n]
-                return ("const", v)
+                return I.Const(c.consts[n], span=at)
             if n in c.variables:
-                return ("var", n)
+                return I.Var(n, span=at)
             if n in c.tables:
                 t = c.tables[n]
                 if t is None:  # already reported
@@ -180,12 +169,12 @@ class StmtChecker:
                 c.error(e.span, f"'{n}' is a table: read one entry, as in {n}[{t.key.values[0]}]", code="table")
                 return INVALID
             if n in c.belief_names:
-                return ("belief", n)
+                return I.BeliefEstimate(n, span=at)
             if n in c.predicates:
                 fields = c.predicates[n].fields
-                return ("field", fields[0]) if fields else INVALID  # no fields: its domain was reported
+                return I.FieldValue(fields[0], span=at) if fields else INVALID  # no fields: its domain was reported
             if n in self.scope.symbols:
-                return ("sym", n)
+                return I.Sym(n, span=at)
             if n in c.forms:
                 c.error(e.span, f"'{n}' is a form; expressions read predicates and variables", code="unknown-name")
                 return INVALID
@@ -199,7 +188,7 @@ class StmtChecker:
                 pred = c.predicates[e.obj.id]
                 for fi in pred.fields:
                     if c.fields[fi].name == e.name:
-                        return ("field", fi)
+                        return I.FieldValue(fi, span=at)
                 names = [c.fields[fi].name for fi in pred.fields]
                 c.error(e.span, f"predicate '{pred.name}' has no field '{e.name}'", suggest(e.name, names), code="unknown-field")
                 return INVALID
@@ -208,23 +197,24 @@ class StmtChecker:
         if isinstance(e, A.Call):
             return self._call(e, local)
         if isinstance(e, A.ListExpr):
-            return ("list",) + tuple(self.expr(x, local) for x in e.items)
+            return I.ListOf(tuple(self.expr(x, local) for x in e.items), span=at)
         if isinstance(e, A.TupleExpr):
-            return ("tuple",) + tuple(self.expr(x, local) for x in e.items)
+            return I.TupleOf(tuple(self.expr(x, local) for x in e.items), span=at)
         if isinstance(e, A.Index):
             if isinstance(e.obj, A.Name) and e.obj.id in c.tables and e.obj.id not in local:
                 table = c.tables[e.obj.id]
-                return self._lookup(table, e.index, local) if table is not None else INVALID
-            return ("index", self.expr(e.obj, local), self.expr(e.index, local))
+                return self._lookup(table, e.index, local, at) if table is not None else INVALID
+            return I.Index(self.expr(e.obj, local), self.expr(e.index, local), span=at)
         if isinstance(e, A.Slice):
             lo = self.expr(e.low, local) if e.low is not None else None
             hi = self.expr(e.high, local) if e.high is not None else None
-            return ("slice", self.expr(e.obj, local), lo, hi)
+            return I.Slice(self.expr(e.obj, local), lo, hi, span=at)
         if isinstance(e, A.Unary):
             inner = self.expr(e.operand, local)
-            if e.op == "-" and inner[0] == "const" and isinstance(inner[1], (int, float)) and not isinstance(inner[1], bool):
-                return ("const", -inner[1])  # a negative literal is a constant, so it is checked like one
-            return ("not", inner) if e.op == "not" else ("neg", inner)
+            if (e.op == "-" and isinstance(inner, I.Const) and isinstance(inner.value, (int, float))
+                    and not isinstance(inner.value, bool)):
+                return I.Const(-inner.value, span=at)  # a negative literal is a constant, so it is checked like one
+            return I.Not(inner, span=at) if e.op == "not" else I.Neg(inner, span=at)
         if isinstance(e, A.Binary):
             if e.op in ("in", "not in"):
                 return self._membership(e, local)
@@ -241,12 +231,12 @@ class StmtChecker:
             if e.op in ("==", "!="):
                 self.expect(right, self.domain_of(left), e.right.span, self._what(left))
                 self.expect(left, self.domain_of(right), e.left.span, self._what(right))
-            return ("bin", e.op, left, right)
+            return I.Binary(e.op, left, right, span=at)
         if isinstance(e, A.IfExpr):
-            return ("if", self.expr(e.cond, local), self.expr(e.then, local), self.expr(e.orelse, local))
+            return I.Cond(self.expr(e.cond, local), self.expr(e.then, local), self.expr(e.orelse, local), span=at)
         raise AssertionError(e)
 
-    def _lookup(self, table, key: A.Expr, local: set[str]) -> tuple:
+    def _lookup(self, table, key: A.Expr, local: set[str], at: A.Span) -> I.Node:
         """`t[k]`: k is checked like a value of the table's key enumeration; the IR carries the
         table whole (keys and values in the key's order)."""
         what = f"the keys of '{table.name}'"
@@ -257,8 +247,8 @@ class StmtChecker:
         leaves = [k]
         while leaves:  # a field or variable, or one in any branch of an `if`
             x = leaves.pop()
-            if x[0] == "if":
-                leaves += [x[2], x[3]]
+            if isinstance(x, I.Cond):
+                leaves += [x.then, x.orelse]
                 continue
             dom = self.domain_of(x)
             extra = [v for v in dom.values if v not in table.key.values] if isinstance(dom, D.EnumDomain) else []
@@ -267,9 +257,9 @@ class StmtChecker:
                              f"'{table.name}' has no entry for", f"its keys are the values of {table.key.name}",
                              code="table")
                 return INVALID
-        return ("table", table.name, table.key.values, table.values, k)
+        return I.TableEntry(table.name, table.key.values, table.values, k, span=at)
 
-    def _membership(self, e: A.Binary, local: set[str]) -> tuple:
+    def _membership(self, e: A.Binary, local: set[str]) -> I.Node:
         """`x in s`: s is a sequence; in a list literal each item is checked like `x == item`."""
         left = self.expr(e.left, local)
         dom, what = self.domain_of(left), self._what(left)
@@ -279,7 +269,7 @@ class StmtChecker:
                 ir = self._value(x, local, dom, what)
                 self.expect(ir, dom, x.span, what)
                 items.append(ir)
-            return ("bin", e.op, left, ("list",) + tuple(items))
+            return I.Binary(e.op, left, I.ListOf(tuple(items), span=e.right.span), span=e.span)
         right = self.expr(e.right, local)
         kind = self.kind(right)
         if kind is not None and kind != "seq" and right != INVALID:
@@ -289,9 +279,9 @@ class StmtChecker:
         rdom = self.domain_of(right)
         if isinstance(rdom, D.SeqDomain):
             self.expect(left, rdom.element, e.left.span, f"an element of {self._what(right)}")
-        return ("bin", e.op, left, right)
+        return I.Binary(e.op, left, right, span=e.span)
 
-    def _value(self, e: A.Expr, local: set[str], dom: D.Domain | None, what: str) -> tuple:
+    def _value(self, e: A.Expr, local: set[str], dom: D.Domain | None, what: str) -> I.Node:
         """An expression where a value of `dom` is expected: a bare name that names nothing
         is reported as a value the domain lacks, not as an unknown name."""
         if isinstance(e, A.Name) and isinstance(dom, D.EnumDomain) and not self._known(e.id, local):
@@ -305,16 +295,16 @@ class StmtChecker:
         return (n in local or n in c.consts or n in c.tables or n in c.variables or n in c.belief_names or n in c.predicates
                 or n in self.scope.symbols or n in c.forms)
 
-    def _what(self, ir: tuple) -> str:
-        if ir[0] == "field":
-            return f"'{self.c.fields[ir[1]].label}'"
-        if ir[0] == "var":
-            return f"'{ir[1]}'"
-        if ir[0] == "table":
-            return f"the entries of '{ir[1]}'"
+    def _what(self, ir: I.Node) -> str:
+        if isinstance(ir, I.FieldValue):
+            return f"'{self.c.fields[ir.field].label}'"
+        if isinstance(ir, I.Var):
+            return f"'{ir.name}'"
+        if isinstance(ir, I.TableEntry):
+            return f"the entries of '{ir.table}'"
         return "it"
 
-    def _call(self, e: A.Call, local: set[str]) -> tuple:
+    def _call(self, e: A.Call, local: set[str]) -> I.Node:
         c = self.c
         if e.func not in FUNCTIONS:
             c.error(e.span, f"unknown function '{e.func}'", suggest(e.func, list(FUNCTIONS)) or f"the functions are {', '.join(FUNCTIONS)}", code="unknown-function")
@@ -329,44 +319,45 @@ class StmtChecker:
             if not isinstance(arg, A.Name) or arg.id not in c.domains:
                 c.error(arg.span, "draw() takes the name of a domain", suggest(getattr(arg, "id", ""), list(c.domains)), code="unknown-domain")
                 return INVALID
-            return ("draw", arg.id)
+            return I.Draw(arg.id, span=e.span)
         if e.func == "confidence":
-            return ("confidence",)
+            return I.Confidence(span=e.span)
         if e.func == "belief":
             arg = e.args[0]
             if not isinstance(arg, A.Name) or arg.id not in c.belief_names:
                 c.error(arg.span, "belief() takes the name of a belief", suggest(getattr(arg, "id", ""), c.belief_names), code="unknown-name")
                 return INVALID
-            return ("belief_score", arg.id)
-        return ("call", e.func) + tuple(self.expr(a, local) for a in e.args)
+            return I.BeliefScore(arg.id, span=e.span)
+        return I.Call(e.func, tuple(self.expr(a, local) for a in e.args), span=e.span)
 
     # ------------------------------------------------------------ statements
-    def block(self, stmts: tuple[A.Stmt, ...], local: set[str], side: str) -> tuple:
+    def block(self, stmts: tuple[A.Stmt, ...], local: set[str], side: str) -> I.Block:
         return tuple(s for s in (self.stmt(x, local, side) for x in stmts) if s is not None)
 
-    def stmt(self, s: A.Stmt, local: set[str], side: str) -> tuple | None:
+    def stmt(self, s: A.Stmt, local: set[str], side: str) -> I.Node | None:
         c = self.c
         if isinstance(s, A.Assign):
             return self._assign(s, local)
         if isinstance(s, A.If):
-            return ("if", self.expr(s.cond, local), self.block(s.then, local, side), self.block(s.orelse, local, side))
+            return I.IfStmt(self.expr(s.cond, local), self.block(s.then, local, side), self.block(s.orelse, local, side),
+                            span=s.span)
         if isinstance(s, A.Choose):
             choices, total, constant, bad = [], 0.0, True, False
             for ch in s.choices:
                 p = self.expr(ch.probability, local)
-                if p[0] == "const" and isinstance(p[1], (int, float)):
-                    if not 0.0 <= p[1] <= 1.0:
-                        c.error(ch.probability.span, f"the probability {p[1]} must lie in [0, 1]", code="probability")
+                if isinstance(p, I.Const) and isinstance(p.value, (int, float)):
+                    if not 0.0 <= p.value <= 1.0:
+                        c.error(ch.probability.span, f"the probability {p.value} must lie in [0, 1]", code="probability")
                         bad = True
-                    total += p[1]
+                    total += p.value
                 else:
                     constant = False
-                choices.append((p, self.block(ch.body, local, side)))
+                choices.append(I.Choice(p, self.block(ch.body, local, side), span=ch.span))
             if constant and not bad and abs(total - 1.0) > 1e-9:
                 c.error(s.span, f"the probabilities of 'choose' sum to {total:g}, not 1", code="probability")
-            return ("choose", tuple(choices))
+            return I.Choose(tuple(choices), span=s.span)
         if isinstance(s, A.For):
-            return ("for", s.var, self.expr(s.iterable, local), self.block(s.body, local | {s.var}, side))
+            return I.For(s.var, self.expr(s.iterable, local), self.block(s.body, local | {s.var}, side), span=s.span)
         if isinstance(s, A.Say):
             if side == "user-start":
                 c.error(s.span, "the user speaks only in response to a system act: 'say' belongs in 'respond' or 'otherwise'", code="say")
@@ -384,18 +375,18 @@ class StmtChecker:
                 return None
             args = tuple(self.expr(a, local) for a in s.args)
             for arg, node in zip(args, s.args):
-                if arg[0] == "sym" and not any(a.args and arg[1] in a.args for a in acts):
+                if isinstance(arg, I.Sym) and not any(a.args and arg.name in a.args for a in acts):
                     labels = [a.label for a in acts]
-                    c.error(node.span, f"no user act '{s.act}({arg[1]})'", suggest(f"{s.act}({arg[1]})", labels), code="unknown-act")
-            return ("say", s.act, args)
+                    c.error(node.span, f"no user act '{s.act}({arg.name})'", suggest(f"{s.act}({arg.name})", labels), code="unknown-act")
+            return I.Say(s.act, args, span=s.span)
         if isinstance(s, A.Reset):
             if s.belief not in c.belief_names:
                 c.error(s.span, f"unknown belief '{s.belief}'", suggest(s.belief, c.belief_names), code="unknown-name")
                 return None
-            return ("reset", s.belief)
+            return I.Reset(s.belief, span=s.span)
         raise AssertionError(s)
 
-    def _assign(self, s: A.Assign, local: set[str]) -> tuple | None:
+    def _assign(self, s: A.Assign, local: set[str]) -> I.Node | None:
         c = self.c
         dom, what = None, ""
         if s.target in c.predicates and s.target not in local and not c.predicates[s.target].fields:
@@ -408,15 +399,15 @@ class StmtChecker:
                 dom, what = c.fields[fis[0]].domain, f"'{c.fields[fis[0]].label}'"
         if isinstance(s.value, A.TupleExpr) and s.target in c.predicates and s.field is None and s.target not in local:
             fields = c.predicates[s.target].fields
-            value = ("tuple",) + tuple(
+            value: I.Node = I.TupleOf(tuple(
                 self._value(x, local, c.fields[fields[k]].domain, f"'{c.fields[fields[k]].label}'") if k < len(fields) else self.expr(x, local)
-                for k, x in enumerate(s.value.items))
+                for k, x in enumerate(s.value.items)), span=s.value.span)
         else:
             value = self._value(s.value, local, dom, what)
         if s.target in c.variables and s.field is None:
             var = c.variables[s.target]
             self.expect(value, var.domain, s.value.span, f"'{var.name}'")
-            return ("assign_var", s.target, value)
+            return I.AssignVar(s.target, value, span=s.span)
         if s.target in c.predicates:
             pred = c.predicates[s.target]
             if s.field is not None:
@@ -426,18 +417,18 @@ class StmtChecker:
                     c.error(s.span, f"predicate '{pred.name}' has no field '{s.field}'", suggest(s.field, names), code="unknown-field")
                     return None
                 self.expect(value, c.fields[fis[0]].domain, s.value.span, f"'{c.fields[fis[0]].label}'")
-                return ("assign_fields", (fis[0],), value)
-            if value[0] == "tuple":
-                items = value[1:]
+                return I.AssignFields((fis[0],), value, span=s.span)
+            if isinstance(value, I.TupleOf):
+                items = value.items
                 if len(items) > len(pred.fields):
                     c.error(s.value.span, f"'{pred.name}' has {len(pred.fields)} field(s), not {len(items)}", code="arity")
                     return None
                 for item, fi, node in zip(items, pred.fields, s.value.items):
                     self.expect(item, c.fields[fi].domain, node.span, f"'{c.fields[fi].label}'")
-                return ("assign_fields", tuple(pred.fields[: len(items)]), value)
+                return I.AssignFields(tuple(pred.fields[: len(items)]), value, span=s.span)
             fi = pred.fields[0]
             self.expect(value, c.fields[fi].domain, s.value.span, f"'{c.fields[fi].label}'")
-            return ("assign_fields", (fi,), value)
+            return I.AssignFields((fi,), value, span=s.span)
         if s.target in c.consts or s.target in c.tables:
             c.error(s.span, f"'{s.target}' is a {'constant' if s.target in c.consts else 'table'} and cannot be assigned",
                     code="assign")

@@ -1,7 +1,7 @@
 """The checked model: every name resolved, every value an index or a constant.
 
-Expressions and statements are small trees of tuples (see docs/architecture.md,
-"Expression IR") that the runtime turns into closures once; nothing is `eval`ed.
+Expressions and statements are trees of `rdsl.semantics.ir` nodes, each with its span
+(docs/architecture.md, "Expression IR"); nothing is `eval`ed.
 """
 
 from __future__ import annotations
@@ -10,9 +10,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from rdsl.semantics.domains import Domain, EnumDomain
+from rdsl.semantics.ir import Node
 from rdsl.syntax.ast import NOWHERE, Span
 
-IR = tuple  # ("op", ...) trees; see docs/architecture.md
+IR = Node
 
 
 @dataclass(frozen=True)
@@ -79,6 +80,7 @@ class Rule:
     binds: tuple[tuple[tuple[str, Any], ...], ...]  # per matched act: pattern variable -> value
     when: IR | None
     body: tuple[IR, ...]
+    span: Span = field(default=NOWHERE, compare=False)
 
 
 @dataclass(frozen=True)

@@ -21,13 +21,15 @@ and the interpreter runs that game instead.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import dataclasses
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
 from rdsl.compiler.game import CompiledGame
 from rdsl.semantics import domains as D
+from rdsl.semantics import ir as I
 
 NUMS = ("bool", "int", "float", "num")
 SAID_CAPACITY = 1 << 16  # user acts in one turn
@@ -117,6 +119,10 @@ def _freeze(v: Any) -> Any:
 def _walk_strings(x, out: set) -> None:
     if isinstance(x, str):
         out.add(x)
+    elif isinstance(x, I.Node):
+        for f in dataclasses.fields(x):
+            if f.name != "span":
+                _walk_strings(getattr(x, f.name), out)
     elif isinstance(x, (tuple, list)):
         for y in x:
             _walk_strings(y, out)
@@ -128,13 +134,14 @@ class Generator:
     def __init__(self, game: CompiledGame):
         self.game = game
         m = self.m = game.model
+        self.p = game.program  # what runs; the model names things
         strings: set[str] = set()
         for d in list(m.domains) + [f.domain for f in m.fields] + [v.domain for v in m.variables] + \
                 [b.element for b in m.beliefs]:
             self._domain_strings(d, strings)
         _walk_strings([a.args for a in m.system_acts + m.user_acts], strings)
         _walk_strings([v.init for v in m.variables], strings)
-        _walk_strings([r.binds for r in m.rules + m.user.responses], strings)
+        _walk_strings([h.binds for h in self._handlers()], strings)
         _walk_strings(self._all_ir(), strings)
         self.symbols = sorted(strings)
         self.sym = {s: i for i, s in enumerate(self.symbols)}
@@ -155,11 +162,16 @@ class Generator:
         elif isinstance(d, D.SeqDomain):
             Generator._domain_strings(d.element, out)
 
+    def _handlers(self) -> list:
+        r = self.p.rules
+        return [*r.on_system, *r.on_user, *r.on_turn, *r.on_start, *self.p.user.responses]
+
     def _all_ir(self) -> list:
-        m = self.m
-        out: list = [r.when for r in m.rules + m.user.responses] + [r.body for r in m.rules + m.user.responses]
-        out += [m.user.otherwise, m.user.on_start, m.reward.turn, m.reward.goal, m.reward.becomes,
-                [v for _, _, v in m.reward.acts], [b.start for b in m.beliefs]]
+        p = self.p
+        out: list = [h.when for h in self._handlers()] + [h.body for h in self._handlers()]
+        out += [p.user.otherwise, p.user.on_start, p.reward.turn, p.reward.goal,
+                [(b.condition, b.value) for b in p.reward.becomes], [item.value for item in p.reward.acts],
+                [b.start for b in p.beliefs]]
         return out
 
     # ------------------------------------------------------------ helpers
@@ -222,14 +234,14 @@ class Generator:
             return f"(len({code}) > 0)"
         return f"({code} >= 0.0)"  # a symbol: a non-empty name is true
 
-    def expr(self, ir: tuple, env: dict, d: int) -> tuple[str, Any]:
-        handler = getattr(self, "e_" + ir[0], None)
+    def expr(self, ir: I.Node, env: dict, d: int) -> tuple[str, Any]:
+        handler = getattr(self, "e_" + ir.op, None)
         if handler is None:
-            raise Unsupported(f"the expression {ir[0]!r}")
+            raise Unsupported(f"the expression {ir.op!r}")
         return handler(ir, env, d)
 
     def e_const(self, ir, env, d):
-        v = ir[1]
+        v = _symbol(ir)
         t = value_type(v)
         if isinstance(t, Seq):
             if not v:
@@ -247,19 +259,19 @@ class Generator:
     e_sym = e_const
 
     def e_var(self, ir, env, d):
-        name = ir[1]
+        name = ir.name
         if name in self.seq_vars:
             j = self.seq_vars[name]
             return f"qv[{j}, :ql[{j}]]", domain_type(self.var_domain[name])
         return f"xv[{self.scalar_vars[name]}]", domain_type(self.var_domain[name])
 
     def e_local(self, ir, env, d):
-        if ir[1] not in env:
-            raise Unsupported(f"the local {ir[1]!r} outside its binding")
-        return env[ir[1]]
+        if ir.name not in env:
+            raise Unsupported(f"the local {ir.name!r} outside its binding")
+        return env[ir.name]
 
     def e_field(self, ir, env, d):
-        i = ir[1]
+        i = ir.field
         dom = self.m.fields[i].domain
         if isinstance(dom, D.EnumDomain):
             return f"{self.sym_table(dom)}[fl[{i}]]", "sym"
@@ -269,12 +281,12 @@ class Generator:
         return f"seq_decode(fl[{i}], {dom.min_length}, {dom.element.size}, {values})", domain_type(dom)
 
     def e_belief(self, ir, env, d):
-        b = self.belief_index[ir[1]]
+        b = self.belief_index[ir.belief]
         self.reads_belief = True
         return f"star_estimate({b}, {STAR_ARGS})", Seq(_scalar_type(self.m.beliefs[b].element))
 
     def e_belief_score(self, ir, env, d):
-        b = self.belief_index[ir[1]]
+        b = self.belief_index[ir.belief]
         self.reads_belief = True
         return f"star_score({b}, {STAR_ARGS})", "float"
 
@@ -282,7 +294,7 @@ class Generator:
         return "conf", "float"
 
     def e_draw(self, ir, env, d):
-        dom = next(x for x in self.m.domains if x.name == ir[1])
+        dom = next(x for x in self.m.domains if x.name == ir.domain)
         t = domain_type(dom)
         k = self.integers(d, str(dom.size), ENV_STREAM)
         return f"{self.domain_values(dom)}[{k}]", t
@@ -309,7 +321,7 @@ class Generator:
         return k
 
     def e_call(self, ir, env, d):
-        fn, args = ir[1], [self.expr(a, env, d) for a in ir[2:]]
+        fn, args = ir.fn, [self.expr(a, env, d) for a in ir.args]
         if fn == "len":
             (code, t), = args
             if not isinstance(t, Seq):
@@ -334,11 +346,11 @@ class Generator:
         return code, t
 
     def e_not(self, ir, env, d):
-        code, t = self.expr(ir[1], env, d)
+        code, t = self.expr(ir.operand, env, d)
         return f"(not {self.truth(code, t)})", "bool"
 
     def e_neg(self, ir, env, d):
-        code, t = self.expr(ir[1], env, d)
+        code, t = self.expr(ir.operand, env, d)
         if t not in NUMS:
             raise Unsupported(f"minus a {t}")
         return f"(-{code})", "num" if t == "bool" else t
@@ -346,9 +358,9 @@ class Generator:
     def e_if(self, ir, env, d):
         """A conditional; a branch that needs statements (a draw) becomes an `if` statement, so only
         the chosen branch runs, as in the interpreter."""
-        c, tc = self.expr(ir[1], env, d)
-        (a, ta), pre_a = self.capture(lambda: self.expr(ir[2], env, d + 1))
-        (b, tb), pre_b = self.capture(lambda: self.expr(ir[3], env, d + 1))
+        c, tc = self.expr(ir.cond, env, d)
+        (a, ta), pre_a = self.capture(lambda: self.expr(ir.then, env, d + 1))
+        (b, tb), pre_b = self.capture(lambda: self.expr(ir.orelse, env, d + 1))
         t = _unify(ta, tb)
         if not pre_a and not pre_b:
             return f"({a} if {self.truth(c, tc)} else {b})", t
@@ -371,8 +383,8 @@ class Generator:
         return result, captured
 
     def e_index(self, ir, env, d):
-        o, to = self.expr(ir[1], env, d)
-        i, ti = self.expr(ir[2], env, d)
+        o, to = self.expr(ir.obj, env, d)
+        i, ti = self.expr(ir.index, env, d)
         if not isinstance(to, Seq):
             raise Unsupported(f"indexing a {to}")
         element = to.element or "num"
@@ -383,11 +395,11 @@ class Generator:
         raise Unsupported(f"an index that may be {ti}")
 
     def e_slice(self, ir, env, d):
-        o, to = self.expr(ir[1], env, d)
+        o, to = self.expr(ir.obj, env, d)
         if not isinstance(to, Seq):
             raise Unsupported(f"slicing a {to}")
         bounds = []
-        for b in (ir[2], ir[3]):
+        for b in (ir.low, ir.high):
             if b is None:
                 bounds += ["0.0", "False"]
                 continue
@@ -398,14 +410,14 @@ class Generator:
         return f"seq_slice({o}, {bounds[0]}, {bounds[2]}, {bounds[1]}, {bounds[3]})", to
 
     def e_table(self, ir, env, d):
-        _, name, keys, values, key = ir
+        name, keys, values, key = ir.table, ir.keys, ir.values, ir.key
         types = [value_type(v) for v in values]
         t = _unify_all(types)
         if isinstance(t, Seq):
             raise Unsupported(f"the table {name} of sequences")
         vals = [self.scalar_float(v) for v in values]
-        if key[0] == "field" and getattr(self.m.fields[key[1]].domain, "values", None) == tuple(keys):
-            return f"{self.table(vals)}[fl[{key[1]}]]", t
+        if isinstance(key, I.FieldValue) and getattr(self.m.fields[key.field].domain, "values", None) == tuple(keys):
+            return f"{self.table(vals)}[fl[{key.field}]]", t
         k, tk = self.expr(key, env, d)
         if tk != "sym":
             raise Unsupported(f"the table {name} keyed by a {tk}")
@@ -421,25 +433,25 @@ class Generator:
         return f"{self.table(lookup)}[int({v})]", t
 
     def e_list(self, ir, env, d):
-        items = [self.expr(x, env, d) for x in ir[1:]]
+        items = [self.expr(x, env, d) for x in ir.items]
         if not items:
             return "np.empty(0)", Seq(None)
         t = _unify_all([x[1] for x in items])
         if isinstance(t, Seq):
             raise Unsupported("a sequence of sequences")
-        if all(x[0] in ("sym", "const") for x in ir[1:]):
-            return f"{self.table([self.scalar_float(x[1]) for x in ir[1:]])}.copy()", Seq(t)
+        if all(isinstance(x, (I.Sym, I.Const)) for x in ir.items):
+            return f"{self.table([self.scalar_float(_symbol(x)) for x in ir.items])}.copy()", Seq(t)
         return f"np.array([{', '.join('float(' + c + ')' for c, _ in items)}])", Seq(t)
 
     e_tuple = e_list
 
     def e_bin(self, ir, env, d):
-        op = ir[1]
-        a, ta = self.expr(ir[2], env, d)
+        op = ir.operator
+        a, ta = self.expr(ir.left, env, d)
         if op in ("and", "or"):
-            (b, tb), pre_b = self.capture(lambda: self.expr(ir[3], env, d + 1))
+            (b, tb), pre_b = self.capture(lambda: self.expr(ir.right, env, d + 1))
         else:
-            b, tb = self.expr(ir[3], env, d)
+            b, tb = self.expr(ir.right, env, d)
         if op in ("and", "or"):
             if ta != "bool" or tb != "bool":
                 raise Unsupported(f"'{op}' of a {ta} and a {tb}")
@@ -506,9 +518,9 @@ class Generator:
         if not stmts:
             self.emit(depth, "pass")
         for s in stmts:
-            handler = getattr(self, "s_" + s[0], None)
+            handler = getattr(self, "s_" + s.op, None)
             if handler is None:
-                raise Unsupported(f"the statement {s[0]!r}")
+                raise Unsupported(f"the statement {s.op!r}")
             self.reads_belief = False
             handler(s, env, depth)
             self.check_beliefs(depth)
@@ -553,7 +565,7 @@ class Generator:
         self.fail(depth, bad, [("errv[0]", _seq_of(dom))])
 
     def s_assign_var(self, s, env, depth):
-        name, (code, t) = s[1], self.expr(s[2], env, depth)
+        name, (code, t) = s.name, self.expr(s.value, env, depth)
         dom = self.var_domain[name]
         if isinstance(dom, D.SeqDomain):
             j = self.seq_vars[name]
@@ -634,23 +646,24 @@ class Generator:
     def constant_index(self, ir, i: int, env: dict, depth: int):
         """The value index a constant (or a conditional between constants) encodes to in field i, as
         code, or None: encoded here, once, as the interpreter's `_index_expr` does."""
-        if ir[0] in ("sym", "const"):
-            if isinstance(ir[1], bool):  # not a number to a range: the interpreter refuses it when it runs
+        if isinstance(ir, (I.Sym, I.Const)):
+            v = _symbol(ir)
+            if isinstance(v, bool):  # not a number to a range: the interpreter refuses it when it runs
                 return None
+            dom = self.m.fields[i].domain
             try:
-                return str(self.m.fields[i].domain.index(_freeze(ir[1])) if not isinstance(
-                    self.m.fields[i].domain, D.RangeDomain) else self.m.fields[i].domain.snap(ir[1]))
+                return str(dom.index(_freeze(v)) if not isinstance(dom, D.RangeDomain) else dom.snap(v))
             except (D.DomainError, TypeError):
                 return None
-        if ir[0] == "if":
-            a, b = self.constant_index(ir[2], i, env, depth), self.constant_index(ir[3], i, env, depth)
+        if isinstance(ir, I.Cond):
+            a, b = self.constant_index(ir.then, i, env, depth), self.constant_index(ir.orelse, i, env, depth)
             if a is not None and b is not None:
-                code, t = self.expr(ir[1], env, depth)
+                code, t = self.expr(ir.cond, env, depth)
                 return f"({a} if {self.truth(code, t)} else {b})"
         return None
 
     def s_assign_fields(self, s, env, depth):
-        fields, value = s[1], s[2]
+        fields, value = s.fields, s.value
         if len(fields) == 1:
             folded = self.constant_index(value, fields[0], env, depth)
             if folded is not None:
@@ -660,9 +673,9 @@ class Generator:
             k = self.field_index(code, t, fields[0], depth)
             self.emit(depth, f"fl[{fields[0]}] = {k}")
             return
-        if value[0] in ("tuple", "list") and len(value) - 1 == len(fields):
+        if isinstance(value, (I.TupleOf, I.ListOf)) and len(value.items) == len(fields):
             parts = []
-            for v, i in zip(value[1:], fields):
+            for v, i in zip(value.items, fields):
                 folded = self.constant_index(v, i, env, depth)
                 parts.append((folded, "index") if folded is not None else self.expr(v, env, depth))
             held = []
@@ -678,12 +691,12 @@ class Generator:
             for i, k in zip(fields, held):
                 self.emit(depth, f"fl[{i}] = {k}")
             return
-        if value[0] == "if":
-            code, t = self.expr(value[1], env, depth)
+        if isinstance(value, I.Cond):
+            code, t = self.expr(value.cond, env, depth)
             self.emit(depth, f"if {self.truth(code, t)}:")
-            self.s_assign_fields(("assign_fields", fields, value[2]), env, depth + 1)
+            self.s_assign_fields(replace(s, value=value.then), env, depth + 1)
             self.emit(depth, "else:")
-            self.s_assign_fields(("assign_fields", fields, value[3]), env, depth + 1)
+            self.s_assign_fields(replace(s, value=value.orelse), env, depth + 1)
             return
         code, t = self.expr(value, env, depth)
         if not isinstance(t, Seq) or t.element is None:
@@ -703,17 +716,17 @@ class Generator:
             self.emit(depth + 1, f"fl[{i}] = {k}")
 
     def s_if(self, s, env, depth):
-        code, t = self.expr(s[1], env, depth)
+        code, t = self.expr(s.cond, env, depth)
         self.emit(depth, f"if {self.truth(code, t)}:")
-        self.block(s[2], env, depth + 1)
-        if s[3]:
+        self.block(s.then, env, depth + 1)
+        if s.orelse:
             self.emit(depth, "else:")
-            self.block(s[3], env, depth + 1)
+            self.block(s.orelse, env, depth + 1)
 
     def s_choose(self, s, env, depth):
         u, acc = self.uniform(depth, ENV_STREAM), self.fresh("acc")
         self.emit(depth, f"{acc} = 0.0")
-        branches = list(s[1])
+        branches = [(c.probability, c.body) for c in s.choices]
         for n, (p, body) in enumerate(branches):
             code, t = self.expr(p, env, depth)
             if t not in NUMS:
@@ -728,7 +741,7 @@ class Generator:
             depth += 1
 
     def s_for(self, s, env, depth):
-        name, (code, t), body = s[1], self.expr(s[2], env, depth), s[3]
+        name, (code, t), body = s.var, self.expr(s.iterable, env, depth), s.body
         if not isinstance(t, Seq):
             raise Unsupported(f"'for' over a {t}")
         items, i = self.fresh("it"), self.fresh("i")
@@ -739,7 +752,7 @@ class Generator:
         self.block(body, {**env, name: (local, t.element or "num")}, depth + 1)
 
     def s_say(self, s, env, depth):
-        name, args = s[1], [self.expr(a, env, depth) for a in s[2]]
+        name, args = s.act, [self.expr(a, env, depth) for a in s.args]
         candidates = [(i, a.args) for i, a in enumerate(self.m.user_acts) if a.name == name and len(a.args) == len(args)]
         if not args:
             if not candidates:
@@ -787,13 +800,13 @@ class Generator:
         self.emit(depth, f"push(said, sn, {k})")
 
     def s_reset(self, s, env, depth):
-        self.emit(depth, f"belief_reset({self.belief_index[s[1]]}, SLOTS, bhas, bfresh, bok)")
+        self.emit(depth, f"belief_reset({self.belief_index[s.belief]}, SLOTS, bhas, bfresh, bok)")
 
-    def rule_dispatch(self, rules, act_var: str, depth: int, then=None) -> None:
+    def rule_dispatch(self, rules, n_acts: int, act_var: str, depth: int, then=None) -> None:
         """Each rule's occurrences of the act in order, its pattern variables bound from tables;
         `then(depth)` after a body that ran (the user model stops at its first response)."""
         for r in rules:
-            counts = np.zeros(self._n_acts(r), dtype=np.int64)
+            counts = np.zeros(n_acts, dtype=np.int64)
             for a in r.acts:
                 counts[a] += 1
             most = int(counts.max()) if len(counts) else 0
@@ -830,14 +843,12 @@ class Generator:
             if then is not None:
                 then(inner)
 
-    def _n_acts(self, r) -> int:
-        return len(self.m.system_acts) if r.trigger == "system" else len(self.m.user_acts)
-
     def reward_items(self, side: str, act_var: str, depth: int) -> None:
         n = len(self.m.system_acts) if side == "system" else len(self.m.user_acts)
-        for s, acts, value in self.m.reward.acts:
-            if s != side:
+        for item in self.p.reward.acts:
+            if item.side != side:
                 continue
+            acts, value = item.acts, item.value
             counts = np.zeros(n, dtype=np.int64)
             for a in acts:
                 counts[a] += 1
@@ -877,51 +888,48 @@ class Generator:
 
     def parts(self) -> dict[str, list[str]]:
         """Each marker of `template.RUN` and its lines."""
-        m = self.m
+        p, n_sys, n_user = self.p, len(self.p.system_acts), len(self.p.user_acts)
         out = {}
 
         def on_start():
-            for r in m.rules:
-                if r.trigger == "start":  # the interpreter runs start rules' bodies (a `when` is not read)
-                    self.block(r.body, {}, 0)
-            self.block(m.user.on_start, {}, 0)
+            for h in p.rules.on_start:  # the interpreter runs start rules' bodies (a `when` is not read)
+                self.block(h.body, {}, 0)
+            self.block(p.user.on_start, {}, 0)
 
         def becomes_init():
-            for k, (cond, _) in enumerate(m.reward.becomes):
-                self.emit(0, f"held[{k}] = {self.when(cond, {}, 0)}")
+            for k, b in enumerate(p.reward.becomes):
+                self.emit(0, f"held[{k}] = {self.when(b.condition, {}, 0)}")
 
         def system():
-            if m.reward.turn is not None:
-                self.add_reward(m.reward.turn, 0)
+            if p.reward.turn is not None:
+                self.add_reward(p.reward.turn, 0)
             self.reward_items("system", "act", 0)
-            self.rule_dispatch([r for r in m.rules if r.trigger == "system"], "act", 0)
+            self.rule_dispatch(p.rules.on_system, n_sys, "act", 0)
 
         def respond():
             self.emit(0, "sn[0] = 0")
             u = self.uniform(0, ENV_STREAM)
-            self.emit(0, f"if {u} < {float(m.user.coherence)!r}:")
+            self.emit(0, f"if {u} < {float(p.user.coherence)!r}:")
             self.emit(1, "matched = False")
 
             def matched(depth):
                 self.emit(depth, "matched = True")
                 self.emit(depth, "break")
-            for r in m.user.responses:
+            for r in p.user.responses:
                 self.emit(1, "if not matched:")
-                self.rule_dispatch([r], "act", 2, then=matched)
+                self.rule_dispatch([r], n_sys, "act", 2, then=matched)
             self.emit(1, "if not matched:")
-            self.block(m.user.otherwise, {}, 2)
+            self.block(p.user.otherwise, {}, 2)
             self.emit(0, "else:")
-            k = self.integers(1, str(len(m.user_acts)), ENV_STREAM)
+            k = self.integers(1, str(n_user), ENV_STREAM)
             self.emit(1, f"push(said, sn, {k})")
 
         def user():
             self.reward_items("user", "u", 0)
-            self.rule_dispatch([r for r in m.rules if r.trigger == "user"], "u", 0)
+            self.rule_dispatch(p.rules.on_user, n_user, "u", 0)
 
         def end_turn():
-            for r in m.rules:
-                if r.trigger != "turn":
-                    continue
+            for r in p.rules.on_turn:
                 if r.when is None:
                     self.block(r.body, {}, 0)
                     continue
@@ -929,23 +937,23 @@ class Generator:
                 self.block(r.body, {}, 1)
 
         def becomes():
-            if not m.reward.becomes:
+            if not p.reward.becomes:
                 return
             paid = self.fresh("paid")
             self.emit(0, f"{paid} = 0.0")
-            for k, (cond, value) in enumerate(m.reward.becomes):
-                now = self.when(cond, {}, 0)
+            for k, b in enumerate(p.reward.becomes):
+                now = self.when(b.condition, {}, 0)
                 self.emit(0, f"if {now} and not held[{k}]:")
-                self.add_reward(value, 1, paid)
+                self.add_reward(b.value, 1, paid)
                 self.emit(0, f"held[{k}] = {now}")
             self.emit(0, f"reward += {paid}")
 
         def goal():
-            if m.reward.goal is not None:
-                self.add_reward(m.reward.goal, 0)
+            if p.reward.goal is not None:
+                self.add_reward(p.reward.goal, 0)
 
         def starts():
-            for b, spec in enumerate(m.beliefs):
+            for b, spec in enumerate(p.beliefs):
                 if spec.start is None:
                     self.emit(0, f"starts[{b}] = 0")
                     continue
@@ -979,3 +987,8 @@ def fill(template: str, parts: dict[str, list[str]]) -> str:
         else:
             out.append(line)
     return "\n".join(out)
+
+
+def _symbol(node: I.Node) -> Any:
+    """The value a constant or an enumeration value stands for."""
+    return node.name if isinstance(node, I.Sym) else node.value

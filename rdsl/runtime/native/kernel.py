@@ -72,8 +72,8 @@ class Layout:
         self._forms(env)
         self._agent(game)
         self._variables(m)
-        self.scalars.update(N_SYSTEM=len(m.system_acts), N_CHANNELS=len(m.channels), N_BECOMES=len(m.reward.becomes),
-                            SILENCE=-1 if m.user.silence is None else m.user.silence, N_BELIEFS=len(m.beliefs))
+        self.scalars.update(N_SYSTEM=len(m.system_acts), N_CHANNELS=len(m.channels), N_BECOMES=len(game.program.reward.becomes),
+                            SILENCE=-1 if game.program.user.silence is None else game.program.user.silence, N_BELIEFS=len(m.beliefs))
 
     def _plans(self, env: DialogueEnv) -> None:
         starts, ch, err, opt_start, opt = [0], [], [], [0], []
@@ -86,7 +86,7 @@ class Layout:
                 opt.extend(options)
                 opt_start.append(len(opt))
                 for side, dist in (("R", right), ("W", wrong)):
-                    kind, params = dist
+                    kind, params = dist.kind, dist.params
                     j = 0
                     if kind == "Beta":
                         key = (float(params[0]), float(params[1]))
@@ -166,7 +166,7 @@ class Layout:
         m, space = self.game.model, self.game.space
         term_start, lit_start, lit_field, lit_offset, sets = [0], [0], [], [], []
         size = 0
-        for form_terms in env.form_terms:
+        for form_terms in env.run.form_terms:
             for term in form_terms:
                 for f, allowed in term:
                     n = m.fields[f].domain.size
@@ -178,7 +178,7 @@ class Layout:
                     size += n
                 lit_start.append(len(lit_field))
             term_start.append(len(lit_start) - 1)
-        sizes = [m.fields[f].domain.size for f in env.constrained]
+        sizes = [m.fields[f].domain.size for f in env.run.constrained]
         strides, acc = [], 1
         for n in reversed(sizes):
             strides.append(acc)
@@ -186,7 +186,7 @@ class Layout:
         strides.reverse()
         self.form_cache_size = acc if acc <= FORM_CACHE_LIMIT else 0
         w_start, w_field, w_weight, offsets = [0], [], [], []
-        for offset, weights in env.radix:
+        for offset, weights in env.run.radix:
             offsets.append(offset)
             for f, w in weights:
                 w_field.append(f)
@@ -198,7 +198,7 @@ class Layout:
             LIT_START=np.array(lit_start, dtype=i64), LIT_FIELD=np.array(lit_field or [0], dtype=i64),
             LIT_OFFSET=np.array(lit_offset or [0], dtype=i64),
             LIT_SETS=np.concatenate(sets) if sets else np.zeros(1, dtype=np.bool_),
-            KEY_FIELDS=np.array(env.constrained, dtype=i64).reshape(-1), KEY_STRIDES=np.array(strides, dtype=i64).reshape(-1),
+            KEY_FIELDS=np.array(env.run.constrained, dtype=i64).reshape(-1), KEY_STRIDES=np.array(strides, dtype=i64).reshape(-1),
             FORM_OFFSET=np.array(offsets, dtype=i64), W_START=np.array(w_start, dtype=i64),
             W_FIELD=np.array(w_field or [0], dtype=i64), W_WEIGHT=np.array(w_weight or [0], dtype=i64))
         self.scalars["GOAL"] = -1 if m.goal is None else m.goal

@@ -1,0 +1,199 @@
+"""The lowered program: one immutable object that says everything a turn does, built once.
+
+`lower(model, space)` turns the checked model into tables indexed the way the runtime
+reads them: the rules and user responses that answer each act, in the order they run;
+each channel's confusions; the reward items of each act; the form index; the learning
+settings. Expressions stay `rdsl.semantics.ir` nodes, with their spans. Both backends
+execute this object: the interpreter (`rdsl.runtime.evaluate`) as closures, the compiled
+backend (`rdsl.runtime.native`) as generated code. It is plain data, saved with the
+compiled game as tagged JSON: it is not a pickle.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from rdsl.compiler.statespace import StateSpace
+from rdsl.semantics import model as M
+from rdsl.semantics.ir import Block, Node
+from rdsl.syntax.ast import NOWHERE, Span
+
+DEFAULT_MAX_TURNS = 100
+
+
+@dataclass(frozen=True)
+class Handler:
+    """One rule or user response: the acts it answers (an act may occur more than once, from
+    several patterns), the values its patterns bind for each, its guard and its body."""
+
+    acts: tuple[int, ...]
+    binds: tuple[tuple[tuple[str, Any], ...], ...]  # per entry of `acts`: pattern variable -> value
+    when: Node | None
+    body: Block
+    span: Span = field(default=NOWHERE, compare=False)
+
+
+@dataclass(frozen=True)
+class Rules:
+    """The game's rules, in declaration order, by what triggers them."""
+
+    on_system: tuple[Handler, ...]
+    on_user: tuple[Handler, ...]
+    on_turn: tuple[Handler, ...]  # at the end of every turn
+    on_start: tuple[Handler, ...]  # at the start of a dialogue (their guards are not read)
+
+
+@dataclass(frozen=True)
+class User:
+    """The simulated user: with probability `coherence` the first response whose guard holds
+    answers (else `otherwise`); otherwise one user act uniformly."""
+
+    coherence: float
+    silence: int | None  # the user act perceived when nothing is recognised
+    responses: tuple[Handler, ...]  # tried in order: the first that answers the act and whose guard holds
+    otherwise: Block
+    on_start: Block
+
+
+@dataclass(frozen=True)
+class Distribution:
+    """A confidence distribution: `Beta(a, b)`, `Uniform(lo, hi)` or `Fixed(c)`."""
+
+    kind: str
+    params: tuple[float, ...]
+
+
+PERFECT = Distribution("Fixed", (1.0,))
+
+
+@dataclass(frozen=True)
+class Channel:
+    name: str
+    error: float
+    right: Distribution  # the confidence of a right recognition
+    wrong: Distribution  # the confidence of a wrong one
+    carries: tuple[int, ...]  # user act indices
+    confusions: tuple[tuple[int, ...], ...]  # per user act: what it may be misheard as (empty when not carried)
+
+
+@dataclass(frozen=True)
+class Becomes:
+    """A reward paid when `condition` turns true."""
+
+    condition: Node
+    value: Node
+
+
+@dataclass(frozen=True)
+class ActReward:
+    """`value` paid for each occurrence of an act in `acts` (system or user acts, by `side`)."""
+
+    side: str
+    acts: tuple[int, ...]
+    value: Node
+
+
+@dataclass(frozen=True)
+class Reward:
+    turn: Node | None
+    goal: Node | None
+    acts: tuple[ActReward, ...]  # in declaration order: an act's amounts are added in this order
+    becomes: tuple[Becomes, ...]
+
+
+@dataclass(frozen=True)
+class FormIndex:
+    """How the current form and state id are found: the most specific form that holds, tried
+    in `order`; it depends only on the `constrained` fields. A form's state id is its offset
+    plus its bound fields' value indices times their `weights`."""
+
+    constrained: tuple[int, ...]
+    terms: tuple[tuple[tuple[tuple[int, tuple[int, ...]], ...], ...], ...]  # per form: DNF of (field, values)
+    order: tuple[int, ...]
+    offsets: tuple[int, ...]
+    weights: tuple[tuple[tuple[int, int], ...], ...]  # per form: (field, weight)
+    goal: int | None
+
+
+@dataclass(frozen=True)
+class Setting:
+    name: str
+    value: float
+    decay: float | None
+    minimum: float | None
+
+
+@dataclass(frozen=True)
+class Program:
+    fields: tuple[M.Field, ...]
+    variables: tuple[M.Variable, ...]
+    domains: tuple[Any, ...]
+    system_acts: tuple[M.Act, ...]
+    user_acts: tuple[M.Act, ...]
+    rules: Rules
+    user: User
+    channels: tuple[Channel, ...]
+    beliefs: tuple[M.BeliefSpec, ...]
+    reward: Reward
+    forms: FormIndex
+    learning: tuple[Setting, ...]
+    max_turns: int
+
+    def setting(self, name: str, default: float | None = None) -> float | None:
+        return next((s.value for s in self.learning if s.name == name), default)
+
+
+def lower(model: M.Model, space: StateSpace) -> Program:
+    """The program of a checked model whose state space is `space`."""
+    learning = tuple(Setting(name, value, decay, minimum) for name, (value, decay, minimum) in model.learning)
+    max_turns = next((int(s.value) for s in learning if s.name == "max_turns"), DEFAULT_MAX_TURNS)
+    return Program(
+        fields=model.fields, variables=model.variables, domains=model.domains,
+        system_acts=model.system_acts, user_acts=model.user_acts,
+        rules=Rules(*(_handlers(model.rules, trigger) for trigger in ("system", "user", "turn", "start"))),
+        user=User(model.user.coherence, model.user.silence, _handlers(model.user.responses, "system"),
+                  model.user.otherwise, model.user.on_start),
+        channels=tuple(_channel(model, ch) for ch in model.channels),
+        beliefs=model.beliefs,
+        reward=Reward(model.reward.turn, model.reward.goal,
+                      tuple(ActReward(side, acts, value) for side, acts, value in model.reward.acts),
+                      tuple(Becomes(c, v) for c, v in model.reward.becomes)),
+        forms=_form_index(model, space),
+        learning=learning,
+        max_turns=max_turns,
+    )
+
+
+def _handlers(rules: tuple[M.Rule, ...], trigger: str) -> tuple[Handler, ...]:
+    return tuple(Handler(r.acts, r.binds, r.when, r.body, r.span) for r in rules if r.trigger == trigger)
+
+
+def _channel(model: M.Model, ch: M.ChannelSpec) -> Channel:
+    """A carried act may be misheard as another act of the same name (`Tell(red)` as `Tell(blue)`),
+    or, when it has no such sibling, as any other act the channel carries."""
+    acts = model.user_acts
+    confusions: list[tuple[int, ...]] = [() for _ in acts]
+    for u in ch.carries:
+        same = tuple(v for v in ch.carries if v != u and acts[v].name == acts[u].name)
+        confusions[u] = same or tuple(v for v in ch.carries if v != u)
+    return Channel(ch.name, ch.error, Distribution(*ch.right), Distribution(*ch.wrong), ch.carries, tuple(confusions))
+
+
+def _form_index(model: M.Model, space: StateSpace) -> FormIndex:
+    sizes = [f.domain.size for f in model.fields]
+    weights = []
+    for form in model.forms:
+        row, w = [], 1
+        for f in reversed(form.bound):
+            row.append((f, w))
+            w *= sizes[f]
+        weights.append(tuple(reversed(row)))
+    return FormIndex(
+        constrained=tuple(sorted({f for form in model.forms for term in form.terms for f, _ in term})),
+        terms=tuple(tuple(tuple((f, tuple(sorted(v))) for f, v in term) for term in form.terms) for form in model.forms),
+        order=tuple(int(i) for i in space.order),
+        offsets=tuple(int(x) for x in space.offsets),
+        weights=tuple(weights),
+        goal=model.goal,
+    )

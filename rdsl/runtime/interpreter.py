@@ -1,0 +1,124 @@
+"""The interpreter: a game's lowered program as Python closures, built once per game.
+
+`Interpreter.of(game)` compiles `game.program` (rdsl.compiler.program) with
+`evaluate.Compiler` the first time a game is run and hands the same object to every
+`DialogueEnv` of that game after: it holds tables and closures only, never the state of
+a dialogue, so environments are cheap to make and many may share it (threads included:
+its one cache, the form index, holds pure results).
+"""
+
+from __future__ import annotations
+
+import threading
+import weakref
+from typing import Any
+
+from rdsl.compiler.game import CompiledGame
+from rdsl.compiler.networks import CompiledNetwork, belief_network
+from rdsl.compiler.program import PERFECT, Handler, Program
+from rdsl.runtime.evaluate import Compiler
+
+_BUILT: dict[int, "Interpreter"] = {}
+_LOCK = threading.Lock()
+
+
+class Interpreter:
+    """Closures for every rule, response, reward and belief start of one program, and the tables
+    that route recognitions and find the current form."""
+
+    @classmethod
+    def of(cls, game: CompiledGame) -> "Interpreter":
+        key = id(game)
+        with _LOCK:
+            built = _BUILT.get(key)
+            if built is None or built.game() is not game:
+                built = _BUILT[key] = cls(game)
+                weakref.finalize(game, _BUILT.pop, key, None)
+        return built
+
+    def __init__(self, game: CompiledGame):
+        self.game = weakref.ref(game)
+        p: Program = game.program
+        self.program = p
+        c = self._compiler = Compiler(p)
+        n_sys, n_user = len(p.system_acts), len(p.user_acts)
+        self.on_system = self._by_act(p.rules.on_system, n_sys)
+        self.on_user = self._by_act(p.rules.on_user, n_user)
+        self.on_turn = [(self._expr(h.when), c.block(h.body)) for h in p.rules.on_turn]
+        self.on_start = [c.block(h.body) for h in p.rules.on_start]
+        self.responses = self._by_act(p.user.responses, n_sys)
+        self.otherwise = c.block(p.user.otherwise)
+        self.user_start = c.block(p.user.on_start)
+        r = p.reward
+        self.turn_reward = self._expr(r.turn)
+        self.goal_reward = self._expr(r.goal)
+        self.becomes = [(c.expr(b.condition), c.expr(b.value)) for b in r.becomes]
+        self.system_rewards: list[list] = [[] for _ in range(n_sys)]
+        self.user_rewards: list[list] = [[] for _ in range(n_user)]
+        for item in r.acts:
+            f = c.expr(item.value)
+            for a in item.acts:
+                (self.system_rewards if item.side == "system" else self.user_rewards)[a].append(f)
+        self.belief_starts = [self._expr(b.start) for b in p.beliefs]
+        self.networks = [CompiledNetwork.from_spec(belief_network(b)) for b in p.beliefs]
+        self.carriers: list[list[int]] = [[] for _ in p.user_acts]
+        for ci, ch in enumerate(p.channels):
+            for u in ch.carries:
+                self.carriers[u].append(ci)
+        self.mask_rows = game.mask.tolist()  # indexed once per turn: lists beat numpy there
+        self._index_forms()
+        self._plans: dict[tuple[frozenset[int], bool], list] = {}
+
+    def _expr(self, node):
+        return self._compiler.expr(node) if node is not None else None
+
+    def _by_act(self, handlers: tuple[Handler, ...], n_acts: int) -> list[list[tuple[dict, Any, Any]]]:
+        """Per act, what answers it in order: (bindings, guard, body). A handler's closures are built
+        once and shared by its acts; the bindings are dicts the bodies read (never write: `for` binds
+        in a copy)."""
+        table: list[list] = [[] for _ in range(n_acts)]
+        for h in handlers:
+            when, body = self._expr(h.when), self._compiler.block(h.body)
+            for act, binds in zip(h.acts, h.binds):
+                table[act].append((dict(binds), when, body))
+        return table
+
+    # ------------------------------------------------------------ channels
+    def plans(self, channels: frozenset[int], noise: bool, routes: list[dict]) -> list:
+        """Per user act, what each channel that carries it does: (channel, error, confusions, right, wrong,
+        beliefs), where beliefs pairs each belief the recognition may concern with its routes."""
+        key = (channels, noise)
+        hit = self._plans.get(key)
+        if hit is not None:
+            return hit
+        out = []
+        for u, carriers in enumerate(self.carriers):
+            row = []
+            for ci in carriers:
+                ch = self.program.channels[ci]
+                right, wrong, error = (ch.right, ch.wrong, ch.error) if noise else (PERFECT, PERFECT, 0.0)
+                options = list(ch.confusions[u]) if error > 0 else []
+                heard = {u, *options}
+                beliefs = [(b, r[ci]) for b, r in enumerate(routes) if ci in r and heard & r[ci].keys()]
+                row.append((ci, error, options, right, wrong, beliefs))
+            out.append(row)
+        self._plans[key] = out
+        return out
+
+    # ------------------------------------------------------------ forms
+    def _index_forms(self) -> None:
+        """The most specific form depends only on the constrained fields: cached by their values."""
+        forms = self.program.forms
+        self.constrained = forms.constrained
+        pick = (lambda fields: ()) if not self.constrained else None
+        if self.constrained:
+            from operator import itemgetter
+
+            pick = itemgetter(*self.constrained)
+        self.key = (lambda fields: (pick(fields),)) if len(self.constrained) == 1 else pick
+        self.form_terms = [[[(f, frozenset(v)) for f, v in term] for term in terms] for terms in forms.terms]
+        self.radix = list(zip(forms.offsets, forms.weights))
+        self.form_cache: dict[tuple[int, ...], tuple] = {}  # key -> (form, offset, weights, goal holds)
+
+    def holds(self, form: int, fields) -> bool:
+        return any(all(fields[f] in allowed for f, allowed in term) for term in self.form_terms[form])
