@@ -54,6 +54,7 @@ class User:
     responses: tuple[Handler, ...]  # tried in order: the first that answers the act and whose guard holds
     otherwise: Block
     on_start: Block
+    notices: tuple[Handler, ...] = ()  # what the user notes of a system act before it answers, always
 
 
 @dataclass(frozen=True)
@@ -153,7 +154,7 @@ def lower(model: M.Model, space: StateSpace) -> Program:
         system_acts=model.system_acts, user_acts=model.user_acts,
         rules=Rules(*(_handlers(model.rules, trigger) for trigger in ("system", "user", "turn", "start"))),
         user=User(model.user.coherence, model.user.silence, _handlers(model.user.responses, "system"),
-                  model.user.otherwise, model.user.on_start),
+                  model.user.otherwise, model.user.on_start, _handlers(model.user.notices, "system")),
         channels=tuple(_channel(model, ch) for ch in model.channels),
         beliefs=model.beliefs,
         reward=Reward(model.reward.turn, model.reward.goal,

@@ -204,6 +204,8 @@ class DialogueEnv:
 
     def _respond(self, act: int) -> list[int]:
         ctx, rng, run = self.ctx, self.rng, self.run
+        if run.notices[act]:
+            self._fire(run.notices[act], act)
         ctx.said = []
         if rng.random() < run.program.user.coherence:
             for binds, when, body in run.responses[act]:

@@ -47,6 +47,7 @@ class Interpreter:
         self.on_turn = [(self._expr(h.when), c.block(h.body)) for h in p.rules.on_turn]
         self.on_start = [c.block(h.body) for h in p.rules.on_start]
         self.responses = self._by_act(p.user.responses, n_sys)
+        self.notices = self._by_act(p.user.notices, n_sys)
         self.otherwise = c.block(p.user.otherwise)
         self.user_start = c.block(p.user.on_start)
         r = p.reward

@@ -19,7 +19,7 @@ from rdsl.semantics.model import (
     RewardSpec, Rule, Table, UserSpec, Variable,
 )
 from rdsl.semantics.tables import check_table
-from rdsl.semantics.templates import check_template
+from rdsl.semantics.templates import check_template, template_names
 from rdsl.syntax import ast as A
 from rdsl.syntax.parser import Program
 
@@ -94,6 +94,7 @@ class Checker:
             for b in beliefs
         )
         rules = self._rules(stmts)
+        self._robot_side(rules, beliefs)
         user = self._user(stmts)
         reward = self._reward(stmts)
         learning = self._learning()
@@ -233,7 +234,7 @@ class Checker:
             if self._unique("name", seen, t.name, t.span):
                 # a table with an error is kept as None, so its uses give no second diagnostic
                 self.tables[t.name] = check_table(self, t)
-        for v in self._items(A.VarDecl):
+        for v, owner in self._variable_decls():
             if not self._unique("name", seen, v.name, v.span):
                 continue
             if v.name in self.predicates:
@@ -252,7 +253,12 @@ class Checker:
             if not dom.contains(init):
                 self.error(v.init.span, f"the initial value {show_value(init)} is outside the domain of '{v.name}'", code="out-of-domain")
                 continue
-            self.variables[v.name] = Variable(v.name, dom, init)
+            self.variables[v.name] = Variable(v.name, dom, init, owner)
+
+    def _variable_decls(self) -> list[tuple[A.VarDecl, str]]:
+        """The game's variables, then those the user model declares (only the simulated user knows them)."""
+        models = self._items(A.UserModel)
+        return [(v, "game") for v in self._items(A.VarDecl)] + [(v, "user") for v in (models[0].variables if models else ())]
 
     # -- acts
     def _acts(self) -> None:
@@ -508,7 +514,7 @@ class Checker:
         """A constant, variable or belief named like an enumeration value hides the value in expressions."""
         decls = [(d.name, d.span, "constant") for d in self._items(A.ConstDecl)]
         decls += [(d.name, d.span, "table") for d in self._items(A.TableDecl)]
-        decls += [(d.name, d.span, "variable") for d in self._items(A.VarDecl)]
+        decls += [(d.name, d.span, "variable") for d, _ in self._variable_decls()]
         decls += [(d.name, d.span, "belief") for d in self._items(A.BeliefDecl)]
         for name, span, kind in decls:
             if name in scope.symbols:
@@ -594,7 +600,37 @@ class Checker:
                          "remove it, or give that 'respond' a 'when'", code="shadowed")
         otherwise = stmts.block(m.otherwise, set(), side="user") if m.otherwise else ()
         on_start = stmts.block(m.on_start, set(), side="user-start") if m.on_start else ()
-        return UserSpec(coherence, silence, tuple(responses), otherwise, on_start)
+        notices = []
+        for r in m.notices:
+            acts, binds = [], []
+            for pat in r.patterns:
+                a, b = self.match_acts("system", pat, binding=True)
+                acts += a
+                binds += b
+            local = _common_locals(binds)
+            when = stmts.expr(r.when, local) if r.when is not None else None
+            notices.append(Rule("system", tuple(acts), tuple(binds), when, stmts.block(r.body, local, side="user-notice"),
+                                span=r.span))
+        return UserSpec(coherence, silence, tuple(responses), otherwise, on_start, tuple(notices))
+
+    def _robot_side(self, rules: tuple[Rule, ...], beliefs) -> None:
+        """The robot's rules and beliefs never read or change what only the simulated user knows: in a
+        live dialogue it does not exist (the reward may read it: it is a training signal)."""
+        private = {name for name, v in self.variables.items() if v.owner == "user"}
+        if not private:
+            return
+        roots = [(f"an 'on {r.trigger}' rule", (r.when, r.body)) for r in rules]
+        roots += [(f"the start of belief '{b.name}'", b.start) for b in beliefs if b.start is not None]
+        for where, root in roots:
+            for node in I.walk(root):
+                if isinstance(node, I.Var) and node.name in private:
+                    self.error(node.span, f"{where} reads '{node.name}', which only the simulated user knows",
+                               "the robot's side reads what it can know; a user-model rule or the reward may read it",
+                               code="user-only")
+                elif isinstance(node, I.AssignVar) and node.name in private:
+                    self.error(node.span, f"{where} changes '{node.name}', which only the simulated user knows",
+                               "move the update into the user model: 'on system ACT { ... }' inside 'user model'",
+                               code="user-only")
 
     def _reward(self, stmts: StmtChecker) -> RewardSpec:
         decls = self._items(A.RewardDecl)
@@ -668,12 +704,17 @@ class Checker:
 
     def _templates(self) -> None:
         names = set(self.consts) | set(self.variables) | set(self.predicates) | set(self.belief_names)
+        private = {name for name, v in self.variables.items() if v.owner == "user"}
         for a in self._items(A.ActDecl):
             if a.template is None:
                 continue
             params = {p.name for p in a.params if isinstance(p, A.ParamTyped)}
             for message, hint in check_template(a.template, names | params):
                 self.error(a.span, message, hint, code="template")
+            if a.side == "system":
+                for name in sorted((template_names(a.template) & private) - params):
+                    self.error(a.span, f"the robot's utterance names '{name}', which only the simulated user knows",
+                               code="user-only")
 
 
 # ---------------------------------------------------------------- helpers

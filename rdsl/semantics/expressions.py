@@ -362,6 +362,10 @@ class StmtChecker:
             if side == "user-start":
                 c.error(s.span, "the user speaks only in response to a system act: 'say' belongs in 'respond' or 'otherwise'", code="say")
                 return None
+            if side == "user-notice":
+                c.error(s.span, "'on system' in the user model notes what the user saw, whatever it answers; "
+                        "'say' belongs in 'respond' or 'otherwise'", code="say")
+                return None
             if side != "user":
                 c.error(s.span, "'say' belongs in the user model's responses", code="say")
                 return None

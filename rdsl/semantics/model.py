@@ -60,6 +60,7 @@ class Variable:
     name: str
     domain: Domain
     init: Any
+    owner: str = "game"  # "user": declared in the user model, what only the simulated user knows
 
 
 @dataclass(frozen=True)
@@ -90,6 +91,7 @@ class UserSpec:
     responses: tuple[Rule, ...]  # trigger "system"
     otherwise: tuple[IR, ...]
     on_start: tuple[IR, ...]
+    notices: tuple[Rule, ...] = ()  # trigger "system": what the user notes of a system act, whatever it answers
 
 
 @dataclass(frozen=True)

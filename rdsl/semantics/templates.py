@@ -55,5 +55,15 @@ def check_template(text: str, names: Iterable[str]) -> list[tuple[str, str | Non
     return problems
 
 
+def template_names(text: str) -> set[str]:
+    """The names a template reads (none when it does not parse: that is reported on its own)."""
+    from jinja2 import TemplateSyntaxError, meta
+
+    try:
+        return set(meta.find_undeclared_variables(environment().parse(text)))
+    except TemplateSyntaxError:
+        return set()
+
+
 def render(text: str, values: dict[str, Any]) -> str:
     return environment().from_string(text).render(**values)

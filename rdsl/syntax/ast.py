@@ -445,6 +445,8 @@ class UserModel:
     on_start: tuple[Stmt, ...]
     span: Span = _span()
     coherence_span: Span = _span()
+    variables: tuple["VarDecl", ...] = ()  # what only the simulated user knows
+    notices: tuple[Respond, ...] = ()  # `on system ...`: what the user notes of a system act, whatever it answers
 
 
 # ------------------------------------------------------------- channels

@@ -614,9 +614,14 @@ class _Formatter:
             parts.append((u.coherence_span, lambda: self.line(1, f"coherence {signed(u.coherence)}")))
         if u.silence is not None:
             parts.append((u.silence.span, lambda: self.line(1, f"silence {pattern(u.silence)}")))
+        for v in u.variables:
+            parts.append((v.span, lambda v=v: self.valued(1, f"var {v.name}: {domain(v.domain)} = ", v.init)))
         if u.on_start:
             cover = _cover(u.on_start)
             parts.append((cover, lambda: self.block(1, "on start", u.on_start, cover)))
+        for r in u.notices:
+            head = f"on system {patterns(r.patterns)}" + (f" when {expr(r.when)}" if r.when is not None else "")
+            parts.append((r.span, lambda head=head, r=r: self.block(1, head, r.body, r.span)))
         for r in u.responses:
             head = f"respond {patterns(r.patterns)}" + (f" when {expr(r.when)}" if r.when is not None else "")
             parts.append((r.span, lambda head=head, r=r: self.block(1, head, r.body, r.span)))

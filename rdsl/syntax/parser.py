@@ -582,7 +582,7 @@ class _ToAst(Transformer):
     def user_decl(self, meta, c):
         coherence = silence = otherwise = None
         coherence_span = A.NOWHERE
-        responses, on_start = [], ()
+        responses, on_start, variables, notices = [], (), [], []
         for kind, value, span in c:
             if kind == "coherence":
                 coherence, coherence_span = value, span
@@ -594,7 +594,12 @@ class _ToAst(Transformer):
                 otherwise = value
             elif kind == "start":
                 on_start = value
-        return A.UserModel(coherence, silence, tuple(responses), otherwise, on_start, self._s(meta), coherence_span)
+            elif kind == "var":
+                variables.append(value)
+            elif kind == "notice":
+                notices.append(value)
+        return A.UserModel(coherence, silence, tuple(responses), otherwise, on_start, self._s(meta), coherence_span,
+                           tuple(variables), tuple(notices))
 
     def coherence(self, meta, c):
         return ("coherence", c[0], self._s(meta))
@@ -611,6 +616,13 @@ class _ToAst(Transformer):
 
     def user_start(self, meta, c):
         return ("start", c[0], self._s(meta))
+
+    def user_notice(self, meta, c):
+        when = c[1] if len(c) == 3 else None
+        return ("notice", A.Respond(c[0], when, c[-1], self._s(meta)), self._s(meta))
+
+    def user_var(self, meta, c):
+        return ("var", c[0], self._s(meta))
 
     # -- channels
     def channel_decl(self, meta, c):

@@ -164,7 +164,7 @@ class Generator:
 
     def _handlers(self) -> list:
         r = self.p.rules
-        return [*r.on_system, *r.on_user, *r.on_turn, *r.on_start, *self.p.user.responses]
+        return [*r.on_system, *r.on_user, *r.on_turn, *r.on_start, *self.p.user.responses, *self.p.user.notices]
 
     def _all_ir(self) -> list:
         p = self.p
@@ -907,6 +907,7 @@ class Generator:
             self.rule_dispatch(p.rules.on_system, n_sys, "act", 0)
 
         def respond():
+            self.rule_dispatch(p.user.notices, n_sys, "act", 0)
             self.emit(0, "sn[0] = 0")
             u = self.uniform(0, ENV_STREAM)
             self.emit(0, f"if {u} < {float(p.user.coherence)!r}:")
