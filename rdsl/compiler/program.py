@@ -16,6 +16,7 @@ from typing import Any
 
 from rdsl.compiler.statespace import StateSpace
 from rdsl.semantics import model as M
+from rdsl.semantics import ir as I
 from rdsl.semantics.ir import Block, Node
 from rdsl.syntax.ast import NOWHERE, Span
 
@@ -164,6 +165,14 @@ def lower(model: M.Model, space: StateSpace) -> Program:
         learning=learning,
         max_turns=max_turns,
     )
+
+
+def reads_user_variables(program: Program) -> bool:
+    """Whether the reward reads what only the simulated user knows: then it is unknown in a live dialogue."""
+    private = {v.name for v in program.variables if v.owner == "user"}
+    r = program.reward
+    roots = [r.turn, r.goal, *(a.value for a in r.acts), *(b.condition for b in r.becomes), *(b.value for b in r.becomes)]
+    return any(isinstance(n, I.Var) and n.name in private for root in roots if root is not None for n in I.walk(root))
 
 
 def _handlers(rules: tuple[M.Rule, ...], trigger: str) -> tuple[Handler, ...]:

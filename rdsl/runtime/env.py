@@ -12,6 +12,7 @@ numpy Generator seeded at `reset`.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from functools import partial
 from itertools import repeat
@@ -31,7 +32,7 @@ from rdsl.runtime.interpreter import Interpreter
 @dataclass(frozen=True)
 class Recognition:
     channel: int
-    said: int  # the user act performed
+    said: int  # the user act performed (-1 when unknown: a live recogniser's report)
     heard: int  # the user act recognised
     confidence: float
     position: int  # index of the act within the user's turn
@@ -73,10 +74,13 @@ class DialogueEnv:
     """
 
     def __init__(self, game: CompiledGame, channels: str | frozenset[int] | None = None, max_turns: int | None = None,
-                 trace: bool = True, noise: bool = True):
+                 trace: bool = True, noise: bool = True, live: bool = False):
         self.game = game
         self.trace = trace
         self.noise = noise  # False: every channel hears each act it carries right, with confidence 1
+        # live: no simulated user; each turn's recognitions come from real recognisers (`step(act, heard=...)`),
+        # and a reward that reads what only the simulated user knows is not computed (it is unknown)
+        self.live = live
         self.model = game.model
         self.space = game.space
         self.mask_table = game.mask
@@ -115,12 +119,14 @@ class DialogueEnv:
         run = self.run
         for body in run.on_start:
             body(ctx)
-        run.user_start(ctx)
+        if not self.live:
+            run.user_start(ctx)
+        self.scored = not (self.live and run.reward_reads_user)
         self.turns = 0
         self.done = False
         self.truncated = False
         self.history = []
-        self._held = [bool(cond(ctx)) for cond, _ in run.becomes]
+        self._held = [bool(cond(ctx)) for cond, _ in run.becomes] if self.scored else []
         self._locate()
         return self.state
 
@@ -131,9 +137,12 @@ class DialogueEnv:
     def allowed(self) -> np.ndarray:
         return np.flatnonzero(self.mask_table[self.form])
 
-    def step(self, act: int, user_acts: Sequence[int] | None = None) -> tuple[int, float, bool]:
+    def step(self, act: int, user_acts: Sequence[int] | None = None,
+             heard: Sequence[Recognition] | None = None) -> tuple[int, float, bool]:
         """One turn. `user_acts`, when given, is the user's turn (user act indices, possibly
-        none) instead of the simulated user's response; it still goes through the channels."""
+        none) instead of the simulated user's response; it still goes through the channels.
+        `heard` (a live environment's only input) is what the recognisers reported instead:
+        the channels are not simulated. The reward is NaN when it cannot be known."""
         if self.ctx is None or self.done:
             raise RuntimeError("call reset() before step(), and again after a dialogue ends")
         if not 0 <= act < len(self._mask_rows[0]) or not self._mask_rows[self.form][act]:
@@ -143,20 +152,26 @@ class DialogueEnv:
             user_acts = [int(u) for u in user_acts]
             if any(not 0 <= u < n_user for u in user_acts):
                 raise ValueError(f"user acts {user_acts} are not all in 0..{n_user - 1}")
-        ctx, run = self.ctx, self.run
+        if (heard is not None) != self.live:
+            raise ValueError("a live environment takes what was heard (step(act, heard=...)); a simulated one does not")
+        ctx, run, scored = self.ctx, self.run, self.scored
         rec = TurnRecord(self.state, self.form, act) if self.trace else None
         reward = 0.0
-        if run.turn_reward is not None:
+        if run.turn_reward is not None and scored:
             reward += run.turn_reward(ctx)
-        for f in run.system_rewards[act]:
-            reward += f(ctx)
+        if scored:
+            for f in run.system_rewards[act]:
+                reward += f(ctx)
         if run.on_system[act]:
             self._fire(run.on_system[act], act)
-        said = self._respond(act) if user_acts is None else user_acts
-        if rec is not None:
-            rec.said = said
-        perceived = self._perceive(said, rec)
-        on_user, user_rewards = run.on_user, run.user_rewards
+        if heard is not None:
+            perceived = self._perceive_heard(heard, rec)
+        else:
+            said = self._respond(act) if user_acts is None else user_acts
+            if rec is not None:
+                rec.said = said
+            perceived = self._perceive(said, rec)
+        on_user, user_rewards = run.on_user, run.user_rewards if scored else _NO_REWARDS
         for u, conf in zip(perceived, self._confidences):
             ctx.conf = conf
             for f in user_rewards[u]:
@@ -168,16 +183,18 @@ class DialogueEnv:
         for when, body in run.on_turn:
             if when is None or when(ctx):
                 body(ctx)
-        if run.becomes:
+        if run.becomes and scored:
             reward += self._rising()
         self.turns += 1
         self._locate()
         if self.at_goal:
             self.done = True
-            if run.goal_reward is not None:
+            if run.goal_reward is not None and scored:
                 reward += run.goal_reward(ctx)
         elif self.turns >= self.max_turns:
             self.done = self.truncated = True
+        if not scored:
+            reward = math.nan
         if rec is not None:
             rec.reward = float(reward)
             self.history.append(rec)
@@ -289,6 +306,44 @@ class DialogueEnv:
             rec.perceived = perceived
         return perceived
 
+    def _perceive_heard(self, heard: Sequence[Recognition], rec: TurnRecord | None) -> list[int]:
+        """What live recognisers reported, entered as the simulated channels' recognitions are: each
+        channel's k-th recognition that a belief observes fills its next slot, and at each position of
+        the user's turn the act recognised with the highest confidence is perceived."""
+        if not heard:
+            return self._perceive([], rec)
+        ctx, trackers, start_fns = self.ctx, self._trackers, self.run.belief_starts
+        starts: list[int] | None = None
+        counters: list[list[int]] = []
+        pending: list[dict] = []
+        best: dict[int, tuple[int, float]] = {}
+        for h in heard:
+            if rec is not None:
+                rec.recognitions.append(h)
+            for b, tracker in enumerate(trackers):
+                route = tracker.routes.get(h.channel)
+                target = route.get(h.heard) if route is not None else None
+                if target is None:
+                    continue
+                if starts is None:
+                    starts = [int(f(ctx)) if f is not None else 0 for f in start_fns]
+                    counters = [[0] * len(self.run.program.channels) for _ in trackers]
+                    pending = [{} for _ in trackers]
+                slot = starts[b] + counters[b][h.channel]
+                counters[b][h.channel] += 1
+                if 0 <= slot < tracker.slots:
+                    pending[b].setdefault(target[0], []).append((slot, target[1], h.confidence))
+            if h.position not in best or h.confidence > best[h.position][1]:
+                best[h.position] = (h.heard, h.confidence)
+        for tracker, groups in zip(trackers, pending):
+            if groups:
+                tracker.enter_groups(groups)
+        perceived = [best[p][0] for p in sorted(best)]
+        self._confidences = [best[p][1] for p in sorted(best)]
+        if rec is not None:
+            rec.perceived = perceived
+        return perceived
+
     def _locate(self) -> None:
         """The current form, state id and whether the goal holds; the first two need only the
         constrained fields, so they are cached by those fields' values."""
@@ -317,6 +372,16 @@ class DialogueEnv:
 
 
 _NO_LOCALS: dict = {}
+
+
+class _NoRewards:
+    """Every user act earns nothing: the rewards of a live dialogue that cannot be known."""
+
+    def __getitem__(self, act: int) -> tuple:
+        return ()
+
+
+_NO_REWARDS = _NoRewards()
 
 
 def describe_fields(model, fields) -> str:

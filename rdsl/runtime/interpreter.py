@@ -15,7 +15,7 @@ from typing import Any
 
 from rdsl.compiler.game import CompiledGame
 from rdsl.compiler.networks import CompiledNetwork, belief_network
-from rdsl.compiler.program import PERFECT, Handler, Program
+from rdsl.compiler.program import PERFECT, Handler, Program, reads_user_variables
 from rdsl.runtime.evaluate import Compiler
 
 _BUILT: dict[int, "Interpreter"] = {}
@@ -61,6 +61,7 @@ class Interpreter:
             for a in item.acts:
                 (self.system_rewards if item.side == "system" else self.user_rewards)[a].append(f)
         self.belief_starts = [self._expr(b.start) for b in p.beliefs]
+        self.reward_reads_user = reads_user_variables(p)
         self.networks = [CompiledNetwork.from_spec(belief_network(b)) for b in p.beliefs]
         self.carriers: list[list[int]] = [[] for _ in p.user_acts]
         for ci, ch in enumerate(p.channels):

@@ -1,0 +1,270 @@
+"""`rdsl.Session`: a learned policy in a live dialogue, turn by turn, against real recognisers.
+
+A robot's dialogue manager (a NAOqi or ROS node, or `rdsl serve`) makes one `Session` per
+dialogue:
+
+    session = Session("game.rdl", policy="out/policy.npz")
+    step = session.start()                      # the robot's first act: say step.act.utterance
+    while not step.done:
+        heard = [Recognition("speech", "Answer(yes)", 0.82)]
+        step = session.turn(heard)              # what the recognisers reported, or [] for silence
+
+Each call returns a `Step`: the act the robot should perform next (name, arguments,
+rendered utterance), the state, the form, the beliefs (per slot: posterior, estimate,
+score), the Q-values of the allowed acts and whether the dialogue is over. There is no
+simulated user: its model does not run, what only it knows does not exist, and a reward
+that reads such a variable is reported as unknown (None).
+
+Without a policy the next act is drawn among the allowed acts as `--random` does; a
+wizard names the act the robot performed instead (`turn(heard, act="Confirm(done)")`),
+which must be allowed where the dialogue stands. A bad input raises `SessionError`
+(a `ValueError`) with a message that says what is wrong, and changes nothing.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from rdsl.compiler.game import CompiledGame
+from rdsl.runtime.agent import QAgent
+from rdsl.runtime.env import DialogueEnv, Recognition as Heard, parse_channels
+from rdsl.runtime.simulate import utterance
+from rdsl.runtime.train import load_policy, streams
+
+
+class SessionError(ValueError):
+    """A call a session cannot take: an unknown act or channel, a confidence outside [0, 1], a turn
+    after the end. The session is unchanged."""
+
+
+@dataclass(frozen=True)
+class Recognition:
+    """What one recogniser reported: its channel, the user act (a label such as `Answer(yes)`,
+    or a name with `args`) and its confidence. `position` is the act's place in the user's turn;
+    by default a channel's k-th recognition is at position k."""
+
+    channel: str
+    act: str
+    confidence: float
+    args: tuple[Any, ...] | None = None
+    position: int | None = None
+
+    @classmethod
+    def from_json(cls, doc: Any) -> "Recognition":
+        if not isinstance(doc, dict):
+            raise SessionError(f"a recognition is an object with channel, act and confidence, not {doc!r:.60}")
+        unknown = set(doc) - {"channel", "act", "confidence", "args", "position"}
+        if unknown:
+            raise SessionError(f"a recognition has no field {sorted(unknown)[0]!r}")
+        missing = [k for k in ("channel", "act", "confidence") if k not in doc]
+        if missing:
+            raise SessionError(f"a recognition needs '{missing[0]}'")
+        args = doc.get("args")
+        return cls(doc["channel"], doc["act"], doc["confidence"], tuple(args) if isinstance(args, list) else args,
+                   doc.get("position"))
+
+
+@dataclass(frozen=True)
+class Act:
+    index: int
+    label: str
+    name: str
+    args: tuple[Any, ...]
+    utterance: str
+
+    def to_json(self) -> dict:
+        return {"index": self.index, "label": self.label, "name": self.name, "args": list(self.args),
+                "utterance": self.utterance}
+
+
+@dataclass(frozen=True)
+class Step:
+    """Where the dialogue stands after a call, and what the robot does next (`act`, None when over)."""
+
+    turn: int
+    act: Act | None
+    state: int
+    form: str
+    beliefs: dict[str, dict]
+    q: dict[str, float] | None  # the policy's values of the allowed acts; None without a policy
+    done: bool
+    goal: bool
+    truncated: bool
+    reward: float | None  # this turn's reward; None when it cannot be known live (or at the start)
+    perceived: tuple[str, ...] = ()
+    fields: dict[str, Any] = field(default_factory=dict)
+
+    def to_json(self) -> dict:
+        return {"turn": self.turn, "act": self.act.to_json() if self.act else None, "state": self.state,
+                "form": self.form, "beliefs": self.beliefs, "q": self.q, "done": self.done, "goal": self.goal,
+                "truncated": self.truncated, "reward": self.reward, "perceived": list(self.perceived),
+                "fields": self.fields}
+
+
+class Session:
+    """One live dialogue of a compiled game; see the module's docstring."""
+
+    def __init__(self, game: CompiledGame | str | Path, policy: QAgent | str | Path | None = None,
+                 channels: str | None = "joint", seed: int = 0, max_turns: int | None = None):
+        self.game = game if isinstance(game, CompiledGame) else _load_game(Path(game))
+        if isinstance(policy, (str, Path)):
+            policy = load_policy(Path(policy), self.game)[0]
+        self.agent = policy
+        try:
+            self.channel_set = parse_channels(self.game, channels)
+        except ValueError as e:
+            raise SessionError(str(e)) from None
+        self.seed = int(seed)
+        self.env = DialogueEnv(self.game, self.channel_set, max_turns=max_turns, trace=True, live=True)
+        m = self.game.model
+        self.channel_index = {c.name: i for i, c in enumerate(m.channels)}
+        self.user_index = {a.label: i for i, a in enumerate(m.user_acts)}
+        self.system_index = {a.label: i for i, a in enumerate(m.system_acts)}
+        self._next: int | None = None
+        self._agent_rng = None
+        self._started = False
+
+    # ------------------------------------------------------------ the API
+    def start(self) -> Step:
+        env_rng, self._agent_rng = streams(self.seed)
+        self.env.reset(env_rng)
+        self._started = True
+        self._next = self._propose()
+        return self._step(None)
+
+    def turn(self, heard: Sequence[Recognition | dict] = (), act: str | int | None = None) -> Step:
+        """The robot performed `act` (default: the act the last step proposed) and the recognisers
+        reported `heard` (empty: silence); returns the next step."""
+        if not self._started:
+            raise SessionError("the session has not started: call start() first")
+        if self.env.done:
+            raise SessionError("the dialogue is over; start() begins a new one")
+        performed = self._next if act is None else self._check_act(act)
+        recognitions = self._check_heard(heard)
+        _, reward, done = self.env.step(performed, heard=recognitions)
+        self._next = None if done else self._propose()
+        return self._step(None if math.isnan(reward) else reward)
+
+    @property
+    def done(self) -> bool:
+        return self._started and self.env.done
+
+    def allowed(self) -> list[str]:
+        return [self.game.system_acts[a] for a in self.env.allowed()] if self._started and not self.env.done else []
+
+    # ------------------------------------------------------------ checking what comes in
+    def _check_act(self, act: str | int) -> int:
+        if isinstance(act, bool) or not isinstance(act, (str, int)):
+            raise SessionError(f"an act is a label such as {self.game.system_acts[0]!r} or an index, not {act!r:.60}")
+        index = self.system_index.get(act) if isinstance(act, str) else act
+        if index is None or not 0 <= index < len(self.game.system_acts):
+            raise SessionError(f"unknown system act {act!r}")
+        if not self.env.mask[index]:
+            form = self.game.form_names[self.env.form]
+            raise SessionError(f"{self.game.system_acts[index]} is not allowed in form {form}; allowed: "
+                               f"{', '.join(self.allowed())}")
+        return index
+
+    def _check_heard(self, heard: Sequence[Recognition | dict]) -> list[Heard]:
+        if isinstance(heard, (str, bytes, dict)) or not isinstance(heard, Sequence):
+            raise SessionError("what was heard is a list of recognitions (empty for silence)")
+        m, out, counts = self.game.model, [], {}
+        for k, h in enumerate(heard):
+            h = Recognition.from_json(h) if isinstance(h, dict) else h
+            if not isinstance(h, Recognition):
+                raise SessionError(f"recognition {k}: not a recognition: {h!r:.60}")
+            ci = self.channel_index.get(h.channel) if isinstance(h.channel, str) else None
+            if ci is None:
+                raise SessionError(f"recognition {k}: unknown channel {h.channel!r}; the game's channels are "
+                                   f"{', '.join(self.channel_index) or 'none'}")
+            u = self._user_act(k, h)
+            if u not in m.channels[ci].carries:
+                raise SessionError(f"recognition {k}: channel {h.channel} does not carry {m.user_acts[u].label}")
+            c = h.confidence
+            if isinstance(c, bool) or not isinstance(c, (int, float)) or not 0.0 <= c <= 1.0:  # NaN fails too
+                raise SessionError(f"recognition {k}: the confidence {c!r} is not a number in [0, 1]")
+            position = counts.get(ci, 0) if h.position is None else h.position
+            if isinstance(position, bool) or not isinstance(position, int) or not 0 <= position < 10_000:
+                raise SessionError(f"recognition {k}: the position {position!r} is not a whole number from 0")
+            counts[ci] = counts.get(ci, 0) + 1
+            out.append(Heard(ci, -1, u, float(c), position))
+        return out
+
+    def _user_act(self, k: int, h: Recognition) -> int:
+        if not isinstance(h.act, str):
+            raise SessionError(f"recognition {k}: the act is a label such as {self.game.user_acts[0]!r}")
+        label = h.act if h.args is None else f"{h.act}({', '.join(map(str, h.args))})"
+        u = self.user_index.get(label)
+        if u is None and h.args is None and "(" not in label:
+            u = self.user_index.get(label + "()")
+        if u is None:
+            from rdsl.diagnostics import suggest
+
+            hint = suggest(label, list(self.user_index))
+            raise SessionError(f"recognition {k}: unknown user act {label!r}" + (f"; {hint}" if hint else ""))
+        return u
+
+    # ------------------------------------------------------------ what goes out
+    def _propose(self) -> int:
+        env = self.env
+        if self.agent is not None:
+            return int(self.agent.choose(env.state, env.form, self._agent_rng, explore=False))
+        acts = env.allowed()
+        return int(acts[self._agent_rng.integers(len(acts))])
+
+    def _step(self, reward: float | None) -> Step:
+        env, g = self.env, self.game
+        act = None
+        if self._next is not None:
+            a = g.model.system_acts[self._next]
+            act = Act(self._next, a.label, a.name, a.args, utterance(env, "system", self._next))
+        q = None
+        if self.agent is not None and not env.done:
+            values = self.agent.q.get(env.state)
+            allowed = self.agent.allowed[env.form]
+            q = {g.system_acts[a]: (float(values[i]) if values is not None else 0.0) for i, a in enumerate(allowed)}
+        last = env.history[-1] if env.history else None
+        perceived = tuple(g.user_acts[u] for u in last.perceived) if last else ()
+        return Step(env.turns, act, env.state, g.form_names[env.form], beliefs(env), q, env.done,
+                    env.done and not env.truncated, env.truncated, reward, perceived, fields(env))
+
+
+def beliefs(env: DialogueEnv) -> dict[str, dict]:
+    """Per belief: each slot's posterior over its estimate node's states (None before evidence), the
+    estimate and the score."""
+    out = {}
+    for name, tracker in env.trackers.items():
+        node = next(n for n in tracker.spec.nodes if n.name == tracker.spec.estimate)
+        slots = []
+        for post in tracker.posteriors():
+            if post is None:
+                slots.append(None)
+                continue
+            best = int(np.argmax(post))
+            slots.append({"posterior": {s: float(p) for s, p in zip(node.states, post)},
+                          "estimate": node.states[best], "score": float(post[best])})
+        out[name] = {"slots": slots, "estimate": list(tracker.estimate()), "score": float(tracker.score())}
+    return out
+
+
+def fields(env: DialogueEnv) -> dict[str, Any]:
+    """The predicates' values, by field label (a sequence as a list)."""
+    m = env.model
+    out = {}
+    for f, k in zip(m.fields, env.ctx.fields):
+        v = f.domain.value(int(k))
+        out[f.label] = list(v) if isinstance(v, tuple) else v
+    return out
+
+
+def _load_game(path: Path) -> CompiledGame:
+    if path.is_dir():
+        return CompiledGame.load(path)
+    from rdsl.compiler.compile import compile_file
+
+    return compile_file(path)[0]
