@@ -103,6 +103,19 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument("--json", action="store_true", help="print each turn as one JSON line")
     pl.set_defaults(face="rdsl.faces.play")
 
+    sv = sub.add_parser("serve", help="live dialogues over HTTP: a robot's recognisers in, the policy's acts out",
+                        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sv.add_argument("file", metavar="FILE")
+    sv.add_argument("--policy", metavar="P", help="a policy.npz from rdsl train (default: random proposals)")
+    sv.add_argument("--host", default="127.0.0.1",
+                    help="the address to listen on (default 127.0.0.1; any other needs --token)")
+    sv.add_argument("--port", type=_port, default=8765, help="default 8765; 0 picks a free port (printed)")
+    sv.add_argument("--token", metavar="T", help="a bearer token every request must carry")
+    sv.add_argument("--log", metavar="DIR", help="append every turn of every session to DIR/<session>.jsonl; "
+                    "restarted with the same DIR, the server resumes the open sessions")
+    sv.add_argument("--seed", type=_seed_value, default=0, help="session n is seeded with SEED + n (default 0)")
+    sv.set_defaults(face="rdsl.faces.serve")
+
     sw = sub.add_parser("sweep", help="train every combination of learning settings × condition × seed", epilog=EPILOG,
                         formatter_class=argparse.RawDescriptionHelpFormatter)
     sw.add_argument("file", metavar="FILE")
@@ -197,6 +210,16 @@ def _version() -> str:
     from rdsl import __version__
 
     return __version__
+
+
+def _port(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a port number") from None
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"{value} is not a port (0 to 65535)")
+    return value
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -16,53 +16,10 @@ from rdsl.runtime.env import DialogueEnv
 from rdsl.runtime.train import train
 
 from runtime_helpers import ARM, GAMES, game, sys_act, user_act
-
-MOVES = ["LeftArmUp", "LeftArmDown", "RightArmUp", "RightArmDown"]
-# a wizard's plan for the arm game: the first of these the form allows ("Move(*)": a new movement)
-PLAN = ["Provide(GameInstructions)", "Request(ContinuePlaying)", "Apology(ContinuePlaying)", "Acknowledgement(Play)",
-        "Move(NodYes)", "Provide(MyTurn)", "Provide(SequenceAgain)", "Provide(NewMovement)", "Move(*)",
-        "Provide(YourTurn)", "Request(Movement)", "Express(Success)", "Provide(GamePerformance)"]
-
-
-class Child:
-    """A child in front of the robot, as its recognisers report it: it copies what the robot
-    accepted and showed, adds a movement when it is its turn, and performs the sequence."""
-
-    def __init__(self, seed: int):
-        self.seq: list[str] = []
-        self.memory: list[str] = []
-        self.rng = random.Random(seed)
-
-    def answer(self, act: str) -> list[dict]:
-        if act == "Move(NodYes)" or act[5:-1] in MOVES:
-            if act[5:-1] in MOVES:
-                self.seq.append(act[5:-1])
-            self.memory = list(self.seq)
-        if act in ("Request(ContinuePlaying)", "Apology(ContinuePlaying)"):
-            return [{"channel": "speech", "act": "Confirm(ContinuePlaying)", "confidence": 0.9}]
-        if act not in ("Request(Movement)", "Provide(YourTurn)"):
-            return []  # silence
-        if len(self.seq) == len(self.memory) and len(self.seq) < 7:
-            self.seq.append(self.rng.choice(MOVES))
-        heard = []
-        for m in self.seq:
-            heard += [{"channel": "speech", "act": f"Move({m})", "confidence": 0.9},
-                      {"channel": "gesture", "act": f"Move({m})", "confidence": 0.8}]
-        return heard + [{"channel": "speech", "act": "Provide(YourTurn)", "confidence": 0.9, "position": len(self.seq)}]
-
-
-def wizard(allowed: list[str], rng: random.Random) -> str:
-    for p in PLAN:
-        moves = [a for a in allowed if a[5:-1] in MOVES]
-        if p == "Move(*)" and moves:
-            return rng.choice(moves)
-        if p in allowed:
-            return p
-    raise AssertionError(allowed)
-
+from serve_helpers import Child, wizard
 
 def test_a_wizard_plays_the_arm_game_to_its_goal_with_a_child_it_hears():
-    session, child, rng = Session(ARM), Child(0), random.Random(1)
+    session, child, rng = Session(ARM), Child(random.Random(0)), random.Random(1)
     step = session.start()
     assert step.turn == 0 and step.act is not None and step.form == "l01" and step.q is None
     while not step.done:

@@ -152,8 +152,10 @@ class DialogueEnv:
             user_acts = [int(u) for u in user_acts]
             if any(not 0 <= u < n_user for u in user_acts):
                 raise ValueError(f"user acts {user_acts} are not all in 0..{n_user - 1}")
-        if (heard is not None) != self.live:
-            raise ValueError("a live environment takes what was heard (step(act, heard=...)); a simulated one does not")
+        if heard is not None and not self.live:
+            raise ValueError("a simulated environment hears through its channels: step(act, heard=...) is live only")
+        if self.live and heard is None and user_acts is None:
+            raise ValueError("a live environment has no simulated user: give heard=... or user_acts=...")
         ctx, run, scored = self.ctx, self.run, self.scored
         rec = TurnRecord(self.state, self.form, act) if self.trace else None
         reward = 0.0

@@ -31,6 +31,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from rdsl.compiler.game import CompiledGame
+from rdsl.runtime import dialogue_log as L
 from rdsl.runtime.agent import QAgent
 from rdsl.runtime.env import DialogueEnv, Recognition as Heard, parse_channels
 from rdsl.runtime.simulate import utterance
@@ -98,23 +99,34 @@ class Step:
     reward: float | None  # this turn's reward; None when it cannot be known live (or at the start)
     perceived: tuple[str, ...] = ()
     fields: dict[str, Any] = field(default_factory=dict)
+    allowed: tuple[str, ...] = ()  # the acts the robot may perform now (a wizard picks among them)
 
     def to_json(self) -> dict:
         return {"turn": self.turn, "act": self.act.to_json() if self.act else None, "state": self.state,
                 "form": self.form, "beliefs": self.beliefs, "q": self.q, "done": self.done, "goal": self.goal,
                 "truncated": self.truncated, "reward": self.reward, "perceived": list(self.perceived),
-                "fields": self.fields}
+                "fields": self.fields, "allowed": list(self.allowed)}
 
 
 class Session:
     """One live dialogue of a compiled game; see the module's docstring."""
 
     def __init__(self, game: CompiledGame | str | Path, policy: QAgent | str | Path | None = None,
-                 channels: str | None = "joint", seed: int = 0, max_turns: int | None = None):
+                 channels: str | None = "joint", seed: int = 0, max_turns: int | None = None,
+                 log: str | Path | None = None, name: str = "session", policy_id: str | None = None):
+        """`log`: a file every turn is appended to (docs/serve.md, "Logs"), flushed and fsynced per turn.
+        `policy_id` names the policy in the log (a path or a hash), so a resumed session can check it."""
         self.game = game if isinstance(game, CompiledGame) else _load_game(Path(game))
         if isinstance(policy, (str, Path)):
+            policy_id = policy_id or str(policy)
             policy = load_policy(Path(policy), self.game)[0]
         self.agent = policy
+        self.policy_id = policy_id if policy is not None else None
+        self.name = name
+        self.log_path = Path(log) if log is not None else None
+        self._log: L.LogWriter | None = None
+        self.channels = channels or "joint"
+        self.max_turns = max_turns
         try:
             self.channel_set = parse_channels(self.game, channels)
         except ValueError as e:
@@ -128,27 +140,95 @@ class Session:
         self._next: int | None = None
         self._agent_rng = None
         self._started = False
+        self.records: list[dict] = []
 
     # ------------------------------------------------------------ the API
     def start(self) -> Step:
+        if self.log_path is not None and self._started:
+            raise SessionError("a logged session plays one dialogue: make a new session for the next")
         env_rng, self._agent_rng = streams(self.seed)
         self.env.reset(env_rng)
         self._started = True
         self._next = self._propose()
+        self.records = [self.header()]  # the log so far, as it is written
+        if self.log_path is not None:
+            self._log = L.LogWriter(self.log_path)
+            self._log.write(self.records[0])
         return self._step(None)
 
-    def turn(self, heard: Sequence[Recognition | dict] = (), act: str | int | None = None) -> Step:
+    def header(self) -> dict:
+        head = L.header(self.game, session=self.name, seed=self.seed, channels=self.channels, live=True,
+                        policy=self.policy_id)
+        head["max_turns"] = self.env.max_turns
+        return head
+
+    def turn(self, heard: Sequence[Recognition | dict] = (), act: str | int | None = None,
+             said: Sequence[str] | None = None, simulate: bool = False) -> Step:
         """The robot performed `act` (default: the act the last step proposed) and the recognisers
-        reported `heard` (empty: silence); returns the next step."""
+        reported `heard` (empty: silence); returns the next step. `said`, when a person knows it,
+        is what the user actually did (user act labels): it goes into the log. With `simulate`, the
+        game's channels hear `said` instead, drawing errors and confidences as the simulator does."""
         if not self._started:
             raise SessionError("the session has not started: call start() first")
         if self.env.done:
             raise SessionError("the dialogue is over; start() begins a new one")
         performed = self._next if act is None else self._check_act(act)
         recognitions = self._check_heard(heard)
-        _, reward, done = self.env.step(performed, heard=recognitions)
+        said = self._check_said(said)
+        if simulate and (said is None or heard):
+            raise SessionError("a simulated turn takes what the user said ('said'), and no recognitions")
+        spoken = utterance(self.env, "system", performed)
+        if simulate:
+            _, reward, done = self.env.step(performed, user_acts=[self.user_index[s] for s in said])
+        else:
+            _, reward, done = self.env.step(performed, heard=recognitions)
+        record = L.turn_record(self.env, self.env.history[-1], spoken, said)
+        if simulate:
+            record["simulated"] = True  # the channels were the game's: a replay draws them again
+        self.records.append(record)
+        if self._log is not None:
+            self._log.write(record)
         self._next = None if done else self._propose()
         return self._step(None if math.isnan(reward) else reward)
+
+    def current(self) -> Step:
+        """Where the dialogue stands, as the last call returned it."""
+        last = self.env.history[-1].reward if self.env.history else math.nan
+        return self._step(None if math.isnan(last) else last)
+
+    @classmethod
+    def resume(cls, path: str | Path, game: CompiledGame, policy: QAgent | None = None,
+               policy_id: str | None = None) -> "Session":
+        """The session a log records, replayed turn by turn to where it stood, its log appended to from
+        there. The log must be of this game, and of this policy."""
+        path = Path(path)
+        log = L.read_log(path, game)
+        h = log.header
+        if (h.get("policy") or None) != (policy_id if policy is not None else None):
+            raise L.LogError(f"{path}:1: the session was played with policy {h.get('policy')!r}, not {policy_id!r}")
+        try:
+            session = cls(game, policy, channels=h.get("channels"), seed=int(h.get("seed", 0)),
+                          max_turns=h.get("max_turns"), name=str(h.get("session", path.stem)), policy_id=policy_id)
+            session.start()
+            for r in log.turns:
+                if r.get("simulated"):
+                    step = session.turn([], act=r.get("act"), said=r.get("said"), simulate=True)
+                else:
+                    step = session.turn(r.get("heard", []), act=r.get("act"), said=r.get("said"))
+                if step.state != r.get("next_state"):
+                    raise L.LogError(f"{path}: turn {r['turn']} replays to state {step.state}, the log says "
+                                     f"{r.get('next_state')!r}")
+        except (SessionError, TypeError, ValueError) as e:
+            raise L.LogError(f"{path}: does not replay: {e}") from None
+        _truncate_partial_line(path)
+        session.log_path = path
+        session._log = L.LogWriter(path)
+        return session
+
+    def close(self) -> None:
+        if self._log is not None:
+            self._log.close()
+            self._log = None
 
     @property
     def done(self) -> bool:
@@ -195,6 +275,16 @@ class Session:
             out.append(Heard(ci, -1, u, float(c), position))
         return out
 
+    def _check_said(self, said: Sequence[str] | None) -> list[str] | None:
+        if said is None:
+            return None
+        if isinstance(said, (str, bytes)) or not isinstance(said, Sequence):
+            raise SessionError("what the user said is a list of user act labels")
+        for k, label in enumerate(said):
+            if label not in self.user_index:
+                raise SessionError(f"said {k}: unknown user act {label!r}")
+        return list(said)
+
     def _user_act(self, k: int, h: Recognition) -> int:
         if not isinstance(h.act, str):
             raise SessionError(f"recognition {k}: the act is a label such as {self.game.user_acts[0]!r}")
@@ -231,7 +321,7 @@ class Session:
         last = env.history[-1] if env.history else None
         perceived = tuple(g.user_acts[u] for u in last.perceived) if last else ()
         return Step(env.turns, act, env.state, g.form_names[env.form], beliefs(env), q, env.done,
-                    env.done and not env.truncated, env.truncated, reward, perceived, fields(env))
+                    env.done and not env.truncated, env.truncated, reward, perceived, fields(env), tuple(self.allowed()))
 
 
 def beliefs(env: DialogueEnv) -> dict[str, dict]:
@@ -260,6 +350,14 @@ def fields(env: DialogueEnv) -> dict[str, Any]:
         v = f.domain.value(int(k))
         out[f.label] = list(v) if isinstance(v, tuple) else v
     return out
+
+
+def _truncate_partial_line(path: Path) -> None:
+    """Drop a last line the process did not finish writing, so the next record starts on its own line."""
+    data = path.read_bytes()
+    if data and not data.endswith(b"\n"):
+        with open(path, "r+b") as f:
+            f.truncate(data.rfind(b"\n") + 1)
 
 
 def _load_game(path: Path) -> CompiledGame:

@@ -1,0 +1,310 @@
+"""`rdsl serve GAME`: live sessions over HTTP and WebSocket, a browser console, and logs.
+
+Each session is an `rdsl.Session`. The API (docs/serve.md) is JSON under `/api`; the OpenAPI
+schema is at `/docs`; the console is at `/`. Requests run on the server's one event loop, so
+a session's turns never interleave; a turn is answered only once its log record is on disk.
+Every bad request gets a 4xx with a message and leaves its session as it was.
+"""
+
+
+import asyncio
+import hmac
+import json
+import socket
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from rdsl.compiler.game import CompiledGame
+from rdsl.runtime import dialogue_log as L
+from rdsl.runtime.evaluate import GameRuntimeError
+from rdsl.runtime.session import Session, SessionError, Step
+
+BODY_LIMIT = 64 * 1024  # bytes: a turn with a thousand recognitions fits
+MAX_SESSIONS = 10_000
+LOCAL_HOSTS = {"127.0.0.1", "localhost", "::1"}
+EXIT_OK, EXIT_ERROR, EXIT_USAGE = 0, 1, 2
+
+
+class ApiError(Exception):
+    def __init__(self, status: int, message: str):
+        super().__init__(message)
+        self.status = status
+
+
+@dataclass
+class Live:
+    session: Session
+    step: Step
+    lock: asyncio.Lock = field(default_factory=asyncio.Lock)
+
+
+class Registry:
+    """The server's sessions, by id ("000001", …), each with its last step and its log so far."""
+
+    def __init__(self, game: CompiledGame, agent=None, policy_id: str | None = None, log_dir: Path | None = None,
+                 seed: int = 0):
+        self.game, self.agent, self.policy_id, self.log_dir, self.seed = game, agent, policy_id, log_dir, seed
+        self.sessions: dict[str, Live] = {}
+        self.count = 0
+
+    def create(self, seed: int | None = None, channels: str | None = None, max_turns: int | None = None,
+               use_policy: bool = True) -> tuple[str, Live]:
+        if len(self.sessions) >= MAX_SESSIONS:
+            raise ApiError(503, f"the server holds {MAX_SESSIONS} sessions; close some (DELETE) first")
+        self.count += 1
+        name = f"{self.count:06d}"
+        agent = self.agent if use_policy else None
+        log = self.log_dir / f"{name}.jsonl" if self.log_dir is not None else None
+        try:
+            session = Session(self.game, agent, channels=channels or "joint",
+                              seed=self.seed + self.count if seed is None else seed, max_turns=max_turns,
+                              log=log, name=name, policy_id=self.policy_id if agent is not None else None)
+            step = session.start()
+        except SessionError as e:
+            self.count -= 1
+            raise ApiError(400, str(e)) from None
+        live = self.sessions[name] = Live(session, step)
+        return name, live
+
+    def get(self, name: str) -> Live:
+        live = self.sessions.get(name)
+        if live is None:
+            raise ApiError(404, f"no session {name!r}")
+        return live
+
+    def resume(self) -> list[str]:
+        """Every session whose log is in the log folder, replayed to where it stood."""
+        if self.log_dir is None or not self.log_dir.is_dir():
+            return []
+        resumed = []
+        for path in L.iter_logs(self.log_dir):
+            log = L.read_log(path, self.game)
+            used = log.header.get("policy")
+            agent = self.agent if used is not None else None
+            session = Session.resume(path, self.game, agent, self.policy_id if used is not None else None)
+            self.sessions[session.name] = Live(session, session.current())
+            if session.name.isdigit():
+                self.count = max(self.count, int(session.name))
+            resumed.append(session.name)
+        return resumed
+
+
+def create_app(registry: Registry, token: str | None = None, console: bool = True):
+    from fastapi import Body, FastAPI, Request, WebSocket, WebSocketDisconnect
+    from fastapi.exceptions import RequestValidationError
+    from fastapi.responses import HTMLResponse, JSONResponse, PlainTextResponse
+    from pydantic import BaseModel, ConfigDict, Field
+
+    class HeardIn(BaseModel):
+        model_config = ConfigDict(extra="forbid")
+        channel: str = Field(description="a channel of the game")
+        act: str = Field(description="the user act recognised, as a label: Move(LeftArmUp)")
+        confidence: float = Field(description="the recogniser's confidence, in [0, 1]")
+        args: list[Any] | None = Field(default=None, description="the act's arguments, when `act` is a name")
+        position: int | None = Field(default=None, description="its place in the user's turn (default: per channel)")
+
+    class TurnIn(BaseModel):
+        model_config = ConfigDict(extra="forbid")
+        heard: list[HeardIn] = Field(default_factory=list, description="what the recognisers reported; [] is silence")
+        act: str | None = Field(default=None, description="the act the robot performed (default: the proposed one)")
+        said: list[str] | None = Field(default=None, description="what the user did, when a person knows it")
+        simulate: bool = Field(default=False, description="the game's channels hear `said`, as in simulation")
+
+    class SessionIn(BaseModel):
+        model_config = ConfigDict(extra="forbid")
+        seed: int | None = Field(default=None, ge=0, le=2**63 - 1)
+        channels: str | None = Field(default=None, description="joint, or channel names separated by commas")
+        max_turns: int | None = Field(default=None, ge=1, le=100_000)
+        policy: bool = Field(default=True, description="false: the robot proposes acts at random (a wizard's session)")
+
+    app = FastAPI(title=f"rdsl serve: {registry.game.name}", version=str(L.VERSION),
+                  description="Live dialogues of a compiled rdsl game (docs/serve.md).")
+
+    def authorised(headers, query) -> bool:
+        if token is None:
+            return True
+        given = headers.get("authorization", "")
+        given = given[7:] if given.lower().startswith("bearer ") else query.get("token", "")
+        return hmac.compare_digest(given.encode(), token.encode())
+
+    @app.middleware("http")
+    async def guard(request: Request, call_next):
+        if not authorised(request.headers, request.query_params):
+            return JSONResponse({"error": "a bearer token is required (Authorization: Bearer …)"}, status_code=401)
+        length = request.headers.get("content-length")
+        if length is not None and (not length.isdigit() or int(length) > BODY_LIMIT):
+            return JSONResponse({"error": f"the body is over {BODY_LIMIT} bytes"}, status_code=413)
+        return await call_next(request)
+
+    @app.exception_handler(ApiError)
+    async def api_error(request, e: ApiError):
+        return JSONResponse({"error": str(e)}, status_code=e.status)
+
+    @app.exception_handler(RequestValidationError)
+    async def invalid(request, e: RequestValidationError):
+        first = e.errors()[0] if e.errors() else {}
+        if first.get("type") == "json_invalid":
+            return JSONResponse({"error": "the body is not valid JSON"}, status_code=422)
+        where = ".".join(str(x) for x in first.get("loc", ()) if x != "body")
+        return JSONResponse({"error": f"{where}: {first.get('msg', 'invalid')}" if where else first.get("msg", "invalid"),
+                             "details": json.loads(json.dumps(e.errors(), default=str))}, status_code=422)
+
+    def play(live: Live, turn: TurnIn) -> dict:
+        session = live.session
+        try:
+            step = session.turn([h.model_dump(exclude_none=True) for h in turn.heard], act=turn.act, said=turn.said,
+                                simulate=turn.simulate)
+        except SessionError as e:
+            raise ApiError(409 if "is over" in str(e) else 400, str(e)) from None
+        except GameRuntimeError as e:
+            raise ApiError(409, f"the game did something impossible at run time: {e}") from None
+        live.step = step
+        return step.to_json()
+
+    @app.get("/api/game")
+    async def describe() -> dict:
+        return describe_game(registry)
+
+    @app.post("/api/sessions", status_code=201)
+    async def new_session(body: SessionIn = Body(default_factory=SessionIn)) -> dict:
+        name, live = registry.create(body.seed, body.channels, body.max_turns, body.policy)
+        return {"session": name, "step": live.step.to_json()}
+
+    @app.get("/api/sessions")
+    async def list_sessions() -> list[dict]:
+        return [{"session": n, "turn": x.step.turn, "done": x.step.done} for n, x in registry.sessions.items()]
+
+    @app.get("/api/sessions/{name}")
+    async def get_session(name: str) -> dict:
+        return {"session": name, "step": registry.get(name).step.to_json()}
+
+    @app.post("/api/sessions/{name}/turns")
+    async def take_turn(name: str, turn: TurnIn) -> dict:
+        live = registry.get(name)
+        async with live.lock:
+            return {"session": name, "step": play(live, turn)}
+
+    @app.get("/api/sessions/{name}/log")
+    async def get_log(name: str):
+        lines = "".join(json.dumps(r, sort_keys=True) + "\n" for r in registry.get(name).session.records)
+        return PlainTextResponse(lines, media_type="application/x-ndjson")
+
+    @app.delete("/api/sessions/{name}", status_code=204)
+    async def close_session(name: str):
+        registry.get(name).session.close()
+        del registry.sessions[name]
+
+    @app.websocket("/api/sessions/{name}/ws")
+    async def stream(ws: WebSocket, name: str):
+        if not authorised(ws.headers, ws.query_params):
+            await ws.close(code=1008)
+            return
+        await ws.accept()
+        try:
+            while True:
+                text = await ws.receive_text()
+                try:
+                    if len(text) > BODY_LIMIT:
+                        raise ApiError(413, f"the message is over {BODY_LIMIT} bytes")
+                    live = registry.get(name)
+                    try:
+                        turn = TurnIn.model_validate_json(text)
+                    except ValueError as e:
+                        raise ApiError(422, str(e).splitlines()[0]) from None
+                    async with live.lock:
+                        out = {"session": name, "step": play(live, turn)}
+                except ApiError as e:
+                    out = {"error": str(e), "status": e.status}
+                await ws.send_text(json.dumps(out))
+        except WebSocketDisconnect:
+            return
+
+    if console:
+        @app.get("/", response_class=HTMLResponse)
+        async def page() -> str:
+            return console_html()
+
+    return app
+
+
+def describe_game(registry: Registry) -> dict:
+    m = registry.game.model
+    return {
+        "game": m.name, "title": m.title, "source_hash": registry.game.source_hash,
+        "policy": registry.policy_id, "log_version": L.VERSION,
+        "system_acts": [{"label": a.label, "name": a.name, "args": list(a.args)} for a in m.system_acts],
+        "user_acts": [{"label": a.label, "name": a.name, "args": list(a.args), "template": a.template}
+                      for a in m.user_acts],
+        "channels": [{"name": c.name, "carries": [m.user_acts[u].label for u in c.carries]} for c in m.channels],
+        "forms": [f.name for f in m.forms],
+        "beliefs": [{"name": b.name, "slots": b.slots} for b in m.beliefs],
+    }
+
+
+def console_html() -> str:
+    from importlib.resources import files
+
+    return files("rdsl").joinpath("templates/console.html").read_text(encoding="utf-8")
+
+
+# ------------------------------------------------------------ the command
+def run(args) -> int:
+    host, token = args.host, args.token
+    if host not in LOCAL_HOSTS and not token:
+        print(f"rdsl serve: refusing to listen on {host} without --token: anyone who can reach it could drive "
+              "the robot (give --token T, or keep the default --host 127.0.0.1)", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        import uvicorn  # noqa: F401
+        import fastapi  # noqa: F401
+    except ImportError as e:
+        print(f"rdsl serve needs FastAPI and uvicorn ({e.name} is missing): pip install 'rdsl[serve]'", file=sys.stderr)
+        return EXIT_ERROR
+    from rdsl.faces.play import _compile
+    from rdsl.runtime.train import PolicyError, load_policy
+
+    game = _compile(args.file)
+    if game is None:
+        return EXIT_ERROR
+    agent = policy_id = None
+    if args.policy:
+        try:
+            agent, _ = load_policy(Path(args.policy), game)
+        except PolicyError as e:
+            print(f"rdsl: {e}", file=sys.stderr)
+            return EXIT_ERROR
+        policy_id = Path(args.policy).name
+    registry = Registry(game, agent, policy_id, Path(args.log) if args.log else None, args.seed or 0)
+    try:
+        resumed = registry.resume()
+    except L.LogError as e:
+        print(f"rdsl serve: --log: {e}", file=sys.stderr)
+        return EXIT_ERROR
+    return serve(create_app(registry, token), host, args.port, registry, resumed)
+
+
+def serve(app, host: str, port: int, registry: Registry, resumed: list[str]) -> int:
+    import uvicorn
+
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((host, port))
+    except OSError as e:
+        print(f"rdsl serve: cannot listen on {host}:{port}: {e.strerror}", file=sys.stderr)
+        return EXIT_ERROR
+    sock.listen(2048)  # connections made before the server runs wait in the backlog
+    bound = sock.getsockname()[1]
+    shown = f"[{host}]" if ":" in host else host
+    notes = [f"game {registry.game.name}", f"policy {registry.policy_id or 'none (random proposals)'}"]
+    if registry.log_dir is not None:
+        notes.append(f"log {registry.log_dir}" + (f", {len(resumed)} session(s) resumed" if resumed else ""))
+    print(f"rdsl serve: http://{shown}:{bound}/ ({'; '.join(notes)})", flush=True)
+    config = uvicorn.Config(app, log_level="warning", access_log=False, ws_max_size=BODY_LIMIT)
+    uvicorn.Server(config).run(sockets=[sock])
+    for live in registry.sessions.values():
+        live.session.close()
+    return EXIT_OK

@@ -1,0 +1,131 @@
+"""Dialogue logs: one JSONL format for simulated dialogues and live sessions (docs/serve.md, "Logs").
+
+A log is a file of JSON lines. Its first record says what was played:
+
+    {"record": "dialogue", "format": "rdsl-log", "version": 1, "game": "arm_imitation",
+     "source_hash": "…", "session": "000001", "seed": 0, "channels": "joint", "live": true,
+     "policy": "…/policy.npz" | null}
+
+Then one record per turn, in order:
+
+    {"record": "turn", "turn": 1, "state": 0, "form": "l01", "act": "Provide(GameInstructions)",
+     "utterance": "…", "said": ["Silence()"] | null, "heard": [{"channel": "speech",
+     "act": "Move(LeftArmUp)", "confidence": 0.82, "position": 0}, …], "perceived": ["…"],
+     "reward": -1.0 | null, "next_state": 3, "next_form": "l03", "done": false, "truncated": false}
+
+`said` is what the user did, where it is known: always in simulation, in a live session
+only when a person annotates it. `heard` is every recognition with its channel and
+confidence. A log replays: the game, seed and channels of its first record and the acts
+and recognitions of its turns give the same states again (`replay`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator
+
+from rdsl.compiler.game import CompiledGame
+from rdsl.runtime.env import DialogueEnv, TurnRecord
+
+FORMAT = "rdsl-log"
+VERSION = 1
+
+
+class LogError(Exception):
+    """A log that cannot be read or replayed; the message names the file and line."""
+
+
+def header(game: CompiledGame, *, session: str, seed: int, channels: str, live: bool,
+           policy: str | None = None) -> dict:
+    return {"record": "dialogue", "format": FORMAT, "version": VERSION, "game": game.name,
+            "source_hash": game.source_hash, "session": session, "seed": seed, "channels": channels,
+            "live": live, "policy": policy}
+
+
+def turn_record(env: DialogueEnv, rec: TurnRecord, utterance: str, said: list[str] | None) -> dict:
+    """The record of `env`'s last turn (`rec`), which took it to where it stands."""
+    m = env.model
+    return {
+        "record": "turn", "turn": env.turns, "state": rec.state, "form": m.forms[rec.form].name,
+        "act": m.system_acts[rec.act].label, "utterance": utterance, "said": said,
+        "heard": [{"channel": m.channels[r.channel].name, "act": m.user_acts[r.heard].label,
+                   "confidence": r.confidence, "position": r.position} for r in rec.recognitions],
+        "perceived": [m.user_acts[u].label for u in rec.perceived],
+        "reward": None if math.isnan(rec.reward) else rec.reward,
+        "next_state": env.state, "next_form": m.forms[env.form].name, "done": env.done, "truncated": env.truncated,
+    }
+
+
+class LogWriter:
+    """Appends records to one file, each flushed and fsynced before `write` returns: a record
+    written is a record kept, whatever happens to the process next."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._f = open(path, "ab")
+
+    def write(self, record: dict) -> None:
+        self._f.write(json.dumps(record, sort_keys=True, allow_nan=False).encode("utf-8") + b"\n")
+        self._f.flush()
+        os.fsync(self._f.fileno())
+
+    def close(self) -> None:
+        self._f.close()
+
+
+@dataclass
+class Log:
+    path: Path
+    header: dict
+    turns: list[dict]
+
+    @property
+    def done(self) -> bool:
+        return bool(self.turns) and bool(self.turns[-1].get("done"))
+
+
+def read_log(path: Path, game: CompiledGame | None = None) -> Log:
+    """A log's records. A last line cut short (the process died while writing it) is dropped: its
+    turn was never answered. Anything else malformed is a LogError naming the line."""
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise LogError(f"{path}: cannot read ({e.strerror})") from None
+    lines = data.split(b"\n")
+    complete = data.endswith(b"\n")
+    records = []
+    for n, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            records.append(json.loads(line))
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            if n == len(lines) and not complete:
+                break  # cut short
+            raise LogError(f"{path}:{n}: not a JSON record") from None
+    if not records or not isinstance(records[0], dict) or records[0].get("format") != FORMAT:
+        raise LogError(f"{path}:1: not an rdsl log (its first record is not an '{FORMAT}' header)")
+    head = records[0]
+    if head.get("version") != VERSION:
+        raise LogError(f"{path}:1: log format version {head.get('version')!r} is not {VERSION}")
+    if game is not None and head.get("source_hash") != game.source_hash:
+        raise LogError(f"{path}:1: a log of {head.get('game')!r} as another text was compiled, not of this "
+                       f"{game.name!r}")
+    turns = [r for r in records[1:] if isinstance(r, dict) and r.get("record") == "turn"]
+    for k, r in enumerate(turns, 1):
+        if r.get("turn") != k:
+            raise LogError(f"{path}: turn records out of order (record {k} says turn {r.get('turn')!r})")
+    return Log(path, head, turns)
+
+
+def iter_logs(directory: Path) -> Iterator[Path]:
+    yield from sorted(p for p in directory.glob("*.jsonl") if p.is_file())
+
+
+def heard_of(record: dict) -> list[dict[str, Any]]:
+    return [dict(h) for h in record.get("heard", [])]

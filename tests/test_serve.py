@@ -1,0 +1,198 @@
+"""`rdsl serve`: a real server process, reached over HTTP and WebSocket at 127.0.0.1."""
+
+from __future__ import annotations
+
+import json
+import random
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+
+import pytest
+
+pytest.importorskip("fastapi")
+pytest.importorskip("uvicorn")
+
+from rdsl.runtime import dialogue_log as L  # noqa: E402
+from rdsl.runtime.session import Session  # noqa: E402
+
+from runtime_helpers import ARM, game  # noqa: E402
+from serve_helpers import ROOT, TIMEOUT, Child, Server, wizard  # noqa: E402
+
+
+@pytest.fixture
+def server(tmp_path):
+    s = Server(str(ARM), "--log", str(tmp_path / "logs"))
+    yield s
+    s.stop()
+
+
+def play_to_the_end(server: Server, name: str, seed: int, limit: int = 200) -> dict:
+    child, rng = Child(random.Random(seed)), random.Random(seed + 1)
+    status, out = server.request("GET", f"/api/sessions/{name}")
+    step = out["step"]
+    for _ in range(limit):  # bounded: an arm game takes 23 turns this way
+        if step["done"]:
+            return step
+        act = wizard(step["allowed"], rng)
+        status, out = server.request("POST", f"/api/sessions/{name}/turns", {"heard": child.answer(act), "act": act})
+        assert status == 200, out
+        step = out["step"]
+    raise AssertionError("no end in sight")
+
+
+def test_a_robot_side_script_plays_a_whole_game_and_its_log_replays(server, tmp_path):
+    status, out = server.request("POST", "/api/sessions", {"policy": False, "seed": 5})
+    assert status == 201 and out["session"] == "000001" and out["step"]["turn"] == 0
+    step = play_to_the_end(server, "000001", 0)
+    assert step["goal"] and step["turn"] == 23 and step["act"] is None and step["reward"] is None
+    path = tmp_path / "logs" / "000001.jsonl"
+    log = L.read_log(path, game("arm"))
+    assert log.header["seed"] == 5 and log.header["live"] and len(log.turns) == 23 and log.done
+    assert [r["turn"] for r in log.turns] == list(range(1, 24))
+    status, text = server.request("GET", "/api/sessions/000001/log")
+    assert [json.loads(x) for x in text.splitlines()] == [log.header, *log.turns]
+    replayed = Session.resume(path, game("arm"))
+    assert replayed.current().state == step["state"] and replayed.done
+    replayed.close()
+
+
+def bad(server, name, body=None, raw=None):
+    before = server.request("GET", f"/api/sessions/{name}")[1]
+    status, out = server.request("POST", f"/api/sessions/{name}/turns", body, raw=raw)
+    after = server.request("GET", f"/api/sessions/{name}")[1]
+    assert after == before, "a refused turn changed the session"
+    return status, out["error"] if isinstance(out, dict) else out
+
+
+@pytest.mark.parametrize("body, raw, status, message", [
+    ({"heard": [{"channel": "radio", "act": "Silence()", "confidence": 0.5}]}, None, 400, "unknown channel 'radio'"),
+    ({"heard": [{"channel": "speech", "act": "Move(Jump)", "confidence": 0.5}]}, None, 400, "unknown user act"),
+    ({"heard": [{"channel": "gesture", "act": "Provide(YourTurn)", "confidence": 0.5}]}, None, 400,
+     "does not carry"),
+    ({"heard": [{"channel": "speech", "act": "Provide(YourTurn)", "confidence": 2}]}, None, 400, "not a number in [0, 1]"),
+    (None, b'{"heard": [{"channel": "speech", "act": "Provide(YourTurn)", "confidence": NaN}]}', 400,
+     "the confidence nan"),
+    ({"act": "Move(NodYes)"}, None, 400, "is not allowed in form l01"),
+    ({"act": "Dance()"}, None, 400, "unknown system act"),
+    ({"heard": 5}, None, 422, "heard: Input should be a valid list"),
+    ({"heard": [], "loud": True}, None, 422, "loud: Extra inputs are not permitted"),
+    ({"said": ["Nope()"]}, None, 400, "unknown user act 'Nope()'"),
+    (None, b"not json", 422, "JSON"),
+    (None, b"{" + b" " * 70_000 + b"}", 413, "the body is over 65536 bytes"),
+])
+def test_every_bad_request_is_a_4xx_that_changes_nothing(server, body, raw, status, message):
+    server.request("POST", "/api/sessions", {})
+    got, error = bad(server, "000001", body, raw)
+    assert (got, message in error) == (status, True), error
+
+
+def test_unknown_sessions_and_turns_after_the_end(server):
+    assert server.request("POST", "/api/sessions/000042/turns", {})[0] == 404
+    assert server.request("GET", "/api/sessions/000042")[0] == 404
+    status, out = server.request("POST", "/api/sessions", {"max_turns": 1})
+    status, out = server.request("POST", f"/api/sessions/{out['session']}/turns", {})
+    assert out["step"]["done"] and out["step"]["truncated"]
+    status, out = server.request("POST", "/api/sessions/000001/turns", {})
+    assert status == 409 and "the dialogue is over" in out["error"]
+    assert server.request("POST", "/api/sessions", {"channels": "smell"})[0] == 400
+    assert server.request("POST", "/api/sessions", {"seed": -1})[0] == 422
+    assert server.request("DELETE", "/api/sessions/000001")[0] == 204
+    assert server.request("GET", "/api/sessions/000001")[0] == 404
+
+
+def test_the_api_is_described_and_the_console_is_served(server):
+    status, schema = server.request("GET", "/openapi.json")
+    assert status == 200 and "/api/sessions/{name}/turns" in schema["paths"]
+    status, page = server.request("GET", "/")
+    assert status == 200 and "<title>rdsl console</title>" in page
+    assert "http://" not in page.replace("http://www.w3.org", "") and "https://" not in page  # nothing from outside
+    status, g = server.request("GET", "/api/game")
+    assert g["game"] == "arm_imitation" and {c["name"] for c in g["channels"]} == {"speech", "gesture"}
+
+
+def test_a_websocket_streams_turns_and_survives_a_bad_one(server):
+    from websockets.sync.client import connect
+
+    server.request("POST", "/api/sessions", {})
+    with connect(server.url.replace("http", "ws") + "/api/sessions/000001/ws", open_timeout=TIMEOUT) as ws:
+        ws.send(json.dumps({"heard": [{"channel": "radio", "act": "x", "confidence": 1}]}))
+        out = json.loads(ws.recv(timeout=TIMEOUT))
+        assert out["status"] == 400 and "unknown channel" in out["error"]
+        ws.send(json.dumps({"heard": []}))
+        out = json.loads(ws.recv(timeout=TIMEOUT))
+        assert out["session"] == "000001" and out["step"]["turn"] == 1
+    assert server.request("GET", "/api/sessions/000001")[1]["step"]["turn"] == 1
+
+
+def test_a_token_guards_every_request(tmp_path):
+    s = Server(str(ARM), "--token", "s3cret")
+    try:
+        assert s.request("GET", "/api/game")[0] == 401
+        assert s.request("GET", "/api/game", headers={"Authorization": "Bearer wrong"})[0] == 401
+        assert s.request("GET", "/api/game", headers={"Authorization": "Bearer s3cret"})[0] == 200
+        assert s.request("GET", "/?token=s3cret")[0] == 200
+        from websockets.exceptions import InvalidStatus, ConnectionClosed
+        from websockets.sync.client import connect
+
+        s.request("POST", "/api/sessions", {}, headers={"Authorization": "Bearer s3cret"})
+        with pytest.raises((InvalidStatus, ConnectionClosed)):
+            with connect(s.url.replace("http", "ws") + "/api/sessions/000001/ws", open_timeout=TIMEOUT) as ws:
+                ws.send("{}")
+                ws.recv(timeout=TIMEOUT)
+    finally:
+        s.stop()
+
+
+def test_it_listens_elsewhere_only_with_a_token():
+    r = subprocess.run([sys.executable, "-m", "rdsl.cli", "serve", str(ARM), "--host", "0.0.0.0", "--port", "0"],
+                       cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "refusing to listen on 0.0.0.0 without --token" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_a_killed_server_resumes_its_sessions_from_their_logs(tmp_path):
+    logs = tmp_path / "logs"
+    s = Server(str(ARM), "--log", str(logs))
+    child, rng = Child(random.Random(3)), random.Random(4)
+    try:
+        s.request("POST", "/api/sessions", {"seed": 9})
+        s.request("POST", "/api/sessions", {"seed": 10})
+        step = s.request("GET", "/api/sessions/000001")[1]["step"]
+        for _ in range(9):
+            act = wizard(step["allowed"], rng)
+            step = s.request("POST", "/api/sessions/000001/turns", {"heard": child.answer(act), "act": act})[1]["step"]
+        s.kill()  # SIGKILL mid-dialogue
+    finally:
+        s.stop()
+    with open(logs / "000001.jsonl", "ab") as f:
+        f.write(b'{"record": "turn", "turn": 10, "st')  # a record the dying server never finished
+    s = Server(str(ARM), "--log", str(logs))
+    try:
+        assert "2 session(s) resumed" in s.banner
+        again = s.request("GET", "/api/sessions/000001")[1]["step"]
+        assert again == step  # where it stood, proposal included
+        for _ in range(200):
+            if again["done"]:
+                break
+            act = wizard(again["allowed"], rng)
+            again = s.request("POST", "/api/sessions/000001/turns", {"heard": child.answer(act), "act": act})[1]["step"]
+        assert again["goal"]
+        assert s.request("POST", "/api/sessions", {})[1]["session"] == "000003"
+    finally:
+        s.stop()
+    log = L.read_log(logs / "000001.jsonl", game("arm"))
+    assert [r["turn"] for r in log.turns] == list(range(1, len(log.turns) + 1)) and log.done  # none lost, none twice
+    assert Session.resume(logs / "000001.jsonl", game("arm")).current().state == again["state"]
+
+
+def test_many_sessions_at_once_keep_apart(server, tmp_path):
+    """Ten clients at once, each a whole game: every log replays to its own session's end."""
+    names = [server.request("POST", "/api/sessions", {"policy": False})[1]["session"] for _ in range(10)]
+    with ThreadPoolExecutor(5) as pool:
+        ends = list(pool.map(lambda nk: play_to_the_end(server, nk[0], nk[1]), zip(names, range(10))))
+    for name, end in zip(names, ends):
+        assert end["goal"]
+        replayed = Session.resume(tmp_path / "logs" / f"{name}.jsonl", game("arm"))
+        assert replayed.current().state == end["state"]
+        replayed.close()
