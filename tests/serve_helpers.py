@@ -15,6 +15,7 @@ import urllib.request
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+ARM_PATH = ROOT / "games" / "arm_imitation.rdl"
 TIMEOUT = 10.0  # seconds, for any one request
 
 

@@ -60,7 +60,8 @@ class Registry:
         try:
             session = Session(self.game, agent, channels=channels or "joint",
                               seed=self.seed + self.count if seed is None else seed, max_turns=max_turns,
-                              log=log, name=name, policy_id=self.policy_id if agent is not None else None)
+                              log=log, name=name, policy_id=self.policy_id if agent is not None else None,
+                              sync=False)
             step = session.start()
         except SessionError as e:
             self.count -= 1
@@ -83,7 +84,7 @@ class Registry:
             log = L.read_log(path, self.game)
             used = log.header.get("policy")
             agent = self.agent if used is not None else None
-            session = Session.resume(path, self.game, agent, self.policy_id if used is not None else None)
+            session = Session.resume(path, self.game, agent, self.policy_id if used is not None else None, sync=False)
             self.sessions[session.name] = Live(session, session.current())
             if session.name.isdigit():
                 self.count = max(self.count, int(session.name))
@@ -94,7 +95,7 @@ class Registry:
 def create_app(registry: Registry, token: str | None = None, console: bool = True):
     from fastapi import Body, FastAPI, Request, WebSocket, WebSocketDisconnect
     from fastapi.exceptions import RequestValidationError
-    from fastapi.responses import HTMLResponse, JSONResponse, PlainTextResponse
+    from fastapi.responses import HTMLResponse, JSONResponse, PlainTextResponse, Response
     from pydantic import BaseModel, ConfigDict, Field
 
     class HeardIn(BaseModel):
@@ -129,14 +130,7 @@ def create_app(registry: Registry, token: str | None = None, console: bool = Tru
         given = given[7:] if given.lower().startswith("bearer ") else query.get("token", "")
         return hmac.compare_digest(given.encode(), token.encode())
 
-    @app.middleware("http")
-    async def guard(request: Request, call_next):
-        if not authorised(request.headers, request.query_params):
-            return JSONResponse({"error": "a bearer token is required (Authorization: Bearer …)"}, status_code=401)
-        length = request.headers.get("content-length")
-        if length is not None and (not length.isdigit() or int(length) > BODY_LIMIT):
-            return JSONResponse({"error": f"the body is over {BODY_LIMIT} bytes"}, status_code=413)
-        return await call_next(request)
+    app.add_middleware(Guard, authorised=authorised)
 
     @app.exception_handler(ApiError)
     async def api_error(request, e: ApiError):
@@ -151,16 +145,22 @@ def create_app(registry: Registry, token: str | None = None, console: bool = Tru
         return JSONResponse({"error": f"{where}: {first.get('msg', 'invalid')}" if where else first.get("msg", "invalid"),
                              "details": json.loads(json.dumps(e.errors(), default=str))}, status_code=422)
 
-    def play(live: Live, turn: TurnIn) -> dict:
+    def reply(content: dict, status: int = 200):
+        # the step is plain JSON already: FastAPI's encoder would walk it again, at a cost per turn
+        return Response(json.dumps(content), status_code=status, media_type="application/json")
+
+    async def play(live: Live, turn: dict) -> dict:
+        """One turn, answered once its log record is on disk (fsynced in a thread: other sessions go on)."""
         session = live.session
         try:
-            step = session.turn([h.model_dump(exclude_none=True) for h in turn.heard], act=turn.act, said=turn.said,
-                                simulate=turn.simulate)
+            step = session.turn(turn.get("heard", []), act=turn.get("act"), said=turn.get("said"),
+                                simulate=turn.get("simulate", False))
         except SessionError as e:
             raise ApiError(409 if "is over" in str(e) else 400, str(e)) from None
         except GameRuntimeError as e:
             raise ApiError(409, f"the game did something impossible at run time: {e}") from None
         live.step = step
+        await asyncio.to_thread(session.sync_log)
         return step.to_json()
 
     @app.get("/api/game")
@@ -168,23 +168,27 @@ def create_app(registry: Registry, token: str | None = None, console: bool = Tru
         return describe_game(registry)
 
     @app.post("/api/sessions", status_code=201)
-    async def new_session(body: SessionIn = Body(default_factory=SessionIn)) -> dict:
+    async def new_session(body: SessionIn = Body(default_factory=SessionIn)):
         name, live = registry.create(body.seed, body.channels, body.max_turns, body.policy)
-        return {"session": name, "step": live.step.to_json()}
+        return reply({"session": name, "step": live.step.to_json()}, 201)
 
     @app.get("/api/sessions")
     async def list_sessions() -> list[dict]:
         return [{"session": n, "turn": x.step.turn, "done": x.step.done} for n, x in registry.sessions.items()]
 
     @app.get("/api/sessions/{name}")
-    async def get_session(name: str) -> dict:
-        return {"session": name, "step": registry.get(name).step.to_json()}
+    async def get_session(name: str):
+        return reply({"session": name, "step": registry.get(name).step.to_json()})
 
-    @app.post("/api/sessions/{name}/turns")
-    async def take_turn(name: str, turn: TurnIn) -> dict:
+    # The body is read here, not by FastAPI's model: `Session.turn` checks every field of a turn, and
+    # validating twice costs more than the turn. The schema in /docs is still TurnIn's.
+    @app.post("/api/sessions/{name}/turns", openapi_extra={"requestBody": {
+        "required": True, "content": {"application/json": {"schema": TurnIn.model_json_schema()}}}})
+    async def take_turn(name: str, request: Request):
         live = registry.get(name)
+        turn = parse_turn(await request.body())
         async with live.lock:
-            return {"session": name, "step": play(live, turn)}
+            return reply({"session": name, "step": await play(live, turn)})
 
     @app.get("/api/sessions/{name}/log")
     async def get_log(name: str):
@@ -209,12 +213,9 @@ def create_app(registry: Registry, token: str | None = None, console: bool = Tru
                     if len(text) > BODY_LIMIT:
                         raise ApiError(413, f"the message is over {BODY_LIMIT} bytes")
                     live = registry.get(name)
-                    try:
-                        turn = TurnIn.model_validate_json(text)
-                    except ValueError as e:
-                        raise ApiError(422, str(e).splitlines()[0]) from None
+                    turn = parse_turn(text.encode())
                     async with live.lock:
-                        out = {"session": name, "step": play(live, turn)}
+                        out = {"session": name, "step": await play(live, turn)}
                 except ApiError as e:
                     out = {"error": str(e), "status": e.status}
                 await ws.send_text(json.dumps(out))
@@ -227,6 +228,83 @@ def create_app(registry: Registry, token: str | None = None, console: bool = Tru
             return console_html()
 
     return app
+
+
+TURN_FIELDS = ("heard", "act", "said", "simulate")
+
+
+def parse_turn(data: bytes) -> dict:
+    """A turn's body as a dict of its fields; what is in them, `Session.turn` checks."""
+    try:
+        turn = json.loads(data) if data.strip() else {}
+    except (ValueError, UnicodeDecodeError):
+        raise ApiError(422, "the body is not valid JSON") from None
+    if not isinstance(turn, dict):
+        raise ApiError(422, f"a turn is an object with the fields {', '.join(TURN_FIELDS)}")
+    extra = sorted(set(turn) - set(TURN_FIELDS))
+    if extra:
+        raise ApiError(422, f"{extra[0]}: not a field of a turn ({', '.join(TURN_FIELDS)})")
+    if not isinstance(turn.get("heard", []), list):
+        raise ApiError(422, "heard: a list of recognitions")
+    if not isinstance(turn.get("simulate", False), bool):
+        raise ApiError(422, "simulate: true or false")
+    act = turn.get("act")
+    if act is not None and not isinstance(act, str):
+        raise ApiError(422, "act: a system act's label")
+    return turn
+
+
+class Guard:
+    """Every HTTP request: the token, and a body of at most BODY_LIMIT bytes, as declared and as read.
+    (Plain ASGI: Starlette's BaseHTTPMiddleware costs more per request than a turn does.)"""
+
+    def __init__(self, app, authorised):
+        self.app, self.authorised = app, authorised
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        from starlette.datastructures import Headers, QueryParams
+
+        headers = Headers(scope=scope)
+        if not self.authorised(headers, QueryParams(scope.get("query_string", b""))):
+            return await _refuse(send, 401, "a bearer token is required (Authorization: Bearer …)")
+        length = headers.get("content-length")
+        if length is not None and (not length.isdigit() or int(length) > BODY_LIMIT):
+            return await _refuse(send, 413, f"the body is over {BODY_LIMIT} bytes")
+        seen = 0
+
+        async def limited():
+            nonlocal seen
+            message = await receive()
+            seen += len(message.get("body", b""))
+            if seen > BODY_LIMIT:
+                raise _TooLarge
+            return message
+
+        started = False
+
+        async def watch(message):
+            nonlocal started
+            started = started or message["type"] == "http.response.start"
+            await send(message)
+
+        try:
+            await self.app(scope, limited, watch)
+        except _TooLarge:
+            if not started:
+                await _refuse(send, 413, f"the body is over {BODY_LIMIT} bytes")
+
+
+class _TooLarge(Exception):
+    pass
+
+
+async def _refuse(send, status: int, message: str) -> None:
+    body = json.dumps({"error": message}).encode()
+    await send({"type": "http.response.start", "status": status,
+                "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]})
+    await send({"type": "http.response.body", "body": body})
 
 
 def describe_game(registry: Registry) -> dict:
@@ -291,6 +369,9 @@ def serve(app, host: str, port: int, registry: Registry, resumed: list[str]) -> 
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
     sock = socket.socket(family, socket.SOCK_STREAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    # answers go out as soon as they are written (accepted sockets inherit it on Linux): without it,
+    # a response written in two parts waits for the client's delayed ACK, some 40 ms
+    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     try:
         sock.bind((host, port))
     except OSError as e:

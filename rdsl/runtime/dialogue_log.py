@@ -62,17 +62,24 @@ def turn_record(env: DialogueEnv, rec: TurnRecord, utterance: str, said: list[st
 
 class LogWriter:
     """Appends records to one file, each flushed and fsynced before `write` returns: a record
-    written is a record kept, whatever happens to the process next."""
+    written is a record kept, whatever happens to the process next. With `sync=False`, `write`
+    only flushes, and the caller fsyncs (`sync()`) before it tells anyone the turn was taken."""
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, sync: bool = True):
         self.path = path
+        self.sync_each = sync
         path.parent.mkdir(parents=True, exist_ok=True)
         self._f = open(path, "ab")
 
     def write(self, record: dict) -> None:
         self._f.write(json.dumps(record, sort_keys=True, allow_nan=False).encode("utf-8") + b"\n")
         self._f.flush()
-        os.fsync(self._f.fileno())
+        if self.sync_each:
+            os.fsync(self._f.fileno())
+
+    def sync(self) -> None:
+        if not self._f.closed:
+            os.fsync(self._f.fileno())
 
     def close(self) -> None:
         self._f.close()

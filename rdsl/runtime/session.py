@@ -113,7 +113,8 @@ class Session:
 
     def __init__(self, game: CompiledGame | str | Path, policy: QAgent | str | Path | None = None,
                  channels: str | None = "joint", seed: int = 0, max_turns: int | None = None,
-                 log: str | Path | None = None, name: str = "session", policy_id: str | None = None):
+                 log: str | Path | None = None, name: str = "session", policy_id: str | None = None,
+                 sync: bool = True):
         """`log`: a file every turn is appended to (docs/serve.md, "Logs"), flushed and fsynced per turn.
         `policy_id` names the policy in the log (a path or a hash), so a resumed session can check it."""
         self.game = game if isinstance(game, CompiledGame) else _load_game(Path(game))
@@ -124,6 +125,7 @@ class Session:
         self.policy_id = policy_id if policy is not None else None
         self.name = name
         self.log_path = Path(log) if log is not None else None
+        self.sync = sync  # False: the caller fsyncs the log (sync_log) before it answers
         self._log: L.LogWriter | None = None
         self.channels = channels or "joint"
         self.max_turns = max_turns
@@ -137,6 +139,8 @@ class Session:
         self.channel_index = {c.name: i for i, c in enumerate(m.channels)}
         self.user_index = {a.label: i for i, a in enumerate(m.user_acts)}
         self.system_index = {a.label: i for i, a in enumerate(m.system_acts)}
+        self.system_labels = [a.label for a in m.system_acts]
+        self.user_labels = [a.label for a in m.user_acts]
         self._next: int | None = None
         self._agent_rng = None
         self._started = False
@@ -152,8 +156,9 @@ class Session:
         self._next = self._propose()
         self.records = [self.header()]  # the log so far, as it is written
         if self.log_path is not None:
-            self._log = L.LogWriter(self.log_path)
+            self._log = L.LogWriter(self.log_path)  # the header is always synced at once
             self._log.write(self.records[0])
+            self._log.sync_each = self.sync
         return self._step(None)
 
     def header(self) -> dict:
@@ -198,7 +203,7 @@ class Session:
 
     @classmethod
     def resume(cls, path: str | Path, game: CompiledGame, policy: QAgent | None = None,
-               policy_id: str | None = None) -> "Session":
+               policy_id: str | None = None, sync: bool = True) -> "Session":
         """The session a log records, replayed turn by turn to where it stood, its log appended to from
         there. The log must be of this game, and of this policy."""
         path = Path(path)
@@ -222,8 +227,14 @@ class Session:
             raise L.LogError(f"{path}: does not replay: {e}") from None
         _truncate_partial_line(path)
         session.log_path = path
-        session._log = L.LogWriter(path)
+        session.sync = sync
+        session._log = L.LogWriter(path, sync=sync)
         return session
+
+    def sync_log(self) -> None:
+        """Put what the log holds on disk (a session made with sync=False)."""
+        if self._log is not None:
+            self._log.sync()
 
     def close(self) -> None:
         if self._log is not None:
@@ -235,7 +246,8 @@ class Session:
         return self._started and self.env.done
 
     def allowed(self) -> list[str]:
-        return [self.game.system_acts[a] for a in self.env.allowed()] if self._started and not self.env.done else []
+        labels = self.system_labels
+        return [labels[a] for a in self.env.allowed()] if self._started and not self.env.done else []
 
     # ------------------------------------------------------------ checking what comes in
     def _check_act(self, act: str | int) -> int:
@@ -317,9 +329,9 @@ class Session:
         if self.agent is not None and not env.done:
             values = self.agent.q.get(env.state)
             allowed = self.agent.allowed[env.form]
-            q = {g.system_acts[a]: (float(values[i]) if values is not None else 0.0) for i, a in enumerate(allowed)}
+            q = {self.system_labels[a]: (float(values[i]) if values is not None else 0.0) for i, a in enumerate(allowed)}
         last = env.history[-1] if env.history else None
-        perceived = tuple(g.user_acts[u] for u in last.perceived) if last else ()
+        perceived = tuple(self.user_labels[u] for u in last.perceived) if last else ()
         return Step(env.turns, act, env.state, g.form_names[env.form], beliefs(env), q, env.done,
                     env.done and not env.truncated, env.truncated, reward, perceived, fields(env), tuple(self.allowed()))
 

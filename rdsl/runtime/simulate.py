@@ -10,21 +10,27 @@ from rdsl.compiler.game import CompiledGame
 from rdsl.runtime.agent import QAgent
 from rdsl.runtime.env import DialogueEnv
 from rdsl.runtime.train import streams
-from rdsl.semantics.templates import render
+from rdsl.semantics.templates import render, template_names
 
 
 def utterance(env: DialogueEnv, side: str, index: int) -> str:
+    """The act's template rendered with the values it names (only those are worked out)."""
     m = env.model
     act = (m.system_acts if side == "system" else m.user_acts)[index]
     if act.template is None:
         return ""
-    values = dict(m.consts)
-    values.update(env.ctx.vars)
+    names = template_names(act.template)
+    if not names:
+        return act.template
+    values = {k: v for k, v in m.consts if k in names}
+    values.update((k, v) for k, v in env.ctx.vars.items() if k in names)
     for p in m.predicates:
-        vals = [m.fields[i].domain.value(env.ctx.fields[i]) for i in p.fields]
-        values[p.name] = vals[0] if len(vals) == 1 else tuple(vals)
+        if p.name in names:
+            vals = [m.fields[i].domain.value(env.ctx.fields[i]) for i in p.fields]
+            values[p.name] = vals[0] if len(vals) == 1 else tuple(vals)
     for name, tracker in env.ctx.beliefs.items():
-        values[name] = " ".join(map(str, tracker.estimate()))
+        if name in names:
+            values[name] = " ".join(map(str, tracker.estimate()))
     for param, arg in zip(act.params, act.args):
         if param:
             values[param] = arg

@@ -55,15 +55,22 @@ def check_template(text: str, names: Iterable[str]) -> list[tuple[str, str | Non
     return problems
 
 
-def template_names(text: str) -> set[str]:
+@functools.lru_cache(maxsize=1024)
+def template_names(text: str) -> frozenset[str]:
     """The names a template reads (none when it does not parse: that is reported on its own)."""
     from jinja2 import TemplateSyntaxError, meta
 
     try:
-        return set(meta.find_undeclared_variables(environment().parse(text)))
+        return frozenset(meta.find_undeclared_variables(environment().parse(text)))
     except TemplateSyntaxError:
-        return set()
+        return frozenset()
 
 
 def render(text: str, values: dict[str, Any]) -> str:
-    return environment().from_string(text).render(**values)
+    return _compiled(text).render(**values)
+
+
+@functools.lru_cache(maxsize=1024)
+def _compiled(text: str):
+    """A template compiled once: compiling costs some 0.3 ms, rendering a few µs (a live turn renders two)."""
+    return environment().from_string(text)
