@@ -101,7 +101,7 @@ def create_app(registry: Registry, token: str | None = None, console: bool = Tru
     class HeardIn(BaseModel):
         model_config = ConfigDict(extra="forbid")
         channel: str = Field(description="a channel of the game")
-        act: str = Field(description="the user act recognised, as a label: Move(LeftArmUp)")
+        act: str = Field(description="the user act recognised, as a label such as Answer(yes)")
         confidence: float = Field(description="the recogniser's confidence, in [0, 1]")
         args: list[Any] | None = Field(default=None, description="the act's arguments, when `act` is a name")
         position: int | None = Field(default=None, description="its place in the user's turn (default: per channel)")

@@ -2,22 +2,21 @@
 
 A log is a file of JSON lines. Its first record says what was played:
 
-    {"record": "dialogue", "format": "rdsl-log", "version": 1, "game": "arm_imitation",
+    {"record": "dialogue", "format": "rdsl-log", "version": 1, "game": "quiz",
      "source_hash": "…", "session": "000001", "seed": 0, "channels": "joint", "live": true,
-     "policy": "…/policy.npz" | null}
+     "policy": "policy.npz" | null, "max_turns": 20}
 
 Then one record per turn, in order:
 
-    {"record": "turn", "turn": 1, "state": 0, "form": "l01", "act": "Provide(GameInstructions)",
-     "utterance": "…", "said": ["Silence()"] | null, "heard": [{"channel": "speech",
-     "act": "Move(LeftArmUp)", "confidence": 0.82, "position": 0}, …], "perceived": ["…"],
-     "reward": -1.0 | null, "next_state": 3, "next_form": "l03", "done": false, "truncated": false}
+    {"record": "turn", "turn": 1, "state": 0, "form": "f01", "act": "Ask(Capital)",
+     "utterance": "…", "said": ["Answer(Rome)"] | null, "heard": [{"channel": "speech",
+     "act": "Answer(Rome)", "confidence": 0.82, "position": 0}, …], "perceived": ["…"],
+     "reward": -1.0 | null, "next_state": 3, "next_form": "f02", "done": false, "truncated": false}
 
 `said` is what the user did, where it is known: always in simulation, in a live session
 only when a person annotates it. `heard` is every recognition with its channel and
 confidence. A log replays: the game, seed and channels of its first record and the acts
-and recognitions of its turns give the same states again (`replay`).
-"""
+and recognitions of its turns give the same states again (`Session.resume`)."""
 
 from __future__ import annotations
 
