@@ -66,7 +66,9 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--channels", default="joint", metavar="C")
     s.add_argument("--max-turns", type=_count, default=None, metavar="N")
     s.add_argument("--unbind", action="append", default=[], metavar="FIELD")
-    s.add_argument("--json", action="store_true", help="print the dialogues as JSON")
+    s.add_argument("--json", action="store_true",
+                   help="print the dialogues as log records, one JSON object per line (docs/serve.md, \"Logs\")")
+    s.add_argument("--log", metavar="DIR", help="write each dialogue's log to DIR/<n>.jsonl (the same records)")
     _backend_flag(s, "dialogues printed turn by turn always run on the interpreter, which gives the same dialogues")
 
     e = sub.add_parser("experiment", help="the paper's Section 4.3: joint, speech-only and gesture-only beliefs over seeds",
@@ -465,18 +467,29 @@ def cmd_simulate(args) -> int:
         except PolicyError as e:
             print(f"rdsl: {e}", file=sys.stderr)
             return EXIT_ERROR
-    dialogues = []
     seed = _seed(game, args)
     for i in range(args.n):
+        if args.json or args.log:
+            from rdsl.runtime import dialogue_log as L
+            from rdsl.runtime.simulate import dialogue_log
+
+            name = f"{i + 1:06d}"
+            records = list(dialogue_log(game, agent, seed + i, args.channels, args.max_turns, name,
+                                        Path(args.policy).name if args.policy else None))
+            if args.log:
+                writer = L.LogWriter(Path(args.log) / f"{name}.jsonl", sync=False)
+                for r in records:
+                    writer.write(r)
+                writer.sync()
+                writer.close()
+            if args.json:
+                for r in records:
+                    print(json.dumps(r, sort_keys=True))
+            continue
         rows = dialogue_rows(game, agent, seed + i, args.channels, args.max_turns)
-        if args.json:
-            dialogues.append(list(rows))
-        else:
-            print(f"== dialogue {i + 1} (seed {seed + i}) ==")
-            for line in format_rows(rows, max(len(f.name) for f in game.model.forms)):
-                print(line)
-    if args.json:
-        print(json.dumps({"game": game.name, "dialogues": dialogues}, indent=2))
+        print(f"== dialogue {i + 1} (seed {seed + i}) ==")
+        for line in format_rows(rows, max(len(f.name) for f in game.model.forms)):
+            print(line)
     return EXIT_OK
 
 

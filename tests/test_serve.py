@@ -202,3 +202,24 @@ def test_many_sessions_at_once_keep_apart(server, tmp_path):
         replayed = Session.resume(tmp_path / "logs" / f"{name}.jsonl", game("arm"))
         assert replayed.current().state == end["state"]
         replayed.close()
+
+
+def test_simulated_dialogues_are_logged_in_the_same_format(tmp_path):
+    """`rdsl simulate --json` prints the records `--log DIR` writes: the live sessions' format, with
+    what the user said always known. The arm game's robot draws nothing, so a simulated log replays
+    as a live session to the same states."""
+    args = [sys.executable, "-m", "rdsl.cli", "simulate", str(ARM), "-n", "2", "--seed", "4"]
+    printed = subprocess.run(args + ["--json"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert printed.returncode == 0, printed.stderr
+    records = [json.loads(line) for line in printed.stdout.splitlines()]
+    assert [r["record"] for r in records].count("dialogue") == 2
+    subprocess.run(args + ["--log", str(tmp_path)], cwd=ROOT, check=True, capture_output=True, timeout=120)
+    logs = [L.read_log(tmp_path / f"00000{k}.jsonl", game("arm")) for k in (1, 2)]
+    assert [r for log in logs for r in (log.header, *log.turns)] == records
+    for k, log in enumerate(logs):
+        assert log.header["seed"] == 4 + k and not log.header["live"] and log.done
+        assert all(isinstance(r["said"], list) for r in log.turns)
+        assert sum(len(r["heard"]) for r in log.turns) > 0
+        replayed = Session.resume(log.path, game("arm"))
+        assert replayed.current().state == log.turns[-1]["next_state"]
+        replayed.close()

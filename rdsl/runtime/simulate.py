@@ -71,6 +71,32 @@ def dialogue_rows(game: CompiledGame, agent: QAgent | None, seed: int, channels:
            "reward": float(sum(r.reward for r in env.history))}
 
 
+def dialogue_log(game: CompiledGame, agent: QAgent | None, seed: int, channels: str = "joint",
+                 max_turns: int | None = None, name: str = "000001", policy: str | None = None) -> Iterator[dict]:
+    """One simulated dialogue as log records (rdsl.runtime.dialogue_log): its header, then each turn
+    with what the user said, what each channel heard with which confidence, and what the robot did."""
+    from rdsl.runtime import dialogue_log as L
+
+    env = DialogueEnv(game, channels, max_turns=max_turns, trace=True)
+    env_rng, agent_rng = streams(seed)
+    state = env.reset(env_rng)
+    head = L.header(game, session=name, seed=seed, channels=channels or "joint", live=False, policy=policy)
+    head["max_turns"] = env.max_turns
+    yield head
+    labels = [a.label for a in game.model.user_acts]
+    done = False
+    while not done:
+        if agent is None:
+            acts = env.allowed()
+            act = int(acts[agent_rng.integers(len(acts))])
+        else:
+            act = agent.choose(state, env.form, agent_rng, explore=False)
+        spoken = utterance(env, "system", act)
+        state, _, done = env.step(act)
+        rec = env.history[-1]
+        yield L.turn_record(env, rec, spoken, [labels[u] for u in rec.said])
+
+
 def _belief_text(tracker) -> str:
     parts = []
     for post in tracker.posteriors():
