@@ -133,3 +133,23 @@ def test_a_person_plays_the_child_through_a_whole_arm_game(tmp_path):
     assert len(log.turns) == 23 and log.done
     assert [r["said"] for r in log.turns] == said  # the person's acts, annotated
     assert all(h["confidence"] == 0.9 for r in log.turns for h in r["heard"])  # the sliders' default
+
+
+def test_a_session_already_there_opens_with_the_page(tmp_path):
+    """After a restart, the sessions the server resumed are there when the page loads: the one shown
+    in the menu is shown on the page, and a turn can be sent at once."""
+    server = Server(str(ARM))
+    driver = None
+    try:
+        status, out = server.request("POST", "/api/sessions", {})
+        driver = browser()
+        driver.get(server.url + "/")
+        page = Console(driver)
+        page.wait.until(lambda d: page.status().startswith("session 000001"))
+        assert page.css("#act")[0].text == out["step"]["act"]["label"]
+        page.css("#silence")[0].click()
+        page.wait.until(lambda d: page.turn_number() == "1")
+    finally:
+        if driver is not None:
+            driver.quit()
+        server.stop()

@@ -223,3 +223,148 @@ def test_simulated_dialogues_are_logged_in_the_same_format(tmp_path):
         replayed = Session.resume(log.path, game("arm"))
         assert replayed.current().state == log.turns[-1]["next_state"]
         replayed.close()
+
+
+# ---------------------------------------------------------------- what a review found (session 4)
+@pytest.mark.parametrize("heard, said, message", [
+    ([{"channel": "speech", "act": "Move", "args": 5, "confidence": 0.5}], None, "args is a list of the act's arguments"),
+    ([{"channel": "speech", "act": "Move", "args": True, "confidence": 0.5}], None, "args is a list"),
+    ([{"channel": "speech", "act": "Move", "args": "LeftArmUp", "confidence": 0.5}], None, "args is a list"),
+    ([{"channel": "speech", "act": "Move", "args": [["LeftArmUp"]], "confidence": 0.5}], None, "args is a list"),
+    ([], [{"x": 1}], "said 0: unknown user act"),
+    ([], [["Silence()"]], "said 0: unknown user act"),
+])
+def test_odd_types_in_a_turn_are_4xx_not_500(server, heard, said, message):
+    server.request("POST", "/api/sessions", {})
+    status, error = bad(server, "000001", {"heard": heard, "said": said})
+    assert status == 400 and message in error, error
+
+
+def test_a_websocket_answers_binary_oversized_and_odd_messages_and_stays_open(server):
+    from websockets.sync.client import connect
+
+    server.request("POST", "/api/sessions", {})
+    with connect(server.url.replace("http", "ws") + "/api/sessions/000001/ws", open_timeout=TIMEOUT,
+                 max_size=None) as ws:
+        for message, status in [(b"\x00\x01", 415), ("{" + " " * 70_000 + "}", 413),
+                                (json.dumps({"heard": [{"channel": "speech", "act": "Move", "args": 5,
+                                                        "confidence": 0.5}]}), 400),
+                                (json.dumps({"said": [{"x": 1}]}), 400), ("[]", 422)]:
+            ws.send(message)
+            out = json.loads(ws.recv(timeout=TIMEOUT))
+            assert out["status"] == status, out
+        ws.send(json.dumps({"heard": []}))
+        assert json.loads(ws.recv(timeout=TIMEOUT))["step"]["turn"] == 1
+
+
+def test_other_sites_and_other_hosts_cannot_drive_a_tokenless_server(server):
+    from websockets.exceptions import InvalidStatus
+    from websockets.sync.client import connect
+
+    server.request("POST", "/api/sessions", {})
+    turn = json.dumps({"heard": []}).encode()
+    status, out = server.request("POST", "/api/sessions/000001/turns", raw=turn, headers={"Content-Type": "text/plain"})
+    assert status == 415, out
+    status, out = server.request("POST", "/api/sessions/000001/turns", raw=turn,
+                                 headers={"Origin": "http://evil.example"})
+    assert status == 403 and "another site" in out["error"]
+    status, out = server.request("GET", "/api/sessions/000001/log", headers={"Host": "attacker.example:80"})
+    assert status == 403 and "this machine only" in out["error"]
+    with pytest.raises(InvalidStatus):
+        with connect(server.url.replace("http", "ws") + "/api/sessions/000001/ws", open_timeout=TIMEOUT,
+                     origin="http://evil.example"):
+            pass
+    assert server.request("GET", "/api/sessions/000001")[1]["step"]["turn"] == 0  # none of it took a turn
+    own = server.url  # the console's own origin is welcome
+    assert server.request("POST", "/api/sessions/000001/turns", {"heard": []}, headers={"Origin": own})[0] == 200
+
+
+def test_a_turn_sent_again_after_a_lost_answer_is_not_taken_twice(server, tmp_path):
+    server.request("POST", "/api/sessions", {})
+    first = server.request("POST", "/api/sessions/000001/turns", {"heard": [], "turn": 1})[1]["step"]
+    again = server.request("POST", "/api/sessions/000001/turns", {"heard": [], "turn": 1})[1]["step"]
+    assert again == first and first["turn"] == 1
+    status, out = server.request("POST", "/api/sessions/000001/turns", {"heard": [], "turn": 5})
+    assert status == 409 and "is not the next turn (2)" in out["error"]
+    assert len(L.read_log(tmp_path / "logs" / "000001.jsonl", game("arm")).turns) == 1
+
+
+def test_closed_finished_and_broken_logs_are_not_resumed(tmp_path):
+    logs = tmp_path / "logs"
+    s = Server(str(ARM), "--log", str(logs))
+    try:
+        for _ in range(3):
+            s.request("POST", "/api/sessions", {"max_turns": 2})
+        s.request("POST", "/api/sessions/000002/turns", {})
+        s.request("POST", "/api/sessions/000002/turns", {})  # finished (the turn limit)
+        assert s.request("DELETE", "/api/sessions/000003")[0] == 204
+        assert s.request("POST", "/api/sessions/000003/turns", {})[0] == 404
+    finally:
+        s.stop()
+    (logs / "000009.jsonl").write_bytes(b"")  # a file some crash left empty
+    unterminated = (logs / "000001.jsonl").read_bytes() + json.dumps({"record": "turn", "turn": 1}).encode()
+    (logs / "000001.jsonl").write_bytes(unterminated)  # a whole record without its newline: never answered
+    s = Server(str(ARM), "--log", str(logs))
+    try:
+        assert "1 session(s) resumed" in s.banner
+        assert [x["session"] for x in s.request("GET", "/api/sessions")[1]] == ["000001"]
+        assert s.request("GET", "/api/sessions/000001")[1]["step"]["turn"] == 0
+        assert s.request("POST", "/api/sessions", {})[1]["session"] == "000010"  # after every log there
+        s.request("POST", "/api/sessions/000001/turns", {})
+    finally:
+        s.stop()
+    log = L.read_log(logs / "000001.jsonl", game("arm"))
+    assert [r["turn"] for r in log.turns] == [1]  # the unterminated record dropped on disk too
+    assert L.read_log(logs / "000003.jsonl").closed
+
+
+def test_every_error_has_the_same_shape(server):
+    status, out = server.request("GET", "/api/nothing-here")
+    assert status == 404 and "error" in out
+    status, out = server.request("PUT", "/api/sessions")
+    assert status == 405 and "error" in out
+    import http.client
+
+    host, port = server.url.removeprefix("http://").split(":")
+    conn = http.client.HTTPConnection(host, int(port), timeout=TIMEOUT)
+    conn.putrequest("POST", "/api/sessions")
+    conn.putheader("Content-Type", "application/json")
+    conn.putheader("Transfer-Encoding", "chunked")
+    conn.endheaders()
+    chunk = b"{" + b" " * 124_000 + b"}"
+    conn.send(f"{len(chunk):x}\r\n".encode() + chunk + b"\r\n0\r\n\r\n")
+    r = conn.getresponse()
+    assert r.status == 413 and "error" in json.loads(r.read())
+    conn.close()
+
+
+def test_the_api_docs_carry_the_token(tmp_path):
+    s = Server(str(ARM), "--token", "t0k")
+    try:
+        status, page = s.request("GET", "/docs?token=t0k")
+        assert status == 200 and "/openapi.json?token=t0k" in page
+        assert s.request("GET", "/openapi.json?token=t0k")[0] == 200
+    finally:
+        s.stop()
+
+
+def test_a_session_resumes_only_with_the_policy_that_played_it(tmp_path):
+    for k in (1, 2):
+        r = subprocess.run([sys.executable, "-m", "rdsl.cli", "train", str(ARM), "--dialogues", "200", "--seed", str(k),
+                            "--out", str(tmp_path / f"p{k}")], cwd=ROOT, capture_output=True, timeout=120)
+        assert r.returncode == 0, r.stderr
+    policy = tmp_path / "policy.npz"
+    policy.write_bytes((tmp_path / "p1" / "policy.npz").read_bytes())
+    logs = tmp_path / "logs"
+    s = Server(str(ARM), "--log", str(logs), "--policy", str(policy))
+    try:
+        s.request("POST", "/api/sessions", {})
+        s.request("POST", "/api/sessions/000001/turns", {})
+    finally:
+        s.stop()
+    policy.write_bytes((tmp_path / "p2" / "policy.npz").read_bytes())  # retrained, same name
+    s = Server(str(ARM), "--log", str(logs), "--policy", str(policy))
+    try:
+        assert "resumed" not in s.banner and s.request("GET", "/api/sessions")[1] == []
+    finally:
+        s.stop()

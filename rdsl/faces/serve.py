@@ -8,6 +8,7 @@ Every bad request gets a 4xx with a message and leaves its session as it was.
 
 
 import asyncio
+import hashlib
 import hmac
 import json
 import socket
@@ -15,6 +16,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+from urllib.parse import quote
 
 from rdsl.compiler.game import CompiledGame
 from rdsl.runtime import dialogue_log as L
@@ -48,11 +50,13 @@ class Registry:
         self.game, self.agent, self.policy_id, self.log_dir, self.seed = game, agent, policy_id, log_dir, seed
         self.sessions: dict[str, Live] = {}
         self.count = 0
+        self.skipped: list[str] = []  # logs a restart did not resume, and why
 
     def create(self, seed: int | None = None, channels: str | None = None, max_turns: int | None = None,
                use_policy: bool = True) -> tuple[str, Live]:
-        if len(self.sessions) >= MAX_SESSIONS:
-            raise ApiError(503, f"the server holds {MAX_SESSIONS} sessions; close some (DELETE) first")
+        open_now = sum(not x.session.done for x in self.sessions.values())
+        if open_now >= MAX_SESSIONS:
+            raise ApiError(503, f"the server holds {MAX_SESSIONS} open sessions; close some (DELETE) first")
         self.count += 1
         name = f"{self.count:06d}"
         agent = self.agent if use_policy else None
@@ -64,7 +68,6 @@ class Registry:
                               sync=False)
             step = session.start()
         except SessionError as e:
-            self.count -= 1
             raise ApiError(400, str(e)) from None
         live = self.sessions[name] = Live(session, step)
         return name, live
@@ -76,26 +79,37 @@ class Registry:
         return live
 
     def resume(self) -> list[str]:
-        """Every session whose log is in the log folder, replayed to where it stood."""
+        """The open sessions whose logs are in the log folder, replayed to where they stood. Finished
+        and closed sessions stay on disk only; a log that cannot be replayed is skipped and named."""
         if self.log_dir is None or not self.log_dir.is_dir():
             return []
         resumed = []
         for path in L.iter_logs(self.log_dir):
-            log = L.read_log(path, self.game)
-            used = log.header.get("policy")
-            agent = self.agent if used is not None else None
-            session = Session.resume(path, self.game, agent, self.policy_id if used is not None else None, sync=False)
+            if path.stem.isdigit():  # new sessions are numbered after every log there, resumed or not
+                self.count = max(self.count, int(path.stem))
+            try:
+                log = L.read_log(path, self.game)
+                if log.done or log.closed:
+                    continue
+                used = log.header.get("policy")
+                if used is not None and used != self.policy_id:
+                    raise L.LogError(f"{path}:1: played with policy {used!r}; this server has "
+                                     f"{self.policy_id or 'none'}")
+                agent = self.agent if used is not None else None
+                session = Session.resume(path, self.game, agent, used, sync=False)
+            except L.LogError as e:
+                self.skipped.append(str(e))
+                continue
             self.sessions[session.name] = Live(session, session.current())
-            if session.name.isdigit():
-                self.count = max(self.count, int(session.name))
             resumed.append(session.name)
         return resumed
 
 
 def create_app(registry: Registry, token: str | None = None, console: bool = True):
-    from fastapi import Body, FastAPI, Request, WebSocket, WebSocketDisconnect
+    from fastapi import FastAPI, Request, WebSocket
     from fastapi.exceptions import RequestValidationError
     from fastapi.responses import HTMLResponse, JSONResponse, PlainTextResponse, Response
+    from starlette.exceptions import HTTPException as StarletteHTTPException
     from pydantic import BaseModel, ConfigDict, Field
 
     class HeardIn(BaseModel):
@@ -112,6 +126,8 @@ def create_app(registry: Registry, token: str | None = None, console: bool = Tru
         act: str | None = Field(default=None, description="the act the robot performed (default: the proposed one)")
         said: list[str] | None = Field(default=None, description="what the user did, when a person knows it")
         simulate: bool = Field(default=False, description="the game's channels hear `said`, as in simulation")
+        turn: int | None = Field(default=None, description="the number this turn will have (the step's turn + 1): "
+                                 "sent again after a lost answer, it is answered with the step it took, not taken twice")
 
     class SessionIn(BaseModel):
         model_config = ConfigDict(extra="forbid")
@@ -120,21 +136,18 @@ def create_app(registry: Registry, token: str | None = None, console: bool = Tru
         max_turns: int | None = Field(default=None, ge=1, le=100_000)
         policy: bool = Field(default=True, description="false: the robot proposes acts at random (a wizard's session)")
 
-    app = FastAPI(title=f"rdsl serve: {registry.game.name}", version=str(L.VERSION),
+    app = FastAPI(title=f"rdsl serve: {registry.game.name}", version=str(L.VERSION), docs_url=None,
                   description="Live dialogues of a compiled rdsl game (docs/serve.md).")
 
-    def authorised(headers, query) -> bool:
-        if token is None:
-            return True
-        given = headers.get("authorization", "")
-        given = given[7:] if given.lower().startswith("bearer ") else query.get("token", "")
-        return hmac.compare_digest(given.encode(), token.encode())
-
-    app.add_middleware(Guard, authorised=authorised)
+    app.add_middleware(Guard, token=token)
 
     @app.exception_handler(ApiError)
     async def api_error(request, e: ApiError):
         return JSONResponse({"error": str(e)}, status_code=e.status)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def http_error(request, e: StarletteHTTPException):  # unknown routes, wrong methods: the same shape
+        return JSONResponse({"error": str(e.detail)}, status_code=e.status_code)
 
     @app.exception_handler(RequestValidationError)
     async def invalid(request, e: RequestValidationError):
@@ -150,8 +163,18 @@ def create_app(registry: Registry, token: str | None = None, console: bool = Tru
         return Response(json.dumps(content), status_code=status, media_type="application/json")
 
     async def play(live: Live, turn: dict) -> dict:
-        """One turn, answered once its log record is on disk (fsynced in a thread: other sessions go on)."""
+        """One turn, answered once its log record is on disk (fsynced in a thread: other sessions go on).
+        The caller holds the session's lock."""
         session = live.session
+        if session.closed:
+            raise ApiError(404, f"no session {session.name!r} (it was closed)")
+        number = turn.get("turn")
+        if number is not None:
+            now = live.step.turn
+            if number == now and now > 0:  # the answer to this turn was lost: the same answer again
+                return live.step.to_json()
+            if number != now + 1:
+                raise ApiError(409, f"turn {number} is not the next turn ({now + 1})")
         try:
             step = session.turn(turn.get("heard", []), act=turn.get("act"), said=turn.get("said"),
                                 simulate=turn.get("simulate", False))
@@ -167,8 +190,19 @@ def create_app(registry: Registry, token: str | None = None, console: bool = Tru
     async def describe() -> dict:
         return describe_game(registry)
 
-    @app.post("/api/sessions", status_code=201)
-    async def new_session(body: SessionIn = Body(default_factory=SessionIn)):
+    @app.post("/api/sessions", status_code=201, openapi_extra={"requestBody": {
+        "content": {"application/json": {"schema": SessionIn.model_json_schema()}}}})
+    async def new_session(request: Request):
+        data = await request.body()
+        try:
+            body = SessionIn.model_validate_json(data) if data.strip() else SessionIn()
+        except ValueError as e:
+            errors = getattr(e, "errors", lambda: [])()
+            first = errors[0] if errors else {}
+            if first.get("type") == "json_invalid":
+                raise ApiError(422, "the body is not valid JSON") from None
+            where = ".".join(str(x) for x in first.get("loc", ()))
+            raise ApiError(422, f"{where}: {first.get('msg', 'invalid')}" if where else str(e)) from None
         name, live = registry.create(body.seed, body.channels, body.max_turns, body.policy)
         return reply({"session": name, "step": live.step.to_json()}, 201)
 
@@ -197,30 +231,46 @@ def create_app(registry: Registry, token: str | None = None, console: bool = Tru
 
     @app.delete("/api/sessions/{name}", status_code=204)
     async def close_session(name: str):
-        registry.get(name).session.close()
-        del registry.sessions[name]
+        live = registry.get(name)
+        async with live.lock:  # after any turn in flight: it is answered and logged first
+            live.session.close(record=True)
+            registry.sessions.pop(name, None)
+
+    @app.get("/docs", include_in_schema=False)
+    async def api_docs(request: Request):
+        from fastapi.openapi.docs import get_swagger_ui_html
+
+        given = request.query_params.get("token")  # the Guard has checked it: pass it on to the schema
+        url = "/openapi.json" + (f"?token={quote(given)}" if given else "")
+        return get_swagger_ui_html(openapi_url=url, title=app.title)
 
     @app.websocket("/api/sessions/{name}/ws")
     async def stream(ws: WebSocket, name: str):
-        if not authorised(ws.headers, ws.query_params):
-            await ws.close(code=1008)
+        refusal = refused(ws.headers, ws.query_params, token, websocket=True)
+        if refusal is not None:
+            await ws.close(code=1008, reason=refusal[1])
             return
         await ws.accept()
-        try:
-            while True:
-                text = await ws.receive_text()
-                try:
-                    if len(text) > BODY_LIMIT:
-                        raise ApiError(413, f"the message is over {BODY_LIMIT} bytes")
-                    live = registry.get(name)
-                    turn = parse_turn(text.encode())
-                    async with live.lock:
-                        out = {"session": name, "step": await play(live, turn)}
-                except ApiError as e:
-                    out = {"error": str(e), "status": e.status}
-                await ws.send_text(json.dumps(out))
-        except WebSocketDisconnect:
-            return
+        while True:
+            message = await ws.receive()
+            if message["type"] == "websocket.disconnect":
+                return
+            data = message.get("bytes") if message.get("text") is None else message["text"].encode("utf-8")
+            try:
+                if message.get("text") is None:
+                    raise ApiError(415, "a turn is a JSON text message, not binary")
+                if len(data) > BODY_LIMIT:
+                    raise ApiError(413, f"the message is over {BODY_LIMIT} bytes")
+                live = registry.get(name)
+                turn = parse_turn(data)
+                async with live.lock:
+                    out = {"session": name, "step": await play(live, turn)}
+            except ApiError as e:
+                out = {"error": str(e), "status": e.status}
+            except Exception as e:  # a bug of ours: say so, keep the connection, and log it where we can see it
+                print(f"rdsl serve: internal error on a WebSocket turn: {type(e).__name__}: {e}", file=sys.stderr)
+                out = {"error": "internal error (the server's log says more)", "status": 500}
+            await ws.send_text(json.dumps(out))
 
     if console:
         @app.get("/", response_class=HTMLResponse)
@@ -230,7 +280,7 @@ def create_app(registry: Registry, token: str | None = None, console: bool = Tru
     return app
 
 
-TURN_FIELDS = ("heard", "act", "said", "simulate")
+TURN_FIELDS = ("heard", "act", "said", "simulate", "turn")
 
 
 def parse_turn(data: bytes) -> dict:
@@ -251,15 +301,46 @@ def parse_turn(data: bytes) -> dict:
     act = turn.get("act")
     if act is not None and not isinstance(act, str):
         raise ApiError(422, "act: a system act's label")
+    number = turn.get("turn")
+    if number is not None and (isinstance(number, bool) or not isinstance(number, int)):
+        raise ApiError(422, "turn: the number of the turn being taken")
     return turn
+
+
+def _hostname(host: str) -> str:
+    """'127.0.0.1:8765' -> '127.0.0.1', '[::1]:8765' -> '::1'."""
+    if host.startswith("["):
+        return host[1:].split("]", 1)[0]
+    return host.rsplit(":", 1)[0] if host.count(":") == 1 else host
+
+
+def refused(headers, query, token: str | None, *, websocket: bool = False, method: str = "GET"):
+    """Why a request is refused, as (status, message), or None. Without a token the server is for this
+    machine only, and a web page elsewhere must not drive it through the user's browser: the Host must
+    be a local name (against DNS rebinding) and an Origin, when a browser sends one, this server's own
+    (against cross-site requests). With a token, the token decides."""
+    if token is not None:
+        given = headers.get("authorization", "")
+        given = given[7:] if given.lower().startswith("bearer ") else query.get("token", "")
+        if not hmac.compare_digest(given.encode(), token.encode()):
+            return 401, "a bearer token is required (Authorization: Bearer …)"
+        return None
+    host = headers.get("host", "")
+    if _hostname(host) not in LOCAL_HOSTS:
+        return 403, f"this server answers requests for this machine only, not for host {host!r:.60}"
+    origin = headers.get("origin")
+    if origin is not None and (websocket or method not in ("GET", "HEAD")):
+        if origin.split("://", 1)[-1] != host:
+            return 403, f"a request from another site ({origin!r:.60}) is refused"
+    return None
 
 
 class Guard:
     """Every HTTP request: the token, and a body of at most BODY_LIMIT bytes, as declared and as read.
     (Plain ASGI: Starlette's BaseHTTPMiddleware costs more per request than a turn does.)"""
 
-    def __init__(self, app, authorised):
-        self.app, self.authorised = app, authorised
+    def __init__(self, app, token: str | None = None):
+        self.app, self.token = app, token
 
     async def __call__(self, scope, receive, send):
         if scope["type"] != "http":
@@ -267,8 +348,12 @@ class Guard:
         from starlette.datastructures import Headers, QueryParams
 
         headers = Headers(scope=scope)
-        if not self.authorised(headers, QueryParams(scope.get("query_string", b""))):
-            return await _refuse(send, 401, "a bearer token is required (Authorization: Bearer …)")
+        refusal = refused(headers, QueryParams(scope.get("query_string", b"")), self.token, method=scope["method"])
+        if refusal is not None:
+            return await _refuse(send, *refusal)
+        if scope["method"] == "POST" and not headers.get("content-type", "").startswith("application/json"):
+            # a browser sends text/plain across sites without asking first: JSON it must ask for
+            return await _refuse(send, 415, "a request body is JSON (Content-Type: application/json)")
         length = headers.get("content-length")
         if length is not None and (not length.isdigit() or int(length) > BODY_LIMIT):
             return await _refuse(send, 413, f"the body is over {BODY_LIMIT} bytes")
@@ -353,7 +438,10 @@ def run(args) -> int:
         except PolicyError as e:
             print(f"rdsl: {e}", file=sys.stderr)
             return EXIT_ERROR
-        policy_id = Path(args.policy).name
+        # the file's name and a hash of its bytes: a restarted server resumes a session only with the
+        # very policy that proposed its acts
+        digest = hashlib.sha256(Path(args.policy).read_bytes()).hexdigest()[:16]
+        policy_id = f"{Path(args.policy).name}@{digest}"
     registry = Registry(game, agent, policy_id, Path(args.log) if args.log else None, args.seed or 0)
     try:
         resumed = registry.resume()
@@ -384,7 +472,11 @@ def serve(app, host: str, port: int, registry: Registry, resumed: list[str]) -> 
     if registry.log_dir is not None:
         notes.append(f"log {registry.log_dir}" + (f", {len(resumed)} session(s) resumed" if resumed else ""))
     print(f"rdsl serve: http://{shown}:{bound}/ ({'; '.join(notes)})", flush=True)
-    config = uvicorn.Config(app, log_level="warning", access_log=False, ws_max_size=BODY_LIMIT)
+    for why in registry.skipped:
+        print(f"rdsl serve: not resumed: {why}", file=sys.stderr, flush=True)
+    # frames up to 16 × the limit reach the handler, which answers those over it with a 413 message;
+    # beyond that uvicorn closes the connection (1009), as it must stop reading somewhere
+    config = uvicorn.Config(app, log_level="warning", access_log=False, ws_max_size=16 * BODY_LIMIT)
     uvicorn.Server(config).run(sockets=[sock])
     for live in registry.sessions.values():
         live.session.close()

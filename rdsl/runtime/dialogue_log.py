@@ -70,6 +70,25 @@ class LogWriter:
         path.parent.mkdir(parents=True, exist_ok=True)
         self._f = open(path, "ab")
 
+    @classmethod
+    def create(cls, path: Path, first: dict, sync: bool = True) -> "LogWriter":
+        """A new log whose first record is `first`: the file appears whole, header and all (written
+        aside, fsynced, then linked into place), and never over an existing log."""
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        with open(tmp, "wb") as f:
+            f.write(json.dumps(first, sort_keys=True, allow_nan=False).encode("utf-8") + b"\n")
+            f.flush()
+            os.fsync(f.fileno())
+        try:
+            os.link(tmp, path)  # fails if a log is there already: it is never overwritten
+        except FileExistsError:
+            raise LogError(f"{path}: a log is already there") from None
+        finally:
+            tmp.unlink(missing_ok=True)
+        _sync_dir(path.parent)
+        return cls(path, sync)
+
     def write(self, record: dict) -> None:
         self._f.write(json.dumps(record, sort_keys=True, allow_nan=False).encode("utf-8") + b"\n")
         self._f.flush()
@@ -89,6 +108,7 @@ class Log:
     path: Path
     header: dict
     turns: list[dict]
+    closed: bool = False  # a {"record": "closed"} after the turns: the session was ended by hand
 
     @property
     def done(self) -> bool:
@@ -103,7 +123,8 @@ def read_log(path: Path, game: CompiledGame | None = None) -> Log:
     except OSError as e:
         raise LogError(f"{path}: cannot read ({e.strerror})") from None
     lines = data.split(b"\n")
-    complete = data.endswith(b"\n")
+    if not data.endswith(b"\n"):
+        lines.pop()  # a last line without its newline was cut short: its turn was never answered
     records = []
     for n, line in enumerate(lines, 1):
         if not line.strip():
@@ -111,8 +132,6 @@ def read_log(path: Path, game: CompiledGame | None = None) -> Log:
         try:
             records.append(json.loads(line))
         except (json.JSONDecodeError, UnicodeDecodeError):
-            if n == len(lines) and not complete:
-                break  # cut short
             raise LogError(f"{path}:{n}: not a JSON record") from None
     if not records or not isinstance(records[0], dict) or records[0].get("format") != FORMAT:
         raise LogError(f"{path}:1: not an rdsl log (its first record is not an '{FORMAT}' header)")
@@ -126,7 +145,22 @@ def read_log(path: Path, game: CompiledGame | None = None) -> Log:
     for k, r in enumerate(turns, 1):
         if r.get("turn") != k:
             raise LogError(f"{path}: turn records out of order (record {k} says turn {r.get('turn')!r})")
-    return Log(path, head, turns)
+    closed = any(isinstance(r, dict) and r.get("record") == "closed" for r in records[1:])
+    return Log(path, head, turns, closed)
+
+
+def _sync_dir(directory: Path) -> None:
+    """The folder's entry for a new file on disk too (POSIX; a no-op where folders cannot be opened)."""
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def iter_logs(directory: Path) -> Iterator[Path]:

@@ -65,9 +65,7 @@ class Recognition:
         missing = [k for k in ("channel", "act", "confidence") if k not in doc]
         if missing:
             raise SessionError(f"a recognition needs '{missing[0]}'")
-        args = doc.get("args")
-        return cls(doc["channel"], doc["act"], doc["confidence"], tuple(args) if isinstance(args, list) else args,
-                   doc.get("position"))
+        return cls(doc["channel"], doc["act"], doc["confidence"], doc.get("args"), doc.get("position"))
 
 
 @dataclass(frozen=True)
@@ -144,6 +142,7 @@ class Session:
         self._next: int | None = None
         self._agent_rng = None
         self._started = False
+        self.closed = False
         self.records: list[dict] = []
 
     # ------------------------------------------------------------ the API
@@ -156,9 +155,10 @@ class Session:
         self._next = self._propose()
         self.records = [self.header()]  # the log so far, as it is written
         if self.log_path is not None:
-            self._log = L.LogWriter(self.log_path)  # the header is always synced at once
-            self._log.write(self.records[0])
-            self._log.sync_each = self.sync
+            try:
+                self._log = L.LogWriter.create(self.log_path, self.records[0], sync=self.sync)
+            except L.LogError as e:
+                raise SessionError(str(e)) from None
         return self._step(None)
 
     def header(self) -> dict:
@@ -175,6 +175,8 @@ class Session:
         game's channels hear `said` instead, drawing errors and confidences as the simulator does."""
         if not self._started:
             raise SessionError("the session has not started: call start() first")
+        if self.closed:
+            raise SessionError("the session is closed")
         if self.env.done:
             raise SessionError("the dialogue is over; start() begins a new one")
         performed = self._next if act is None else self._check_act(act)
@@ -236,8 +238,14 @@ class Session:
         if self._log is not None:
             self._log.sync()
 
-    def close(self) -> None:
+    def close(self, record: bool = False) -> None:
+        """No more turns. With `record`, the log says the session was closed (a restarted server
+        leaves it closed)."""
+        self.closed = True
         if self._log is not None:
+            if record:
+                self._log.write({"record": "closed", "turn": self.env.turns})
+                self._log.sync()
             self._log.close()
             self._log = None
 
@@ -293,14 +301,19 @@ class Session:
         if isinstance(said, (str, bytes)) or not isinstance(said, Sequence):
             raise SessionError("what the user said is a list of user act labels")
         for k, label in enumerate(said):
-            if label not in self.user_index:
-                raise SessionError(f"said {k}: unknown user act {label!r}")
+            if not isinstance(label, str) or label not in self.user_index:
+                raise SessionError(f"said {k}: unknown user act {label!r:.60}")
         return list(said)
 
     def _user_act(self, k: int, h: Recognition) -> int:
         if not isinstance(h.act, str):
             raise SessionError(f"recognition {k}: the act is a label such as {self.game.user_acts[0]!r}")
-        label = h.act if h.args is None else f"{h.act}({', '.join(map(str, h.args))})"
+        args = h.args
+        if args is not None and (not isinstance(args, (list, tuple)) or not all(
+                isinstance(a, (str, int, float)) and not isinstance(a, bool) for a in args)):
+            raise SessionError(f"recognition {k}: args is a list of the act's arguments (names or numbers), "
+                               f"not {args!r:.60}")
+        label = h.act if args is None else f"{h.act}({', '.join(map(str, args))})"
         u = self.user_index.get(label)
         if u is None and h.args is None and "(" not in label:
             u = self.user_index.get(label + "()")
