@@ -47,6 +47,7 @@ def client(url: str, dialogues: int, seed: int, latencies: list, ends: dict, sto
         return json.loads(data)
 
     rng = random.Random(seed)
+    next_at = time.perf_counter() + (interval * rng.random() if interval else 0.0)  # robots out of step
     for d in range(dialogues):
         if time.monotonic() > stop_at:
             break
@@ -57,11 +58,12 @@ def client(url: str, dialogues: int, seed: int, latencies: list, ends: dict, sto
                 break
             act = wizard(step["allowed"], rng)
             body = {"heard": child.answer(act, rng.uniform(0.5, 1.0), rng.uniform(0.5, 1.0)), "act": act}
+            if interval is not None:  # a paced client: one turn per interval on its own clock
+                time.sleep(max(0.0, next_at - time.perf_counter()))
+                next_at += interval
             t = time.perf_counter()
             step = call("POST", f"/api/sessions/{name}/turns", body)["step"]
             latencies.append(time.perf_counter() - t)
-            if interval is not None:  # a paced client: one turn per interval, as a robot that waits to be answered
-                time.sleep(max(0.0, interval - (time.perf_counter() - t)))
         ends[name] = step["state"]
     conn.close()
 
@@ -120,7 +122,8 @@ def main() -> int:
                   f"(both on these {os.cpu_count()} cores)")
         # Saturated, a closed loop of N clients waits N / throughput on average (Little's law): at 10
         # sessions and 1,000 turns/s that is 10 ms, so p99 <= 10 ms cannot hold there. The latency a
-        # robot sees is the paced one: 10 sessions each sending a turn every 20 ms (500 turns/s offered).
+        # robot sees is the paced one: 10 sessions each sending a turn every 20 ms (500 turns/s offered),
+        # each on its own clock (started at a random point of the 20 ms), as independent robots are.
         wall, lat, ends = run_load(server.url, 10, 2 if args.quick else 6, limit=120.0, interval=0.02)
         all_ends.update(ends)
         print(f"  10 paced sessions (a turn every 20 ms each): {len(lat):,} turns, {len(lat) / wall:,.0f} turns/s; "

@@ -8,6 +8,7 @@ Every bad request gets a 4xx with a message and leaves its session as it was.
 
 
 import asyncio
+import gc
 import hashlib
 import hmac
 import json
@@ -477,6 +478,10 @@ def serve(app, host: str, port: int, registry: Registry, resumed: list[str]) -> 
     # frames up to 16 × the limit reach the handler, which answers those over it with a 413 message;
     # beyond that uvicorn closes the connection (1009), as it must stop reading somewhere
     config = uvicorn.Config(app, log_level="warning", access_log=False, ws_max_size=16 * BODY_LIMIT)
+    # the game, its program and the sessions resumed are there for good: kept out of the collector's
+    # full passes, which would otherwise walk them all, a few ms at a time, in the middle of turns
+    gc.collect()
+    gc.freeze()
     uvicorn.Server(config).run(sockets=[sock])
     for live in registry.sessions.values():
         live.session.close()
