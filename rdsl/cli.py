@@ -238,8 +238,7 @@ def main(argv: list[str] | None = None) -> int:
             return importlib.import_module(args.face).run(args)
         return COMMANDS[args.command](args)
     except GameRuntimeError as e:
-        print(f"rdsl: {getattr(args, 'file', None) or 'the game'}: the game did something impossible at run time: {e}",
-              file=sys.stderr)
+        print(runtime_error_text(e, getattr(args, "file", None), getattr(args, "_sources", None)), file=sys.stderr)
         return EXIT_ERROR
     except KeyboardInterrupt:
         print("rdsl: interrupted", file=sys.stderr)
@@ -266,7 +265,29 @@ def _game(args):
     except RdslError as e:
         _print_diagnostics(e.diagnostics, getattr(e, "sources", None))
         return None
+    args._sources = program.sources  # a run-time error quotes the line it happened at
     return game
+
+
+def runtime_error_text(e, file: str | None, sources) -> str:
+    """A run-time error as a compile error reads: FILE:LINE:COL: error: …, the line with a caret, then
+    the rule it was in, the dialogue (and its seed) and the turn."""
+    from rdsl.diagnostics import Diagnostic, render
+
+    context = []
+    if e.rule is not None and e.rule != e.span:
+        context.append(f"in the rule at {e.rule.file}:{e.rule.line}:{e.rule.column}")
+    if e.dialogue is not None:
+        context.append(f"in dialogue {e.dialogue:,}" + (f" of the run with seed {e.seed}" if e.seed is not None else ""))
+    elif e.seed is not None:
+        context.append(f"in the dialogue with seed {e.seed}")
+    if e.turn is not None:
+        context.append("at its start" if e.turn == 0 else f"turn {e.turn}")
+    if e.span is not None:
+        text = render(Diagnostic("error", f"at run time: {e}", e.span), sources)
+    else:
+        text = f"rdsl: {file or 'the game'}: error: the game did something impossible at run time: {e}"
+    return text + ("\n    " + ", ".join(context) if context else "")
 
 
 def _settings(game, args):
@@ -452,7 +473,6 @@ def cmd_train(args) -> int:
 
 
 def cmd_simulate(args) -> int:
-    from rdsl.runtime.simulate import dialogue_rows, format_rows
     from rdsl.runtime.train import PolicyError, load_policy
 
     game = _game(args)
@@ -468,29 +488,42 @@ def cmd_simulate(args) -> int:
             print(f"rdsl: {e}", file=sys.stderr)
             return EXIT_ERROR
     seed = _seed(game, args)
-    for i in range(args.n):
-        if args.json or args.log:
-            from rdsl.runtime import dialogue_log as L
-            from rdsl.runtime.simulate import dialogue_log
+    from rdsl.runtime.evaluate import GameRuntimeError
 
-            name = f"{i + 1:06d}"
-            records = list(dialogue_log(game, agent, seed + i, args.channels, args.max_turns, name,
-                                        Path(args.policy).name if args.policy else None))
-            if args.log:
-                writer = L.LogWriter(Path(args.log) / f"{name}.jsonl", sync=False)
-                for r in records:
-                    writer.write(r)
-                writer.sync()
-                writer.close()
-            if args.json:
-                for r in records:
-                    print(json.dumps(r, sort_keys=True))
-            continue
-        rows = dialogue_rows(game, agent, seed + i, args.channels, args.max_turns)
-        print(f"== dialogue {i + 1} (seed {seed + i}) ==")
-        for line in format_rows(rows, max(len(f.name) for f in game.model.forms)):
-            print(line)
+    for i in range(args.n):
+        try:
+            _simulate_one(game, agent, args, seed + i, i)
+        except GameRuntimeError as e:
+            e.seed = seed + i if e.seed is None else e.seed
+            raise
     return EXIT_OK
+
+
+def _simulate_one(game, agent, args, seed: int, i: int) -> None:
+    """Dialogue i (seed `seed`) of `rdsl simulate`: printed as rows, or as log records."""
+    from rdsl.runtime.simulate import dialogue_rows, format_rows
+
+    if args.json or args.log:
+        from rdsl.runtime import dialogue_log as L
+        from rdsl.runtime.simulate import dialogue_log
+
+        name = f"{i + 1:06d}"
+        records = list(dialogue_log(game, agent, seed, args.channels, args.max_turns, name,
+                                    Path(args.policy).name if args.policy else None))
+        if args.log:
+            writer = L.LogWriter(Path(args.log) / f"{name}.jsonl", sync=False)
+            for r in records:
+                writer.write(r)
+            writer.sync()
+            writer.close()
+        if args.json:
+            for r in records:
+                print(json.dumps(r, sort_keys=True))
+        return
+    rows = dialogue_rows(game, agent, seed, args.channels, args.max_turns)
+    print(f"== dialogue {i + 1} (seed {seed}) ==")
+    for line in format_rows(rows, max(len(f.name) for f in game.model.forms)):
+        print(line)
 
 
 def cmd_experiment(args) -> int:

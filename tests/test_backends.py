@@ -75,14 +75,20 @@ def test_the_compiled_backend_takes_only_allowed_acts():
 def test_run_time_errors_say_what_the_interpreter_says():
     from rdsl.runtime.evaluate import GameRuntimeError
 
-    game = _game(ROOT / "tests" / "games" / "one_eye.rdl")
-    messages = {}
+    path = ROOT / "tests" / "games" / "one_eye.rdl"
+    game = _game(path)
+    places = {}
     for backend in ("interp", "compiled"):
         with pytest.raises(GameRuntimeError) as e:
             train(game, Settings.from_game(game, dialogues=50), seed=0, channels="voice", backend=backend)
-        messages[backend] = str(e.value)
-    assert messages["compiled"] == messages["interp"]
-    assert "index 0 outside a sequence of length 0" in messages["compiled"]
+        places[backend] = (*e.value.where(), e.value.seed)
+    assert places["compiled"] == places["interp"]  # the message, the place, the rule, the turn, the dialogue
+    message, span, rule, turn, dialogue, seed = places["compiled"]
+    assert "index 0 outside a sequence of length 0" in message
+    lines = path.read_text().splitlines()
+    assert span is not None and "[0]" in lines[span.line - 1][span.column - 1:]  # the statement that indexed
+    assert rule is not None and rule.line <= span.line and lines[rule.line - 1].lstrip().startswith(("on ", "respond"))
+    assert turn >= 1 and dialogue >= 1 and seed == 0
 
 
 def test_the_equality_is_not_vacuous(tmp_path):
@@ -146,11 +152,15 @@ def test_the_experiment_gives_the_same_results_on_both_backends(tmp_path):
 
 
 def _messages(game, **kw) -> dict[str, str]:
-    out = {}
+    """Each backend's message, after checking that both name the same place, rule, turn and dialogue."""
+    out, places = {}, {}
     for backend in ("interp", "compiled"):
         with pytest.raises(GameRuntimeError) as e:
             train(game, Settings.from_game(game, dialogues=20), seed=0, backend=backend, **kw)
         out[backend] = str(e.value)
+        places[backend] = e.value.where()
+    assert places["interp"] == places["compiled"]
+    assert places["interp"][3] is not None and places["interp"][4] >= 1
     return out
 
 

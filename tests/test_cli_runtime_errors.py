@@ -5,6 +5,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -41,10 +43,47 @@ def test_a_state_no_form_covers_is_an_error_not_a_traceback(tmp_path):
     r = rdsl("simulate", game)
     assert r.returncode == 1
     assert "Traceback" not in r.stderr
-    assert f"{game}: the game did something impossible at run time: no logical form holds" in r.stderr
+    assert f"{game}: error: the game did something impossible at run time: no logical form holds" in r.stderr
+    assert "in the dialogue with seed 0, turn 1" in r.stderr  # no statement to point at: the state, the turn
 
 
-import pytest  # noqa: E402
+BROKEN = """
+game broken
+domain Colour = {red, blue}
+domain Colours = Colour[..2]
+predicate Phase = {asking, done}
+predicate Heard = {nothing, red, blue}
+l01 := Phase(asking)
+l02 := Phase(done)
+goal l02
+var said: Colours = []
+system Ask() "Which?"
+user Say(c: Colour) "{{ c }}"
+allow l01: Ask()
+on system Ask() {
+    if Phase == asking {
+        Heard := said[0]
+    }
+}
+user model {
+    respond Ask() { say Say(red) }
+}
+"""
+
+
+@pytest.mark.parametrize("backend", ["compiled", "interp"])
+def test_a_run_time_error_reads_like_a_compile_error(tmp_path, backend):
+    """FILE:LINE:COL at the statement that did it, the line with a caret, the rule, the seed and the turn."""
+    game = tmp_path / "broken.rdl"
+    game.write_text(BROKEN)
+    r = rdsl("train", game, "--dialogues", "5", "--seed", "4", "--backend", backend)
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    lines = r.stderr.strip().splitlines()[-4:]
+    assert lines[0] == f"{game}:16:9: error: at run time: index 0 outside a sequence of length 0"
+    assert lines[1].strip() == "Heard := said[0]" and lines[2].strip() == "^" * len("Heard := said[0]")
+    assert lines[3].strip() == f"in the rule at {game}:14:1, in dialogue 1 of the run with seed 4, turn 1"
+
+
 
 
 @pytest.mark.parametrize("command, flag, value, message", [

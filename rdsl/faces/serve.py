@@ -182,7 +182,8 @@ def create_app(registry: Registry, token: str | None = None, console: bool = Tru
         except SessionError as e:
             raise ApiError(409 if "is over" in str(e) else 400, str(e)) from None
         except GameRuntimeError as e:
-            raise ApiError(409, f"the game did something impossible at run time: {e}") from None
+            where = f" (at {e.span}, turn {e.turn})" if e.span is not None else ""
+            raise ApiError(409, f"the game did something impossible at run time: {e}{where}") from None
         live.step = step
         await asyncio.to_thread(session.sync_log)
         return step.to_json()

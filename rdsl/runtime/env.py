@@ -101,6 +101,26 @@ class DialogueEnv:
 
     # ------------------------------------------------------------ the API
     def reset(self, seed: int | np.random.Generator | None = None) -> int:
+        try:
+            return self._reset(seed)
+        except GameRuntimeError as e:  # the turn it happened in: 0, the start
+            e.turn = 0 if e.turn is None else e.turn
+            raise
+
+    def step(self, act: int, user_acts: Sequence[int] | None = None,
+             heard: Sequence[Recognition] | None = None) -> tuple[int, float, bool]:
+        """One turn. `user_acts`, when given, is the user's turn (user act indices, possibly
+        none) instead of the simulated user's response; it still goes through the channels.
+        `heard` (a live environment's only input) is what the recognisers reported instead:
+        the channels are not simulated. The reward is NaN when it cannot be known."""
+        turn = self.turns + 1 if self.ctx is not None else None
+        try:
+            return self._step(act, user_acts, heard)
+        except GameRuntimeError as e:  # the turn it happened in, from 1
+            e.turn = turn if e.turn is None else e.turn
+            raise
+
+    def _reset(self, seed) -> int:
         if isinstance(seed, Draws):
             self.rng = seed
         elif isinstance(seed, np.random.Generator):
@@ -137,12 +157,7 @@ class DialogueEnv:
     def allowed(self) -> np.ndarray:
         return np.flatnonzero(self.mask_table[self.form])
 
-    def step(self, act: int, user_acts: Sequence[int] | None = None,
-             heard: Sequence[Recognition] | None = None) -> tuple[int, float, bool]:
-        """One turn. `user_acts`, when given, is the user's turn (user act indices, possibly
-        none) instead of the simulated user's response; it still goes through the channels.
-        `heard` (a live environment's only input) is what the recognisers reported instead:
-        the channels are not simulated. The reward is NaN when it cannot be known."""
+    def _step(self, act: int, user_acts, heard) -> tuple[int, float, bool]:
         if self.ctx is None or self.done:
             raise RuntimeError("call reset() before step(), and again after a dialogue ends")
         if not 0 <= act < len(self._mask_rows[0]) or not self._mask_rows[self.form][act]:

@@ -17,7 +17,34 @@ from rdsl.compiler.program import Program
 
 
 class GameRuntimeError(RuntimeError):
-    """A game that does something impossible at run time (an index out of range, no form holds, …)."""
+    """A game that does something impossible at run time (an index out of range, no form holds, …).
+
+    Where it happened travels with it, filled in on the way out: `span`, the innermost statement
+    (or the guard, reward or belief start) that was running; `rule`, the span of the rule it is
+    in; `turn` (1 for the first turn, 0 at the start of a dialogue) and `dialogue` (from 1)."""
+
+    def __init__(self, message: str, span=None, rule=None):
+        super().__init__(message)
+        self.span, self.rule = span, rule
+        self.turn: int | None = None
+        self.dialogue: int | None = None
+        self.seed: int | None = None
+
+    def where(self) -> tuple:
+        return (str(self), self.span, self.rule, self.turn, self.dialogue)
+
+
+def located(fn, span, rule):
+    """`fn` that names `span` (and `rule`) on a GameRuntimeError raised inside it, unless something
+    inside named a place first: the innermost place wins."""
+    def run(ctx):
+        try:
+            return fn(ctx)
+        except GameRuntimeError as e:
+            if e.span is None:
+                e.span, e.rule = span, rule
+            raise
+    return run
 
 
 class Context:
@@ -133,6 +160,7 @@ class Compiler:
         self.var_domains = {v.name: v.domain for v in program.variables}
         self.domains = {d.name: d for d in program.domains}
         self.user_act_index = {(a.name, a.args): i for i, a in enumerate(program.user_acts)}
+        self.rule = None  # the span of the rule whose statements are being built (for run-time errors)
 
     # ------------------------------------------------------------ expressions
     def expr(self, node: I.Node) -> Fn:
@@ -350,7 +378,7 @@ class Compiler:
         return run
 
     def stmt(self, node: I.Node) -> Proc:
-        return getattr(self, "s_" + node.op)(node)
+        return located(getattr(self, "s_" + node.op)(node), node.span, self.rule)
 
     def s_assign_var(self, node: I.AssignVar) -> Proc:
         name, f = node.name, self.expr(node.value)

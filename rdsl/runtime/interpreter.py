@@ -16,7 +16,7 @@ from typing import Any
 from rdsl.compiler.game import CompiledGame
 from rdsl.compiler.networks import CompiledNetwork, belief_network
 from rdsl.compiler.program import PERFECT, Handler, Program, reads_user_variables
-from rdsl.runtime.evaluate import Compiler
+from rdsl.runtime.evaluate import Compiler, located
 
 _BUILT: dict[int, "Interpreter"] = {}
 _LOCK = threading.Lock()
@@ -44,8 +44,8 @@ class Interpreter:
         n_sys, n_user = len(p.system_acts), len(p.user_acts)
         self.on_system = self._by_act(p.rules.on_system, n_sys)
         self.on_user = self._by_act(p.rules.on_user, n_user)
-        self.on_turn = [(self._expr(h.when), c.block(h.body)) for h in p.rules.on_turn]
-        self.on_start = [c.block(h.body) for h in p.rules.on_start]
+        self.on_turn = [self._handler(h)[1:] for h in p.rules.on_turn]
+        self.on_start = [self._handler(h)[2] for h in p.rules.on_start]
         self.responses = self._by_act(p.user.responses, n_sys)
         self.notices = self._by_act(p.user.notices, n_sys)
         self.otherwise = c.block(p.user.otherwise)
@@ -53,11 +53,11 @@ class Interpreter:
         r = p.reward
         self.turn_reward = self._expr(r.turn)
         self.goal_reward = self._expr(r.goal)
-        self.becomes = [(c.expr(b.condition), c.expr(b.value)) for b in r.becomes]
+        self.becomes = [(self._expr(b.condition), self._expr(b.value)) for b in r.becomes]
         self.system_rewards: list[list] = [[] for _ in range(n_sys)]
         self.user_rewards: list[list] = [[] for _ in range(n_user)]
         for item in r.acts:
-            f = c.expr(item.value)
+            f = self._expr(item.value)
             for a in item.acts:
                 (self.system_rewards if item.side == "system" else self.user_rewards)[a].append(f)
         self.belief_starts = [self._expr(b.start) for b in p.beliefs]
@@ -71,8 +71,18 @@ class Interpreter:
         self._index_forms()
         self._plans: dict[tuple[frozenset[int], bool], list] = {}
 
-    def _expr(self, node):
-        return self._compiler.expr(node) if node is not None else None
+    def _expr(self, node, rule=None):
+        """A guard, reward or belief start: an expression that is a place of its own for errors."""
+        return located(self._compiler.expr(node), node.span, rule) if node is not None else None
+
+    def _handler(self, h: Handler) -> tuple[Any, Any, Any]:
+        """(the handler, its guard, its body), its statements naming the rule on errors."""
+        c = self._compiler
+        c.rule = h.span
+        try:
+            return h, self._expr(h.when, h.span), c.block(h.body)
+        finally:
+            c.rule = None
 
     def _by_act(self, handlers: tuple[Handler, ...], n_acts: int) -> list[list[tuple[dict, Any, Any]]]:
         """Per act, what answers it in order: (bindings, guard, body). A handler's closures are built
@@ -80,7 +90,7 @@ class Interpreter:
         in a copy)."""
         table: list[list] = [[] for _ in range(n_acts)]
         for h in handlers:
-            when, body = self._expr(h.when), self._compiler.block(h.body)
+            _, when, body = self._handler(h)
             for act, binds in zip(h.acts, h.binds):
                 table[act].append((dict(binds), when, body))
         return table

@@ -17,6 +17,7 @@ from rdsl.compiler.game import CompiledGame, _atomic_write, _npz_bytes
 from rdsl.runtime.agent import QAgent, Settings
 from rdsl.runtime.draws import Draws
 from rdsl.runtime.env import DialogueEnv
+from rdsl.runtime.evaluate import GameRuntimeError
 
 POLICY_FORMAT = "rdsl-policy"
 POLICY_VERSION = 1
@@ -80,7 +81,12 @@ def train(game: CompiledGame, settings: Settings, seed: int = 0, channels: str =
 
         kernel, _ = kernel_for(game)
         if kernel is not None:
-            return kernel.train(settings, seed, channels, progress=progress, resume=resume, should_stop=should_stop)
+            try:
+                return kernel.train(settings, seed, channels, progress=progress, resume=resume,
+                                    should_stop=should_stop)
+            except GameRuntimeError as e:
+                e.seed = seed
+                raise
     elif backend != "interp":
         raise ValueError(f"unknown backend {backend!r} (compiled or interp)")
     env = DialogueEnv(game, channels, max_turns=settings.max_turns, trace=False)
@@ -105,36 +111,59 @@ def train(game: CompiledGame, settings: Settings, seed: int = 0, channels: str =
             t_start = resume.trace.start
         else:
             t_start = first
-    n_acts = game.mask.shape[1]
 
     def trace() -> Trace:
         return Trace(np.frombuffer(t_states, dtype=np.int64).copy(), np.frombuffer(t_codes, dtype=np.int64).copy(),
                      np.frombuffer(t_ends, dtype=np.int64).copy(), t_start)
 
     start = time.perf_counter()
+    try:
+        return _run(game, env, agent, settings, seed, channels, first, n, rewards, turns, env_rng, agent_rng,
+                    t_states, t_codes, t_ends, trace, progress, should_stop, start)
+    except GameRuntimeError as e:
+        e.seed = seed
+        raise
+
+
+def _run(game, env, agent, settings, seed, channels, first, n, rewards, turns, env_rng, agent_rng,
+         t_states, t_codes, t_ends, trace, progress, should_stop, start) -> TrainResult:
+    """The interpreter's dialogues `first` .. `n`-1; an error names the dialogue it happened in (from 1)."""
+    n_acts = game.mask.shape[1]
     for ep in range(first, n):
-        if should_stop is not None and should_stop():
+        try:
+            result = _dialogue(env, agent, ep, env_rng, agent_rng, t_states, t_codes, n_acts, should_stop)
+        except GameRuntimeError as e:
+            e.dialogue = ep + 1
+            raise
+        if result is None:
             return TrainResult(rewards[:ep], turns[:ep], agent, settings, seed, channels,
                                time.perf_counter() - start, (env_rng, agent_rng), trace())
-        state = env.reset(env_rng)
-        agent.begin(ep)
-        total, done = 0.0, False
-        while not done:
-            form = env.form
-            act = agent.choose(state, form, agent_rng)
-            t_states.append(state)
-            t_codes.append(form * n_acts + act)
-            nxt, r, done = env.step(act)
-            agent.observe(state, form, act, r, nxt, env.form, done)
-            state = nxt
-            total += r
-        rewards[ep] = total
+        rewards[ep] = result
         turns[ep] = env.turns
         t_ends.append(len(t_codes))
         if progress is not None:
             progress(ep + 1)
     return TrainResult(rewards, turns, agent, settings, seed, channels, time.perf_counter() - start,
                        (env_rng, agent_rng), trace())
+
+
+def _dialogue(env, agent, ep, env_rng, agent_rng, t_states, t_codes, n_acts, should_stop) -> float | None:
+    """One training dialogue: its total reward, or None when asked to stop before it."""
+    if should_stop is not None and should_stop():
+        return None
+    state = env.reset(env_rng)
+    agent.begin(ep)
+    total, done = 0.0, False
+    while not done:
+        form = env.form
+        act = agent.choose(state, form, agent_rng)
+        t_states.append(state)
+        t_codes.append(form * n_acts + act)
+        nxt, r, done = env.step(act)
+        agent.observe(state, form, act, r, nxt, env.form, done)
+        state = nxt
+        total += r
+    return total
 
 
 def evaluate(game: CompiledGame, agent: QAgent | None, dialogues: int, seed: int, channels: str = "joint",

@@ -34,7 +34,8 @@ from rdsl.semantics import ir as I
 NUMS = ("bool", "int", "float", "num")
 SAID_CAPACITY = 1 << 16  # user acts in one turn
 E_FIELDS = ("fl, xv, qv, ql, bev, bhas, bfresh, btop, btopv, best, bestn, bscore, bok, "
-            "rng, ub, us, bb, bs, bp, said, sn, scratch, err, errv")
+            "rng, ub, us, bb, bs, bp, said, sn, scratch, err, errv, where")
+# where: [the dialogue, its turn (0 at the start), the place (an index into Generator.sites, -1 for none)]
 ENV_STREAM = ("rng", "ub", "us")
 AGENT_STREAM = ("arng", "aub", "aus")
 STAR_ARGS = ("SLOTS, K, PRIOR, bev, bhas, bfresh, btop, btopv, TO_VALUE, KEEP, best, bestn, bscore, bok, scratch, "
@@ -154,6 +155,11 @@ class Generator:
         self.belief_index = {b.name: i for i, b in enumerate(m.beliefs)}
         self.reads_belief = False  # whether the statement being generated reads a belief
         self.errors: list[tuple[str, tuple]] = [(CONTRADICTION, ("int", "belief", "float"))]  # "@0" is the belief's
+        # the places run-time errors name, as the interpreter's closures do: (the innermost statement, or the
+        # guard, reward or belief start, that runs; the rule it is in); `where[2]` holds the current one
+        self.sites: list[tuple[Any, Any]] = []
+        self.rule_at = None
+        self.site_now = -1
 
     @staticmethod
     def _domain_strings(d: D.Domain, out: set) -> None:
@@ -521,15 +527,25 @@ class Generator:
             handler = getattr(self, "s_" + s.op, None)
             if handler is None:
                 raise Unsupported(f"the statement {s.op!r}")
+            site = self.place(depth, s.span)
             self.reads_belief = False
             handler(s, env, depth)
+            self.site_now = site  # the statements inside it had their own places
             self.check_beliefs(depth)
 
+    def place(self, depth: int, span) -> int:
+        """A line that says where the code that follows is, in the rule being generated."""
+        self.sites.append((span, self.rule_at))
+        self.site_now = len(self.sites) - 1
+        self.emit(depth, f"where[2] = {self.site_now}")
+        return self.site_now
+
     def check_beliefs(self, depth: int) -> None:
-        """After a statement that read a belief: the interpreter's error for contradictory evidence
-        (errv holds the slot, the belief and the evidence's probability)."""
+        """After code that read a belief: the interpreter's error for contradictory evidence (errv holds
+        the slot, the belief and the evidence's probability), at the place that read it."""
         if self.reads_belief:
             self.emit(depth, "if err[0]:")
+            self.emit(depth + 1, f"where[2] = {self.site_now}")
             self.emit(depth + 1, "raise GameRuntimeError('@0')")
             self.reads_belief = False
 
@@ -717,7 +733,10 @@ class Generator:
 
     def s_if(self, s, env, depth):
         code, t = self.expr(s.cond, env, depth)
-        self.emit(depth, f"if {self.truth(code, t)}:")
+        c = self.fresh("c")
+        self.emit(depth, f"{c} = {self.truth(code, t)}")
+        self.check_beliefs(depth)  # before the branches, which are places of their own
+        self.emit(depth, f"if {c}:")
         self.block(s.then, env, depth + 1)
         if s.orelse:
             self.emit(depth, "else:")
@@ -732,6 +751,7 @@ class Generator:
             if t not in NUMS:
                 raise Unsupported(f"a choose weight that is a {t}")
             self.emit(depth, f"{acc} += {code}")
+            self.check_beliefs(depth)
             if n == len(branches) - 1:
                 self.block(body, env, depth)
                 break
@@ -747,6 +767,7 @@ class Generator:
         items, i = self.fresh("it"), self.fresh("i")
         local = self.fresh("L")
         self.emit(depth, f"{items} = np.copy({code})")
+        self.check_beliefs(depth)
         self.emit(depth, f"for {i} in range(len({items})):")
         self.emit(depth + 1, f"{local} = {items}[{i}]")
         self.block(body, {**env, name: (local, t.element or "num")}, depth + 1)
@@ -806,42 +827,48 @@ class Generator:
         """Each rule's occurrences of the act in order, its pattern variables bound from tables;
         `then(depth)` after a body that ran (the user model stops at its first response)."""
         for r in rules:
-            counts = np.zeros(n_acts, dtype=np.int64)
-            for a in r.acts:
-                counts[a] += 1
-            most = int(counts.max()) if len(counts) else 0
-            if most == 0:
-                continue
-            names = sorted({n for binds in r.binds for n, _ in binds})
-            o = self.fresh("o")
-            self.emit(depth, f"for {o} in range({self.table(counts, np.int64, 'C')}[{act_var}]):")
-            env = {}
-            for n in names:
-                values = np.full((most, len(counts)), np.nan)
-                kinds = set()
-                seen = np.zeros(len(counts), dtype=np.int64)
-                for a, binds in zip(r.acts, r.binds):
-                    d = dict(binds)
-                    if n in d:
-                        values[seen[a], a] = self.scalar_float(d[n])
-                        kinds.add(value_type(d[n]))
-                    seen[a] += 1
-                t = _unify_all(sorted(kinds, key=str))
-                local = self.fresh("L")
-                self.emit(depth + 1, f"{local} = {self.table(values, stem='B')}[{o}, {act_var}]")
-                env[n] = (local, t)
-            inner = depth + 1
-            if r.when is not None:
-                self.reads_belief = False
-                code, t = self.expr(r.when, env, inner)
-                when = self.fresh("w")
-                self.emit(inner, f"{when} = {self.truth(code, t)}")
-                self.check_beliefs(inner)
-                self.emit(inner, f"if {when}:")
-                inner += 1
-            self.block(r.body, env, inner)
-            if then is not None:
-                then(inner)
+            self.rule_at = r.span
+            self.rule_body(r, n_acts, act_var, depth, then)
+            self.rule_at = None
+
+    def rule_body(self, r, n_acts: int, act_var: str, depth: int, then) -> None:
+        counts = np.zeros(n_acts, dtype=np.int64)
+        for a in r.acts:
+            counts[a] += 1
+        most = int(counts.max()) if len(counts) else 0
+        if most == 0:
+            return
+        names = sorted({n for binds in r.binds for n, _ in binds})
+        o = self.fresh("o")
+        self.emit(depth, f"for {o} in range({self.table(counts, np.int64, 'C')}[{act_var}]):")
+        env = {}
+        for n in names:
+            values = np.full((most, len(counts)), np.nan)
+            kinds = set()
+            seen = np.zeros(len(counts), dtype=np.int64)
+            for a, binds in zip(r.acts, r.binds):
+                d = dict(binds)
+                if n in d:
+                    values[seen[a], a] = self.scalar_float(d[n])
+                    kinds.add(value_type(d[n]))
+                seen[a] += 1
+            t = _unify_all(sorted(kinds, key=str))
+            local = self.fresh("L")
+            self.emit(depth + 1, f"{local} = {self.table(values, stem='B')}[{o}, {act_var}]")
+            env[n] = (local, t)
+        inner = depth + 1
+        if r.when is not None:
+            self.place(inner, r.when.span)
+            self.reads_belief = False
+            code, t = self.expr(r.when, env, inner)
+            when = self.fresh("w")
+            self.emit(inner, f"{when} = {self.truth(code, t)}")
+            self.check_beliefs(inner)
+            self.emit(inner, f"if {when}:")
+            inner += 1
+        self.block(r.body, env, inner)
+        if then is not None:
+            then(inner)
 
     def reward_items(self, side: str, act_var: str, depth: int) -> None:
         n = len(self.m.system_acts) if side == "system" else len(self.m.user_acts)
@@ -854,6 +881,7 @@ class Generator:
                 counts[a] += 1
             o = self.fresh("o")
             self.emit(depth, f"for {o} in range({self.table(counts, np.int64, 'C')}[{act_var}]):")
+            self.place(depth + 1, value.span)
             self.reads_belief = False
             code, t = self.number(value, depth + 1)
             self.emit(depth + 1, f"reward += {code}")
@@ -874,6 +902,7 @@ class Generator:
 
     def when(self, ir, env: dict, depth: int) -> str:
         """A rule's condition, in a variable (its draws and belief checks come first)."""
+        self.place(depth, ir.span)
         self.reads_belief = False
         code, t = self.expr(ir, env, depth)
         w = self.fresh("w")
@@ -882,6 +911,7 @@ class Generator:
         return w
 
     def add_reward(self, ir, depth: int, target: str = "reward") -> None:
+        self.place(depth, ir.span)
         self.reads_belief = False
         self.emit(depth, f"{target} += {self.number(ir, depth)[0]}")
         self.check_beliefs(depth)
@@ -893,7 +923,9 @@ class Generator:
 
         def on_start():
             for h in p.rules.on_start:  # the interpreter runs start rules' bodies (a `when` is not read)
+                self.rule_at = h.span
                 self.block(h.body, {}, 0)
+                self.rule_at = None
             self.block(p.user.on_start, {}, 0)
 
         def becomes_init():
@@ -931,11 +963,13 @@ class Generator:
 
         def end_turn():
             for r in p.rules.on_turn:
+                self.rule_at = r.span
                 if r.when is None:
                     self.block(r.body, {}, 0)
-                    continue
-                self.emit(0, f"if {self.when(r.when, {}, 0)}:")
-                self.block(r.body, {}, 1)
+                else:
+                    self.emit(0, f"if {self.when(r.when, {}, 0)}:")
+                    self.block(r.body, {}, 1)
+                self.rule_at = None
 
         def becomes():
             if not p.reward.becomes:
@@ -958,6 +992,7 @@ class Generator:
                 if spec.start is None:
                     self.emit(0, f"starts[{b}] = 0")
                     continue
+                self.place(0, spec.start.span)
                 self.reads_belief = False
                 self.emit(0, f"starts[{b}] = int({self.number(spec.start, 0)[0]})")
                 self.check_beliefs(0)

@@ -319,7 +319,7 @@ class Kernel:
     def message(self, text: str, frame: tuple) -> str:
         """The interpreter's message for an error the kernel raised as a code ('@…'), from the values it
         left in errv and the state it stopped in."""
-        errv, fields = frame[-1], frame[0]
+        errv, fields = frame[-2], frame[0]
         if text == "@index":
             return f"index {int(errv[0])} outside a sequence of length {int(errv[1])}"
         if text == "@float-index":
@@ -333,6 +333,16 @@ class Kernel:
             shown = [_shown(errv[j], kind, self.layout.gen.symbols, self.game) for j, kind in enumerate(kinds)]
             return template.format(*shown)
         return text
+
+    def error(self, code: str, frame: tuple) -> GameRuntimeError:
+        """The interpreter's GameRuntimeError for a code the kernel raised: its message, and its place,
+        rule, dialogue and turn from `where`."""
+        e = GameRuntimeError(self.message(code, frame))
+        dialogue, turn, site = (int(x) for x in frame[-1])
+        if site >= 0:
+            e.span, e.rule = self.layout.gen.sites[site]
+        e.dialogue, e.turn = dialogue + 1, turn
+        return e
 
     @property
     def cached(self) -> bool:
@@ -350,12 +360,15 @@ class Kernel:
                 np.zeros((nb, smax), dtype=np.bool_), np.zeros((nb, smax), dtype=np.int64), np.zeros((nb, smax)),
                 np.zeros((nb, smax)), np.zeros(nb, dtype=np.int64), np.zeros(nb), np.zeros(nb, dtype=np.bool_),
                 env_draws.rng, *betas, np.zeros(SAID_CAPACITY, dtype=np.int64), np.zeros(1, dtype=np.int64),
-                np.zeros(kmax + 1), np.zeros(1, dtype=np.int64), np.zeros(4))
+                np.zeros(kmax + 1), np.zeros(1, dtype=np.int64), np.zeros(4), np.full(3, -1, dtype=np.int64))
 
     def warm(self) -> float:
         """Compile (or load from the cache) the training loop; the seconds it took."""
         start = time.perf_counter()
-        self.train(Settings.from_game(self.game, dialogues=1), 0, "joint")
+        try:
+            self.train(Settings.from_game(self.game, dialogues=1), 0, "joint")
+        except GameRuntimeError:
+            pass  # compiled all the same: the run the user asked for meets the error, with its own seed
         return time.perf_counter() - start
 
     def train(self, settings: Settings, seed: int = 0, channels: str = "joint",
@@ -387,7 +400,7 @@ class Kernel:
                         hrows, qval, qn, start.rewards, start.turns, trace.states, trace.codes, trace.used,
                         trace.ends, first, fcache, should_stop is not None)
                 except GameRuntimeError as e:
-                    raise GameRuntimeError(self.message(str(e), frame)) from None
+                    raise self.error(str(e), frame) from None
                 if reached < 0:  # asked to stop before dialogue -reached - 1
                     reached, stopped = -reached - 1, True
                 trace.ended(ep, reached)

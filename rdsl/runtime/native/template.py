@@ -44,8 +44,12 @@ def run(ep0, ep1, E, route_node, route_value, max_turns, alpha0, alpha_decay, al
         for b in range(N_BELIEFS):
             belief_reset(b, SLOTS, bhas, bfresh, bok)
         conf = 1.0
+        where[0] = ep
+        where[1] = 0
+        where[2] = -1
         #@ON_START
         #@BECOMES_INIT
+        where[2] = -1
         if not locate(fl, fcache, KEY_FIELDS, KEY_STRIDES, FORM_ORDER, GOAL, TERM_START, LIT_START, LIT_FIELD,
                       LIT_OFFSET, LIT_SETS, FORM_OFFSET, W_START, W_FIELD, W_WEIGHT, loc):
             raise GameRuntimeError("@no-form")
@@ -61,6 +65,8 @@ def run(ep0, ep1, E, route_node, route_value, max_turns, alpha0, alpha_decay, al
         n_turns = 0
         done = False
         while not done:
+            where[1] = n_turns + 1
+            where[2] = -1
             # QAgent.choose, exploring
             n_allowed = AL_N[form]
             base = AL_START[form]
@@ -160,6 +166,7 @@ def run(ep0, ep1, E, route_node, route_value, max_turns, alpha0, alpha_decay, al
             #@END_TURN
             #@BECOMES
             n_turns += 1
+            where[2] = -1
             if not locate(fl, fcache, KEY_FIELDS, KEY_STRIDES, FORM_ORDER, GOAL, TERM_START, LIT_START, LIT_FIELD,
                           LIT_OFFSET, LIT_SETS, FORM_OFFSET, W_START, W_FIELD, W_WEIGHT, loc):
                 raise GameRuntimeError("@no-form")
