@@ -15,7 +15,7 @@ from rdsl.semantics import domains as D
 from rdsl.semantics import ir as I
 from rdsl.semantics.expressions import KIND_WORDS, Scope, StmtChecker, show_value
 from rdsl.semantics.model import (
-    Act, BeliefSpec, ChannelSpec, Field, Form, Model, NodeDef, ObserveSpec, Predicate,
+    Act, BeliefSpec, ChannelSpec, Field, Form, Model, Predicate,
     RewardSpec, Rule, Table, UserSpec, Variable,
 )
 from rdsl.semantics.tables import check_table
@@ -530,11 +530,7 @@ class Checker:
         out = []
         for r in self._items(A.RuleDecl):
             if isinstance(r.trigger, A.TriggerAct):
-                acts, binds = [], []
-                for pat in r.trigger.patterns:
-                    a, b = self.match_acts(r.trigger.side, pat, binding=True)
-                    acts += a
-                    binds += b
+                acts, binds = self._matched(r.trigger.side, r.trigger.patterns)
                 trigger = r.trigger.side
             else:
                 acts, binds = [], []
@@ -579,11 +575,7 @@ class Checker:
         responses = []
         answered: dict[int, A.Span] = {}  # system act -> the first response without `when` that answers it
         for r in m.responses:
-            acts, binds = [], []
-            for pat in r.patterns:
-                a, b = self.match_acts("system", pat, binding=True)
-                acts += a
-                binds += b
+            acts, binds = self._matched("system", r.patterns)
             if acts and all(a in answered for a in acts):
                 first = answered[acts[0]]
                 self.warning(r.span, "this response never runs: an earlier 'respond' without 'when' answers every act it matches",
@@ -602,16 +594,21 @@ class Checker:
         on_start = stmts.block(m.on_start, set(), side="user-start") if m.on_start else ()
         notices = []
         for r in m.notices:
-            acts, binds = [], []
-            for pat in r.patterns:
-                a, b = self.match_acts("system", pat, binding=True)
-                acts += a
-                binds += b
+            acts, binds = self._matched("system", r.patterns)
             local = _common_locals(binds)
             when = stmts.expr(r.when, local) if r.when is not None else None
             notices.append(Rule("system", tuple(acts), tuple(binds), when, stmts.block(r.body, local, side="user-notice"),
                                 span=r.span))
         return UserSpec(coherence, silence, tuple(responses), otherwise, on_start, tuple(notices))
+
+    def _matched(self, side: str, patterns) -> tuple[list[int], list]:
+        """The acts a rule's patterns match, in order, and what each binds."""
+        acts, binds = [], []
+        for pat in patterns:
+            a, b = self.match_acts(side, pat, binding=True)
+            acts += a
+            binds += b
+        return acts, binds
 
     def _robot_side(self, rules: tuple[Rule, ...], beliefs) -> None:
         """The robot's rules and beliefs never read or change what only the simulated user knows: in a
@@ -660,10 +657,9 @@ class Checker:
 
         acts = []
         for ra in r.acts:
-            idx, binds = [], []
+            idx = []
             for pat in ra.patterns:
-                a, b = self.match_acts(ra.side, pat, binding=False)
-                idx += a
+                idx += self.match_acts(ra.side, pat, binding=False)[0]
             acts.append((ra.side, tuple(idx), amount(ra.value)))
         becomes = []
         for b in r.becomes:
