@@ -144,6 +144,10 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("-o", "--output", metavar="FILE", help="default: DIR/report.html")
     rp.add_argument("--json", action="store_true")
     rp.set_defaults(face="rdsl.faces.report")
+    for command in sub.choices.values():  # every command that reads a game reads its imports the same way
+        if any(a.dest in ("file", "files") for a in command._actions):
+            command.add_argument("--import-path", action="append", default=[], metavar="DIR",
+                                 help="a folder imports may come from, besides the game's own folder tree; repeatable")
     return p
 
 
@@ -253,7 +257,8 @@ def _compile(path: str, args):
     budget = getattr(args, "max_states", None)
     budget = budget if budget is not None else DEFAULT_STATE_BUDGET
     return compile_file(path, budget=budget, verify_networks=getattr(args, "verify_networks", False),
-                        unbind=tuple(getattr(args, "unbind", ()) or ()))
+                        unbind=tuple(getattr(args, "unbind", ()) or ()),
+                        import_path=tuple(getattr(args, "import_path", ()) or ()))
 
 
 def _game(args):
@@ -593,18 +598,18 @@ def cmd_experiment(args) -> int:
 def cmd_fmt(args) -> int:
     from rdsl.diagnostics import RdslError, Sources
     from rdsl.syntax.format import FormatError, format_text, write_in_place
-    from rdsl.syntax.parser import decode_source
+    from rdsl.syntax.parser import SourceRefused, decode_source, read_source
 
     status, report = EXIT_OK, []
     for path in args.files:
         text, entry = None, {"file": path, "canonical": None, "written": False, "error": None}
         report.append(entry)
         try:
-            data = Path(path).read_bytes()
+            data = read_source(Path(path), (Path(path).resolve().parent,))  # a regular .rdl file, bounded
             text = decode_source(data, path)
             out = format_text(text, path)
-        except OSError as e:
-            entry["error"] = f"cannot read {path}: {e.strerror or e}"
+        except (OSError, SourceRefused) as e:
+            entry["error"] = f"cannot read {path}: {getattr(e, 'strerror', None) or e}"
             if not args.json:
                 print(f"rdsl: {entry['error']}", file=sys.stderr)
             status = EXIT_ERROR

@@ -72,14 +72,31 @@ def render(diag: Diagnostic, sources: Sources | None = None) -> str:
     out = [f"{where}{diag.severity}: {diag.message}"]
     src = sources.line(s.file, s.line) if sources else None
     if src is not None:
-        src = src.replace("\t", " ")
+        src = "".join(c if c.isprintable() else " " for c in src)  # control characters would drive the terminal
         width = s.end_column - s.column if s.end_line == s.line and s.end_column > s.column else 1
         width = max(1, min(width, len(src) - s.column + 1)) if len(src) >= s.column else 1
+        src, column, width = _window(src, s.column, width)
         out.append(f"    {src}")
-        out.append("    " + " " * (s.column - 1) + "^" * width)
+        out.append("    " + " " * (column - 1) + "^" * width)
     if diag.hint:
         out.append(f"    hint: {diag.hint}")
     return "\n".join(out)
+
+
+SHOWN_WIDTH = 160  # a quoted line is cut to this many characters around its column
+
+
+def _window(line: str, column: int, width: int) -> tuple[str, int, int]:
+    """At most SHOWN_WIDTH characters of `line` around `column` (1-based), marked … where cut: a file
+    that is one enormous line is not echoed whole (it may not even be a game)."""
+    if len(line) <= SHOWN_WIDTH:
+        return line, column, width
+    start = max(0, min(column - 1 - SHOWN_WIDTH // 3, len(line) - SHOWN_WIDTH))
+    piece = line[start:start + SHOWN_WIDTH]
+    lead = "…" if start > 0 else ""
+    tail = "…" if start + SHOWN_WIDTH < len(line) else ""
+    column = column - start + len(lead)
+    return lead + piece + tail, column, max(1, min(width, SHOWN_WIDTH - (column - len(lead)) + 1))
 
 
 def render_all(diags: Iterable[Diagnostic], sources: Sources | None = None) -> str:

@@ -21,9 +21,11 @@ DEFAULT_STATE_BUDGET = 10_000_000
 
 
 def compile_file(path: str | Path, *, budget: int = DEFAULT_STATE_BUDGET, verify_networks: bool = False,
-                 text: str | None = None, unbind: tuple[str, ...] = ()) -> tuple[CompiledGame, list[Diagnostic], Program]:
-    """Parse, check and lower a game file. Raises RdslError with every error found."""
-    program = load_program(path, text)
+                 text: str | None = None, unbind: tuple[str, ...] = (),
+                 import_path: tuple[str | Path, ...] = ()) -> tuple[CompiledGame, list[Diagnostic], Program]:
+    """Parse, check and lower a game file. Raises RdslError with every error found. Imports come from
+    the game's folder tree and the folders of `import_path` only."""
+    program = load_program(path, text, import_path)
     try:
         game, diags = compile_program(program, budget=budget, verify_networks=verify_networks, unbind=unbind)
     except RdslError as e:

@@ -351,13 +351,13 @@ def _num(c: int) -> str:
     return f"{mant}e{int(exp)}"
 
 
-def _compile(path: str):
+def _compile(path: str, import_path: tuple[str, ...] = ()):
     """The compiled game, or None after printing its diagnostics (as the other commands do)."""
     from rdsl.compiler.compile import compile_file
     from rdsl.diagnostics import RdslError, render
 
     try:
-        return compile_file(path)[0]
+        return compile_file(path, import_path=tuple(import_path))[0]
     except RdslError as e:
         for d in e.diagnostics:
             print(render(d, getattr(e, "sources", None)), file=sys.stderr)
@@ -369,7 +369,7 @@ def run(args) -> int:
     from rdsl.runtime.env import parse_channels
     from rdsl.runtime.train import PolicyError, load_policy
 
-    game = _compile(args.file)
+    game = _compile(args.file, args.import_path)
     if game is None:
         return EXIT_ERROR
     try:

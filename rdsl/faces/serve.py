@@ -430,7 +430,7 @@ def run(args) -> int:
     from rdsl.faces.play import _compile
     from rdsl.runtime.train import PolicyError, load_policy
 
-    game = _compile(args.file)
+    game = _compile(args.file, args.import_path)
     if game is None:
         return EXIT_ERROR
     agent = policy_id = None

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import os
 import re
 import threading
 from dataclasses import dataclass
@@ -217,26 +218,70 @@ class Program:
     sources: Sources
 
 
-def load_program(path: str | Path, text: str | None = None) -> Program:
-    """Read a game file and the files it imports, depth first, each once."""
+class SourceRefused(Exception):
+    """A file a game may not read; the message says why."""
+
+
+class _TooLarge(SourceRefused):
+    pass
+
+
+def read_source(file: Path, allowed: tuple[Path, ...]) -> bytes:
+    """The bytes of a game file, under the rules every file a game reads obeys: a regular file whose
+    name ends in `.rdl`, inside one of the `allowed` folder trees (symbolic links resolved), read to at
+    most MAX_FILE_BYTES whatever `stat` says, without waiting on a FIFO or a device."""
+    import stat as st
+
+    real = file.resolve()
+    if real.suffix != ".rdl" or file.suffix != ".rdl":
+        raise SourceRefused("only files whose names end in .rdl are read")
+    if not any(real == root or root in real.parents for root in allowed):
+        where = " or ".join(str(a) for a in allowed)
+        raise SourceRefused(f"it is outside {where} (name another folder with --import-path)")
+    fd = os.open(real, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0))
+    try:
+        if not st.S_ISREG(os.fstat(fd).st_mode):
+            raise SourceRefused("it is not a regular file")
+        chunks, size = [], 0
+        while size <= MAX_FILE_BYTES:
+            chunk = os.read(fd, min(1 << 20, MAX_FILE_BYTES + 1 - size))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            size += len(chunk)
+        if size > MAX_FILE_BYTES:
+            raise _TooLarge(f"the file is larger than the limit of {MAX_FILE_BYTES // (1024 * 1024)} MiB")
+        return b"".join(chunks)
+    finally:
+        os.close(fd)
+
+
+def load_program(path: str | Path, text: str | None = None, import_path: tuple[str | Path, ...] = ()) -> Program:
+    """Read a game file and the files it imports, depth first, each once. Imports are confined to the
+    game's own folder tree and the folders of `import_path` (docs/language.md, section 1)."""
     sources = Sources()
     items: list[A.Item] = []
     done: set[Path] = set()
 
     def visit(file: Path, display: str, stack: tuple[Path, ...], given: str | None, at: A.Span | None) -> None:
-        if file in stack:
-            chain = " -> ".join(p.name for p in stack + (file,))
+        real = file.resolve()
+        if real in stack:
+            chain = " -> ".join(p.name for p in stack + (real,))
             raise RdslError([Diagnostic("error", f"import cycle: {chain}", at or A.NOWHERE, code="import-cycle")])
-        if file in done:
+        if real in done:
             return
         if len(done) >= MAX_IMPORTS:
             raise RdslError([Diagnostic("error", f"more than {MAX_IMPORTS} imported files", at or A.NOWHERE, code="limit")])
         if given is None:
             try:
-                if file.stat().st_size > MAX_FILE_BYTES:
-                    raise RdslError([Diagnostic("error", f"the file is larger than the limit of {MAX_FILE_BYTES // (1024 * 1024)} MiB",
-                                                A.Span(display, 1, 1, 1, 2), code="limit")])
-                data = file.read_bytes()
+                data = read_source(file, allowed)
+            except _TooLarge as e:
+                raise RdslError([Diagnostic("error", str(e), A.Span(display, 1, 1, 1, 2), code="limit")]) from None
+            except SourceRefused as e:
+                if at is None:
+                    raise RdslError([Diagnostic("error", f"cannot read {display}: {e}", A.Span(display, 0, 0, 0, 0),
+                                                code="io")]) from None
+                raise RdslError([Diagnostic("error", f"cannot import {display!r}: {e}", at, code="import-refused")]) from None
             except OSError as e:
                 reason = e.strerror or str(e)
                 if at is None:
@@ -249,14 +294,20 @@ def load_program(path: str | Path, text: str | None = None) -> Program:
         module = parse_text(text_, display)
         for item in module.items:
             if isinstance(item, A.ImportDecl):
-                target = (file.parent / item.path).resolve()
-                visit(target, _display(target, item.path, display), stack + (file,), None, item.span)
-        done.add(file)
+                if "\0" in item.path:
+                    raise RdslError([Diagnostic("error", "an import path cannot hold a NUL character", item.span,
+                                                code="import-refused")])
+                target = real.parent / item.path
+                visit(target, _display(target.resolve(), item.path, display), stack + (real,), None, item.span)
+        done.add(real)
         items.extend(i for i in module.items if not isinstance(i, A.ImportDecl))
 
     root = Path(path)
+    if "\0" in str(path):
+        raise RdslError([Diagnostic("error", "a file name cannot hold a NUL character", A.NOWHERE, code="io")])
+    allowed = tuple(dict.fromkeys([root.resolve().parent, *(Path(p).resolve() for p in import_path)]))
     try:
-        visit(root.resolve(), str(path), (), text, None)
+        visit(root, str(path), (), text, None)
     except RdslError as e:
         e.sources = sources  # type: ignore[attr-defined]  # so a syntax error can quote its line
         raise
