@@ -104,3 +104,45 @@ def test_fmt_reads_by_the_same_rules(game_dir):
     r = subprocess.run([sys.executable, "-m", "rdsl.cli", "fmt", "--check", str(game_dir / "zero.rdl")], cwd=ROOT,
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 1 and "only files whose names end in .rdl are read" in r.stderr
+
+
+# ---------------------------------------------------------------- nothing large is computed at check time (item 2)
+def limited(memory_bytes: int):
+    """A child process that may not use more than `memory_bytes` of address space."""
+    import resource
+
+    def apply():
+        resource.setrlimit(resource.RLIMIT_AS, (memory_bytes, memory_bytes))
+    return apply
+
+
+TEMPLATE_BOMB = """
+game t
+predicate P = {a, b}
+l01 := P(a)
+l02 := P(b)
+goal l02
+system Ask() "{{ 'a' * 1000000000 }}{{ 'b' * 1000000000 }}{{ 'c' * 1000000000 }}"
+allow l01: Ask()
+"""
+
+
+def test_a_refused_template_is_not_evaluated_while_it_is_checked(tmp_path):
+    """jinja folds constants when it compiles: a refused template is never compiled (3 GB if it were)."""
+    path = tmp_path / "bomb.rdl"
+    path.write_text(TEMPLATE_BOMB)
+    r = subprocess.run([sys.executable, "-m", "rdsl.cli", "check", str(path)], capture_output=True, text=True,
+                       timeout=120, preexec_fn=limited(2 * 1024**3))
+    assert r.returncode == 1 and "Traceback" not in r.stderr and "MemoryError" not in r.stderr
+    assert "the utterance template uses an expression" in r.stderr
+
+
+def test_constants_are_bounded_before_they_are_computed(tmp_path):
+    from rdsl.compiler.compile import compile_file
+    from rdsl.diagnostics import RdslError
+
+    for name, message in (("const_too_large", "over 4,096 bits"), ("const_sequence_too_long", "more than 10,000")):
+        with pytest.raises(RdslError) as e:
+            compile_file(ROOT / "tests" / "bad" / f"{name}.rdl")
+        errors = [d for d in e.value.diagnostics if d.is_error]
+        assert len(errors) == 1 and message in errors[0].message  # the constants made of it are not reported too

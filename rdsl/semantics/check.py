@@ -224,12 +224,16 @@ class Checker:
         from rdsl.semantics.expressions import eval_const
 
         seen: dict[str, A.Span] = {}
+        failed: set[str] = set()  # constants already reported: what is made of them is not reported again
         for c in self._items(A.ConstDecl):
             if self._unique("name", seen, c.name, c.span):
                 try:
                     self.consts[c.name] = eval_const(c.value, self.consts)
                 except ValueError as e:
-                    self.error(c.value.span, str(e), code="const")
+                    failed.add(c.name)
+                    used = {n.id for n in _walk_ast(c.value) if isinstance(n, A.Name)}
+                    if not used & failed:
+                        self.error(c.value.span, str(e), code="const")
         for t in self._items(A.TableDecl):
             if self._unique("name", seen, t.name, t.span):
                 # a table with an error is kept as None, so its uses give no second diagnostic
@@ -735,6 +739,20 @@ def _dedupe(terms: list[dict]) -> list[dict]:
             seen.add(key)
             out.append(t)
     return out
+
+
+def _walk_ast(e):
+    """Every node of an AST expression (dataclasses whose fields hold nodes or tuples of them)."""
+    import dataclasses
+
+    stack = [e]
+    while stack:
+        x = stack.pop()
+        if dataclasses.is_dataclass(x) and not isinstance(x, type):
+            yield x
+            stack.extend(getattr(x, f.name) for f in dataclasses.fields(x))
+        elif isinstance(x, tuple):
+            stack.extend(x)
 
 
 def _locals_used(ir) -> set[str]:

@@ -45,6 +45,8 @@ def eval_const(e: A.Expr, consts: dict[str, Any]) -> Any:
         if isinstance(a, (int, float)) and isinstance(b, (int, float)):
             if e.op in "/%" and b == 0:
                 raise ValueError("division by zero in a constant")
+            if _too_big(e.op, a, b):  # decided before computing: squaring a big number 39 times never ends
+                raise ValueError(f"a constant too large to compute (over {MAX_CONST_BITS:,} bits)")
             try:
                 v = _arith(e.op, a, b)
             except OverflowError:
@@ -53,6 +55,8 @@ def eval_const(e: A.Expr, consts: dict[str, Any]) -> Any:
                 raise ValueError("a constant too large to compute")
             return v
         if e.op == "+" and isinstance(a, tuple) and isinstance(b, tuple):
+            if len(a) + len(b) > MAX_CONST_ITEMS:
+                raise ValueError(f"a constant sequence of more than {MAX_CONST_ITEMS:,} values")
             return a + b
     raise ValueError("expected a constant expression (numbers, lists, constants)")
 
@@ -444,6 +448,22 @@ class StmtChecker:
             hint = suggest(s.target, list(c.variables) + list(c.predicates))
             c.error(s.span, f"unknown variable or predicate '{s.target}'", hint or "declare it with 'var NAME: DOMAIN = VALUE'", code="unknown-name")
         return None
+
+
+MAX_CONST_BITS = 4096  # an integer constant's size: far beyond any count a game needs
+MAX_CONST_ITEMS = 10_000  # a constant sequence's length
+
+
+def _too_big(op: str, a, b) -> bool:
+    """Whether `a op b` on integers could exceed MAX_CONST_BITS (floats overflow to inf, refused after)."""
+    if not (isinstance(a, int) and isinstance(b, int)):
+        return False
+    bits = max(abs(a).bit_length(), abs(b).bit_length())
+    if op == "*":
+        bits = abs(a).bit_length() + abs(b).bit_length()
+    elif op in "+-":
+        bits += 1
+    return bits > MAX_CONST_BITS
 
 
 def _arith(op: str, a, b):

@@ -23,7 +23,7 @@ def environment():
 
 def check_template(text: str, names: Iterable[str]) -> list[tuple[str, str | None]]:
     """Problems with a template: syntax, undefined names, attribute access."""
-    from jinja2 import TemplateSyntaxError, meta, nodes
+    from jinja2 import TemplateSyntaxError, nodes
 
     env = environment()
     known = set(names)
@@ -50,18 +50,28 @@ def check_template(text: str, names: Iterable[str]) -> list[tuple[str, str | Non
             problems.append((f"the utterance template uses {what}; templates may only name values",
                              "write text and {{ name }} with a constant, variable, predicate or act parameter"))
             break
-    for name in sorted(meta.find_undeclared_variables(tree) - known):
+    if problems:  # nothing of a refused template is evaluated, not even by jinja's constant folding
+        return problems
+    for name in sorted(_names(tree) - known):
         problems.append((f"the utterance template uses the undefined name '{name}'", suggest(name, known)))
     return problems
+
+
+def _names(tree) -> set[str]:
+    """The names a parsed template reads, from its syntax tree alone: jinja's own
+    `find_undeclared_variables` compiles the template, and compiling folds constants."""
+    from jinja2 import nodes
+
+    return {n.name for n in tree.find_all(nodes.Name) if n.ctx == "load"}
 
 
 @functools.lru_cache(maxsize=1024)
 def template_names(text: str) -> frozenset[str]:
     """The names a template reads (none when it does not parse: that is reported on its own)."""
-    from jinja2 import TemplateSyntaxError, meta
+    from jinja2 import TemplateSyntaxError
 
     try:
-        return frozenset(meta.find_undeclared_variables(environment().parse(text)))
+        return frozenset(_names(environment().parse(text)))
     except TemplateSyntaxError:
         return frozenset()
 
