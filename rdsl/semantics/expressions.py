@@ -212,12 +212,22 @@ class StmtChecker:
         if isinstance(e, A.Slice):
             lo = self.expr(e.low, local) if e.low is not None else None
             hi = self.expr(e.high, local) if e.high is not None else None
-            return I.Slice(self.expr(e.obj, local), lo, hi, span=at)
+            obj = self.expr(e.obj, local)
+            if not self.typed("a slice", [(obj, "seq", e.obj.span)] + [
+                    (b, "num", n.span) for b, n in ((lo, e.low), (hi, e.high)) if b is not None]):
+                return INVALID
+            for b, n in ((lo, e.low), (hi, e.high)):
+                if isinstance(b, I.Const) and isinstance(b.value, float) and not b.value.is_integer():
+                    c.error(n.span, f"a slice's bound is a whole number, not {b.value}", code="type")
+                    return INVALID
+            return I.Slice(obj, lo, hi, span=at)
         if isinstance(e, A.Unary):
             inner = self.expr(e.operand, local)
             if (e.op == "-" and isinstance(inner, I.Const) and isinstance(inner.value, (int, float))
                     and not isinstance(inner.value, bool)):
                 return I.Const(-inner.value, span=at)  # a negative literal is a constant, so it is checked like one
+            if e.op == "-" and not self.typed("'-'", [(inner, "num", e.operand.span)]):
+                return INVALID
             return I.Not(inner, span=at) if e.op == "not" else I.Neg(inner, span=at)
         if isinstance(e, A.Binary):
             if e.op in ("in", "not in"):
@@ -235,6 +245,8 @@ class StmtChecker:
             if e.op in ("==", "!="):
                 self.expect(right, self.domain_of(left), e.right.span, self._what(left))
                 self.expect(left, self.domain_of(right), e.left.span, self._what(right))
+            elif not self._operands(e, left, right):
+                return INVALID
             return I.Binary(e.op, left, right, span=at)
         if isinstance(e, A.IfExpr):
             return I.Cond(self.expr(e.cond, local), self.expr(e.then, local), self.expr(e.orelse, local), span=at)
@@ -332,7 +344,42 @@ class StmtChecker:
                 c.error(arg.span, "belief() takes the name of a belief", suggest(getattr(arg, "id", ""), c.belief_names), code="unknown-name")
                 return INVALID
             return I.BeliefScore(arg.id, span=e.span)
-        return I.Call(e.func, tuple(self.expr(a, local) for a in e.args), span=e.span)
+        args = tuple(self.expr(a, local) for a in e.args)
+        if e.func in ("len", "abs") or len(args) == 1:  # len of a sequence; abs of a number; min/max of a sequence
+            want = "num" if e.func == "abs" else "seq"
+            if not self.typed(f"{e.func}()", [(args[0], want, e.args[0].span)]):
+                return INVALID
+        elif not self.typed(f"{e.func}()", [(a, "num", n.span) for a, n in zip(args, e.args)]):
+            return INVALID
+        return I.Call(e.func, args, span=e.span)
+
+    def typed(self, what: str, operands) -> bool:
+        """Each (node, kind wanted, span) is of that kind, or of a kind not known before running;
+        otherwise one diagnostic at the first that is not."""
+        for node, want, span in operands:
+            got = self.kind(node) if node != INVALID else None
+            if got is not None and got != want and not (want == "num" and got == "bool"):
+                self.c.error(span, f"{what} needs {KIND_WORDS[want]}, not {KIND_WORDS[got]}", code="type")
+                return False
+        return True
+
+    def _operands(self, e: A.Binary, left: I.Node, right: I.Node) -> bool:
+        """The typing rule of an operator other than ==, != and the membership tests."""
+        a, b = (self.kind(x) if x != INVALID else None for x in (left, right))
+        if e.op in ("and", "or") or None in (a, b):
+            return True
+        if e.op in ("<", "<=", ">", ">="):
+            ok = a == b and a in ("num", "sym") or {a, b} <= {"num", "bool"}
+            words = "two numbers, or two values of an enumeration (compared by name)"
+        elif e.op == "+":
+            ok = {a, b} <= {"num", "bool"} or "seq" in (a, b)
+            words = "numbers, or a sequence and what it holds"
+        else:
+            ok = {a, b} <= {"num", "bool"}
+            words = "numbers"
+        if not ok:
+            self.c.error(e.span, f"'{e.op}' takes {words}, not {KIND_WORDS[a]} and {KIND_WORDS[b]}", code="type")
+        return ok
 
     # ------------------------------------------------------------ statements
     def block(self, stmts: tuple[A.Stmt, ...], local: set[str], side: str) -> I.Block:
@@ -349,7 +396,9 @@ class StmtChecker:
             choices, total, constant, bad = [], 0.0, True, False
             for ch in s.choices:
                 p = self.expr(ch.probability, local)
-                if isinstance(p, I.Const) and isinstance(p.value, (int, float)):
+                if not self.typed("a 'choose' weight", [(p, "num", ch.probability.span)]):
+                    bad = True
+                elif isinstance(p, I.Const) and isinstance(p.value, (int, float)):
                     if not 0.0 <= p.value <= 1.0:
                         c.error(ch.probability.span, f"the probability {p.value} must lie in [0, 1]", code="probability")
                         bad = True
@@ -361,7 +410,10 @@ class StmtChecker:
                 c.error(s.span, f"the probabilities of 'choose' sum to {total:g}, not 1", code="probability")
             return I.Choose(tuple(choices), span=s.span)
         if isinstance(s, A.For):
-            return I.For(s.var, self.expr(s.iterable, local), self.block(s.body, local | {s.var}, side), span=s.span)
+            iterable = self.expr(s.iterable, local)
+            if not self.typed("'for'", [(iterable, "seq", s.iterable.span)]):
+                return None
+            return I.For(s.var, iterable, self.block(s.body, local | {s.var}, side), span=s.span)
         if isinstance(s, A.Say):
             if side == "user-start":
                 c.error(s.span, "the user speaks only in response to a system act: 'say' belongs in 'respond' or 'otherwise'", code="say")
