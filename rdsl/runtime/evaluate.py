@@ -378,7 +378,8 @@ class Compiler:
         return run
 
     def stmt(self, node: I.Node) -> Proc:
-        return located(getattr(self, "s_" + node.op)(node), node.span, self.rule)
+        proc = getattr(self, "s_" + node.op)(node)
+        return proc if getattr(proc, "safe", False) else located(proc, node.span, self.rule)
 
     def s_assign_var(self, node: I.AssignVar) -> Proc:
         name, f = node.name, self.expr(node.value)
@@ -400,6 +401,7 @@ class Compiler:
             if k is not None:
                 def assign_constant(ctx):
                     ctx.fields[i] = k
+                assign_constant.safe = True  # it cannot fail: no place to name, no wrapper to pay for
                 return assign_constant
 
             def assign_one(ctx):

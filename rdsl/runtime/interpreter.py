@@ -16,7 +16,7 @@ from typing import Any
 from rdsl.compiler.game import CompiledGame
 from rdsl.compiler.networks import CompiledNetwork, belief_network
 from rdsl.compiler.program import PERFECT, Handler, Program, reads_user_variables
-from rdsl.runtime.evaluate import Compiler, located
+from rdsl.runtime.evaluate import Compiler, _constant, located
 
 _BUILT: dict[int, "Interpreter"] = {}
 _LOCK = threading.Lock()
@@ -73,7 +73,10 @@ class Interpreter:
 
     def _expr(self, node, rule=None):
         """A guard, reward or belief start: an expression that is a place of its own for errors."""
-        return located(self._compiler.expr(node), node.span, rule) if node is not None else None
+        if node is None:
+            return None
+        f = self._compiler.expr(node)
+        return f if _constant(f) is not None else located(f, node.span, rule)  # a constant cannot fail
 
     def _handler(self, h: Handler) -> tuple[Any, Any, Any]:
         """(the handler, its guard, its body), its statements naming the rule on errors."""
