@@ -478,20 +478,18 @@ def cmd_train(args) -> int:
 
 
 def cmd_simulate(args) -> int:
-    from rdsl.runtime.train import PolicyError, load_policy
 
     game = _game(args)
     if game is None:
         return EXIT_ERROR
     if not _check_channels(game, args.channels):
         return EXIT_USAGE
-    agent = None
-    if args.policy:
-        try:
-            agent, _ = load_policy(Path(args.policy), game)
-        except PolicyError as e:
-            print(f"rdsl: {e}", file=sys.stderr)
-            return EXIT_ERROR
+    from rdsl.faces.play import _NoPolicy, load_policy_or_say
+
+    try:
+        agent = load_policy_or_say(args.policy, game)
+    except _NoPolicy:
+        return EXIT_ERROR
     seed = _seed(game, args)
     from rdsl.runtime.evaluate import GameRuntimeError
 

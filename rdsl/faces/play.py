@@ -364,10 +364,27 @@ def _compile(path: str, import_path: tuple[str, ...] = ()):
         return None
 
 
+class _NoPolicy(Exception):
+    pass
+
+
+def load_policy_or_say(path: str | None, game):
+    """The QAgent of `--policy P` (None without one); a policy that cannot be loaded is said on stderr
+    and raises _NoPolicy, which the commands turn into their exit code."""
+    from rdsl.runtime.train import PolicyError, load_policy
+
+    if not path:
+        return None
+    try:
+        return load_policy(Path(path), game)[0]
+    except PolicyError as e:
+        print(f"rdsl: {e}", file=sys.stderr)
+        raise _NoPolicy from None
+
+
 def run(args) -> int:
     from rdsl.runtime.agent import Settings
     from rdsl.runtime.env import parse_channels
-    from rdsl.runtime.train import PolicyError, load_policy
 
     game = _compile(args.file, args.import_path)
     if game is None:
@@ -377,13 +394,10 @@ def run(args) -> int:
     except ValueError as e:
         print(f"rdsl: --channels: {e}", file=sys.stderr)
         return EXIT_USAGE
-    agent = None
-    if args.policy:
-        try:
-            agent, _ = load_policy(Path(args.policy), game)
-        except PolicyError as e:
-            print(f"rdsl: {e}", file=sys.stderr)
-            return EXIT_ERROR
+    try:
+        agent = load_policy_or_say(args.policy, game)
+    except _NoPolicy:
+        return EXIT_ERROR
     if args.seed is None:
         seed = Settings.game_seed(game)
         args.seed = seed if seed is not None else 0

@@ -427,19 +427,17 @@ def run(args) -> int:
     except ImportError as e:
         print(f"rdsl serve needs FastAPI and uvicorn ({e.name} is missing): pip install 'rdsl[serve]'", file=sys.stderr)
         return EXIT_ERROR
-    from rdsl.faces.play import _compile
-    from rdsl.runtime.train import PolicyError, load_policy
+    from rdsl.faces.play import _compile, _NoPolicy, load_policy_or_say
 
     game = _compile(args.file, args.import_path)
     if game is None:
         return EXIT_ERROR
-    agent = policy_id = None
-    if args.policy:
-        try:
-            agent, _ = load_policy(Path(args.policy), game)
-        except PolicyError as e:
-            print(f"rdsl: {e}", file=sys.stderr)
-            return EXIT_ERROR
+    try:
+        agent = load_policy_or_say(args.policy, game)
+    except _NoPolicy:
+        return EXIT_ERROR
+    policy_id = None
+    if agent is not None:
         # the file's name and a hash of its bytes: a restarted server resumes a session only with the
         # very policy that proposed its acts
         digest = hashlib.sha256(Path(args.policy).read_bytes()).hexdigest()[:16]
