@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from rdsl.compiler.game import CompiledGame, build_space
+from rdsl.compiler.parameters import parameters, structure_hash
 from rdsl.compiler.program import lower
 from rdsl.compiler.statespace import StateSpaceError, StateSpaceTooLarge
 from rdsl.diagnostics import Diagnostic, RdslError
@@ -22,10 +23,11 @@ DEFAULT_STATE_BUDGET = 10_000_000
 
 def compile_file(path: str | Path, *, budget: int = DEFAULT_STATE_BUDGET, verify_networks: bool = False,
                  text: str | None = None, unbind: tuple[str, ...] = (),
-                 import_path: tuple[str | Path, ...] = ()) -> tuple[CompiledGame, list[Diagnostic], Program]:
+                 import_path: tuple[str | Path, ...] = (),
+                 replaced: dict[str, str] | None = None) -> tuple[CompiledGame, list[Diagnostic], Program]:
     """Parse, check and lower a game file. Raises RdslError with every error found. Imports come from
-    the game's folder tree and the folders of `import_path` only."""
-    program = load_program(path, text, import_path)
+    the game's folder tree and the folders of `import_path` only; `replaced` gives some files' texts."""
+    program = load_program(path, text, import_path, replaced)
     try:
         game, diags = compile_program(program, budget=budget, verify_networks=verify_networks, unbind=unbind)
     except RdslError as e:
@@ -79,7 +81,9 @@ def compile_program(program: Program, *, budget: int = DEFAULT_STATE_BUDGET, ver
     if any(d.is_error for d in out):
         raise RdslError(out)
     mask.setflags(write=False)
-    game = CompiledGame(model, source_hash(program, unbind), mask, tuple(d.to_json() for d in out if not d.is_error))
+    structure = structure_hash(parameters(program.items, program.sources.texts), program.sources.texts)
+    game = CompiledGame(model, source_hash(program, unbind), mask, tuple(d.to_json() for d in out if not d.is_error),
+                        _with_unbind(structure, unbind))
     object.__setattr__(game, "_space", space)
     object.__setattr__(game, "_program", lower(model, space))
     return game, out
@@ -97,6 +101,12 @@ def source_hash(program: Program, unbind: tuple[str, ...] = ()) -> str:
     for label in sorted(unbind):
         h.update(f"unbind {label}\0".encode())
     return h.hexdigest()
+
+
+def _with_unbind(digest: str, unbind: tuple[str, ...]) -> str:
+    if not unbind:
+        return digest
+    return hashlib.sha256((digest + "".join(f"\0unbind {x}" for x in sorted(unbind))).encode()).hexdigest()
 
 
 def unbind_fields(model: Model, labels: tuple[str, ...], span: Span) -> Model:
@@ -124,3 +134,31 @@ def _verify_networks(model: Model, span: Span) -> list[Diagnostic]:
         except NetworkError as e:
             out.append(Diagnostic("error", f"belief '{b.name}': pgmpy rejects the network: {e}", span, code="network"))
     return out
+
+
+def compile_with(path: str | Path, values: list[tuple[str, str]], **options) -> tuple[CompiledGame, list[Diagnostic], Program]:
+    """The game with some of its numbers set (`--set NAME=VALUE`, rdsl.compiler.parameters): its text
+    with those literals replaced, compiled as any game is. Raises ParameterError for a name the game
+    does not have or a value of the wrong kind, RdslError for a game the values make wrong."""
+    if not values:
+        return compile_file(path, **options)
+    from rdsl.compiler.parameters import ParameterError, find, parse_value
+
+    program = load_program(path, None, options.get("import_path", ()))
+    params = parameters(program.items, program.sources.texts)
+    changes: dict[Span, str] = {}
+    for name, text in values:
+        p = find(params, name)
+        if not p.literal:
+            raise ParameterError(f"{name} is written as an expression ({p.text}) at {p.span}: only a number "
+                                 "written as a number can be set")
+        try:
+            parse_value(p.kind, text)
+        except ValueError as e:
+            raise ParameterError(f"{name}={text}: {e}") from None
+        if p.span in changes:
+            raise ParameterError(f"{name} is set twice")
+        changes[p.span] = text.strip()
+    from rdsl.compiler.parameters import rewrite
+
+    return compile_file(path, replaced=rewrite(program.sources.texts, changes), **options)

@@ -45,6 +45,9 @@ class CompiledGame:
     source_hash: str
     mask: np.ndarray  # bool [n_forms, n_system_acts]
     warnings: tuple[dict, ...]
+    # the text without the simulator's numbers (rdsl.compiler.parameters): equal for games that differ
+    # only in their channels' and user model's numbers; "" in a game file saved before it existed
+    structure_hash: str = ""
 
     # -- derived, rebuilt on load (cheap)
     @property
@@ -101,8 +104,8 @@ class CompiledGame:
         out.mkdir(parents=True, exist_ok=True)
         doc = {
             "format": FORMAT, "version": FORMAT_VERSION, "game": self.model.name,
-            "source_hash": self.source_hash, "warnings": list(self.warnings), "model": to_json(self.model),
-            "program": to_json(self.program),
+            "source_hash": self.source_hash, "structure_hash": self.structure_hash, "warnings": list(self.warnings),
+            "model": to_json(self.model), "program": to_json(self.program),
         }
         _atomic_write(out / "game.json", json.dumps(doc, indent=1, sort_keys=True).encode("utf-8"))
         buf = _npz_bytes(mask=self.mask, source_hash=np.array(self.source_hash))
@@ -140,7 +143,7 @@ class CompiledGame:
         if not isinstance(model, M.Model) or mask.shape != (len(model.forms), len(model.system_acts)):
             raise GameFileError(f"{jpath}: damaged model")
         mask.setflags(write=False)
-        game = cls(model, doc["source_hash"], mask, tuple(doc.get("warnings", ())))
+        game = cls(model, doc["source_hash"], mask, tuple(doc.get("warnings", ())), str(doc.get("structure_hash", "")))
         if program != game.program:  # a file edited by hand, or written by another rdsl: never run it half-right
             raise GameFileError(f"{jpath}: the program does not match the model (damaged); recompile the game")
         object.__setattr__(game, "_program", program)  # the one read from the file, spans and all

@@ -3,7 +3,7 @@
 A log is a file of JSON lines. Its first record says what was played:
 
     {"record": "dialogue", "format": "rdsl-log", "version": 1, "game": "quiz",
-     "source_hash": "…", "session": "000001", "seed": 0, "channels": "joint", "live": true,
+     "source_hash": "…", "structure_hash": "…", "session": "000001", "seed": 0, "channels": "joint", "live": true,
      "policy": "policy.npz" | null, "max_turns": 20}
 
 Then one record per turn, in order:
@@ -41,7 +41,7 @@ class LogError(Exception):
 def header(game: CompiledGame, *, session: str, seed: int, channels: str, live: bool,
            policy: str | None = None) -> dict:
     return {"record": "dialogue", "format": FORMAT, "version": VERSION, "game": game.name,
-            "source_hash": game.source_hash, "session": session, "seed": seed, "channels": channels,
+            "source_hash": game.source_hash, "structure_hash": game.structure_hash, "session": session, "seed": seed, "channels": channels,
             "live": live, "policy": policy}
 
 

@@ -51,6 +51,7 @@ class TrainResult:
     seconds: float
     streams: tuple[Draws, Draws] | None = None  # where the random streams stand, for a checkpoint
     trace: Trace | None = None  # the robot's turns, for the usage file (policy_usage.npz)
+    goals: np.ndarray | None = None  # bool per dialogue done so far: it ended at the goal, not at the turn limit
 
     @property
     def complete(self) -> bool:
@@ -94,6 +95,7 @@ def train(game: CompiledGame, settings: Settings, seed: int = 0, channels: str =
     n = settings.dialogues
     rewards = np.zeros(n)
     turns = np.zeros(n, dtype=np.int64)
+    goals = np.zeros(n, dtype=np.bool_)
     first = 0
     # the trace: plain appends, a few percent of a turn's time; it draws nothing, so it changes no result
     t_states, t_codes, t_ends, t_start = array("q"), array("q"), array("q"), 0
@@ -102,6 +104,7 @@ def train(game: CompiledGame, settings: Settings, seed: int = 0, channels: str =
     else:
         first = resume.done
         rewards[:first], turns[:first] = resume.rewards, resume.turns
+        goals[:first] = resume.goals if resume.goals is not None else False
         agent.load_table(game, resume.states, resume.q)
         env_rng, agent_rng = resume.env_draws, resume.agent_draws
         if resume.trace is not None:
@@ -118,14 +121,14 @@ def train(game: CompiledGame, settings: Settings, seed: int = 0, channels: str =
 
     start = time.perf_counter()
     try:
-        return _run(game, env, agent, settings, seed, channels, first, n, rewards, turns, env_rng, agent_rng,
+        return _run(game, env, agent, settings, seed, channels, first, n, rewards, turns, goals, env_rng, agent_rng,
                     t_states, t_codes, t_ends, trace, progress, should_stop, start)
     except GameRuntimeError as e:
         e.seed = seed
         raise
 
 
-def _run(game, env, agent, settings, seed, channels, first, n, rewards, turns, env_rng, agent_rng,
+def _run(game, env, agent, settings, seed, channels, first, n, rewards, turns, goals, env_rng, agent_rng,
          t_states, t_codes, t_ends, trace, progress, should_stop, start) -> TrainResult:
     """The interpreter's dialogues `first` .. `n`-1; an error names the dialogue it happened in (from 1)."""
     n_acts = game.mask.shape[1]
@@ -137,14 +140,15 @@ def _run(game, env, agent, settings, seed, channels, first, n, rewards, turns, e
             raise
         if result is None:
             return TrainResult(rewards[:ep], turns[:ep], agent, settings, seed, channels,
-                               time.perf_counter() - start, (env_rng, agent_rng), trace())
+                               time.perf_counter() - start, (env_rng, agent_rng), trace(), goals[:ep])
         rewards[ep] = result
         turns[ep] = env.turns
+        goals[ep] = not env.truncated
         t_ends.append(len(t_codes))
         if progress is not None:
             progress(ep + 1)
     return TrainResult(rewards, turns, agent, settings, seed, channels, time.perf_counter() - start,
-                       (env_rng, agent_rng), trace())
+                       (env_rng, agent_rng), trace(), goals)
 
 
 def _dialogue(env, agent, ep, env_rng, agent_rng, t_states, t_codes, n_acts, should_stop) -> float | None:
@@ -192,7 +196,7 @@ def save_policy(path: Path, game: CompiledGame, result: TrainResult) -> None:
     states, table = result.agent.table(game)
     meta = {
         "format": POLICY_FORMAT, "version": POLICY_VERSION, "game": game.name, "source_hash": game.source_hash,
-        "settings": asdict(result.settings), "seed": result.seed, "channels": result.channels,
+        "structure_hash": game.structure_hash, "settings": asdict(result.settings), "seed": result.seed, "channels": result.channels,
         "system_acts": list(game.system_acts), "relational_states": game.relational_states,
     }
     data = _npz_bytes(states=states, q=table, meta=np.array(json.dumps(meta, sort_keys=True)))
@@ -204,8 +208,9 @@ class PolicyError(Exception):
 
 
 def _read_npz(path: Path, game: CompiledGame, kind: str, fmt: str, version: int, missing: str,
-              foreign: str) -> tuple[dict, dict[str, np.ndarray]]:
-    """An npz file of ours: its JSON meta and arrays, checked for format, version and game."""
+              foreign: str, same_structure: bool = False) -> tuple[dict, dict[str, np.ndarray]]:
+    """An npz file of ours: its JSON meta and arrays, checked for format, version and game (the same
+    text, or with `same_structure` the same text but for the simulator's numbers)."""
     try:
         with np.load(path, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"]))
@@ -218,14 +223,19 @@ def _read_npz(path: Path, game: CompiledGame, kind: str, fmt: str, version: int,
         raise PolicyError(f"{path}: not an rdsl {kind}")
     if meta.get("version") != version:
         raise PolicyError(f"{path}: {kind} format version {meta.get('version')} is not {version}")
-    if meta.get("source_hash") != game.source_hash:
+    same = meta.get("source_hash") == game.source_hash
+    if not same and same_structure and game.structure_hash:
+        same = meta.get("structure_hash") == game.structure_hash
+    if not same:
         raise PolicyError(f"{path}: {foreign} ({meta.get('game')})")
     return meta, arrays
 
 
-def load_policy(path: Path, game: CompiledGame) -> tuple[QAgent, dict]:
+def load_policy(path: Path, game: CompiledGame, same_structure: bool = False) -> tuple[QAgent, dict]:
+    """A policy of this game; with `same_structure`, also one of this game with other simulator numbers
+    (channels' errors and confidences, the user's coherence and weights: rdsl.compiler.parameters)."""
     meta, arrays = _read_npz(path, game, "policy", POLICY_FORMAT, POLICY_VERSION, "no such policy file",
-                             "trained on another game or another version of it; retrain it")
+                             "trained on another game or another version of it; retrain it", same_structure)
     try:
         agent = QAgent(game, Settings(**meta["settings"]))
         agent.load_table(game, arrays["states"], arrays["q"])
@@ -358,6 +368,7 @@ class Checkpoint:
     channels: str
     window: int | None = None  # the run's --window, so a resumed run writes the same summary
     trace: Trace | None = None  # the robot's turns so far (None in a checkpoint written before traces)
+    goals: np.ndarray | None = None  # per dialogue so far: ended at the goal (None in an older checkpoint)
 
 
 def save_checkpoint(path: Path, game: CompiledGame, result: TrainResult, window: int | None = None) -> None:
@@ -374,6 +385,8 @@ def save_checkpoint(path: Path, game: CompiledGame, result: TrainResult, window:
         meta["trace_start"] = result.trace.start
         trace = {"trace_states": result.trace.states, "trace_codes": result.trace.codes,
                  "trace_ends": result.trace.ends}
+    if result.goals is not None:
+        trace["goals"] = result.goals
     _atomic_write(path, _npz_bytes(rewards=result.rewards, turns=result.turns, states=states, q=table, **trace,
                                    meta=np.array(json.dumps(meta, sort_keys=True))))
 
@@ -391,6 +404,6 @@ def load_checkpoint(path: Path, game: CompiledGame) -> Checkpoint:
         return Checkpoint(int(meta["done"]), arrays["rewards"], arrays["turns"], arrays["states"], arrays["q"],
                           Draws.from_state(meta["env_draws"]), Draws.from_state(meta["agent_draws"]),
                           Settings(**meta["settings"]), int(meta["seed"]), str(meta["channels"]), meta.get("window"),
-                          trace)
+                          trace, arrays["goals"].astype(bool) if "goals" in arrays else None)
     except (KeyError, TypeError, ValueError, AttributeError) as e:
         raise PolicyError(f"{path}: damaged checkpoint ({type(e).__name__}: {e})") from None

@@ -256,9 +256,11 @@ def read_source(file: Path, allowed: tuple[Path, ...]) -> bytes:
         os.close(fd)
 
 
-def load_program(path: str | Path, text: str | None = None, import_path: tuple[str | Path, ...] = ()) -> Program:
+def load_program(path: str | Path, text: str | None = None, import_path: tuple[str | Path, ...] = (),
+                 replaced: dict[str, str] | None = None) -> Program:
     """Read a game file and the files it imports, depth first, each once. Imports are confined to the
-    game's own folder tree and the folders of `import_path` (docs/language.md, section 1)."""
+    game's own folder tree and the folders of `import_path` (docs/language.md, section 1). `replaced`
+    gives the text of files by the names diagnostics call them (a game with numbers set, for one run)."""
     sources = Sources()
     items: list[A.Item] = []
     done: set[Path] = set()
@@ -272,6 +274,8 @@ def load_program(path: str | Path, text: str | None = None, import_path: tuple[s
             return
         if len(done) >= MAX_IMPORTS:
             raise RdslError([Diagnostic("error", f"more than {MAX_IMPORTS} imported files", at or A.NOWHERE, code="limit")])
+        if given is None and replaced and display in replaced:
+            given = replaced[display]
         if given is None:
             try:
                 data = read_source(file, allowed)

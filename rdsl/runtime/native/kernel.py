@@ -397,7 +397,7 @@ class Kernel:
                     reached, qval, hkeys, hrows = self.module.run(
                         ep, stop, frame, route_node, route_value, s.max_turns, s.alpha, s.alpha_decay, s.alpha_min,
                         s.gamma, s.epsilon, s.epsilon_decay, s.epsilon_min, start.agent_rng.rng, aub, aus, hkeys,
-                        hrows, qval, qn, start.rewards, start.turns, trace.states, trace.codes, trace.used,
+                        hrows, qval, qn, start.rewards, start.turns, start.goals, trace.states, trace.codes, trace.used,
                         trace.ends, first, fcache, should_stop is not None)
                 except GameRuntimeError as e:
                     raise self.error(str(e), frame) from None
@@ -422,7 +422,7 @@ class Kernel:
         from rdsl.runtime.train import TrainResult
 
         return TrainResult(start.rewards[:ep], start.turns[:ep], start.agent, settings, seed, channels, seconds,
-                           (start.env_rng, start.agent_rng), trace.result(ep))
+                           (start.env_rng, start.agent_rng), trace.result(ep), start.goals[:ep])
 
     def _values(self, hkeys: np.ndarray, hrows: np.ndarray, qval: np.ndarray) -> dict[int, list[float]]:
         """The kernel's table as QAgent's dict: its states in the order they got values, each with its
@@ -439,6 +439,7 @@ class _Start:
 
         n = settings.dialogues
         self.rewards, self.turns = np.zeros(n), np.zeros(n, dtype=np.int64)
+        self.goals = np.zeros(n, dtype=np.bool_)
         self.agent = QAgent(game, settings)
         self.first, self.trace_start = 0, 0
         self.trace = (np.zeros(0, dtype=np.int64),) * 3  # states, codes, ends
@@ -447,6 +448,7 @@ class _Start:
             return
         self.first = resume.done
         self.rewards[:self.first], self.turns[:self.first] = resume.rewards, resume.turns
+        self.goals[:self.first] = resume.goals
         self.agent.load_table(game, resume.states, resume.q)
         self.env_rng, self.agent_rng = resume.env_draws, resume.agent_draws
         if resume.trace is not None:

@@ -15,7 +15,7 @@ of floating-point operations.
 RUN = '''
 @njit(cache=True, nogil=True)
 def run(ep0, ep1, E, route_node, route_value, max_turns, alpha0, alpha_decay, alpha_min, gamma, eps0, eps_decay,
-        eps_min, arng, aub, aus, hkeys, hrows, qval, qn, rewards, turns, ts, tc, tn, te, te0, fcache, ask):
+        eps_min, arng, aub, aus, hkeys, hrows, qval, qn, rewards, turns, goals, ts, tc, tn, te, te0, fcache, ask):
     """Dialogues ep0 .. ep1-1 of a training run (`rdsl.runtime.train.train`). Returns the next
     dialogue and the agent's tables (new arrays when they grew); it stops early when the trace
     may not hold another dialogue, and returns -(next dialogue) - 1 when asked to stop."""
@@ -63,6 +63,7 @@ def run(ep0, ep1, E, route_node, route_value, max_turns, alpha0, alpha_decay, al
         steps = 0
         total = 0.0
         n_turns = 0
+        reached_goal = False
         done = False
         while not done:
             where[1] = n_turns + 1
@@ -174,6 +175,7 @@ def run(ep0, ep1, E, route_node, route_value, max_turns, alpha0, alpha_decay, al
             next_form = loc[0]
             if loc[2]:
                 done = True
+                reached_goal = True
                 #@GOAL
             elif n_turns >= max_turns:
                 done = True
@@ -200,6 +202,7 @@ def run(ep0, ep1, E, route_node, route_value, max_turns, alpha0, alpha_decay, al
             total += reward
         rewards[ep] = total
         turns[ep] = n_turns
+        goals[ep] = reached_goal
         te[ep - te0] = tn[0]
     return ep1, qval, hkeys, hrows
 '''

@@ -1,0 +1,236 @@
+"""A game's numbers by name: what `--set` overrides and `rdsl fit` writes back (docs/fit.md).
+
+One analysis pass over the syntax tree (`parameters`) names every number a researcher may
+change without touching the game's structure, with the span of its literal in its file:
+
+    channel.NAME.error               a channel's error rate
+    channel.NAME.confidence.right    the confidence distribution of its right recognitions
+    channel.NAME.confidence.wrong    ... and of its wrong ones
+    user.coherence                   the simulated user's coherence
+    user.choose.N.K                  branch K of the N-th `choose` of the user model, as written
+    const.NAME (or NAME)             a constant
+
+The first four kinds are the simulator's numbers: they change what the simulated user and its
+channels do, never a state, an act or a rule of the robot. The structure hash (`structure_hash`)
+is the game's text with those literals left out, so a policy or a log of the same game with other
+simulator numbers is recognised as of the same game. A constant is part of the structure.
+
+`rewrite` puts new literals in place of old ones, leaving every other character as it was: the
+comments, the layout and every other number."""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import re
+from dataclasses import dataclass
+from typing import Iterable, Iterator
+
+from rdsl.syntax import ast as A
+
+SIMULATOR = ("error", "confidence", "coherence", "choose")
+
+
+@dataclass(frozen=True)
+class Parameter:
+    name: str
+    kind: str  # "probability" | "distribution" | "weight" | "constant"
+    text: str  # the literal as written
+    span: A.Span  # the literal's own span
+    what: str  # in words, for tables and errors
+    literal: bool = True  # False for a weight written as an expression: named, never set or fitted
+
+    @property
+    def simulator(self) -> bool:
+        return self.kind != "constant"
+
+    @property
+    def value(self) -> float | tuple[str, tuple[float, ...]] | None:
+        return parse_value(self.kind, self.text) if self.literal else None
+
+
+class ParameterError(Exception):
+    """A --set that names no parameter, or gives it a value of the wrong kind."""
+
+
+def parameters(items: Iterable[A.Item], sources: dict[str, str]) -> tuple[Parameter, ...]:
+    """Every named number of a game's items (imports included), in the order of the text."""
+    return tuple(_params(tuple(items), sources))
+
+
+def _params(items: tuple[A.Item, ...], sources: dict[str, str]) -> Iterator[Parameter]:
+    for item in items:
+        if isinstance(item, A.ChannelDecl):
+            base = f"channel.{item.name}"
+            if item.error is not None:
+                yield Parameter(f"{base}.error", "probability", *_after_keyword(item.error_span, sources),
+                                f"the error rate of channel '{item.name}'")
+            for side, dist in (("right", item.right), ("wrong", item.wrong)):
+                if dist is not None:
+                    yield Parameter(f"{base}.confidence.{side}", "distribution", _text(dist.span, sources), dist.span,
+                                    f"the confidence of channel '{item.name}' when it is {side}")
+        elif isinstance(item, A.UserModel):
+            if item.coherence is not None:
+                yield Parameter("user.coherence", "probability", *_after_keyword(item.coherence_span, sources),
+                                "the user's coherence")
+            for n, choose in enumerate(_chooses(item), 1):
+                for k, choice in enumerate(choose.choices, 1):
+                    p = choice.probability
+                    literal = isinstance(p, A.Num) or (isinstance(p, A.Unary) and isinstance(p.operand, A.Num))
+                    yield Parameter(f"user.choose.{n}.{k}", "weight", _text(p.span, sources), p.span,
+                                    f"branch {k} of the user model's choose at {choose.span}", literal)
+        elif isinstance(item, A.ConstDecl):
+            v = item.value
+            literal = isinstance(v, A.Num) or (isinstance(v, A.Unary) and isinstance(v.operand, A.Num))
+            yield Parameter(f"const.{item.name}", "constant", _text(v.span, sources), v.span,
+                            f"the constant '{item.name}'", literal)
+
+
+def _chooses(user: A.UserModel) -> Iterator[A.Choose]:
+    """The user model's `choose` statements in the order of the text (nested ones after their parent)."""
+    bodies: list[tuple] = [r.body for r in user.notices] + [r.body for r in user.responses]
+    bodies += [user.otherwise or (), user.on_start]
+    found = []
+    for body in bodies:
+        found.extend(_walk_chooses(body))
+    found.sort(key=lambda c: (c.span.file, c.span.line, c.span.column))
+    yield from found
+
+
+def _walk_chooses(body) -> Iterator[A.Choose]:
+    for st in body:
+        if isinstance(st, A.Choose):
+            yield st
+            for c in st.choices:
+                yield from _walk_chooses(c.body)
+        elif isinstance(st, A.If):
+            yield from _walk_chooses(st.then)
+            yield from _walk_chooses(st.orelse)
+        elif isinstance(st, A.For):
+            yield from _walk_chooses(st.body)
+
+
+# ---------------------------------------------------------------- spans and text
+def _offsets(text: str) -> list[int]:
+    starts, at = [0], 0
+    for line in text.splitlines(keepends=True):
+        at += len(line)
+        starts.append(at)
+    return starts
+
+
+def _range(span: A.Span, text: str) -> tuple[int, int]:
+    starts = _offsets(text)
+    return starts[span.line - 1] + span.column - 1, starts[span.end_line - 1] + span.end_column - 1
+
+
+def _text(span: A.Span, sources: dict[str, str]) -> str:
+    a, b = _range(span, sources[span.file])
+    return sources[span.file][a:b]
+
+
+def _after_keyword(clause: A.Span, sources: dict[str, str]) -> tuple[str, A.Span]:
+    """The literal of `KEYWORD NUMBER` (a clause's span) and its own span."""
+    text = _text(clause, sources)
+    m = re.match(r"\s*\w+\s+", text)
+    skip = m.end() if m else 0
+    # a clause is on one line here: the grammar puts the keyword and its number together
+    span = A.Span(clause.file, clause.line, clause.column + skip, clause.end_line, clause.end_column)
+    return text[skip:], span
+
+
+def rewrite(sources: dict[str, str], changes: dict[A.Span, str]) -> dict[str, str]:
+    """The texts with each span's characters replaced by its new text; everything else kept."""
+    out = dict(sources)
+    by_file: dict[str, list[tuple[int, int, str]]] = {}
+    for span, new in changes.items():
+        a, b = _range(span, sources[span.file])
+        by_file.setdefault(span.file, []).append((a, b, new))
+    for file, edits in by_file.items():
+        text = out[file]
+        for a, b, new in sorted(edits, reverse=True):
+            text = text[:a] + new + text[b:]
+        out[file] = text
+    return out
+
+
+def structure_hash(params: Iterable[Parameter], sources: dict[str, str]) -> str:
+    """The game's texts with the simulator's literals left out: equal for two games that differ
+    only in their channels' errors and confidences and their user model's coherence and weights."""
+    masked = rewrite(sources, {p.span: "#" for p in params if p.simulator and p.literal})
+    h = hashlib.sha256(b"rdsl-structure 1\0")
+    for text in masked.values():
+        h.update(text.encode("utf-8"))
+        h.update(b"\0")
+    return h.hexdigest()
+
+
+# ---------------------------------------------------------------- values
+_NUMBER = re.compile(r"^\s*[-+]?(\d+(\.\d*)?|\.\d+)([eE][-+]?\d+)?\s*$")
+_DIST = re.compile(r"^\s*([A-Za-z_]\w*)\s*\((.*)\)\s*$")
+
+
+def parse_value(kind: str, text: str):
+    """A literal's value: a float, or (distribution name, parameters); ValueError when it is not one."""
+    if kind == "distribution":
+        m = _DIST.match(text)
+        if not m:
+            raise ValueError(f"{text!r} is not a distribution such as Beta(5, 2)")
+        args = tuple(_number(a) for a in m.group(2).split(","))
+        return m.group(1), args
+    return _number(text)
+
+
+def _number(text: str) -> float:
+    if not _NUMBER.match(text):
+        raise ValueError(f"{text.strip()!r} is not a number")
+    value = float(text)
+    if not math.isfinite(value):
+        raise ValueError(f"{text.strip()!r} is not a finite number")
+    return value
+
+
+def literal(kind: str, value) -> str:
+    """The text a value is written back as: a number with at most 4 significant digits, or a distribution."""
+    if kind == "distribution":
+        name, args = value
+        return f"{name}({', '.join(_short(a) for a in args)})"
+    if kind == "constant" and float(value).is_integer():
+        return str(int(value))
+    return _short(value)
+
+
+def _short(x: float) -> str:
+    text = f"{float(x):.4g}"
+    return repr(float(x)) if "e" in text else text
+
+
+def find(params: tuple[Parameter, ...], name: str) -> Parameter:
+    """The parameter a --set names: a full name, or a constant's bare name."""
+    for p in params:
+        if p.name == name or (p.kind == "constant" and p.name == f"const.{name}"):
+            return p
+    from rdsl.diagnostics import suggest
+
+    names = [p.name for p in params]
+    hint = suggest(name, names + [p.name[len("const."):] for p in params if p.kind == "constant"])
+    listed = ", ".join(names) if len(names) <= 12 else ", ".join(names[:12]) + ", …"
+    raise ParameterError(f"the game has no number named {name!r}" + (f"; {hint}" if hint else "")
+                         + (f" (it has: {listed})" if names else " (it has none)"))
+
+
+def split_values(text: str) -> list[str]:
+    """`0.1,0.2` or `Beta(3,2),Beta(4,3)`: the values of a --set, split at commas outside parentheses."""
+    out, depth, cur = [], 0, []
+    for ch in text:
+        if ch == "(":
+            depth += 1
+        elif ch == ")":
+            depth -= 1
+        if ch == "," and depth == 0:
+            out.append("".join(cur).strip())
+            cur = []
+        else:
+            cur.append(ch)
+    out.append("".join(cur).strip())
+    return out
