@@ -13,6 +13,18 @@ from pathlib import Path
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE = 0, 1, 2
 
+SET_EPILOG = """\
+numbers a --set may name (each game lists its own: rdsl compile FILE --json, "parameters"):
+  channel.NAME.error                 a channel's error rate, e.g. channel.speech.error=0.4
+  channel.NAME.confidence.right      its confidence when right, e.g. channel.gesture.confidence.right=Beta(3,2)
+  channel.NAME.confidence.wrong      its confidence when wrong
+  user.coherence                     the simulated user's coherence
+  user.choose.N.K                    branch K of the user model's N-th choose
+  NAME or const.NAME                 a constant
+  several values (0.1,0.2,0.3) give a table over them; several --set give every combination
+
+"""
+
 EPILOG = """\
 exit codes:
   0    success (warnings allowed)
@@ -133,10 +145,40 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--runner", choices=("local", "ray"), default=None,
                     help="local: a process pool (default); ray: Ray tasks, on a cluster with --address")
     sw.add_argument("--address", metavar="ADDR", help="a Ray cluster's address (default: start a local one)")
+    sw.add_argument("--set", action="append", default=[], metavar="NAME=V1,V2,…", dest="sets",
+                    help="a number of the game and its values, e.g. channel.speech.error=0.1,0.2 (rdsl evaluate "
+                         "--help lists the names); repeatable: the grid is every combination")
     sw.add_argument("--jobs", type=_count, default=None, metavar="N")
     sw.add_argument("--out", metavar="DIR", default=None)
     sw.add_argument("--json", action="store_true")
     sw.set_defaults(face="rdsl.runtime.sweep")
+
+    ev = sub.add_parser("evaluate", help="fixed policies (and chance) on the same simulated dialogues, with CIs "
+                        "and paired differences", epilog=SET_EPILOG + EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ev.add_argument("file", metavar="FILE")
+    ev.add_argument("--policy", action="append", default=[], metavar="[LABEL=]P",
+                    help="a policy.npz from rdsl train, optionally labelled; repeatable")
+    ev.add_argument("--random", action="store_true", help="also the policy that picks uniformly among the allowed acts")
+    ev.add_argument("--dialogues", type=_count, default=1000, metavar="N", help="dialogues per policy and seed (default 1000)")
+    ev.add_argument("--seeds", type=_count, default=10, metavar="K", help="seeds 0..K-1 (default 10)")
+    ev.add_argument("--max-turns", type=_count, default=None, metavar="N", help="default: the game's learning block")
+    ev.add_argument("--channels", default=None, metavar="C",
+                    help="the channels that feed the beliefs (default: each policy's own, as it was trained)")
+    ev.add_argument("--set", action="append", default=[], metavar="NAME=VALUE[,VALUE…]", dest="sets",
+                    help="a number of the game for this evaluation only; several values give a robustness table")
+    ev.add_argument("--jobs", type=_count, default=None, metavar="N", help="parallel runs (default: the number of cores)")
+    ev.add_argument("--out", metavar="DIR", help="write evaluation.json, evaluation.csv (and robustness.png) to DIR")
+    ev.add_argument("--json", action="store_true", help="print the results as one JSON object (no progress bar)")
+    _backend_flag(ev)
+    ev.set_defaults(face="rdsl.runtime.evaluation")
+
+    ft = sub.add_parser("fit", help="the simulated user's and channels' numbers, estimated from logged dialogues",
+                        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ft.add_argument("file", metavar="FILE")
+    ft.add_argument("logs", nargs="+", metavar="LOG", help="rdsl-log files (.jsonl), or folders of them")
+    ft.add_argument("-o", "--output", metavar="FITTED.rdl", help="write the game with the fitted numbers in place")
+    ft.add_argument("--json", action="store_true", help="print the estimates as one JSON object")
+    ft.set_defaults(face="rdsl.runtime.fit")
 
     rp = sub.add_parser("report", help="one self-contained HTML page of a run's tables and pictures", epilog=EPILOG,
                         formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -346,7 +388,7 @@ def cmd_compile(args) -> int:
         else:
             _print_diagnostics(e.diagnostics, getattr(e, "sources", None))
         return EXIT_ERROR
-    info = summary(game)
+    info = summary(game, program)
     if args.out:
         from rdsl.compiler.report import write_report
 

@@ -394,6 +394,15 @@ class StateSpace:
             sid += v * st
         return sid
 
+    def forms_of(self, state_ids) -> "np.ndarray":
+        """The form of each state id (decode's first part, for many ids at once)."""
+        import numpy as np
+
+        ids = np.asarray(state_ids, dtype=np.int64)
+        if ids.size and (ids.min() < 0 or ids.max() >= self.n_states):
+            raise ValueError(f"a state id out of range (0..{self.n_states - 1})")
+        return np.searchsorted(np.asarray(self.offsets, dtype=np.int64), ids, side="right") - 1
+
     def decode(self, state_id: int) -> tuple[int, tuple[int, ...]]:
         """Inverse of :meth:`encode`."""
         sid = operator.index(state_id)

@@ -15,7 +15,9 @@ def _domain_text(dom: D.Domain) -> str:
     return f"{dom.element.name}[{lengths}]"
 
 
-def summary(game: CompiledGame) -> dict:
+def summary(game: CompiledGame, program=None) -> dict:
+    """The report; with the game's syntax `program` (rdsl.syntax.parser.Program), also its numbers by
+    name, as --set and rdsl fit call them."""
     m, space = game.model, game.space
     shadowed = set(space.shadowed) - {m.goal}
     predicates = [
@@ -36,10 +38,11 @@ def summary(game: CompiledGame) -> dict:
          "observes": [{"node": o.node, "channel": m.channels[o.channel].name, "acts": len(o.acts)} for o in b.observes]}
         for b in m.beliefs
     ]
-    return {
+    info = {
         "game": m.name,
         "title": m.title,
         "source_hash": game.source_hash,
+        "structure_hash": game.structure_hash,
         "predicates": predicates,
         "forms": forms,
         "goal": m.forms[m.goal].name if m.goal is not None else None,
@@ -53,6 +56,13 @@ def summary(game: CompiledGame) -> dict:
                    "user_acts": len(m.user_acts), "shadowed_forms": len(shadowed)},
         "warnings": [f"{w['file']}:{w['line']}:{w['column']}: {w['message']}" for w in game.warnings],
     }
+    if program is not None:
+        from rdsl.compiler.parameters import parameters
+
+        info["parameters"] = [{"name": p.name, "kind": p.kind, "value": p.text, "where": str(p.span),
+                               "simulator": p.simulator, "settable": p.literal}
+                              for p in parameters(program.items, program.sources.texts)]
+    return info
 
 
 def summary_text(info: dict) -> str:
@@ -71,6 +81,9 @@ def summary_text(info: dict) -> str:
     if info["relational_states"] and info["propositional_states"]:
         share = 100.0 * info["relational_states"] / info["propositional_states"]
         lines.append(f"  relational/propositional {share:.4f}%")
+    if "parameters" in info:
+        sim = sum(1 for p in info["parameters"] if p["simulator"])
+        lines.append(f"  numbers by name     {len(info['parameters'])} ({sim} of the simulator; --json lists them)")
     lines.append(f"  warnings            {len(info['warnings'])}")
     for w in info.get("written", []):
         lines.append(f"  wrote {w}")

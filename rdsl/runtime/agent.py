@@ -120,13 +120,11 @@ class QAgent:
         """(state ids, Q [n × n_system_acts] with NaN for masked acts), sorted by state id."""
         states = np.array(sorted(self.q), dtype=np.int64)
         table = np.full((len(states), game.mask.shape[1]), np.nan)
-        for row, sid in enumerate(states):
-            form = game.space.decode(int(sid))[0]
-            table[row, self.allowed[form]] = self.q[int(sid)]
+        for row, (sid, form) in enumerate(zip(states.tolist(), game.space.forms_of(states).tolist())):
+            table[row, self.allowed[form]] = self.q[sid]
         return states, table
 
     def load_table(self, game: CompiledGame, states: np.ndarray, table: np.ndarray) -> None:
         self.q = {}
-        for sid, row in zip(states.tolist(), table):
-            form = game.space.decode(sid)[0]
-            self.q[sid] = [float(x) for x in row[self.allowed[form]]]
+        for sid, form, row in zip(states.tolist(), game.space.forms_of(states).tolist(), table):
+            self.q[sid] = row[self.allowed[form]].tolist()

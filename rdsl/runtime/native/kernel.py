@@ -376,12 +376,33 @@ class Kernel:
               should_stop: Callable[[], bool] | None = None):
         """`rdsl.runtime.train.train` on the kernel: the same arguments, the same TrainResult."""
         start = _Start(self.game, settings, seed, resume)
+        ep, qval, hkeys, hrows, trace, seconds = self._drive(start, settings, channels,
+                                                             _export_q(start.agent, self.layout.width),
+                                                             progress, should_stop)
+        start.agent.q = self._values(hkeys, hrows, qval)
+        from rdsl.runtime.train import TrainResult
+
+        return TrainResult(start.rewards[:ep], start.turns[:ep], start.agent, settings, seed, channels, seconds,
+                           (start.env_rng, start.agent_rng), trace.result(ep), start.goals[:ep])
+
+    def run_fixed(self, states: np.ndarray, q: np.ndarray, settings: Settings, streams, channels: str):
+        """A fixed policy's dialogues (rdsl.runtime.evaluation): what `train` from a checkpoint with these
+        values and streams gives, with learning off in `settings`, without the agent's values either way
+        (none change). Returns (rewards, turns, goals, seconds)."""
+        start = _Start(self.game, settings, 0, None)
+        start.env_rng, start.agent_rng = streams
+        table = _table_arrays(self.layout, self.game.space, states, q)
+        ep, _, _, _, _, seconds = self._drive(start, settings, channels, table, None, None)
+        return start.rewards[:ep], start.turns[:ep], start.goals[:ep], seconds
+
+    def _drive(self, start: "_Start", settings: Settings, channels: str, table, progress, should_stop):
+        """The kernel's calls for dialogues start.first .. settings.dialogues - 1."""
         lay = self.layout
         for a, b in lay.betas:  # the streams the interpreter binds at its first reset, in its order
             start.env_rng.beta_sampler(a, b)
         frame = self.frame(start.env_rng)
         route_node, route_value = lay.routes(parse_channels(self.game, channels))
-        hkeys, hrows, qval, qn = _export_q(start.agent, lay.width)
+        hkeys, hrows, qval, qn = table
         aub, aus = _export_uniform(start.agent_rng)
         fcache = np.full(lay.form_cache_size, -1, dtype=np.int64)
         trace = _TraceBlocks(start, settings)
@@ -418,17 +439,16 @@ class Kernel:
         _import_uniform(start.env_rng, frame[14], frame[15])  # the frame's streams (E_FIELDS: ub, us, bb, bs)
         _import_betas(start.env_rng, lay.betas, frame[16], frame[17])
         _import_uniform(start.agent_rng, aub, aus)
-        start.agent.q = self._values(hkeys, hrows, qval)
-        from rdsl.runtime.train import TrainResult
-
-        return TrainResult(start.rewards[:ep], start.turns[:ep], start.agent, settings, seed, channels, seconds,
-                           (start.env_rng, start.agent_rng), trace.result(ep), start.goals[:ep])
+        return ep, qval, hkeys, hrows, trace, seconds
 
     def _values(self, hkeys: np.ndarray, hrows: np.ndarray, qval: np.ndarray) -> dict[int, list[float]]:
         """The kernel's table as QAgent's dict: its states in the order they got values, each with its
         allowed acts' values."""
         al_n, space = self.layout.tables["AL_N"], self.game.space
-        return {state: qval[row, :int(al_n[space.decode(state)[0]])].tolist() for state, row in _ordered(hkeys, hrows)}
+        pairs = _ordered(hkeys, hrows)
+        states = np.array([s for s, _ in pairs], dtype=np.int64)
+        widths = al_n[space.forms_of(states)].tolist() if len(pairs) else []
+        return {state: qval[row, :n].tolist() for (state, row), n in zip(pairs, widths)}
 
 
 class _Start:
@@ -557,6 +577,26 @@ def _import_betas(draws: Draws, betas, blocks: np.ndarray, states: np.ndarray) -
 def _home(state: int, mask: int) -> int:
     """`support._home` in Python integers (numpy scalars would warn of the product's intended wrap-around)."""
     return (((state * int(support.GOLDEN)) % 2**64) >> 32) & mask
+
+
+def _table_arrays(layout: "Layout", space, states: np.ndarray, q: np.ndarray):
+    """A policy table (`QAgent.table`: state ids, values with NaN where an act is masked) as the kernel's
+    hash table, value rows and row count, built without a QAgent: rows in the table's order."""
+    n, width = len(states), layout.width
+    size = 1024
+    while size < 4 * n:
+        size *= 2
+    keys, rows = np.full(size, -1, dtype=np.int64), np.zeros(size, dtype=np.int64)
+    support.h_insert_all(keys, rows, np.ascontiguousarray(states, dtype=np.int64))
+    qval = np.zeros((max(2 * n, 1024), width))
+    if n:
+        forms = space.forms_of(states)
+        al_start, al_n, al_acts = (layout.tables[k] for k in ("AL_START", "AL_N", "AL_ACTS"))
+        k = np.arange(width)
+        valid = k[None, :] < al_n[forms][:, None]
+        acts = al_acts[np.minimum(al_start[forms][:, None] + k[None, :], len(al_acts) - 1)]
+        qval[:n] = np.where(valid, q[np.arange(n)[:, None], acts], 0.0)
+    return keys, rows, qval, np.array([n], dtype=np.int64)
 
 
 def _export_q(agent: QAgent, width: int):

@@ -605,3 +605,15 @@ def star_messages(ev, has, slots, k_nodes, rows, values, confs, k):
             for x in range(k):
                 ev[s, x] = o + d * rows[j, v, x]
             has[s] = True
+
+
+@njit(cache=True)
+def h_insert_all(keys, rows, states):
+    """Put states[i] at row i of an empty table (keys all -1), as inserting them one by one would."""
+    mask = len(keys) - 1
+    for r in range(len(states)):
+        i = _home(states[r], mask)
+        while keys[i] != -1:
+            i = (i + 1) & mask
+        keys[i] = states[r]
+        rows[i] = r
