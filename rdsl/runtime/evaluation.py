@@ -333,10 +333,11 @@ def table_text(doc: dict) -> str:
         lines.append("")
         lines.append("mean reward by " + ", ".join(varied))
         labels = [c["label"] for c in doc["contenders"]]
-        head = "  " + "  ".join(f"{n:>12}" for n in varied) + "".join(f"  {lab:>24}" for lab in labels)
+        widths = [max(len(n), 6) for n in varied]
+        head = "  " + "  ".join(f"{n:>{w}}" for n, w in zip(varied, widths)) + "".join(f"  {lab:>24}" for lab in labels)
         lines.append(head)
         for cell in doc["cells"]:
-            row = "  " + "  ".join(f"{cell['values'][n]:>12}" for n in varied)
+            row = "  " + "  ".join(f"{cell['values'][n]:>{w}}" for n, w in zip(varied, widths))
             row += "".join(f"  {_fmt(cell['results'][lab]['reward']):>24}" for lab in labels)
             lines.append(row)
     return "\n".join(lines)
