@@ -189,3 +189,18 @@ def test_text_output_names_every_policy_and_difference(policies, capsys):
     out = capsys.readouterr().out
     assert "channel.gesture.error = 0.1" in out and "channel.gesture.error = 0.5" in out
     assert "joint - random" in out and "mean reward by channel.gesture.error" in out
+
+
+@pytest.mark.parametrize("name", ["arm_imitation", "quiz", "wayfinding"])
+def test_every_shipped_game_evaluates_with_each_of_its_simulator_numbers_set(name, capsys):
+    path = ROOT / "games" / f"{name}.rdl"
+    assert main(["compile", str(path), "--json"]) == 0
+    params = [p for p in json.loads(capsys.readouterr().out)["parameters"] if p["simulator"] and p["settable"]]
+    assert params
+    for p in params:
+        if p["kind"] == "weight":
+            continue  # a weight alone breaks its choose's sum: tested above
+        value = "Beta(2, 2)" if p["kind"] == "distribution" else "0.5"
+        doc = evaluate_json(capsys, path, "--random", "--set", f"{p['name']}={value}", "--dialogues", 5, "--seeds", 2,
+                            "--backend", "interp")
+        assert doc["cells"][0]["values"] == {p["name"]: value}
