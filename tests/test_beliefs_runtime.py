@@ -463,3 +463,51 @@ def test_contradictory_evidence_on_a_chained_belief_is_a_game_runtime_error():
         for _ in range(20):
             env.step(0)
             env.trackers["heard"].estimate()
+
+
+@pytest.mark.parametrize("path", ["star", "general"])
+def test_a_slot_takes_100000_recognitions_and_keeps_the_exact_posterior(path):
+    """Evidence that piles up is rescaled by powers of two, never renormalised away: after 100,000
+    recognitions of one slot the posterior equals the exact one, computed in log space."""
+    g = game("arm")
+    spec = g.model.beliefs[0]
+    tracker = BeliefTracker(spec, frozenset({0, 1}))
+    if path == "general":
+        tracker.star = None
+    nodes = {n.name: n for n in spec.nodes}
+    observed = [(o.channel, o.node, o.acts, o.values) for o in spec.observes]
+    rng = np.random.default_rng(5)
+    log_post = np.log(np.array([row[0] for row in nodes[spec.estimate].cpt], dtype=float))
+    n, batch = 100_000, 1000
+    for start in range(0, n, batch):
+        obs = []
+        for _ in range(batch):
+            channel, node, acts, values = observed[int(rng.integers(len(observed)))]
+            j = int(rng.integers(len(acts)))
+            conf = float(rng.uniform(0.3, 0.95))
+            obs.append((0, channel, acts[j], conf))
+            lik = likelihood(len(nodes[node].states), values[j], conf)
+            cpt = np.array(nodes[node].cpt)
+            log_post += np.log(lik @ cpt)  # Σ_v L(v) p(v | root), per root state
+        assert tracker.observe_many(obs) == batch
+        if start % 20_000 == 0:
+            tracker.posteriors()  # read on the way, as a game reads its belief every turn
+    exact = np.exp(log_post - log_post.max())
+    exact /= exact.sum()
+    np.testing.assert_allclose(tracker.posteriors()[0], exact, rtol=1e-6, atol=1e-12)
+    assert 0.0 < tracker.score() <= 1.0
+
+
+def test_thousands_of_turns_of_evidence_run_alike_on_both_backends(tmp_path):
+    """tests/games/long_evidence.rdl: one slot takes two recognitions a turn for 3,000 turns; without
+    rescaling, the product underflows and the run stops at turn 301 claiming a contradiction."""
+    from rdsl.runtime.agent import Settings
+    from rdsl.runtime.train import train
+
+    g = game("long_evidence")
+    settings = Settings.from_game(g)
+    a = train(g, settings, seed=2, backend="interp")
+    b = train(g, settings, seed=2, backend="compiled")
+    assert a.turns.tolist() == b.turns.tolist() == [3000] * settings.dialogues
+    assert a.rewards.tolist() == b.rewards.tolist()
+    assert a.agent.q == b.agent.q

@@ -20,6 +20,11 @@ from rdsl.runtime.evaluate import GameRuntimeError
 from rdsl.semantics.model import BeliefSpec
 
 
+# A slot's product of messages is scaled back up by an exact power of two once its largest value
+# falls below TINY: posteriors normalise, so nothing changes but that it never underflows (runs
+# that never get there keep their bytes). Messages are at most 1, so it never overflows.
+TINY = 2.0 ** -256
+
 template_spec = belief_template  # the names the benchmarks and tests know
 chained_spec = belief_network
 
@@ -135,8 +140,11 @@ class BeliefTracker:
         ev = self.evidence[target]
         if len(set(slots.tolist())) == n:
             ev[slots] *= msg
-        else:  # the same slot twice in one batch
-            np.multiply.at(ev, slots, msg)
+            _rescale(ev, slots)
+        else:  # the same slot twice in one batch: one message at a time, as the star path takes them
+            for i in range(n):
+                ev[slots[i]] *= msg[i]
+                _rescale(ev, slots[i:i + 1])
         self.has[slots, self.node_index[target]] = True
         self._cache = None
 
@@ -154,6 +162,10 @@ class BeliefTracker:
                 msg = [o] * k
                 msg[v] = c
                 ev[slot] = msg if cur is None else [a * b for a, b in zip(cur, msg)]
+            m = max(ev[slot])
+            if 0.0 < m < TINY:
+                e = -math.frexp(m)[1]
+                ev[slot] = [math.ldexp(x, e) for x in ev[slot]]
             tops[slot] = None
         self._cache = None
 
@@ -248,6 +260,15 @@ class BeliefTracker:
         if self._cache is None:
             self._summarise_star() if self.star is not None else self.posteriors()
         return self._cache
+
+
+def _rescale(ev: np.ndarray, slots: np.ndarray) -> None:
+    """Rows of `ev` whose largest value fell below TINY, multiplied by an exact power of two."""
+    top = ev[slots].max(axis=1)
+    small = (top < TINY) & (top > 0.0)
+    if small.any():
+        for s, m in zip(slots[small].tolist(), top[small].tolist()):
+            ev[s] = np.ldexp(ev[s], -math.frexp(m)[1])
 
 
 def _row_sum(k: int):

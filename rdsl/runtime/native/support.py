@@ -20,6 +20,8 @@ from numba import njit, objmode
 from rdsl.runtime.draws import BLOCK
 from rdsl.runtime.evaluate import GameRuntimeError
 
+TINY = 2.0 ** -256  # rdsl.runtime.beliefs.TINY: a slot's evidence is rescaled below it
+
 # ------------------------------------------------------------------ random streams
 # A stream is a block and its state: s[0] the position, s[1] how much of the block is filled.
 # The generated loop takes numbers in place; these refill a block with numba's Generator, which
@@ -315,6 +317,13 @@ def star_enter(ev, has, fresh, b, slot, k_node, rows, lifted, v, c, k):
         else:
             for x in range(k):
                 ev[b, slot, x] = c if x == v else o
+    m = 0.0
+    for x in range(k):
+        m = max(m, ev[b, slot, x])
+    if 0.0 < m < TINY:  # BeliefTracker's rescaling by an exact power of two: the product never underflows
+        e = -math.frexp(m)[1]
+        for x in range(k):
+            ev[b, slot, x] = math.ldexp(ev[b, slot, x], e)
     has[b, slot] = True
     fresh[b, slot] = False
 
@@ -605,6 +614,13 @@ def star_messages(ev, has, slots, k_nodes, rows, values, confs, k):
             for x in range(k):
                 ev[s, x] = o + d * rows[j, v, x]
             has[s] = True
+        m = 0.0
+        for x in range(k):
+            m = max(m, ev[s, x])
+        if 0.0 < m < TINY:
+            e = -math.frexp(m)[1]
+            for x in range(k):
+                ev[s, x] = math.ldexp(ev[s, x], e)
 
 
 @njit(cache=True)
