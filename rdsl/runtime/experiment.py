@@ -87,19 +87,35 @@ def train_task(game: CompiledGame, settings: Settings, condition: str, seed: int
     return Outcome(result.rewards, result.turns, result.seconds, usage=reduce_trace(game, result.trace))
 
 
-# A work item: (settings, condition, seed). Items are run in any order; outcomes are handed back by index.
-Item = tuple[Settings, str, int]
+# A work item: (settings, condition, seed), or (settings, condition, seed, k) to run on the k-th of several
+# games (a sweep's --set variants). Items are run in any order; outcomes are handed back by index.
+Item = tuple[Settings, str, int] | tuple[Settings, str, int, int]
 _WORKER: dict = {}
 
 
-def _init_worker(game_dir: str, backend: str = "compiled") -> None:
-    _WORKER["game"] = CompiledGame.load(game_dir)
+def _init_worker(game_dir: str | list[str], backend: str = "compiled") -> None:
+    """A pool worker: the game saved in `game_dir`, or each of several games (loaded when first used)."""
+    _WORKER["dirs"] = [game_dir] if isinstance(game_dir, str) else list(game_dir)
+    _WORKER["games"] = {}
     _WORKER["backend"] = backend
 
 
+def _worker_game(k: int) -> CompiledGame:
+    game = _WORKER["games"].get(k)
+    if game is None:
+        game = _WORKER["games"][k] = CompiledGame.load(_WORKER["dirs"][k])
+    return game
+
+
+def _unpack(item: Item) -> tuple[int, Settings, str, int]:
+    """(game index, settings, condition, seed) of an item."""
+    return (item[3] if len(item) > 3 else 0), item[0], item[1], item[2]
+
+
 def _run_item(indexed: tuple[int, Item]) -> tuple[int, Outcome]:
-    i, (settings, condition, seed) = indexed
-    return i, train_task(_WORKER["game"], settings, condition, seed, _WORKER["backend"])
+    i, item = indexed
+    k, settings, condition, seed = _unpack(item)
+    return i, train_task(_worker_game(k), settings, condition, seed, _WORKER["backend"])
 
 
 def prepare(game: CompiledGame, backend: str) -> str | None:
@@ -123,12 +139,13 @@ def _preload_plotting() -> None:
     import matplotlib.pyplot  # noqa: F401
 
 
-def run_local(game: CompiledGame, items: list[Item], jobs: int = 1, workdir: Path | None = None,
+def run_local(game: CompiledGame | list[CompiledGame], items: list[Item], jobs: int = 1, workdir: Path | None = None,
               on_outcome: Callable[[int, Outcome], None] | None = None, order: list[int] | None = None,
               backend: str = "compiled") -> list[Outcome]:
     """Run every item in a spawn process pool (or in this process when jobs <= 1); outcomes in item order.
 
-    Workers load the compiled game saved to a temporary folder: no recompilation, no pickled
+    `game` may be a list of games, each item naming its own by index (its fourth element).
+    Workers load the compiled games saved to a temporary folder: no recompilation, no pickled
     objects of ours. A task that raises becomes a failed Outcome; a worker process that dies
     fails the tasks it left unfinished, and the others are kept.
     """
@@ -136,6 +153,7 @@ def run_local(game: CompiledGame, items: list[Item], jobs: int = 1, workdir: Pat
     from concurrent.futures import ProcessPoolExecutor, as_completed
     from concurrent.futures.process import BrokenProcessPool
 
+    games = [game] if isinstance(game, CompiledGame) else list(game)
     order = list(range(len(items))) if order is None else order
     out: dict[int, Outcome] = {}
 
@@ -146,15 +164,18 @@ def run_local(game: CompiledGame, items: list[Item], jobs: int = 1, workdir: Pat
 
     if jobs <= 1:
         for i in order:
-            settings, condition, seed = items[i]
-            done(i, train_task(game, settings, condition, seed, backend))
+            k, settings, condition, seed = _unpack(items[i])
+            done(i, train_task(games[k], settings, condition, seed, backend))
         return [out[i] for i in range(len(items))]
-    if backend == "compiled" and _kernel_runs(game):
-        return _run_threads(game, items, jobs, order, done, out)
+    if backend == "compiled" and all(_kernel_runs(g) for g in games):
+        return _run_threads(games, items, jobs, order, done, out)
     with tempfile.TemporaryDirectory(dir=workdir) as tmp:
-        game.save(tmp)
+        dirs = []
+        for k, g in enumerate(games):
+            dirs.append(str(Path(tmp) / str(k)) if len(games) > 1 else tmp)
+            g.save(dirs[-1])
         pool = ProcessPoolExecutor(min(jobs, max(1, len(items))), mp_context=mp.get_context("spawn"),
-                                   initializer=_init_worker, initargs=(tmp, backend))
+                                   initializer=_init_worker, initargs=(dirs if len(games) > 1 else tmp, backend))
         try:
             futures = {pool.submit(_run_item, (i, items[i])): i for i in order}
             for f in as_completed(futures):
@@ -179,13 +200,18 @@ def _kernel_runs(game: CompiledGame) -> bool:
     return kernel_for(game)[0] is not None
 
 
-def _run_threads(game: CompiledGame, items: list[Item], jobs: int, order: list[int], done, out: dict) -> list[Outcome]:
+def _run_threads(games: list[CompiledGame], items: list[Item], jobs: int, order: list[int], done,
+                 out: dict) -> list[Outcome]:
     """The compiled backend's learners side by side in threads of this process: the kernel releases
     the GIL, so they use every core without starting a process (and numba) per worker."""
     from concurrent.futures import ThreadPoolExecutor, as_completed
 
+    def task(item: Item) -> Outcome:
+        k, settings, condition, seed = _unpack(item)
+        return train_task(games[k], settings, condition, seed, "compiled")
+
     with ThreadPoolExecutor(min(jobs, max(1, len(items)))) as pool:
-        futures = {pool.submit(train_task, game, *items[i], "compiled"): i for i in order}
+        futures = {pool.submit(task, items[i]): i for i in order}
         try:
             for f in as_completed(futures):
                 done(futures[f], f.result())  # train_task never raises for a failed run

@@ -1,15 +1,22 @@
-"""`rdsl sweep`: every combination of learning settings × condition × seed, on a process pool or on Ray.
+"""`rdsl sweep`: every combination of learning settings × game numbers × condition × seed, on a process
+pool or on Ray.
 
-Each task is one training run, seeded by its own seed, with the game's learning settings
-and the combination's values put over them. The local runner is the process pool of
-`rdsl experiment` (rdsl.runtime.experiment.run_local); the Ray runner runs the same task
-function (experiment.train_task) as Ray tasks. Outcomes are gathered by task index, so
-the results depend neither on the runner, nor on the backend, nor on the number of jobs.
+Each task is one training run, seeded by its own seed, with the game's learning settings and the
+combination's values put over them. A `--set NAME=V1,V2,…` names a number of the game
+(rdsl.compiler.parameters: a channel's error or confidence, the user's coherence or choose
+weights, a constant); each combination of --set values is its own game, compiled once
+(compile_with), and on the compiled backend its own kernel. The local runner is the process pool
+of `rdsl experiment` (rdsl.runtime.experiment.run_local, which hands each task its variant); the
+Ray runner runs the same task function (experiment.train_task) as Ray tasks. Outcomes are
+gathered by task index, so the results depend neither on the runner, nor on the backend, nor on
+the number of jobs.
 
 Files in --out: runs.jsonl grows by one line per finished or failed task as it arrives;
 results.json and results.csv are written at the end (results.json says whether the sweep is
-complete and lists the failed tasks). Any results.json or results.csv left by an earlier run
-is removed first, so a sweep that dies half-way leaves no file that passes for complete.
+complete and lists the failed tasks), and, when the conditions include joint and a single channel
+and the grid has an axis, heatmap_joint_minus_C.png for each other condition C. Any results.json,
+results.csv or heatmap left by an earlier run is removed first, so a sweep that dies half-way
+leaves no file that passes for complete.
 """
 
 from __future__ import annotations
@@ -31,9 +38,13 @@ from rdsl.runtime.agent import Settings
 from rdsl.runtime.experiment import Outcome, ci95, describe, prepare, run_local, train_task, window_means
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE = 0, 1, 2
-FORMAT, VERSION = "rdsl-sweep", 1
+# version 2: --set grids (the document's "sets" and "parameters", each row's and failure's "set") and the
+# paired differences; version 1 is read as a sweep without --set
+FORMAT, VERSION = "rdsl-sweep", 2
+VERSIONS = (1, 2)
 SETTINGS = tuple(f.name for f in dataclasses.fields(Settings))
 INTEGER_SETTINGS = frozenset({"dialogues", "max_turns"})
+HEATMAP = "heatmap_joint_minus_{}.png"
 
 
 class SweepError(Exception):
@@ -54,7 +65,8 @@ def parse_grid(specs: list[str]) -> dict[str, list]:
         if not sep or not name or not values.strip():
             raise SweepError(f"--grid {spec}: expected NAME=V1,V2,… (e.g. alpha=0.05,0.1,0.2)")
         if name not in SETTINGS:
-            raise SweepError(f"--grid {spec}: {name!r} is not a learning setting; the settings are: "
+            also = " (a number of the game, such as channel.speech.error, goes in --set)" if "." in name else ""
+            raise SweepError(f"--grid {spec}: {name!r} is not a learning setting{also}; the settings are: "
                              + ", ".join(SETTINGS))
         if name in grid:
             raise SweepError(f"--grid {spec}: {name} is already in the grid; give all its values in one --grid")
@@ -78,6 +90,47 @@ def parse_grid(specs: list[str]) -> dict[str, list]:
     return grid
 
 
+def parse_sets(specs: list[str], params) -> tuple[dict[str, list[str]], dict[str, dict]]:
+    """{parameter: value texts} from --set NAME=V1,V2,… (repeatable), in the order given, and what each
+    parameter is; `params` are the game's (rdsl.compiler.parameters.parameters). A constant's bare name
+    is its full name, const.NAME. Each value is checked for its kind here; whether it makes a right game
+    (an error rate in [0, 1], …) only compiling the variant can say."""
+    from rdsl.compiler.parameters import ParameterError, find, parse_value, split_values
+
+    sets: dict[str, list[str]] = {}
+    info: dict[str, dict] = {}
+    for spec in specs:
+        name, sep, values = spec.partition("=")
+        name = name.strip()
+        if not sep or not name or not values.strip():
+            raise SweepError(f"--set {spec}: expected NAME=V1,V2,… (e.g. channel.speech.error=0.1,0.2)")
+        try:
+            p = find(params, name)
+        except ParameterError as e:
+            also = "; a learning setting goes in --grid" if name.replace("-", "_") in SETTINGS else ""
+            raise SweepError(f"--set {spec}: {e}{also}") from None
+        if not p.literal:
+            raise SweepError(f"--set {spec}: {p.name} is written as an expression ({p.text}) at "
+                             f"{p.span.file}:{p.span.line}:{p.span.column}: only a number written as a number can be set")
+        if p.name in sets:
+            raise SweepError(f"--set {spec}: {p.name} is already in the grid; give all its values in one --set")
+        texts, seen = [], []
+        for text in split_values(values):
+            if not text:
+                raise SweepError(f"--set {spec}: an empty value")
+            try:
+                value = parse_value(p.kind, text)
+            except ValueError as e:
+                raise SweepError(f"--set {spec}: {e}") from None
+            if value in seen:
+                raise SweepError(f"--set {spec}: the value {text} is given twice")
+            seen.append(value)
+            texts.append(text)
+        sets[p.name] = texts
+        info[p.name] = {"kind": p.kind, "what": p.what, "declared": p.text}
+    return sets, info
+
+
 def combinations(grid: dict[str, list]) -> list[dict]:
     """Every combination of the grid's values, the last setting varying fastest; one empty
     combination (the game's own settings) for an empty grid."""
@@ -87,17 +140,85 @@ def combinations(grid: dict[str, list]) -> list[dict]:
 
 @dataclasses.dataclass(frozen=True)
 class SweepTask:
-    group: int  # the combination's index
+    group: int  # the cell's index: its combination of settings and of --set values
     combination: tuple  # ((setting, value), …) in grid order
     condition: str
     seed: int
+    variant: int = 0  # the index of its game: its combination of --set values
+    values: tuple = ()  # ((parameter, value text), …) in --set order
 
     def where(self) -> dict:
-        return {**dict(self.combination), "condition": self.condition, "seed": self.seed}
+        return {**dict(self.combination), **dict(self.values), "condition": self.condition, "seed": self.seed}
 
 
-def make_tasks(combos: list[dict], conditions: tuple[str, ...], seeds: list[int]) -> list[SweepTask]:
-    return [SweepTask(g, tuple(combo.items()), c, s) for g, combo in enumerate(combos) for c in conditions for s in seeds]
+def make_tasks(combos: list[dict], conditions: tuple[str, ...], seeds: list[int],
+               variants: list[dict] | None = None) -> list[SweepTask]:
+    """Settings × --set values × condition × seed, the later varying faster; cell g is
+    (settings combination g // len(variants), variant g % len(variants))."""
+    variants = variants or [{}]
+    return [SweepTask(g * len(variants) + v, tuple(combo.items()), c, s, v, tuple(values.items()))
+            for g, combo in enumerate(combos) for v, values in enumerate(variants) for c in conditions for s in seeds]
+
+
+def compile_variants(path: str, sets: dict[str, list[str]], options: dict, base: CompiledGame) -> list[CompiledGame]:
+    """One compiled game per combination of --set values (the base game when there is no --set).
+    A combination that makes the game wrong is a SweepError (a usage error) after its diagnostics."""
+    from rdsl.compiler.compile import compile_with
+    from rdsl.compiler.parameters import ParameterError
+    from rdsl.diagnostics import RdslError, render
+
+    games = []
+    for values in combinations(sets):
+        if not values:
+            return [base]
+        given = " ".join(f"--set {k}={v}" for k, v in values.items())
+        try:
+            games.append(compile_with(path, list(values.items()), **options)[0])
+        except ParameterError as e:
+            raise SweepError(f"{given}: {e}") from None
+        except RdslError as e:
+            for d in e.diagnostics:
+                print(render(d, getattr(e, "sources", None)), file=sys.stderr)
+            raise SweepError(f"{given}: with these values the game has errors (above)") from None
+    return games
+
+
+def prepare_all(games: list[CompiledGame], backend: str, jobs: int, say: Callable[[str], None] | None = None) -> None:
+    """Before the runs: each variant's kernel compiled once (a process each, `jobs` at a time, when several
+    are not in the cache yet: numba compiles on one core), then loaded here from the cache."""
+    if backend != "compiled":
+        return
+    from rdsl.runtime.native import kernel_for
+
+    cold = [g for g in games if (k := kernel_for(g)[0]) is not None and not k.cached]
+    if say is not None and cold:
+        say(f"compiling {len(cold)} variant{'s' if len(cold) != 1 else ''} of {games[0].name} for the compiled "
+            "backend (once each: the kernels are cached)")
+    if len(cold) > 1 and jobs > 1:
+        import multiprocessing as mp
+        import tempfile
+        from concurrent.futures import ProcessPoolExecutor
+
+        with tempfile.TemporaryDirectory() as tmp:
+            dirs = []
+            for i, g in enumerate(cold):
+                dirs.append(str(Path(tmp) / str(i)))
+                g.save(dirs[-1])
+            pool = ProcessPoolExecutor(min(jobs, len(cold)), mp_context=mp.get_context("spawn"))
+            try:
+                list(pool.map(_warm_saved, dirs))
+            except Exception:  # a worker that could not: its kernel is compiled here instead, below
+                pass
+            except BaseException:
+                pool.shutdown(wait=False, cancel_futures=True)
+                raise
+            pool.shutdown()
+    for g in games:
+        prepare(g, backend)
+
+
+def _warm_saved(folder: str) -> None:
+    prepare(CompiledGame.load(folder), "compiled")
 
 
 # ------------------------------------------------------------------ Ray
@@ -126,12 +247,14 @@ def _import_ray():
     return ray
 
 
-def run_ray(game: CompiledGame, items: list[tuple[Settings, str, int]], address: str | None, jobs: int | None,
+def run_ray(game: CompiledGame | list[CompiledGame], items: list, address: str | None, jobs: int | None,
             on_outcome: Callable[[int, Outcome], None], backend: str = "compiled") -> list[Outcome]:
-    """Every item as a Ray task on the cluster at `address`, or on a local Ray started (and stopped) here."""
+    """Every item as a Ray task on the cluster at `address`, or on a local Ray started (and stopped) here.
+    `game` may be a list of games, each item naming its own by index (its fourth element)."""
     import logging
     import tempfile
 
+    games = [game] if isinstance(game, CompiledGame) else list(game)
     ray = _import_ray()
     started = not ray.is_initialized()
     if started:
@@ -146,13 +269,16 @@ def run_ray(game: CompiledGame, items: list[tuple[Settings, str, int]], address:
             raise SweepError(f"cannot {where}: {type(e).__name__}: {e}", EXIT_ERROR) from None
     out: dict[int, Outcome] = {}
     try:
-        with tempfile.TemporaryDirectory() as tmp:
-            game.save(tmp)
-            files = {n: (Path(tmp) / n).read_bytes() for n in ("game.json", "game.npz")}
-        files["source_hash"] = game.source_hash
-        ref = ray.put(files)
+        refs = []
+        for g in games:  # each variant travels once, as its saved files
+            with tempfile.TemporaryDirectory() as tmp:
+                g.save(tmp)
+                files = {n: (Path(tmp) / n).read_bytes() for n in ("game.json", "game.npz")}
+            files["source_hash"] = g.source_hash
+            refs.append(ray.put(files))
         remote = ray.remote(num_cpus=1, max_retries=0)(_ray_train)
-        pending = {remote.remote(ref, *item, backend): i for i, item in enumerate(items)}
+        pending = {remote.remote(refs[item[3] if len(item) > 3 else 0], *item[:3], backend): i
+                   for i, item in enumerate(items)}
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1)
             for r in ready:
@@ -172,8 +298,8 @@ def run_ray(game: CompiledGame, items: list[tuple[Settings, str, int]], address:
 
 # ------------------------------------------------------------------ results
 def task_line(index: int, task: SweepTask, outcome: Outcome, window: int) -> dict:
-    line = {"task": index, "combination": dict(task.combination), "condition": task.condition, "seed": task.seed,
-            "ok": outcome.ok}
+    line = {"task": index, "combination": dict(task.combination), "set": dict(task.values),
+            "condition": task.condition, "seed": task.seed, "ok": outcome.ok}
     if outcome.ok:
         first, last = window_means(outcome.rewards, window)
         line.update(first_mean=first, last_mean=last, mean_turns=float(np.mean(outcome.turns)),
@@ -186,10 +312,13 @@ def task_line(index: int, task: SweepTask, outcome: Outcome, window: int) -> dic
 
 
 def analyse(tasks: list[SweepTask], outcomes: dict[int, Outcome], combos: list[dict], conditions: tuple[str, ...],
-            seeds: list[int], window: int, dialogues: dict[int, int]) -> tuple[list[dict], list[dict]]:
-    """Per combination × condition, in grid order: means and CIs over the finished seeds; and the failures."""
+            seeds: list[int], window: int, dialogues: dict[int, int],
+            variants: list[dict] | None = None) -> tuple[list[dict], list[dict]]:
+    """Per cell (settings combination × --set values) × condition, in grid order: means and CIs over the
+    finished seeds; and the failures."""
+    variants = variants or [{}]
     by_group: dict[tuple[int, str], list[tuple[SweepTask, Outcome]]] = {}
-    failures = []
+    failures, failed = [], {}
     for i, t in enumerate(tasks):
         o = outcomes.get(i)
         if o is None:
@@ -197,16 +326,16 @@ def analyse(tasks: list[SweepTask], outcomes: dict[int, Outcome], combos: list[d
         if o.ok:
             by_group.setdefault((t.group, t.condition), []).append((t, o))
         else:
-            failures.append({**{"combination": dict(t.combination)}, "condition": t.condition, "seed": t.seed,
-                             "error": o.error})
+            failures.append({"combination": dict(t.combination), "set": dict(t.values), "condition": t.condition,
+                             "seed": t.seed, "error": o.error})
+            failed[(t.group, t.condition)] = failed.get((t.group, t.condition), 0) + 1
     rows = []
-    for g, combo in enumerate(combos):
+    for g, (combo, values) in enumerate(itertools.product(combos, variants)):
         w = max(1, min(window, dialogues[g]))
         for c in conditions:
             done = by_group.get((g, c), [])
-            row = {"combination": dict(combo), "condition": c, "seeds_done": len(done),
-                   "seeds_failed": sum(1 for f in failures if f["combination"] == combo and f["condition"] == c),
-                   "window": w}
+            row = {"combination": dict(combo), "set": dict(values), "condition": c, "seeds_done": len(done),
+                   "seeds_failed": failed.get((g, c), 0), "window": w}
             if done:
                 firsts = np.array([o.rewards[:w].mean() for _, o in done])
                 lasts = np.array([o.rewards[-w:].mean() for _, o in done])
@@ -231,26 +360,85 @@ def analyse(tasks: list[SweepTask], outcomes: dict[int, Outcome], combos: list[d
     return rows, failures
 
 
+def cell_key(row: dict) -> tuple:
+    """A row's cell: its settings and --set values, as a hashable key."""
+    return tuple(row.get("combination", {}).items()) + tuple(row.get("set", {}).items())
+
+
+def differences(rows: list[dict], conditions: list[str]) -> list[dict]:
+    """Per cell, joint minus each other condition: the paired difference of the last-window means over the
+    seeds both finished, its 95% CI, and whether the CI excludes zero (from two seeds on). Empty when the
+    conditions do not include joint and another."""
+    if "joint" not in conditions:
+        return []
+    others = [c for c in conditions if c != "joint"]
+    by_cell: dict[tuple, dict[str, dict]] = {}
+    for r in rows:
+        by_cell.setdefault(cell_key(r), {})[r["condition"]] = r
+    out = []
+    for cell in by_cell.values():
+        joint = cell.get("joint")
+        for c in others:
+            row = {"combination": dict(joint["combination"]) if joint else {}, "set": dict((joint or {}).get("set", {})),
+                   "versus": c, "name": f"joint_minus_{c}", "mean": None, "ci95": None, "seeds": 0, "excludes_zero": False}
+            other = cell.get(c)
+            if joint is not None and other is not None:
+                a = {x["seed"]: x["last_mean"] for x in joint["seeds"]}
+                b = {x["seed"]: x["last_mean"] for x in other["seeds"]}
+                common = [s for s in a if s in b]  # paired by seed: only seeds both finished
+                if common:
+                    m, lo, hi = ci95(np.array([a[s] for s in common]) - np.array([b[s] for s in common]))
+                    row.update(mean=m, ci95=[lo, hi], seeds=len(common),
+                               excludes_zero=len(common) >= 2 and (lo > 0 or hi < 0))
+            out.append(row)
+    return out
+
+
+def axis_names(doc: dict) -> list[str]:
+    """Every axis of the grid, learning settings first, then --set values, in the order given (results.json
+    keeps it in "axes": its objects' keys are sorted)."""
+    values = {**doc.get("grid", {}), **(doc.get("sets") or {})}
+    names = doc.get("axes") or list(values)
+    return [n for n in names if n in values]
+
+
+def axes(doc: dict) -> list[tuple[str, list]]:
+    """The grid's axes that vary (more than one value), in axis_names order, with their values."""
+    values = {**doc.get("grid", {}), **(doc.get("sets") or {})}
+    return [(n, list(values[n])) for n in axis_names(doc) if len(values[n]) > 1]
+
+
+def shown(value) -> str:
+    """A setting's or --set value as a table shows it."""
+    return f"{value:g}" if isinstance(value, (int, float)) and not isinstance(value, bool) else str(value)
+
+
+def cell_value(row: dict, name: str):
+    """A row's (or a difference's, or a failure's) value on one axis: a setting, or a --set value."""
+    return row["combination"][name] if name in row.get("combination", {}) else row.get("set", {}).get(name)
+
+
 def results_csv(doc: dict) -> bytes:
     buf = io.StringIO()
     wr = csv.writer(buf, lineterminator="\n")
-    names = list(doc["grid"])
-    wr.writerow(["rank", *names, "condition", "seeds_done", "seeds_failed", "first_mean", "first_low", "first_high",
-                 "last_mean", "last_low", "last_high", "mean_turns"])
+    names = [n for n in axis_names(doc) if n in doc["grid"]]
+    sets = [n for n in axis_names(doc) if n not in doc["grid"]]
+    wr.writerow(["rank", *names, *sets, "condition", "seeds_done", "seeds_failed", "first_mean", "first_low",
+                 "first_high", "last_mean", "last_low", "last_high", "mean_turns"])
 
     def num(x):
         return "" if x is None else repr(x)
 
     for r in doc["results"]:
         first, last = r["first_ci95"] or [None, None], r["last_ci95"] or [None, None]
-        wr.writerow([num(r["rank"]), *(num(r["combination"][n]) for n in names), r["condition"], r["seeds_done"],
-                     r["seeds_failed"], num(r["first_mean"]), num(first[0]), num(first[1]), num(r["last_mean"]),
-                     num(last[0]), num(last[1]), num(r["mean_turns"])])
+        wr.writerow([num(r["rank"]), *(num(r["combination"][n]) for n in names), *(r["set"][n] for n in sets),
+                     r["condition"], r["seeds_done"], r["seeds_failed"], num(r["first_mean"]), num(first[0]),
+                     num(first[1]), num(r["last_mean"]), num(last[0]), num(last[1]), num(r["mean_turns"])])
     return buf.getvalue().encode()
 
 
 def table_text(doc: dict) -> str:
-    names = list(doc["grid"])
+    names = axis_names(doc)
     rows = sorted(doc["results"], key=lambda r: (r["rank"] is None, r["rank"] or 0))
     header = ["#", *names, "beliefs", "seeds", "first window", "last window", "turns"]
 
@@ -260,7 +448,7 @@ def table_text(doc: dict) -> str:
     body = []
     for r in rows:
         seeds = f"{r['seeds_done']}" + (f" ({r['seeds_failed']} failed)" if r["seeds_failed"] else "")
-        body.append([str(r["rank"] or "-"), *(f"{r['combination'][n]:g}" for n in names), r["condition"], seeds,
+        body.append([str(r["rank"] or "-"), *(shown(cell_value(r, n)) for n in names), r["condition"], seeds,
                      ci(r["first_mean"], r["first_ci95"]), ci(r["last_mean"], r["last_ci95"]),
                      "" if r["mean_turns"] is None else f"{r['mean_turns']:.1f}"])
     widths = [max(len(x) for x in col) for col in zip(header, *body)]
@@ -276,6 +464,145 @@ def table_text(doc: dict) -> str:
     if not doc["complete"]:
         lines.append(f"INCOMPLETE: {doc['finished']} of {doc['tasks']} tasks finished, {len(doc['failures'])} failed")
     return "\n".join(lines)
+
+
+# ------------------------------------------------------------------ heatmaps
+MAX_PANELS = 16
+
+
+def heatmap_grid(doc: dict, value: Callable[[tuple], tuple | None]):
+    """A heatmap's layout over the grid's varying axes (at least one): (row axis, column axis, panels), each
+    panel (title, matrix of value(cell) for the cell's values on the axes); the axes after the first two make
+    one panel per combination of their values. None when that would be more than MAX_PANELS panels."""
+    ax = axes(doc)
+    rows_ax = ax[0]
+    cols_ax = ax[1] if len(ax) > 1 else ("", [None])
+    rest = ax[2:]
+    panels = list(itertools.product(*(v for _, v in rest)))
+    if len(panels) > MAX_PANELS:
+        return None
+    out = []
+    for fixed in panels:
+        title = ", ".join(f"{n} = {shown(v)}" for (n, _), v in zip(rest, fixed))
+        matrix = [[value((a,) + ((b,) if len(ax) > 1 else ()) + fixed) for b in cols_ax[1]] for a in rows_ax[1]]
+        out.append((title, matrix))
+    return rows_ax, cols_ax, out
+
+
+def heatmap_png(doc: dict, versus: str) -> bytes | None:
+    """The heatmap of joint minus `versus` over the grid's varying axes: the paired difference of the
+    last-window means in each cell, with its 95% CI; a cell whose CI excludes zero is boxed. None when
+    the grid has no varying axis, or too many panels."""
+    ax = axes(doc)
+    if not ax:
+        return None
+    diffs = {}
+    for d in doc.get("differences") or differences(doc["results"], doc["conditions"]):
+        if d["versus"] == versus and d["mean"] is not None:
+            diffs[tuple(cell_value(d, n) for n, _ in ax)] = (d["mean"], d["ci95"], bool(d["excludes_zero"]))
+    grid = heatmap_grid(doc, diffs.get)
+    if grid is None:
+        return None
+    seeds = doc["seeds"]
+    title = (f"{doc.get('game', '')}: joint − {versus}, last-window mean reward, paired by seed\n"
+             f"{seeds} seed{'s' if seeds != 1 else ''}, window {doc['window']:,}")
+    return _draw(grid, title, f"joint − {versus} (reward)", diverging=True,
+                 note="boxed, in bold: the 95% CI of the difference excludes zero")
+
+
+def means_png(doc: dict) -> bytes | None:
+    """One panel per condition: the last-window mean reward of each cell, on one colour scale. None unless
+    the grid has one or two varying axes."""
+    ax = axes(doc)
+    if not ax or len(ax) > 2:
+        return None
+    panels = []
+    for c in doc["conditions"]:
+        cells = {tuple(cell_value(r, n) for n, _ in ax): (r["last_mean"], r["last_ci95"], False)
+                 for r in doc["results"] if r["condition"] == c and r["last_mean"] is not None}
+        rows_ax, cols_ax, one = heatmap_grid(doc, cells.get)
+        panels.append((f"beliefs from {c}", one[0][1]))
+    return _draw((rows_ax, cols_ax, panels),
+                 f"{doc.get('game', '')}: last-window mean reward\n{doc['seeds']} seeds, window {doc['window']:,}",
+                 "mean reward", diverging=False, note="")
+
+
+def _draw(grid, title: str, label: str, diverging: bool, note: str) -> bytes:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.colors as mcolors
+    import matplotlib.patches as mpatches
+    import matplotlib.pyplot as plt
+
+    (rname, rvals), (cname, cvals), panels = grid
+
+    def plain(text: str) -> str:  # what the grid's names and values say, never matplotlib's mathtext
+        return str(text).replace("$", r"\$")
+
+    values = [v[0] for _, m in panels for line in m for v in line if v is not None]
+    if diverging:
+        top = max([abs(v) for v in values] + [0.0]) or 1.0  # all zero (or none): a scale of ±1
+        norm, cmap = mcolors.TwoSlopeNorm(0.0, -top, top), plt.get_cmap("RdBu").copy()
+    else:
+        lo, hi = (min(values), max(values)) if values else (0.0, 1.0)
+        norm, cmap = mcolors.Normalize(lo, hi if hi > lo else lo + 1e-9), plt.get_cmap("viridis").copy()
+    cmap.set_bad("#e6e6e6")
+    n = len(panels)
+    per_row = min(n, 3)
+    nrows = (n + per_row - 1) // per_row
+    cw, ch = 1.25 * len(cvals) + 1.6, 0.85 * len(rvals) + 1.4
+    fig, axs = plt.subplots(nrows, per_row, figsize=(max(5.5, cw * per_row + 1.2), ch * nrows + 0.9), dpi=120,
+                            squeeze=False, layout="constrained")
+    im = None
+    for k, (ptitle, matrix) in enumerate(panels):
+        a = axs[k // per_row][k % per_row]
+        data = np.array([[np.nan if v is None else v[0] for v in line] for line in matrix], dtype=float)
+        im = a.imshow(np.ma.masked_invalid(data), cmap=cmap, norm=norm, aspect="auto", interpolation="nearest")
+        for i, line in enumerate(matrix):
+            for j, v in enumerate(line):
+                if v is None:
+                    a.text(j, i, "—", ha="center", va="center", fontsize=8, color="0.4")
+                    continue
+                mean, ci, marked = v
+                rgba = cmap(norm(mean))
+                dark = (0.299 * rgba[0] + 0.587 * rgba[1] + 0.114 * rgba[2]) < 0.5
+                text = f"{mean:+.1f}" if diverging else f"{mean:.1f}"
+                if ci is not None and ci[0] != ci[1]:
+                    text += f"\n[{ci[0]:+.1f}, {ci[1]:+.1f}]" if diverging else f"\n[{ci[0]:.1f}, {ci[1]:.1f}]"
+                a.text(j, i, text, ha="center", va="center", fontsize=7, color="white" if dark else "black",
+                       fontweight="bold" if marked else "normal")
+                if marked:
+                    a.add_patch(mpatches.Rectangle((j - 0.47, i - 0.47), 0.94, 0.94, fill=False, lw=2.2,
+                                                   edgecolor="black"))
+        a.set_xticks(range(len(cvals)), [plain(shown(v)) if v is not None else "" for v in cvals], fontsize=8)
+        a.set_yticks(range(len(rvals)), [plain(shown(v)) if v is not None else "" for v in rvals], fontsize=8)
+        a.set_xlabel(plain(cname), fontsize=8)
+        a.set_ylabel(plain(rname), fontsize=8)
+        if ptitle:
+            a.set_title(plain(ptitle), fontsize=9)
+    for k in range(n, nrows * per_row):
+        axs[k // per_row][k % per_row].axis("off")
+    cb = fig.colorbar(im, ax=axs.ravel().tolist(), fraction=0.04, pad=0.03)
+    cb.set_label(plain(label), fontsize=8)
+    fig.suptitle(plain(title) + (f"; {note}" if note else ""), fontsize=9)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", metadata={"Software": None})
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def heatmaps(doc: dict) -> dict[str, bytes]:
+    """{file name: PNG} of the joint − C heatmaps a sweep folder gets."""
+    if "joint" not in doc["conditions"]:
+        return {}
+    out = {}
+    for c in doc["conditions"]:
+        if c != "joint":
+            png = heatmap_png(doc, c)
+            if png is not None:
+                out[HEATMAP.format(c)] = png
+    return out
 
 
 # ------------------------------------------------------------------ the command
@@ -310,6 +637,17 @@ def _run(args, cli) -> int:
     game = cli._game(args)
     if game is None:
         return EXIT_ERROR
+    sets, parameters = {}, {}
+    options = {"budget": getattr(args, "max_states", None), "unbind": tuple(getattr(args, "unbind", ()) or ()),
+               "import_path": tuple(getattr(args, "import_path", ()) or ())}
+    if getattr(args, "sets", None):
+        from rdsl.compiler.parameters import parameters as game_parameters
+        from rdsl.syntax.parser import load_program
+
+        program = load_program(args.file, None, options["import_path"])
+        sets, parameters = parse_sets(args.sets, game_parameters(program.items, program.sources.texts))
+    if options["budget"] is None:
+        del options["budget"]
     if args.conditions is None:
         from rdsl.runtime.experiment import default_conditions
 
@@ -321,22 +659,29 @@ def _run(args, cli) -> int:
     for c in conditions:
         if not cli._check_channels(game, c, "--conditions"):
             return EXIT_USAGE
-    base = Settings.from_game(game, dialogues=args.dialogues)
+    games = compile_variants(args.file, sets, options, game)
+    variants = combinations(sets)
     combos = combinations(grid)
     seeds = list(range(args.seeds))
-    tasks = make_tasks(combos, conditions, seeds)
-    settings = [dataclasses.replace(base, **combo) for combo in combos]
-    items = [(settings[t.group], t.condition, t.seed) for t in tasks]
+    tasks = make_tasks(combos, conditions, seeds, variants)
+    base = Settings.from_game(game, dialogues=args.dialogues)
+    # each cell's settings: its variant's learning block (the same as the game's unless a constant feeds it),
+    # with --dialogues and the combination's values over it
+    settings = [dataclasses.replace(Settings.from_game(games[v], dialogues=args.dialogues), **combo)
+                for combo in combos for v in range(len(variants))]
+    items = [(settings[t.group], t.condition, t.seed, t.variant) for t in tasks]
     dialogues = {g: s.dialogues for g, s in enumerate(settings)}
 
     out = Path(args.out or "out/sweep")
     try:
         out.mkdir(parents=True, exist_ok=True)
-        for stale in ("results.json", "results.csv"):
+        for stale in ("results.json", "results.csv", *(p.name for p in out.glob(HEATMAP.format("*")))):
             (out / stale).unlink(missing_ok=True)
         log = open(out / "runs.jsonl", "w", encoding="utf-8")
     except OSError as e:
         raise SweepError(f"cannot write {out}: {e}", EXIT_ERROR) from None
+    jobs = args.jobs or os.cpu_count() or 1
+    quiet = args.json or not sys.stderr.isatty()  # a note for a person waiting, as the progress bar is
     outcomes: dict[int, Outcome] = {}
     interrupted = False
     with log, cli._bar(len(tasks), "runs", not args.json) as advance:
@@ -350,32 +695,37 @@ def _run(args, cli) -> int:
 
         try:
             if args.runner == "ray":
-                run_ray(game, items, args.address, args.jobs, arrived, args.backend)
+                run_ray(games, items, args.address, args.jobs, arrived, args.backend)
             else:
                 # the pool gets the longest tasks first; order changes nothing but the time
                 order = sorted(range(len(tasks)), key=lambda i: (-dialogues[tasks[i].group],
                                                                  -conditions.index(tasks[i].condition)))
-                prepare(game, args.backend)
-                run_local(game, items, args.jobs or os.cpu_count() or 1, order=order, on_outcome=arrived,
-                          backend=args.backend)
+                prepare_all(games, args.backend, jobs, None if quiet else lambda m: print(f"rdsl: {m}", file=sys.stderr))
+                run_local(games, items, jobs, order=order, on_outcome=arrived, backend=args.backend)
         except KeyboardInterrupt:
             interrupted = True
 
-    rows, failures = analyse(tasks, outcomes, combos, conditions, seeds, args.window, dialogues)
+    rows, failures = analyse(tasks, outcomes, combos, conditions, seeds, args.window, dialogues, variants)
     finished = sum(1 for o in outcomes.values() if o.ok)
     doc = {
         "format": FORMAT, "version": VERSION, "game": game.name,
         "dialogues": base.dialogues if "dialogues" not in grid else None,
         "window": max(1, min(args.window, min(dialogues.values()))),
         "seeds": len(seeds), "seed_list": seeds, "conditions": list(conditions), "grid": grid,
+        "sets": sets, "parameters": parameters, "axes": [*grid, *sets],
         "settings": dataclasses.asdict(base), "tasks": len(tasks), "finished": finished,
         "complete": finished == len(tasks), "failures": failures, "results": rows,
+        "differences": differences(rows, list(conditions)),
     }
     if interrupted:
         doc["interrupted"] = True
+    written = [out / "runs.jsonl", out / "results.json", out / "results.csv"]
     try:
         _atomic_write(out / "results.json", (json.dumps(doc, indent=2, sort_keys=True) + "\n").encode())
         _atomic_write(out / "results.csv", results_csv(doc))
+        for name, png in heatmaps(doc).items():
+            _atomic_write(out / name, png)
+            written.append(out / name)
     except OSError as e:
         print(f"rdsl: cannot write {out}: {e}", file=sys.stderr)
         return EXIT_ERROR
@@ -383,7 +733,7 @@ def _run(args, cli) -> int:
         print(json.dumps(doc, indent=2, sort_keys=True))
     else:
         print(table_text(doc))
-        print(f"wrote {out / 'runs.jsonl'}, {out / 'results.json'}, {out / 'results.csv'}")
+        print("wrote " + ", ".join(map(str, written)))
     if interrupted:
         print(f"rdsl: interrupted after {len(outcomes)} of {len(tasks)} tasks; results.json says \"complete\": false",
               file=sys.stderr)
