@@ -233,3 +233,192 @@ def test_a_resumed_run_writes_the_same_usage(tmp_path):
     T.write_outputs(tmp_path / "resumed", g, resumed, 30)
     for name in ("policy_usage.npz", "policy.npz", "curve.csv"):
         assert (tmp_path / "whole" / name).read_bytes() == (tmp_path / "resumed" / name).read_bytes(), name
+
+
+# ------------------------------------------------------------------ a sweep folder
+SWEEP = ["--set", "channel.speech.error=0.0,0.5", "--set", "channel.gesture.error=0.1,0.4", "--seeds", 3,
+         "--conditions", "joint,speech,gesture", "--dialogues", 200, "--window", 50, "--backend", "interp"]
+
+
+@pytest.fixture(scope="module")
+def sweep_run(tmp_path_factory):
+    """A 2 × 2 sweep of the arm game's channel errors, joint and each channel alone, with its report."""
+    d = tmp_path_factory.mktemp("report") / "sweep"
+    p = rdsl("sweep", ARM, *SWEEP, "--jobs", 2, "--out", d)
+    assert p.returncode == 0, p.stderr
+    p = rdsl("report", d, "--json")
+    assert p.returncode == 0, p.stderr
+    return d, json.loads(p.stdout)
+
+
+def _pngs(d: Path) -> list[bytes]:
+    return [base64.b64decode(src.split(",", 1)[1]) for src in parse(d / "report.html").images]
+
+
+def test_a_sweep_folder_is_a_sweep(sweep_run):
+    from rdsl.faces.report import kind_of
+
+    d, doc = sweep_run
+    assert kind_of(d) == "sweep"
+    assert doc == {"report": str(d / "report.html"), "images": 3}  # the means, joint − speech, joint − gesture
+    html = (d / "report.html").read_text()
+    assert 'data-kind="sweep"' in html and "Sweep: arm_imitation" in html
+    page = parse(d / "report.html")
+    assert page.external == [] and "http://" not in html and "https://" not in html
+    for png in _pngs(d):
+        w, h = check_png(png)
+        assert w > 300 and h > 200
+
+
+def test_the_sweep_report_has_every_cell_per_condition(sweep_run):
+    d, _ = sweep_run
+    cells = parse(d / "report.html").cells
+    doc = json.loads((d / "results.json").read_text())
+    i = cells.index("beliefs from joint")
+    assert cells[i - 2: i + 3] == ["channel.speech.error", "channel.gesture.error", "beliefs from joint",
+                                   "beliefs from speech", "beliefs from gesture"]
+    table = cells[i + 3: i + 3 + 4 * 5]  # four cells, in grid order: speech error, then gesture error
+    by = {(r["set"]["channel.speech.error"], r["set"]["channel.gesture.error"], r["condition"]): r for r in doc["results"]}
+    for k, (s, g) in enumerate((("0.0", "0.1"), ("0.0", "0.4"), ("0.5", "0.1"), ("0.5", "0.4"))):
+        row = table[5 * k: 5 * k + 5]
+        assert row[:2] == [s, g]
+        for c, cell in zip(("joint", "speech", "gesture"), row[2:]):
+            r = by[(s, g, c)]
+            assert cell == f"{r['last_mean']:.2f} [{r['last_ci95'][0]:.2f}, {r['last_ci95'][1]:.2f}]"
+    # the ranked details: all twelve cells × conditions
+    assert sum(c in ("joint", "speech", "gesture") for c in cells) == 12
+
+
+def test_the_sweep_report_pairs_joint_with_each_channel_by_seed(sweep_run):
+    """The differences table, recomputed from runs.jsonl: paired by seed, ✱ where the CI excludes zero."""
+    from rdsl.runtime.experiment import ci95
+
+    d, _ = sweep_run
+    cells = parse(d / "report.html").cells
+    last = {}
+    for line in (d / "runs.jsonl").read_text().splitlines():
+        x = json.loads(line)
+        last[(x["set"]["channel.speech.error"], x["set"]["channel.gesture.error"], x["condition"], x["seed"])] = x["last_mean"]
+    i = cells.index("joint ahead of every other")
+    assert cells[i - 2: i] == ["joint − speech", "joint − gesture"]
+    rows = [cells[i + 1 + 5 * k: i + 6 + 5 * k] for k in range(4)]
+    marked = 0
+    for row in rows:
+        s, g = row[:2]
+        sig = []
+        for c, cell in zip(("speech", "gesture"), row[2:4]):
+            m, lo, hi = ci95(np.array([last[(s, g, "joint", k)] - last[(s, g, c, k)] for k in range(3)]))
+            text = f"{m:+.2f} [{lo:+.2f}, {hi:+.2f}]"
+            sig.append(lo > 0 or hi < 0)
+            assert cell == text + (" ✱" if sig[-1] else ""), (s, g, c)
+            marked += sig[-1]
+        ahead = all(sig) and all(float(cell.split()[0]) > 0 for cell in row[2:4])
+        assert row[4] == ("yes" if ahead else "no")
+    assert marked > 0, "no cell's interval excludes zero: the marking is not tested"
+
+
+def test_the_sweep_heatmaps_are_the_sweeps_own(sweep_run):
+    """The report draws the folder's heatmap files again, to the byte; their cells are the paired differences."""
+    from rdsl.runtime import sweep as S
+
+    d, _ = sweep_run
+    pngs = _pngs(d)
+    assert pngs[1] == (d / "heatmap_joint_minus_speech.png").read_bytes()
+    assert pngs[2] == (d / "heatmap_joint_minus_gesture.png").read_bytes()
+    assert pngs[1] != pngs[2] and pngs[0] not in pngs[1:]
+    doc = json.loads((d / "results.json").read_text())
+    diffs = {(x["set"]["channel.speech.error"], x["set"]["channel.gesture.error"]): x
+             for x in doc["differences"] if x["versus"] == "gesture"}
+    got = S.heatmap_grid(doc, lambda key: diffs[key]["mean"])
+    (rname, rvals), (cname, cvals), panels = got
+    assert (rname, rvals, cname, cvals) == ("channel.speech.error", ["0.0", "0.5"], "channel.gesture.error", ["0.1", "0.4"])
+    assert panels == [("", [[diffs[(s, g)]["mean"] for g in cvals] for s in rvals])]
+
+
+def test_a_version_1_sweep_folder_reads_as_one_without_set(sweep_run, tmp_path):
+    """A results.json from before --set (version 1: no sets, parameters, axes or differences; rows without "set")
+    gives the same tables of cells and differences."""
+    from rdsl.runtime import sweep as S
+
+    d, _ = sweep_run
+    doc = json.loads((d / "results.json").read_text())
+    old = {k: v for k, v in doc.items() if k not in ("sets", "parameters", "axes", "differences")}
+    old["version"] = 1
+    # as version 1 would say it: the channel errors were a grid of their own
+    old["grid"] = {"channel.speech.error": doc["sets"]["channel.speech.error"],
+                   "channel.gesture.error": doc["sets"]["channel.gesture.error"]}
+    old["results"] = [{**{k: v for k, v in r.items() if k != "set"}, "combination": r["set"]} for r in doc["results"]]
+    for f in old["failures"]:
+        f.pop("set", None)
+    (tmp_path / "results.json").write_text(json.dumps(old))
+    p = rdsl("report", tmp_path)
+    assert p.returncode == 0, p.stderr
+    new_cells, old_cells = parse(d / "report.html").cells, parse(tmp_path / "report.html").cells
+    # everything up to the table of --set numbers, which version 1 did not have
+    assert old_cells[: old_cells.index("setting")] == new_cells[: new_cells.index("name")]
+    assert len(_pngs(tmp_path)) == 3 and S.differences(old["results"], old["conditions"])
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda doc: doc.update(version=3), "version 3 of the sweep format; this rdsl reads versions 1 and 2"),
+    (lambda doc: doc.pop("version"), "version None of the sweep format"),
+    (lambda doc: doc["results"][0].pop("last_mean"), "damaged results (KeyError: 'last_mean')"),
+    (lambda doc: doc.update(results=7), "damaged results (TypeError"),
+    (lambda doc: doc.pop("grid"), "damaged results (KeyError: 'grid')"),
+])
+def test_a_damaged_or_unknown_sweep_file_is_a_clear_error(sweep_run, tmp_path, change, message):
+    from rdsl.faces.report import ReportError, build
+
+    doc = json.loads((sweep_run[0] / "results.json").read_text())
+    change(doc)
+    (tmp_path / "results.json").write_text(json.dumps(doc))
+    with pytest.raises(ReportError) as e:
+        build(tmp_path)
+    assert str(e.value).startswith(f"{tmp_path / 'results.json'}: ") and message in str(e.value)
+
+
+def test_a_damaged_sweep_file_fails_the_command_without_a_traceback(sweep_run, tmp_path):
+    doc = json.loads((sweep_run[0] / "results.json").read_text())
+    doc["version"] = 99
+    (tmp_path / "results.json").write_text(json.dumps(doc))
+    p = rdsl("report", tmp_path)
+    assert p.returncode == 1 and "Traceback" not in p.stderr
+    assert f"rdsl: {tmp_path / 'results.json'}: version 99 of the sweep format" in p.stderr
+
+
+def test_the_sweep_report_escapes_what_the_file_says(sweep_run, tmp_path):
+    doc = json.loads((sweep_run[0] / "results.json").read_text())
+    doc["game"] = "<b>bold</b>"
+    doc["parameters"]["channel.speech.error"]["what"] = "<script>alert(1)</script>"
+    (tmp_path / "results.json").write_text(json.dumps(doc))
+    p = rdsl("report", tmp_path)
+    assert p.returncode == 0, p.stderr
+    html = (tmp_path / "report.html").read_text()
+    assert "<b>bold</b>" not in html and "&lt;b&gt;bold&lt;/b&gt;" in html
+    assert "<script>alert" not in html and "&lt;script&gt;alert(1)&lt;/script&gt;" in html
+
+
+def test_a_sweep_of_joint_alone_has_no_differences(sweep_run, tmp_path):
+    """As the grid-only sweep of docs/runtime.md: the means, a note, and no difference heatmap."""
+    doc = json.loads((sweep_run[0] / "results.json").read_text())
+    doc["conditions"] = ["joint"]
+    doc["results"] = [r for r in doc["results"] if r["condition"] == "joint"]
+    doc["differences"] = []
+    (tmp_path / "results.json").write_text(json.dumps(doc))
+    p = rdsl("report", tmp_path, "--json")
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout)["images"] == 1
+    html = (tmp_path / "report.html").read_text()
+    assert "No differences: the conditions do not include joint beliefs and another condition." in html
+    assert "joint ahead of every other" not in html
+
+
+def test_the_sweep_report_loads_in_headless_chromium(sweep_run, tmp_path):
+    exe = chromium()
+    if exe is None:
+        pytest.skip("chromium not found (neither on PATH nor /usr/bin/chromium): `apt-get install chromium`")
+    d, doc = sweep_run
+    dom = browser(exe, tmp_path / "profile", "--virtual-time-budget=10000", "--dump-dom",
+                  (d / "report.html").resolve().as_uri())
+    assert dom.returncode == 0, dom.stderr[-2000:]
+    assert f'data-images-total="{doc["images"]}"' in dom.stdout and f'data-images-loaded="{doc["images"]}"' in dom.stdout

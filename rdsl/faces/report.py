@@ -1,9 +1,11 @@
 """`rdsl report DIR`: one self-contained HTML page of a run's tables and pictures.
 
-DIR is the `--out` folder of `rdsl experiment` (results.json, learning_curves.png and, from runs
-that recorded it, policy_usage.npz) or of `rdsl train` (summary.json, curve.csv, policy_usage.npz).
-The pictures are embedded as base64 data URIs and the page loads nothing else, so it can be mailed
-or archived as one file. The same folder always gives the same bytes.
+DIR is the `--out` folder of `rdsl sweep` (results.json in the rdsl-sweep format), of `rdsl
+experiment` (results.json, learning_curves.png and, from runs that recorded it, policy_usage.npz) or
+of `rdsl train` (summary.json, curve.csv, policy_usage.npz). Each kind of folder is one page function
+registered with `@kind` (its name, how to recognise its folder, what it holds); `kind_of` tries them
+in the order they are registered. The pictures are embedded as base64 data URIs and the page loads
+nothing else, so it can be mailed or archived as one file. The same folder always gives the same bytes.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import json
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -46,7 +49,7 @@ class Picture:
 
 @dataclass
 class Page:
-    kind: str  # "experiment" or "train"
+    kind: str  # the name of its kind: "sweep", "experiment" or "train"
     title: str
     subtitle: str
     tables: list[dict] = field(default_factory=list)  # {"title", "head": [...], "rows": [[...]], "note", "numeric"}
@@ -68,13 +71,40 @@ def _json(path: Path) -> dict:
     return doc
 
 
+@dataclass(frozen=True)
+class Kind:
+    name: str
+    detect: Callable[[Path], bool]  # whether a folder holds this kind's results (cheap; never raises)
+    page: Callable[[Path], Page]
+    what: str  # what the folder holds, for the message when it holds no kind's: "rdsl train (summary.json …)"
+
+
+KINDS: list[Kind] = []  # tried in the order registered: a more particular kind first
+
+
+def kind(name: str, detect: Callable[[Path], bool], what: str):
+    """Register a page function for the folders `detect` recognises: adding a kind of folder is one function."""
+    def register(page: Callable[[Path], Page]) -> Callable[[Path], Page]:
+        KINDS.append(Kind(name, detect, page, what))
+        return page
+    return register
+
+
 def kind_of(folder: Path) -> str | None:
-    """'experiment', 'train', or None when the folder holds neither's results."""
-    if (folder / "results.json").is_file():
-        return "experiment"
-    if (folder / "summary.json").is_file() and (folder / "curve.csv").is_file():
-        return "train"
+    """The name of the first kind whose results the folder holds ('sweep', 'experiment', 'train'), or None."""
+    for k in KINDS:
+        if k.detect(folder):
+            return k.name
     return None
+
+
+def _format_of(path: Path) -> str | None:
+    """The "format" a JSON file declares, or None (no file, not JSON, no format)."""
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError):
+        return None
+    return doc.get("format") if isinstance(doc, dict) and isinstance(doc.get("format"), str) else None
 
 
 def _usage(folder: Path) -> dict | None:
@@ -156,6 +186,145 @@ def _usage_parts(page: Page, usage: dict | None, groups: dict[str, list[int]], w
                                 "whole run" + (" (mean per seed)" if what else "") + "."})
 
 
+@kind("sweep", lambda folder: _format_of(folder / "results.json") == "rdsl-sweep", "rdsl sweep (results.json)")
+def sweep_page(folder: Path) -> Page:
+    """The grid as tables (every cell's last-window mean per condition; joint minus each single channel,
+    paired by seed) and heatmaps (the means; each difference, its cells boxed where the CI excludes zero)."""
+    from rdsl.runtime import sweep as S
+
+    path = folder / "results.json"
+    doc = _json(path)
+    version = doc.get("version")
+    if version not in S.VERSIONS:
+        raise ReportError(f"{path}: version {version!r} of the sweep format; this rdsl reads versions "
+                          + " and ".join(map(str, S.VERSIONS)))
+    try:
+        return _sweep_page(doc, S)
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as e:
+        raise ReportError(f"{path}: damaged results ({type(e).__name__}: {e})") from None
+
+
+def _sweep_page(doc: dict, S) -> Page:
+    conditions = [str(c) for c in doc["conditions"]]
+    names = S.axis_names(doc)
+    values = {**doc["grid"], **(doc.get("sets") or {})}
+    varying = [n for n, _ in S.axes(doc)]
+    rows = doc["results"]
+    for r in rows:  # a row of version 1 has no --set values
+        r.setdefault("set", {})
+    w = int(doc["window"])
+    cells: dict[tuple, dict[str, dict]] = {}
+    for r in rows:
+        cells.setdefault(S.cell_key(r), {})[r["condition"]] = r
+    dialogues = f"{int(doc['dialogues']):,}" if doc["dialogues"] is not None else "the grid's"
+    shape = " × ".join(f"{n} ({len(values[n])} values)" for n in varying) or "one cell"
+    fixed = [f"{n} = {S.shown(values[n][0])}" for n in names if n not in varying]
+    page = Page("sweep", f"Sweep: {doc.get('game', 'a game')}",
+                f"{dialogues} training dialogues × {int(doc['seeds'])} seeds per cell and condition; windows of "
+                f"{w:,}; {len(cells)} cell{'s' if len(cells) != 1 else ''}: {shape}"
+                + (f" ({', '.join(fixed)})" if fixed else "") + "; mean [95% confidence interval of the mean over seeds]")
+    if not doc["complete"]:
+        page.notes.append(f"Incomplete: {int(doc['finished'])} of {int(doc['tasks'])} runs finished"
+                          + (" (interrupted)" if doc.get("interrupted") else "")
+                          + f", {len(doc['failures'])} failed; the means are over the seeds that finished.")
+
+    def cell_values(r: dict) -> list[str]:
+        return [S.shown(S.cell_value(r, n)) for n in names]
+
+    def last(r: dict | None) -> str:
+        if r is None or r["last_mean"] is None:
+            return "failed" if r is not None else "—"
+        return _ci(r["last_mean"], r["last_ci95"])
+
+    page.tables.append({
+        "title": f"Last-window mean reward in every cell (last {w:,} dialogues)",
+        "head": [*names, *(f"beliefs from {c}" for c in conditions)],
+        "numeric": list(range(len(names), len(names) + len(conditions))),
+        "rows": [cell_values(next(iter(by.values()))) + [last(by.get(c)) for c in conditions] for by in cells.values()],
+        "note": "In grid order: the learning settings (--grid), then the game's numbers (--set)."})
+    diffs = doc.get("differences")
+    if diffs is None:  # version 1 did not keep them
+        diffs = S.differences(rows, conditions)
+    others = [c for c in conditions if c != "joint"]
+    if diffs:
+        by_cell: dict[tuple, dict[str, dict]] = {}
+        for d in diffs:
+            d.setdefault("set", {})
+            by_cell.setdefault(S.cell_key(d), {})[d["versus"]] = d
+
+        def shown_diff(d: dict | None) -> str:
+            if d is None or d["mean"] is None:
+                return "—"
+            return _ci(d["mean"], d["ci95"], signed=True) + (" ✱" if d["excludes_zero"] else "")
+
+        def ahead(by: dict) -> str:
+            ds = [by.get(c) for c in others]
+            if any(d is None or d["mean"] is None for d in ds):
+                return "—"
+            return "yes" if all(d["excludes_zero"] and d["mean"] > 0 for d in ds) else "no"
+
+        page.tables.append({
+            "title": "Joint beliefs minus each single channel, last window, paired by seed",
+            "head": [*names, *(f"joint − {c}" for c in others), "joint ahead of every other"],
+            "numeric": list(range(len(names), len(names) + len(others))),
+            "rows": [cell_values(next(iter(by.values()))) + [shown_diff(by.get(c)) for c in others] + [ahead(by)]
+                     for by in by_cell.values()],
+            "note": "✱: the 95% confidence interval of the paired difference excludes zero (from two seeds on). "
+                    "“Joint ahead of every other”: every difference of the cell is positive with such an interval."})
+    elif "joint" not in conditions or not others:
+        page.notes.append("No differences: the conditions do not include joint beliefs and another condition.")
+    if not varying:
+        page.notes.append("No heatmap: no axis of the grid has more than one value.")
+    else:
+        means = S.means_png(doc)
+        if means is None:
+            page.notes.append("No heatmap of the means: more than two axes of the grid vary; the tables have every cell.")
+        else:
+            page.pictures.append(Picture(
+                "Last-window mean reward", means,
+                f"The mean reward of the last {w:,} training dialogues in each cell, over its seeds, with its 95% "
+                "confidence interval; one panel per condition, on one colour scale."))
+        for c in others if "joint" in conditions else []:
+            png = S.heatmap_png(doc, c)
+            if png is None:
+                page.notes.append(f"No heatmap of joint − {c}: the grid has more than {S.MAX_PANELS} panels "
+                                  "of its first two axes; the tables have every cell.")
+                continue
+            page.pictures.append(Picture(
+                f"Joint − {c}", png,
+                f"In each cell, the difference joint minus {c} of the last-window mean reward, paired by seed over "
+                "the seeds both finished, with its 95% confidence interval. Blue: joint beliefs ahead; red: behind. "
+                "A boxed cell in bold: the interval excludes zero."))
+
+    ranked = sorted(rows, key=lambda r: (r["rank"] is None, r["rank"] or 0))
+
+    def seeds(r: dict) -> str:
+        return f"{r['seeds_done']}" + (f" ({r['seeds_failed']} failed)" if r["seeds_failed"] else "")
+
+    page.details.append({
+        "title": "Every cell and condition, best last window first",
+        "head": ["#", *names, "beliefs from", "seeds", f"first {w:,}", f"last {w:,}", "robot turns"],
+        "numeric": [0, *range(len(names) + 2, len(names) + 6)],
+        "rows": [[str(r["rank"] or "–"), *cell_values(r), r["condition"], seeds(r),
+                  "failed" if r["first_mean"] is None else _ci(r["first_mean"], r["first_ci95"]), last(r),
+                  "" if r["mean_turns"] is None else f"{r['mean_turns']:.1f}"] for r in ranked]})
+    if doc["failures"]:
+        page.details.append({
+            "title": "Failed runs", "head": [*names, "beliefs from", "seed", "error"], "numeric": [],
+            "rows": [[S.shown({**f.get("combination", {}), **f.get("set", {})}.get(n, "")) for n in names]
+                     + [f["condition"], str(f["seed"]), f["error"]] for f in doc["failures"]]})
+    parameters = doc.get("parameters") or {}
+    if parameters:
+        page.details.append({
+            "title": "The game's numbers set (--set)", "head": ["name", "what", "in the game", "values"],
+            "numeric": [], "rows": [[n, str(parameters[n].get("what", "")), str(parameters[n].get("declared", "")),
+                                     ", ".join(map(S.shown, values[n]))] for n in names if n in parameters]})
+    if isinstance(doc.get("settings"), dict):
+        page.details.append(_settings_table(doc["settings"]))
+    return page
+
+
+@kind("experiment", lambda folder: (folder / "results.json").is_file(), "rdsl experiment (results.json)")
 def experiment_page(folder: Path) -> Page:
     res = _json(folder / "results.json")
     if not isinstance(res.get("conditions"), dict):
@@ -207,6 +376,8 @@ def experiment_page(folder: Path) -> Page:
     return page
 
 
+@kind("train", lambda folder: (folder / "summary.json").is_file() and (folder / "curve.csv").is_file(),
+      "rdsl train (summary.json and curve.csv)")
 def train_page(folder: Path) -> Page:
     doc = _json(folder / "summary.json")
     rewards, turns = _curve(folder / "curve.csv")
@@ -241,13 +412,11 @@ def train_page(folder: Path) -> Page:
 def build(folder: Path) -> Page:
     if not folder.is_dir():
         raise ReportError(f"{folder}: no such folder")
-    kind = kind_of(folder)
-    if kind == "experiment":
-        return experiment_page(folder)
-    if kind == "train":
-        return train_page(folder)
-    raise ReportError(f"{folder}: no results of rdsl experiment (results.json) or rdsl train "
-                      "(summary.json and curve.csv) in this folder")
+    for k in KINDS:
+        if k.detect(folder):
+            return k.page(folder)
+    raise ReportError(f"{folder}: no results of " + ", ".join(k.what for k in KINDS[:-1])
+                      + f" or {KINDS[-1].what} in this folder")
 
 
 def render(page: Page) -> str:
