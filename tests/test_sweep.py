@@ -97,17 +97,6 @@ def test_results_do_not_depend_on_jobs(local):
     assert pa.stdout == pb.stdout
 
 
-@pytest.mark.skipif(importlib.util.find_spec("ray") is None,
-                    reason="Ray is not installed (pip install 'rdsl[ray]'): the Ray backend is not tested")
-def test_ray_backend_gives_byte_identical_results(local, tmp_path):
-    p = rdsl("sweep", GAME, *TINY, "--runner", "ray", "--jobs", "2", "--out", tmp_path, "--json", timeout=180)
-    assert p.returncode == 0, p.stderr
-    a = local[1][0]
-    for name in ("results.json", "results.csv"):
-        assert (tmp_path / name).read_bytes() == (a / name).read_bytes(), name
-    assert len((tmp_path / "runs.jsonl").read_text().splitlines()) == 8
-
-
 def test_ray_backend_without_ray_says_how_to_install_it(tmp_path):
     (tmp_path / "ray.py").write_text("raise ImportError('no ray here')\n")
     env = dict(ENV, PYTHONPATH=f"{tmp_path}{os.pathsep}{ENV.get('PYTHONPATH', '')}")
@@ -278,12 +267,14 @@ def test_speech_error_variants_differ_and_each_is_training_its_game(tmp_path):
 
 @pytest.mark.skipif(importlib.util.find_spec("ray") is None,
                     reason="Ray is not installed (pip install 'rdsl[ray]'): the Ray backend is not tested")
-def test_ray_backend_with_set_grids_gives_byte_identical_results(variants, tmp_path):
+def test_ray_backend_gives_byte_identical_results(variants, tmp_path):
+    """A --grid × --set sweep as Ray tasks (each variant travels as its saved files): the local runner's bytes."""
     p = rdsl("sweep", GAME, *SETS, "--runner", "ray", "--jobs", "2", "--out", tmp_path, "--json", timeout=180)
     assert p.returncode == 0, p.stderr
     ref = variants[("interp", 1)][0]
-    for name in ("results.json", "results.csv"):
+    for name in ("results.json", "results.csv", "heatmap_joint_minus_hand.png"):
         assert (tmp_path / name).read_bytes() == (ref / name).read_bytes(), name
+    assert len((tmp_path / "runs.jsonl").read_text().splitlines()) == 16
 
 
 @pytest.mark.parametrize("flags, message", [
