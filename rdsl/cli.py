@@ -400,7 +400,7 @@ def cmd_compile(args) -> int:
             return EXIT_ERROR
         info["written"] = [str(Path(args.out) / "game.json"), str(Path(args.out) / "game.npz"), str(report)]
     if args.json:
-        print(json.dumps(info, indent=2))
+        print(json.dumps(info, indent=2, allow_nan=False))
     else:
         _print_diagnostics([d for d in diags if not d.is_error], program.sources)
         print(summary_text(info))
@@ -507,7 +507,7 @@ def cmd_train(args) -> int:
     else:
         info = summary(result, args.window, game)
     if args.json:
-        print(json.dumps(info, indent=2))
+        print(json.dumps(info, indent=2, allow_nan=False))
     else:
         print(f"{info['game']}: {info['dialogues']:,} dialogues, seed {info['seed']}, beliefs from {info['channels']}")
         print(f"  first {info['window']:,}: mean reward {info['first_mean']:.2f}")
@@ -563,7 +563,7 @@ def _simulate_one(game, agent, args, seed: int, i: int) -> None:
             writer.close()
         if args.json:
             for r in records:
-                print(json.dumps(r, sort_keys=True))
+                print(json.dumps(r, sort_keys=True, allow_nan=False))
         return
     rows = dialogue_rows(game, agent, seed, args.channels, args.max_turns)
     print(f"== dialogue {i + 1} (seed {seed}) ==")
@@ -613,7 +613,7 @@ def cmd_experiment(args) -> int:
         print(f"rdsl: cannot write {out}: {e}", file=sys.stderr)
         return EXIT_ERROR
     if args.json:
-        print(json.dumps(results, indent=2))
+        print(json.dumps(results, indent=2, allow_nan=False))
     else:
         print(X.table_text(results))
         turns = sum(int(data[1].sum()) for data in raw.values())

@@ -8,6 +8,7 @@ saturate rather than crash a long run).
 
 from __future__ import annotations
 
+import math
 import operator
 from typing import Any, Callable
 
@@ -65,8 +66,52 @@ class Context:
 Fn = Callable[[Context], Any]
 Proc = Callable[[Context], None]
 
+# Every arithmetic result at run time is finite and within ±2**53, where a float holds every integer
+# exactly: beyond it the interpreter's integers and the compiled backend's floats would part ways,
+# and an infinity or a NaN would reach rewards, ranges and JSON. Anything else is a GameRuntimeError.
+EXACT = 2.0 ** 53
+
+
+def magnitude(x) -> str:
+    """A number as an arithmetic error shows it, the same for an int and for the float it rounds to."""
+    try:
+        f = float(x)
+    except OverflowError:
+        return "a number beyond ±1.8e308"
+    if math.isnan(f):
+        return "NaN (not a number)"
+    if math.isinf(f):
+        return "infinity" if f > 0 else "-infinity"
+    return f"{f:.6g}"
+
+
+def arithmetic_error(x) -> GameRuntimeError:
+    return GameRuntimeError(f"the arithmetic gave {magnitude(x)}: a number at run time must be finite and "
+                            "within ±2**53 (about 9.007e15)")
+
+
+def _exact(r):
+    if -EXACT < r < EXACT:  # False for NaN
+        return r
+    raise arithmetic_error(r)
+
+
+def _mul(a, b):
+    return _exact(a * b)
+
+
+def _sub(a, b):
+    return _exact(a - b)
+
+
+def _mod(a, b):
+    if b == 0:
+        raise GameRuntimeError("modulo by zero")
+    return _exact(a % b)
+
+
 _BIN: dict[str, Callable[[Any, Any], Any]] = {
-    "*": operator.mul, "%": operator.mod,
+    "*": _mul, "%": _mod,
     "==": operator.eq, "!=": operator.ne, "<": operator.lt, "<=": operator.le, ">": operator.gt, ">=": operator.ge,
 }
 
@@ -74,13 +119,16 @@ _BIN: dict[str, Callable[[Any, Any], Any]] = {
 def _add(a, b):
     if isinstance(a, tuple) or isinstance(b, tuple):
         return (a if isinstance(a, tuple) else (a,)) + (b if isinstance(b, tuple) else (b,))
-    return a + b
+    return _exact(a + b)
 
 
 def _div(a, b):
     if b == 0:
         raise GameRuntimeError("division by zero")
-    return a / b
+    try:
+        return _exact(a / b)
+    except OverflowError:  # integers whose quotient no float holds
+        raise arithmetic_error(math.inf if (a > 0) == (b > 0) else -math.inf) from None
 
 
 def _freeze(v: Any) -> Any:
@@ -325,7 +373,7 @@ class Compiler:
         if op == "+":
             return lambda ctx: _add(a(ctx), b(ctx))
         if op == "-":
-            return lambda ctx: a(ctx) - b(ctx)
+            return lambda ctx: _sub(a(ctx), b(ctx))
         if op == "/":
             return lambda ctx: _div(a(ctx), b(ctx))
         f = _BIN[op]

@@ -343,7 +343,7 @@ def write_outputs(out: Path, game: CompiledGame, result: TrainResult, window: in
     doc = dict(info)
     doc.pop("seconds")  # summary.json stays byte-identical across runs of one seed
     doc.pop("turns_per_second")
-    _atomic_write(out / "summary.json", (json.dumps(doc, indent=2, sort_keys=True) + "\n").encode())
+    _atomic_write(out / "summary.json", (json.dumps(doc, indent=2, sort_keys=True, allow_nan=False) + "\n").encode())
     return info
 
 

@@ -46,6 +46,9 @@ CONTRADICTION = ("the evidence in slot {0} of belief {1} has probability {2}: re
                  "other where a CPT has zeros (such as confusion(1.0) with a confidence of 1)")
 
 
+# the interpreter's message (rdsl.runtime.evaluate.arithmetic_error), its number shown by `magnitude`
+ARITHMETIC = "the arithmetic gave {0}: a number at run time must be finite and within ±2**53 (about 9.007e15)"
+
 class Unsupported(Exception):
     """A construct the compiled backend does not run (the interpreter does)."""
 
@@ -504,12 +507,20 @@ class Generator:
         if ta not in NUMS or tb not in NUMS:
             raise Unsupported(f"'{op}' between a {ta} and a {tb}")
         if op == "/":
-            return f"divide({a}, {b})", "float"
+            return self.exact(f"divide({a}, {b})", d), "float"
         if op == "%":
-            return f"modulo({a}, {b})", _arith(ta, tb)
+            return self.exact(f"modulo({a}, {b})", d), _arith(ta, tb)
         if op in ("+", "-", "*"):
-            return f"({a} {op} {b})", _arith(ta, tb)
+            return self.exact(f"({a} {op} {b})", d), _arith(ta, tb)
         raise Unsupported(f"the operator {op!r}")
+
+    def exact(self, code: str, d: int) -> str:
+        """An arithmetic result, checked as the interpreter's `_exact` checks it: finite and within ±2**53."""
+        v = self.fresh()
+        self.emit(d, f"{v} = {code}")
+        self.emit(d, f"if not (-EXACT < {v} < EXACT):")
+        self.fail(d + 1, ARITHMETIC, [(v, "magnitude")])
+        return v
 
     def _never(self, a: str, b: str) -> str:
         """Values of different kinds are never equal; both sides are still evaluated, as the interpreter

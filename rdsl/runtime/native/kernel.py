@@ -33,7 +33,7 @@ from rdsl.compiler.game import CompiledGame
 from rdsl.runtime.agent import QAgent, Settings
 from rdsl.runtime.draws import BLOCK, Draws
 from rdsl.runtime.env import DialogueEnv, describe_fields, parse_channels
-from rdsl.runtime.evaluate import GameRuntimeError
+from rdsl.runtime.evaluate import GameRuntimeError, magnitude
 from rdsl.runtime.native import codegen, support, template
 from rdsl.runtime.native.codegen import E_FIELDS, SAID_CAPACITY, Unsupported
 
@@ -522,6 +522,8 @@ def _shown(value: float, kind, symbols: list[str], game: CompiledGame) -> str:
         return repr(int(value))
     if kind == "bool":
         return repr(bool(value))
+    if kind == "magnitude":
+        return magnitude(float(value))
     return repr(float(value))
 
 

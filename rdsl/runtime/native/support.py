@@ -21,6 +21,7 @@ from rdsl.runtime.draws import BLOCK
 from rdsl.runtime.evaluate import GameRuntimeError
 
 TINY = 2.0 ** -256  # rdsl.runtime.beliefs.TINY: a slot's evidence is rescaled below it
+EXACT = 2.0 ** 53  # rdsl.runtime.evaluate.EXACT: arithmetic results stay finite and within ±EXACT
 
 # ------------------------------------------------------------------ random streams
 # A stream is a block and its state: s[0] the position, s[1] how much of the block is filled.
@@ -89,8 +90,8 @@ def divide(a, b):
 def modulo(a, b):
     """Python's float %: the sign of the divisor."""
     if b == 0:
-        raise ZeroDivisionError("modulo by zero")
-    r = math.fmod(a, b)
+        raise GameRuntimeError("modulo by zero")
+    r = np.fmod(a, b)
     if r != 0.0:
         if (b < 0) != (r < 0):
             r += b
