@@ -234,3 +234,11 @@ def split_values(text: str) -> list[str]:
             cur.append(ch)
     out.append("".join(cur).strip())
     return out
+
+
+def choose_statements(items: Iterable[A.Item]) -> tuple[A.Choose, ...]:
+    """The user model's `choose` statements, the N-th of which (from 1) has the weights `user.choose.N.K`."""
+    for item in items:
+        if isinstance(item, A.UserModel):
+            return tuple(_chooses(item))
+    return ()
