@@ -422,3 +422,55 @@ def test_the_sweep_report_loads_in_headless_chromium(sweep_run, tmp_path):
                   (d / "report.html").resolve().as_uri())
     assert dom.returncode == 0, dom.stderr[-2000:]
     assert f'data-images-total="{doc["images"]}"' in dom.stdout and f'data-images-loaded="{doc["images"]}"' in dom.stdout
+
+
+@pytest.fixture(scope="module")
+def evaluation(tmp_path_factory):
+    """A tiny evaluation of a trained policy and chance over two speech errors, with its report."""
+    from rdsl.cli import main
+
+    base = tmp_path_factory.mktemp("evaluation")
+    assert main(["train", str(ARM), "--dialogues", "200", "--out", str(base / "joint"), "--json"]) == 0
+    out = base / "eval"
+    assert main(["evaluate", str(ARM), "--policy", str(base / "joint" / "policy.npz"), "--random", "--dialogues", "20",
+                 "--seeds", "2", "--set", "channel.speech.error=0.1,0.4", "--backend", "interp", "--out", str(out),
+                 "--json"]) == 0
+    p = rdsl("report", out, "--json")
+    assert p.returncode == 0, p.stderr
+    return out, (out / "report.html").read_text()
+
+
+def test_an_evaluation_folder_reports_its_policies_differences_and_robustness(evaluation):
+    from rdsl.faces.report import build, kind_of
+
+    out, html = evaluation
+    assert kind_of(out) == "evaluation"
+    doc = json.loads((out / "evaluation.json").read_text())
+    page = build(out)
+    titles = [t["title"] for t in page.tables]
+    assert titles == ["Policies: channel.speech.error = 0.1", "Policies: channel.speech.error = 0.4",
+                      "Mean reward by channel.speech.error"]
+    first = page.tables[0]["rows"]
+    assert [r[0] for r in first] == ["joint", "random", "joint - random"]
+    joint = doc["cells"][0]["results"]["joint"]["reward"]
+    assert first[0][2] == f"{joint['mean']:.1f} [{joint['ci95'][0]:.1f}, {joint['ci95'][1]:.1f}]"
+    assert [p.title for p in page.pictures] == ["Robustness"]
+    assert page.pictures[0].png == (out / "robustness.png").read_bytes()
+    assert "Evaluation: arm_imitation" in html and "joint - random" in html
+
+
+def test_a_damaged_evaluation_is_named(evaluation, tmp_path):
+    from rdsl.faces.report import ReportError, build
+
+    out, _ = evaluation
+    bad = tmp_path / "bad"
+    shutil.copytree(out, bad)
+    doc = json.loads((bad / "evaluation.json").read_text())
+    del doc["cells"][0]["results"]
+    (bad / "evaluation.json").write_text(json.dumps(doc))
+    with pytest.raises(ReportError, match=r"evaluation.json: damaged evaluation"):
+        build(bad)
+    doc["version"] = 7
+    (bad / "evaluation.json").write_text(json.dumps(doc))
+    with pytest.raises(ReportError, match="evaluation format version 7 is not 1"):
+        build(bad)

@@ -1,7 +1,7 @@
 """`rdsl report DIR`: one self-contained HTML page of a run's tables and pictures.
 
-DIR is the `--out` folder of `rdsl sweep` (results.json in the rdsl-sweep format), of `rdsl
-experiment` (results.json, learning_curves.png and, from runs that recorded it, policy_usage.npz) or
+DIR is the `--out` folder of `rdsl sweep` (results.json in the rdsl-sweep format), of `rdsl evaluate`
+(evaluation.json, robustness.png), of `rdsl experiment` (results.json, learning_curves.png and, from runs that recorded it, policy_usage.npz) or
 of `rdsl train` (summary.json, curve.csv, policy_usage.npz). Each kind of folder is one page function
 registered with `@kind` (its name, how to recognise its folder, what it holds); `kind_of` tries them
 in the order they are registered. The pictures are embedded as base64 data URIs and the page loads
@@ -322,6 +322,61 @@ def _sweep_page(doc: dict, S) -> Page:
     if isinstance(doc.get("settings"), dict):
         page.details.append(_settings_table(doc["settings"]))
     return page
+
+
+def _mean_ci(x: dict, digits: int = 1, signed: bool = False) -> str:
+    sign = "+" if signed else ""
+    m, (lo, hi) = x["mean"], x["ci95"]
+    return f"{m:{sign}.{digits}f} [{lo:{sign}.{digits}f}, {hi:{sign}.{digits}f}]"
+
+
+@kind("evaluation", lambda folder: _format_of(folder / "evaluation.json") == "rdsl-evaluation",
+      "rdsl evaluate (evaluation.json)")
+def evaluation_page(folder: Path) -> Page:
+    path = folder / "evaluation.json"
+    doc = _json(path)
+    if doc.get("version") != 1:
+        raise ReportError(f"{path}: evaluation format version {doc.get('version')!r} is not 1")
+    try:
+        contenders, cells, varied = doc["contenders"], doc["cells"], [n for n, v in doc["set"].items() if len(v) > 1]
+        labels = [c["label"] for c in contenders]
+        page = Page("evaluation", f"Evaluation: {doc['game']}",
+                    f"{len(labels)} polic{'ies' if len(labels) != 1 else 'y'} × {doc['seeds']} seeds × "
+                    f"{doc['dialogues']:,} dialogues, at most {doc['max_turns']} turns; no learning, no exploration; "
+                    "95% intervals over seeds, differences paired by seed")
+        beliefs = {c["label"]: c["channels"] for c in contenders}
+        for cell in cells:
+            where = ", ".join(f"{k} = {v}" for k, v in cell["values"].items())
+            rows = [[label, beliefs[label], _mean_ci(r["reward"]), _mean_ci(r["goal_rate"], 3), _mean_ci(r["turns"])]
+                    for label, r in ((lab, cell["results"][lab]) for lab in labels)]
+            pairs = [f"{a} - {b}" for i, a in enumerate(labels) for b in labels[i + 1:]]  # the order given, not the file's
+            rows += [[name, "paired", _mean_ci(d["reward"], 1, True), _mean_ci(d["goal_rate"], 3, True),
+                      _mean_ci(d["turns"], 1, True)] for name, d in ((p, cell["differences"][p]) for p in pairs)]
+            page.tables.append({"title": f"Policies{': ' + where if where else ''}", "numeric": [2, 3, 4],
+                                "head": ["policy", "beliefs", "mean reward", "goal rate", "robot turns"], "rows": rows})
+        if varied:
+            page.tables.append({
+                "title": "Mean reward by " + ", ".join(varied), "numeric": list(range(len(varied), len(varied) + len(labels))),
+                "head": varied + labels,
+                "rows": [[cell["values"][n] for n in varied] + [_mean_ci(cell["results"][lab]["reward"]) for lab in labels]
+                         for cell in cells]})
+        page.details.append({"title": "The policies", "head": ["label", "file", "beliefs", "trained"], "numeric": [],
+                             "rows": [[c["label"], c["policy"] or "(uniformly random among the allowed acts)",
+                                       c["channels"], _trained(c.get("trained"))] for c in contenders]})
+    except (KeyError, TypeError, ValueError, AttributeError) as e:
+        raise ReportError(f"{path}: damaged evaluation ({type(e).__name__}: {e})") from None
+    plot = folder / "robustness.png"
+    if varied and plot.is_file():
+        page.pictures.append(Picture("Robustness", plot.read_bytes(),
+                                     f"Each policy's mean reward, with its 95% interval, against {varied[0]}."))
+    return page
+
+
+def _trained(t: dict | None) -> str:
+    if not t:
+        return ""
+    text = f"seed {t.get('seed')}, beliefs from {t.get('channels')}, {t.get('dialogues') or 0:,} dialogues"
+    return text + ("" if t.get("same_text", True) else "; on the game with other simulator numbers")
 
 
 @kind("experiment", lambda folder: (folder / "results.json").is_file(), "rdsl experiment (results.json)")
