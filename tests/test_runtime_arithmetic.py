@@ -1,4 +1,4 @@
-"""Run-time arithmetic (issue 15, item 4): `%` by zero, results beyond ±2**53, infinities and NaNs are
+"""Run-time arithmetic (issue 15, items 3 and 4): a weight that is not a constant is checked when drawn; `%` by zero, results beyond ±2**53, infinities and NaNs are
 GameRuntimeErrors at the statement that computed them, the same on both backends, never raw Python
 exceptions; `%` runs on the compiled backend as in the interpreter."""
 
@@ -29,6 +29,10 @@ CASES = {
     "an integer too large for a float": ("x := big * big * big * big * 1.0", "0", "the arithmetic gave 1e+196"),
     "just past 2**53": ("n := 94906267 * 94906267", "0", "the arithmetic gave 9.0072e+15"),
     "an infinite reward": ("n := 1", F4, "the arithmetic gave 1e+196"),
+    "a weight above 1": ("choose { (n + 6) / 5: { n := n + 1 } 0.0: { n := n } }", "0",
+                         "the probability 1.2 of branch 1 of this 'choose' must lie in [0, 1]"),
+    "a negative weight": ("choose { 0.5: { n := 1 } n - 1: { n := 2 } }", "0",
+                          "the probability -1 of branch 2 of this 'choose' must lie in [0, 1]"),
 }
 
 

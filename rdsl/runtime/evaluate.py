@@ -96,6 +96,20 @@ def _exact(r):
     raise arithmetic_error(r)
 
 
+def probability_error(p, branch: int) -> GameRuntimeError:
+    return GameRuntimeError(f"the probability {magnitude(p)} of branch {branch} of this 'choose' must lie in [0, 1]")
+
+
+def _probability(f, branch: int):
+    """A weight that is not a constant, checked when it is drawn (a constant one is checked at check time)."""
+    def p(ctx):
+        v = f(ctx)
+        if 0.0 <= v <= 1.0:
+            return v
+        raise probability_error(v, branch)
+    return p
+
+
 def _mul(a, b):
     return _exact(a * b)
 
@@ -482,7 +496,8 @@ class Compiler:
         return if_
 
     def s_choose(self, node: I.Choose) -> Proc:
-        probs = [self.expr(c.probability) for c in node.choices]
+        probs = [self.expr(c.probability) if isinstance(c.probability, (I.Const, I.Sym))
+                 else _probability(self.expr(c.probability), k) for k, c in enumerate(node.choices, 1)]
         bodies = [self.block(c.body) for c in node.choices]
 
         def choose(ctx):

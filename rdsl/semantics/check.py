@@ -484,6 +484,9 @@ class Checker:
                     self.error(d.span, "Beta's shape parameters must be positive", code="range")
                 elif d.name in ("Uniform", "Fixed") and not all(0.0 <= p <= 1.0 for p in d.params):
                     self.error(d.span, f"{d.name}'s parameters are confidences and must lie in [0, 1]", code="probability")
+                elif d.name == "Uniform" and d.params[0] > d.params[1]:
+                    self.error(d.span, f"Uniform({d.params[0]:g}, {d.params[1]:g}) is an empty range: its first bound "
+                               "is the lower one", f"write Uniform({d.params[1]:g}, {d.params[0]:g})", code="range")
                 dists.append((d.name, d.params))
             carries: set[int] = set()
             for pat in c.carries:

@@ -47,6 +47,7 @@ CONTRADICTION = ("the evidence in slot {0} of belief {1} has probability {2}: re
 
 
 # the interpreter's message (rdsl.runtime.evaluate.arithmetic_error), its number shown by `magnitude`
+PROBABILITY = "the probability {0} of branch {branch} of this 'choose' must lie in [0, 1]"  # evaluate.probability_error
 ARITHMETIC = "the arithmetic gave {0}: a number at run time must be finite and within ±2**53 (about 9.007e15)"
 
 class Unsupported(Exception):
@@ -761,6 +762,13 @@ class Generator:
             code, t = self.expr(p, env, depth)
             if t not in NUMS:
                 raise Unsupported(f"a choose weight that is a {t}")
+            if not isinstance(p, (I.Const, I.Sym)):  # the interpreter's `_probability`
+                w = self.fresh("w")
+                self.emit(depth, f"{w} = {code}")
+                self.check_beliefs(depth)
+                self.emit(depth, f"if not (0.0 <= {w} <= 1.0):")
+                self.fail(depth + 1, PROBABILITY.replace("{branch}", str(n + 1)), [(w, "magnitude")])
+                code = w
             self.emit(depth, f"{acc} += {code}")
             self.check_beliefs(depth)
             if n == len(branches) - 1:
