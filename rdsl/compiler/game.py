@@ -144,7 +144,11 @@ class CompiledGame:
             raise GameFileError(f"{jpath}: damaged model")
         mask.setflags(write=False)
         game = cls(model, doc["source_hash"], mask, tuple(doc.get("warnings", ())), str(doc.get("structure_hash", "")))
-        if program != game.program:  # a file edited by hand, or written by another rdsl: never run it half-right
+        try:  # the state space and the program, from a model a hand may have edited: any failure is damage
+            same = program == game.program
+        except Exception as e:  # noqa: BLE001 - whatever a tampered model makes the lowering do, it is not a bug
+            raise GameFileError(f"{jpath}: damaged model ({type(e).__name__}); recompile the game") from None
+        if not same:  # a file edited by hand, or written by another rdsl: never run it half-right
             raise GameFileError(f"{jpath}: the program does not match the model (damaged); recompile the game")
         object.__setattr__(game, "_program", program)  # the one read from the file, spans and all
         return game
@@ -200,10 +204,56 @@ def _npz_bytes(**arrays: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
+class NpzError(Exception):
+    """An .npz file that is not one of ours, or too large for what it claims to hold."""
+
+
+def read_npz(path: Path, limits: dict[str, int], optional: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+    """The members named in `limits` (each at most that many bytes once inflated, checked before it
+    is inflated), and those of `optional` that are there; any other member is never read. Raises
+    FileNotFoundError, or NpzError saying what is wrong."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as zf:
+            infos = {i.filename: i for i in zf.infolist()}
+    except zipfile.BadZipFile:
+        raise NpzError("not an .npz archive") from None
+    for name, limit in limits.items():
+        info = infos.get(f"{name}.npy")
+        if info is None:
+            if name in optional:
+                continue
+            raise NpzError(f"it has no '{name}'")
+        if info.file_size > limit:
+            raise NpzError(f"its '{name}' holds {info.file_size:,} bytes, more than the {limit:,} it may")
+    out = {}
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            for name in limits:
+                if f"{name}.npy" in infos:
+                    out[name] = np.array(z[name])
+    except (ValueError, OSError, zipfile.BadZipFile, EOFError) as e:
+        raise NpzError(f"damaged ({type(e).__name__})") from None
+    return out
+
+
+def _file_mode() -> int:
+    """The mode a new file gets under this process's umask (mkstemp's files are 0600 whatever it is)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+_MODE = _file_mode()  # read once, at import, before any thread could race the two calls
+
+
 def _atomic_write(path: Path, data: bytes) -> None:
-    """Write to a temporary file in the same folder, then rename: never a half-written file."""
+    """Write to a temporary file in the same folder, then rename: never a half-written file. The file
+    takes the user's umask, as a file written by `open` would."""
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
+        os.fchmod(fd, _MODE)
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()

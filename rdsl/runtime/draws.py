@@ -8,6 +8,7 @@ sees the same calls in the same order whatever else is interleaved.
 
 from __future__ import annotations
 
+import math
 from itertools import chain
 from operator import length_hint
 from typing import Callable, Iterator
@@ -15,6 +16,15 @@ from typing import Callable, Iterator
 import numpy as np
 
 BLOCK = 2048
+BIT_GENERATORS = {g.__name__: g for g in (np.random.PCG64, np.random.PCG64DXSM, np.random.Philox, np.random.SFC64,
+                                          np.random.MT19937)}
+
+
+def _unit(x) -> float:
+    v = float(x)
+    if not 0.0 <= v <= 1.0:
+        raise ValueError(f"{v!r} is not a draw in [0, 1]")
+    return v
 
 
 class _Stream:
@@ -79,14 +89,32 @@ class Draws:
 
     @classmethod
     def from_state(cls, state: dict) -> "Draws":
-        bg = getattr(np.random, state["bit_generator"]["bit_generator"])()
+        """A stream where `state()` left it. Anything but such a state is a ValueError: the bit
+        generator is one of numpy's by an allow-list, never a name looked up on a module."""
+        try:
+            return cls._from_state(state)
+        except (KeyError, TypeError, IndexError, AttributeError, OverflowError) as e:
+            raise ValueError(f"not a random stream's state ({type(e).__name__}: {e})") from None
+
+    @classmethod
+    def _from_state(cls, state: dict) -> "Draws":
+        name = state["bit_generator"]["bit_generator"]
+        if name not in BIT_GENERATORS:
+            raise ValueError(f"{name!r} is not one of numpy's bit generators ({', '.join(BIT_GENERATORS)})")
+        bg = BIT_GENERATORS[name]()
         bg.state = state["bit_generator"]
         d = cls(np.random.Generator(bg))
         rng = d.rng
-        u = [float(x) for x in state["u"]]
-        d._uniform = _Stream(lambda: rng.random(BLOCK).tolist(), u, int(state["i"])) if u else d._uniform
+        u = [_unit(x) for x in state["u"]]
+        i = state["i"]
+        if len(u) > BLOCK or not isinstance(i, int) or not 0 <= i <= len(u):
+            raise ValueError("the uniform stream's block or position is out of range")
+        d._uniform = _Stream(lambda: rng.random(BLOCK).tolist(), u, i) if u else d._uniform
         d.random = d._uniform.next
         for a, b, buf, k in state["beta"]:
             a, b = float(a), float(b)
-            d._beta[(a, b)] = _Stream(lambda a=a, b=b: rng.beta(a, b, BLOCK).tolist(), [float(x) for x in buf], int(k))
+            if not (0.0 < a < math.inf and 0.0 < b < math.inf) or len(buf) > BLOCK or not isinstance(k, int) \
+                    or not 0 <= k <= len(buf):
+                raise ValueError("a Beta stream's parameters, block or position are out of range")
+            d._beta[(a, b)] = _Stream(lambda a=a, b=b: rng.beta(a, b, BLOCK).tolist(), [_unit(x) for x in buf], k)
         return d

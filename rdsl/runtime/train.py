@@ -7,6 +7,7 @@ import io
 import json
 import time
 from array import array
+import dataclasses
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
@@ -18,6 +19,7 @@ from rdsl.runtime.agent import QAgent, Settings
 from rdsl.runtime.draws import Draws
 from rdsl.runtime.env import DialogueEnv
 from rdsl.runtime.evaluate import GameRuntimeError
+from rdsl.semantics.check import LEARNING_SETTINGS
 
 POLICY_FORMAT = "rdsl-policy"
 POLICY_VERSION = 1
@@ -210,14 +212,17 @@ class PolicyError(Exception):
 def _read_npz(path: Path, game: CompiledGame, kind: str, fmt: str, version: int, missing: str,
               foreign: str, same_structure: bool = False) -> tuple[dict, dict[str, np.ndarray]]:
     """An npz file of ours: its JSON meta and arrays, checked for format, version and game (the same
-    text, or with `same_structure` the same text but for the simulator's numbers)."""
+    text, or with `same_structure` the same text but for the simulator's numbers). Only the members
+    its format names are read, each bounded by what the game can hold (checked before inflating)."""
+    from rdsl.compiler.game import NpzError, read_npz
+
     try:
-        with np.load(path, allow_pickle=False) as z:
-            meta = json.loads(str(z["meta"]))
-            arrays = {k: np.array(z[k]) for k in z.files if k != "meta"}
+        meta = json.loads(str(read_npz(path, {"meta": META_BYTES})["meta"]))
     except FileNotFoundError:
         raise PolicyError(f"{path}: {missing}") from None
-    except Exception as e:
+    except NpzError as e:
+        raise PolicyError(f"{path}: not a readable {kind}: {e}") from None
+    except (ValueError, RecursionError) as e:
         raise PolicyError(f"{path}: not a readable {kind} ({type(e).__name__})") from None
     if not isinstance(meta, dict) or meta.get("format") != fmt:
         raise PolicyError(f"{path}: not an rdsl {kind}")
@@ -228,7 +233,104 @@ def _read_npz(path: Path, game: CompiledGame, kind: str, fmt: str, version: int,
         same = meta.get("structure_hash") == game.structure_hash
     if not same:
         raise PolicyError(f"{path}: {foreign} ({meta.get('game')})")
+    try:
+        arrays = read_npz(path, _member_limits(game, meta), optional=OPTIONAL_MEMBERS)
+    except NpzError as e:
+        raise PolicyError(f"{path}: not a readable {kind}: {e}") from None
+    arrays.pop("meta", None)
     return meta, arrays
+
+
+META_BYTES = 16 << 20
+MAX_DIALOGUES = LEARNING_SETTINGS["dialogues"][1]  # the language's own limits
+MAX_TURNS = LEARNING_SETTINGS["max_turns"][1]
+OPTIONAL_MEMBERS = ("trace_states", "trace_codes", "trace_ends", "goals")
+
+
+def _member_limits(game: CompiledGame, meta: dict) -> dict[str, int]:
+    """The most bytes each member of a policy or checkpoint of `game` may hold (a little over what the
+    largest legal one holds: the .npy header included)."""
+    header = 4096
+    n_states, n_acts = game.relational_states, game.mask.shape[1]
+    settings = meta.get("settings") if isinstance(meta.get("settings"), dict) else {}
+    dialogues = settings.get("dialogues", 0)
+    max_turns = settings.get("max_turns", 0)
+    dialogues = dialogues if isinstance(dialogues, int) and 0 <= dialogues <= MAX_DIALOGUES else 0
+    max_turns = max_turns if isinstance(max_turns, int) and 0 <= max_turns <= MAX_TURNS else 0
+    turns = dialogues * max_turns
+    limits = {"meta": META_BYTES, "states": header + 8 * n_states, "q": header + 8 * n_states * n_acts}
+    if meta.get("format") == CHECKPOINT_FORMAT:
+        limits.update(rewards=header + 8 * dialogues, turns=header + 8 * dialogues, goals=header + dialogues,
+                      trace_states=header + 8 * turns, trace_codes=header + 8 * turns,
+                      trace_ends=header + 8 * dialogues)
+    return limits
+
+
+def _check_settings(raw) -> Settings:
+    """A run's settings as a file holds them, every field checked as the language checks it."""
+    fields = {f.name for f in dataclasses.fields(Settings)}
+    if not isinstance(raw, dict) or set(raw) != fields:
+        raise ValueError(f"settings must have exactly the fields {', '.join(sorted(fields))}")
+    for name in ("dialogues", "max_turns"):
+        v, top = raw[name], (MAX_DIALOGUES if name == "dialogues" else MAX_TURNS)
+        if not isinstance(v, int) or isinstance(v, bool) or not 1 <= v <= top:
+            raise ValueError(f"{name} {v!r} is not a whole number from 1 to {top:,}")
+    for name in fields - {"dialogues", "max_turns"}:
+        v = raw[name]
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0.0 <= v <= 1.0:  # False for NaN
+            raise ValueError(f"{name} {v!r} is not a number in [0, 1]")
+    return Settings(**raw)
+
+
+def _check_table(game: CompiledGame, states: np.ndarray, q: np.ndarray) -> None:
+    """A policy's values: distinct state ids of the game in order, a finite value for every allowed act."""
+    if states.ndim != 1 or states.dtype.kind not in "iu":
+        raise ValueError("states is not a vector of state ids")
+    if q.shape != (len(states), game.mask.shape[1]) or q.dtype.kind != "f":
+        raise ValueError(f"q has the shape {q.shape}, not {(len(states), game.mask.shape[1])}")
+    if len(states) and (states.min() < 0 or states.max() >= game.relational_states or np.any(np.diff(states) <= 0)):
+        raise ValueError("states are not distinct state ids of the game, in order")
+    allowed = game.mask[game.space.forms_of(states)] if len(states) else np.zeros(q.shape, dtype=bool)
+    if not np.isfinite(q[allowed]).all():
+        raise ValueError("a value of an allowed act is not finite")
+
+
+def _check_checkpoint(game: CompiledGame, meta: dict, arrays: dict) -> None:
+    settings = _check_settings(meta["settings"])
+    done, n = meta["done"], settings.dialogues
+    if not isinstance(done, int) or not 0 <= done <= n:
+        raise ValueError(f"done {done!r} is not a count of dialogues from 0 to {n:,}")
+    if not isinstance(meta["seed"], int) or meta["seed"] < 0:
+        raise ValueError(f"seed {meta['seed']!r} is not a whole number from 0")
+    from rdsl.runtime.env import parse_channels
+
+    parse_channels(game, str(meta["channels"]))
+    window = meta.get("window")
+    if window is not None and (not isinstance(window, int) or window < 1):
+        raise ValueError(f"window {window!r} is not a whole number from 1")
+    rewards, turns = arrays["rewards"], arrays["turns"]
+    if rewards.shape != (done,) or turns.shape != (done,) or rewards.dtype.kind != "f" or turns.dtype.kind not in "iu":
+        raise ValueError(f"rewards and turns do not hold one number for each of the {done:,} dialogues done")
+    if not np.isfinite(rewards).all() or (done and (turns.min() < 1 or turns.max() > settings.max_turns)):
+        raise ValueError("a reward is not finite, or a dialogue's turns lie outside 1 to max_turns")
+    if "goals" in arrays and arrays["goals"].shape != (done,):
+        raise ValueError("goals does not hold one flag per dialogue done")
+    _check_table(game, arrays["states"], arrays["q"])
+    traced = [k for k in ("trace_states", "trace_codes", "trace_ends") if k in arrays]
+    if traced:
+        if len(traced) != 3:
+            raise ValueError("a trace needs its states, codes and ends")
+        ts, tc, te = (arrays[k] for k in ("trace_states", "trace_codes", "trace_ends"))
+        start = meta.get("trace_start", 0)
+        if not isinstance(start, int) or not 0 <= start <= done or te.shape != (done - start,) or ts.shape != tc.shape:
+            raise ValueError("the trace does not cover the dialogues it says")
+        n_codes = game.mask.size
+        if len(tc) and (tc.min() < 0 or tc.max() >= n_codes or ts.min() < 0 or ts.max() >= game.relational_states):
+            raise ValueError("the trace names states or acts the game does not have")
+        if len(te) and (np.any(np.diff(te) < 0) or te.min() < 0 or te.max() > len(tc)):
+            raise ValueError("the trace's dialogue ends are out of order")
+    for key in ("env_draws", "agent_draws"):
+        Draws.from_state(meta[key])  # raises ValueError on anything but a stream it wrote
 
 
 def load_policy(path: Path, game: CompiledGame, same_structure: bool = False) -> tuple[QAgent, dict]:
@@ -237,7 +339,8 @@ def load_policy(path: Path, game: CompiledGame, same_structure: bool = False) ->
     meta, arrays = _read_npz(path, game, "policy", POLICY_FORMAT, POLICY_VERSION, "no such policy file",
                              "trained on another game or another version of it; retrain it", same_structure)
     try:
-        agent = QAgent(game, Settings(**meta["settings"]))
+        _check_table(game, arrays["states"], arrays["q"])
+        agent = QAgent(game, _check_settings(meta["settings"]))
         agent.load_table(game, arrays["states"], arrays["q"])
     except (KeyError, TypeError, ValueError, IndexError) as e:
         raise PolicyError(f"{path}: damaged policy ({type(e).__name__}: {e})") from None
@@ -395,6 +498,10 @@ def load_checkpoint(path: Path, game: CompiledGame) -> Checkpoint:
     meta, arrays = _read_npz(path, game, "checkpoint", CHECKPOINT_FORMAT, CHECKPOINT_VERSION,
                              "no checkpoint here (a run leaves one when it is interrupted)",
                              "made for another game or another version of it")
+    try:
+        _check_checkpoint(game, meta, arrays)
+    except (KeyError, TypeError, ValueError, AttributeError, OverflowError) as e:
+        raise PolicyError(f"{path}: damaged checkpoint ({type(e).__name__}: {e})") from None
     traced = {k: arrays[k] for k in ("trace_states", "trace_codes", "trace_ends") if k in arrays}
     try:
         trace = None
