@@ -160,7 +160,7 @@ def test_a_policy_with_a_non_finite_value_is_refused(policy, quiz, tmp_path):
 def test_a_tampered_compiled_game_is_a_game_file_error_wherever_it_is_loaded(quiz, tmp_path):
     """60 compiled games, each with one value of game.json replaced at random: each loads and runs a few
     turns, or is refused with a GameFileError; nothing else escapes."""
-    gymnasium = pytest.importorskip("gymnasium")  # noqa: F841
+    pytest.importorskip("gymnasium")
     from rdsl.envs import DialogueGymEnv
 
     quiz.save(tmp_path / "good")

@@ -22,11 +22,10 @@ import csv
 import io
 import itertools
 import json
-import math
 import os
 import sys
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
