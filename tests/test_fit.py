@@ -167,7 +167,7 @@ def test_a_log_of_a_changed_game_is_refused_naming_it(few, tmp_path, capsys):
     log = write_logs(changed, tmp_path / "changed", 1)[0]
     code, out, err = run(capsys, ARM, few, log)
     assert code == 1
-    assert err.startswith(f"rdsl: {log}:1: ") and "another text" in err
+    assert err.startswith(f"rdsl: {log}:1: ") and "another structure" in err
 
 
 def test_a_log_with_other_numbers_is_accepted(loop, capsys):
@@ -250,6 +250,29 @@ def test_unannotated_turns_inform_nothing_but_the_replay_goes_on(tmp_path):
     assert eb["user.coherence"].n == b.annotated and b.user_dialogues == 120
     assert a.stretches == 0 < b.stretches  # an unannotated movement leaves the child's sequence unknown
     assert not b.notes  # every log replays, hidden state and all
+
+
+def test_turns_the_games_channels_heard_leave_the_channels_alone(few, tmp_path):
+    """A live turn marked "simulated" (the console's noisy mode) was heard by the game's own channels: its
+    recognitions say nothing of real recognisers, but what the person did still informs the user model."""
+    game, _, program = compile_file(ARM)
+    marked = tmp_path / "marked"
+    marked.mkdir()
+    left_out = 0
+    for p in sorted(few.glob("*.jsonl")):
+        records = [json.loads(x) for x in p.read_text().splitlines()]
+        for r in records[1:]:
+            if r["heard"] and r["turn"] % 3 == 0:
+                r["simulated"] = True
+                left_out += len(r["heard"])
+        (marked / p.name).write_text("".join(json.dumps(r) + "\n" for r in records))
+    a = F.fit(game, program, F.log_paths([str(few)]), jobs=1)
+    b = F.fit(game, program, F.log_paths([str(marked)]), jobs=1)
+    ea, eb = {e.name: e for e in a.estimates}, {e.name: e for e in b.estimates}
+    count = lambda es: sum(es[f"channel.{c}.confidence.{s}"].n for c in ("speech", "gesture") for s in ("right", "wrong"))
+    assert left_out > 0 and count(eb) == count(ea) - left_out
+    assert eb["user.coherence"].n == ea["user.coherence"].n and eb["user.coherence"].value == ea["user.coherence"].value
+    assert any("simulated" in note for note in b.notes)
 
 
 # ---------------------------------------------------------------- -o and --json
@@ -350,6 +373,66 @@ def test_small_games_with_hidden_state_and_three_branches(tmp_path):
     assert {"user.choose.1.1", "user.choose.1.2", "user.choose.1.3"} <= set(fitted)
     why = {u.name: u.why for u in r.unfitted}
     assert "Fixed" in why["channel.ear.confidence.right"]
+
+
+EXPRESSIONS = """
+game expr
+predicate Phase = {asking, done}
+p1 := Phase(asking)
+p2 := Phase(done)
+goal p2
+system Ask()
+system Tell()
+system Stop()
+user Yes()
+user No()
+allow p1: Ask(), Tell(), Stop()
+on system Stop() { Phase := done }
+const half = 0.5
+user model {
+    coherence 0.9
+    respond Ask() {
+        choose {
+            half: say Yes()
+            1 - half: say No()
+        }
+    }
+    respond Tell() {
+        choose {
+            0.3: say Yes()
+            1 - 0.3: say No()
+        }
+    }
+}
+channel speech {
+    error 0.1
+    confidence Uniform(0.5, 1.0) right, Beta(2, 5) wrong
+    carries Yes(), No()
+}
+learning { max_turns 10 }
+"""
+
+
+def test_weights_written_as_expressions_are_named_and_uniforms_fitted(tmp_path, capsys):
+    path = tmp_path / "expr.rdl"
+    path.write_text(EXPRESSIONS)
+    game = compile_file(path)[0]
+    write_logs(game, tmp_path / "logs", 300)
+    code, out, err = run(capsys, path, tmp_path / "logs", "--json", "-o", tmp_path / "fitted.rdl")
+    assert code == 0, err
+    doc = strict(out)
+    why = {u["name"]: u["why"] for u in doc["not_fitted"]}
+    assert why["user.choose.1.1"] == why["user.choose.1.2"] == why["user.choose.2.2"] == "written as an expression"
+    assert why["user.choose.2.1"].startswith("its choose has a weight written as an expression (1 - 0.3)")
+    fitted = {e["name"]: e for e in doc["fitted"]}
+    right = fitted["channel.speech.confidence.right"]
+    assert right["value"]["distribution"] == "Uniform"
+    lo, hi = right["value"]["parameters"]
+    (lo_lo, lo_hi), (hi_lo, hi_hi) = right["value"]["intervals"].values()
+    # each end's interval reaches out from the least or greatest value seen (its coverage: the Monte Carlo test)
+    assert 0 <= lo_lo < lo_hi == lo < hi == hi_lo < hi_hi <= 1 and abs(lo - 0.5) < 0.01 and abs(hi - 1) < 0.01
+    text = (tmp_path / "fitted.rdl").read_text()
+    assert "half: say Yes()" in text and "1 - 0.3: say No()" in text and right["fitted"] in text
 
 
 def test_an_imported_channel_is_fitted_but_not_written(tmp_path, capsys):

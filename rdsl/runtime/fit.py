@@ -15,9 +15,10 @@ with a 95% interval and the number of observations behind it (docs/fit.md):
   the logged acts and recognitions, its states checked against the log's), the user model's hidden
   state is kept as a distribution, and for each turn every execution path of the user's notices and
   answer (over its `choose` branches and `draw` values, and the incoherent answer) whose said acts
-  are the logged ones is enumerated. Each dialogue's likelihood is then a polynomial in the coherence
-  and the weights; EM finds the maximum, and the observed information gives the intervals (Wald on
-  the logit scale; a profile likelihood for an estimate on the boundary).
+  are the logged ones is enumerated. While the hidden state is known, a turn's likelihood is a
+  polynomial in the coherence and the weights (a factor); where it is not, the turns until it is known
+  again are a small hidden Markov model (a segment). EM finds the maximum, and the observed information
+  gives the intervals (Wald on the logit scale; a profile likelihood for an estimate on the boundary).
 
 Numbers the logs cannot inform are named with the reason. `-o` writes the game's text with the
 fitted literals in place (rdsl.compiler.parameters.rewrite): every other character stays.
@@ -25,6 +26,7 @@ fitted literals in place (rdsl.compiler.parameters.rewrite): every other charact
 
 from __future__ import annotations
 
+import gc
 import json
 import math
 import operator
@@ -40,11 +42,10 @@ import numpy as np
 from rdsl.compiler.game import CompiledGame
 from rdsl.compiler.parameters import Parameter, choose_statements, literal, parameters, rewrite
 from rdsl.runtime import dialogue_log as L
-from rdsl.runtime.env import DialogueEnv, Recognition, parse_channels
+from rdsl.runtime.env import DialogueEnv, parse_channels
 from rdsl.runtime.evaluate import Compiler, Context, GameRuntimeError
 from rdsl.runtime.train import streams
 from rdsl.semantics import ir as I
-from rdsl.semantics import domains as D
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE = 0, 1, 2
 FORMAT, VERSION = "rdsl-fit", 1
@@ -54,7 +55,7 @@ LR95 = 3.841458820694124 / 2  # half the chi-square(1) 95% point: a profile like
 # Bounds on the user model's enumeration: beyond them its numbers are named as not fitted, and why.
 MAX_PATHS = 20_000  # execution paths (runs of a statement) of one turn from one hidden state
 MAX_HIDDEN = 4_096  # hidden states of the user model at once, in one dialogue
-MAX_TERMS = 50_000  # terms of one dialogue's likelihood polynomial
+MAX_TRANSITIONS = 50_000  # transitions between the user model's hidden states in one dialogue
 MAX_FREE = 512  # paths of a turn listed whatever they say, for reuse by every logged turn that starts alike
 MAX_MEMO = 200_000  # turns remembered for reuse (cleared when full)
 BITS = 32  # an exponent vector is one integer: BITS bits per atom
@@ -135,8 +136,8 @@ def read(path: Path, game: CompiledGame) -> _Log:
         other = head.get("game")
         if other != game.name:
             raise L.LogError(f"{path}:1: a log of the game {other!r}, not of {game.name!r}")
-        raise L.LogError(f"{path}:1: a log of {other!r} as another text of it was compiled: its rules, acts, "
-                         "forms or other structure differ from this game's (only the simulator's numbers may)")
+        raise L.LogError(f"{path}:1: a log of {other!r} with another structure: its rules, acts, forms or "
+                         "constants differ from this game's (only the simulator's numbers may differ)")
     return _Log(path, head, turns, lines)
 
 
@@ -283,6 +284,7 @@ class UserPaths:
             for st in root:
                 self._classify(st)
         self.key = self._key()
+        self.pure = [self._pure(a) for a in range(len(p.system_acts))]
         self.memo: dict = {}
         self.free: dict = {}
         self.runs, self.limit = 0, MAX_PATHS
@@ -322,6 +324,44 @@ class UserPaths:
             self.procs[key] = self.c.stmt(st)
         self.kinds[key] = kind
         return kind
+
+    def _pure(self, act: int):
+        """For an act whose answer (notes, responses, `otherwise`) changes nothing the user hides, a closure
+        of (context, hidden state) giving just what that answer reads: its turns are remembered under
+        that alone, and leave the hidden state as it was. None for an act whose answer changes it."""
+        roots = [n for rules in (self.notices[act], self.responses[act]) for _, when, body in rules
+                 for n in (when, body) if n is not None] + [self.program.user.otherwise]
+        nodes = [n for root in roots for n in I.walk(root)]
+        hv, hf = set(self.hidden_vars), set(self.hidden_fields)
+        if any(isinstance(n, I.AssignVar) and n.name in hv for n in nodes) or any(
+                isinstance(n, I.AssignFields) and hf & set(n.fields) for n in nodes):
+            return None
+        names = tuple(dict.fromkeys(n.name for n in nodes if isinstance(n, I.Var) and n.name not in hv))
+        fields = tuple(dict.fromkeys(n.field for n in nodes if isinstance(n, I.FieldValue) and n.field not in hf))
+        beliefs = tuple(dict.fromkeys(n.belief for n in nodes if isinstance(n, I.BeliefEstimate)))
+        scores = tuple(dict.fromkeys(n.belief for n in nodes if isinstance(n, I.BeliefScore)))
+        read = {n.name for n in nodes if isinstance(n, I.Var)} | {n.field for n in nodes if isinstance(n, I.FieldValue)}
+        positions = tuple(i for i, name in enumerate(self.hidden_vars) if name in read)
+        nv = len(self.hidden_vars)
+        positions += tuple(nv + j for j, f in enumerate(self.hidden_fields) if f in read)
+
+        if not (fields or beliefs or scores):  # the usual cases, without a tuple built for nothing
+            if not names and not positions:
+                return lambda ctx, hidden: ()
+            if not names:
+                if len(positions) == 1:
+                    (i,) = positions
+                    return lambda ctx, hidden: hidden[i]
+                return lambda ctx, hidden: tuple([hidden[i] for i in positions])
+            if not positions and len(names) == 1:
+                (name,) = names
+                return lambda ctx, hidden: ctx.vars[name]
+
+        def key(ctx: Context, hidden: tuple) -> tuple:
+            return (tuple(ctx.vars[n] for n in names), tuple(ctx.fields[f] for f in fields),
+                    tuple(ctx.beliefs[b].estimate() for b in beliefs), tuple(ctx.beliefs[b].score() for b in scores),
+                    tuple(hidden[i] for i in positions))
+        return key
 
     def _say(self, st: I.Say):
         """The act a `say` without draws says, as a closure (None when it names no user act)."""
@@ -397,21 +437,39 @@ class UserPaths:
             hit = self.memo[key] = self._grouped(self._summaries(paths), None)
         return hit
 
-    def turn(self, act: int, ctx: Context, hidden: tuple, target: tuple | None, key: tuple) -> tuple:
+    def turn(self, act: int, ctx: Context, hidden: tuple, target: tuple | None, key: tuple | None = None) -> tuple:
         """The paths of one turn from one hidden state that say `target` (any, when None), grouped by where
         they leave the hidden state (`_grouped`). Two memos: the grouped answer by the logged turn, and,
         below it, every path of the turn by what it says, which many logged turns share."""
+        pure = self.pure[act]
+        if pure is not None:  # the hidden state stays as it is: remembered by what the answer reads alone
+            pure_key = ("pure", act, pure(ctx, hidden), target)
+            hit = self.memo.get(pure_key)
+            if hit is not None:
+                trans, dest, fkey, touched = hit
+                if dest is None:
+                    return hit
+                return [(hidden, e, c, t) for _, e, c, t in trans], hidden, fkey, touched
+            hit = self.memo[pure_key] = self._turn(act, ctx, hidden, target, key or self.key(ctx), remember=False)
+            return hit
+        if key is None:
+            key = self.key(ctx)
         memo_key = (act, key, hidden, target)
         hit = self.memo.get(memo_key)
-        if hit is not None:
-            return hit
+        if hit is None:
+            hit = self.memo[memo_key] = self._turn(act, ctx, hidden, target, key)
+        return hit
+
+    def _turn(self, act: int, ctx: Context, hidden: tuple, target, key: tuple, remember: bool = True) -> tuple:
         if len(self.memo) >= MAX_MEMO:
             self.memo.clear()
             self.free.clear()
         free_key = (act, key, hidden)
         free = self.free.get(free_key, _MISSING)
         if free is _MISSING:
-            free = self.free[free_key] = self._free(act, ctx, hidden)
+            free = self._free(act, ctx, hidden)
+            if remember:
+                self.free[free_key] = free
         nc = self.unit[1]
         if free is None:  # too many paths to list them all: only those that say the logged acts
             summaries = self._summaries(self._constrained(act, ctx, hidden, target))
@@ -424,8 +482,7 @@ class UserPaths:
                 summaries = list(by_said.get(target, ()))
                 if len(target) == 1:  # the incoherent user says one act, any of them alike
                     summaries += [(h, e + nc, c / self.n_user, t) for h, e, c, t in noticed]
-        hit = self.memo[memo_key] = self._grouped(summaries, target)
-        return hit
+        return self._grouped(summaries, target)
 
     def _noticed(self, act: int, ctx: Context, hidden: tuple) -> list[_Path]:
         """The paths after the user's notes of the act (its `on system` rules), which run whatever it answers."""
@@ -782,6 +839,8 @@ class Tally:
     user_dialogues: int = 0
     too_large: str | None = None  # why the user model could not be enumerated
     simulated: int = 0  # logs with "live": false
+    drawn: int = 0  # simulated logs of a game whose robot draws during a dialogue: not replayed
+    echoed: int = 0  # live turns the game's own channels heard ("simulated": true): not the channels' evidence
 
     @classmethod
     def of(cls, n_channels: int) -> "Tally":
@@ -789,7 +848,8 @@ class Tally:
                    wrong=[[] for _ in range(n_channels)])
 
     def merge(self, other: "Tally") -> None:
-        for name in ("logs", "turns", "annotated", "unaligned", "user_turns", "user_dialogues", "simulated"):
+        for name in ("logs", "turns", "annotated", "unaligned", "user_turns", "user_dialogues", "simulated", "drawn",
+                     "echoed"):
             setattr(self, name, getattr(self, name) + getattr(other, name))
         for mine, theirs in zip(self.errors, other.errors):
             mine[0] += theirs[0]
@@ -823,9 +883,18 @@ class _Scanner:
         self.envs: dict = {}
 
     def scan(self, paths: list[Path]) -> Tally:
+        """The pass over `paths`. The cyclic garbage collector is paused meanwhile: the pass makes millions
+        of short-lived objects (every record of every log) and no cycles, so reference counting frees them,
+        and the collector's sweeps over a growing heap would cost more than half the pass."""
         t = Tally.of(len(self.names))
-        for path in paths:
-            self.one(read(path, self.game), t)
+        paused = gc.isenabled()
+        gc.disable()
+        try:
+            for path in paths:
+                self.one(read(path, self.game), t)
+        finally:
+            if paused:
+                gc.enable()
         return t
 
     def one(self, log: _Log, t: Tally) -> None:
@@ -834,8 +903,12 @@ class _Scanner:
             t.simulated += 1
         turns = [self._turn(log.path, n, r, t) for r, n in zip(log.turns, log.lines)]
         t.turns += len(turns)
-        if self.user is not None and t.too_large is None and any(tr[1] is not None for tr in turns):
-            self._user(log, turns, t)
+        if self.user is None or t.too_large is not None or all(tr[1] is None for tr in turns):
+            return
+        if self.user.robot_draws is not None and not log.header.get("live", False):
+            t.drawn += 1  # what the robot's rules drew in simulation, a replay cannot know
+            return
+        self._user(log, turns, t)
 
     def _turn(self, path, n, r, t: Tally):
         """One turn record, checked: (act, said, recognitions, state, next state); the channels' counts."""
@@ -860,6 +933,12 @@ class _Scanner:
         channels, carries, may_err, right, wrong, errors = (self.channel_index, self.carries, self.may_err,
                                                             t.right, t.wrong, t.errors)
         n_said = len(said) if said is not None else 0
+        if said is not None and r.get("simulated"):  # the game's own channels heard it: nothing to learn of them
+            t.echoed += 1
+            n_said = 0
+            said_for_channels = None
+        else:
+            said_for_channels = said
         for h in heard:
             try:
                 ci, u, conf, pos = channels[h["channel"]], users[h["act"]], h["confidence"], h.get("position", 0)
@@ -871,7 +950,7 @@ class _Scanner:
                 raise L.LogError(f"{path}:{n}: {self._bad(h)}")
             recs.append(_Heard(ci, -1, u, conf, pos))
             if pos >= n_said:
-                if said is not None:
+                if said_for_channels is not None:
                     t.unaligned += 1
                 continue
             truth = said[pos]
@@ -949,8 +1028,8 @@ class _Scanner:
                 raise _TooLarge(f"{path}: more than {MAX_HIDDEN:,} hidden states of the user model at turn "
                                 f"{state.get('turn', 0)}")
             state["entries"] += len(src)
-            if state["entries"] > MAX_TERMS:
-                raise _TooLarge(f"{path}: more than {MAX_TERMS:,} transitions between the user model's hidden "
+            if state["entries"] > MAX_TRANSITIONS:
+                raise _TooLarge(f"{path}: more than {MAX_TRANSITIONS:,} transitions between the user model's hidden "
                                 f"states by turn {state.get('turn', 0)}")
             if src:
                 state["seg"].append((src, dst, exps, coefs))
@@ -968,11 +1047,10 @@ class _Scanner:
 
         def hook(ctx):
             act, target = state["act"], state["said"]
-            key = user.key(ctx)
             if target is not None:
                 state["annotated"] += 1
             if state["seg"] is None:
-                trans, dest, fkey, touched = turn(act, ctx, state["h"], target, key)
+                trans, dest, fkey, touched = turn(act, ctx, state["h"], target)
                 if touched and target is not None:
                     _count_bits(touched, counts)
                 if dest is not None:
@@ -984,6 +1062,7 @@ class _Scanner:
                 step([(0, trans)])
                 return
             per, seen = [], 0
+            key = user.key(ctx)
             for i, h in enumerate(state["states"]):
                 trans, _, _, touched = turn(act, ctx, h, target, key)
                 seen |= touched
@@ -1026,6 +1105,9 @@ class _Scanner:
         except (GameRuntimeError, ValueError, RuntimeError) as e:
             t.unreplayed.append((str(path), f"the replay stops: {e}"))
             return
+        except Exception as e:  # a construct the enumeration mishandles: said, and the rest goes on
+            t.unreplayed.append((str(path), f"the replay stops: {type(e).__name__}: {e}"))
+            return
         finally:
             env.hook = None
             env.said = None
@@ -1066,10 +1148,12 @@ def _count_bits(mask: int, counts: dict[int, int]) -> None:
 
 # ====================================================================== estimates
 def clopper_pearson(k: int, n: int) -> tuple[float, float]:
-    from scipy.stats import beta
+    """The exact 95% interval of a binomial proportion: Beta quantiles (scipy.special: scipy.stats alone
+    takes a second to import)."""
+    from scipy.special import betaincinv
 
-    lo = 0.0 if k == 0 else float(beta.ppf(0.025, k, n - k + 1))
-    hi = 1.0 if k == n else float(beta.ppf(0.975, k + 1, n - k))
+    lo = 0.0 if k == 0 else float(betaincinv(k, n - k + 1, 0.025))
+    hi = 1.0 if k == n else float(betaincinv(k + 1, n - k, 0.975))
     return lo, hi
 
 
@@ -1340,33 +1424,30 @@ def em(model: Model, groups: list[list[int]], q0: np.ndarray, fixed: tuple[int, 
         return bool(np.all(q >= 0) and np.all(q <= 1)) and all(abs(q[g].sum() - 1) < 1e-9 for g in groups)
 
     q = q0.copy()
-    ll = -math.inf
     evaluations = 0
     while evaluations < limit:
-        q1, ll0 = step(q)
+        q1, _ = step(q)
         q2, ll1 = step(q1)
         evaluations += 2
-        r, v = q1 - q, q2 - 2 * q1 + q
         if float(np.max(np.abs(q2 - q1))) < tol:
             q = q2
             break
+        r, v = q1 - q, q2 - 2 * q1 + q
         nv = float(np.sqrt(v @ v))
         best = q2
         if nv > 0:
             alpha = -float(np.sqrt(r @ r)) / nv
-            if alpha < -1:
+            if alpha < -1:  # a longer step than EM's along the same direction
                 cand = q - 2 * alpha * r + alpha * alpha * v
                 if valid(cand):
-                    cand2, ll_c = step(cand)
-                    _, ll_2 = model.counts(q2)
-                    evaluations += 2
-                    if ll_c >= ll_2:
-                        best = cand2
+                    after, ll_c = step(cand)
+                    evaluations += 1
+                    if ll_c >= ll1:  # no worse than EM's first step: keep it, and EM's step from it
+                        best = after
         change = float(np.max(np.abs(best - q)))
         q = best
         if change < tol:
             break
-        ll = ll1
     return q, model.counts(q)[1], evaluations
 
 
@@ -1448,7 +1529,7 @@ class Result:
                         "intervals": {k: list(iv) for k, iv in zip(_DIST_PARAMS[e.value[0]], e.interval)}}
             return e.value
 
-        return {
+        return _finite({
             "format": FORMAT, "version": VERSION, "game": self.game, "file": self.file, "logs": self.logs,
             "turns": self.turns, "annotated_turns": self.annotated, "user_dialogues": self.user_dialogues,
             "hidden_stretches": self.stretches,
@@ -1461,7 +1542,18 @@ class Result:
                            for u in self.unfitted],
             "notes": list(self.notes), "output": self.output, "not_written": list(self.not_written),
             "seconds": round(self.seconds, 3),
-        }
+        })
+
+
+def _finite(doc):
+    """The document with every number that is not finite as null: the JSON has no NaN or Infinity."""
+    if isinstance(doc, dict):
+        return {k: _finite(v) for k, v in doc.items()}
+    if isinstance(doc, (list, tuple)):
+        return [_finite(v) for v in doc]
+    if isinstance(doc, float) and not math.isfinite(doc):
+        return None
+    return doc
 
 
 def fit(game: CompiledGame, program, paths: list[Path], jobs: int | None = None) -> Result:
@@ -1474,6 +1566,8 @@ def fit(game: CompiledGame, program, paths: list[Path], jobs: int | None = None)
     by_name = {p.name: p for p in params}
     user = UserPaths(game, params, choose_statements(program.items))
     tally = scan(game, user if not user.problems else None, paths, jobs)
+    user.memo.clear()  # what the pass remembered is no longer needed (and the collector need not sweep it)
+    user.free.clear()
     if tally.logs == 0:
         raise FitError("no logs to fit")
     if tally.annotated == 0:
@@ -1519,10 +1613,11 @@ def fit(game: CompiledGame, program, paths: list[Path], jobs: int | None = None)
         why_not = user.problems[0]
     elif tally.too_large:
         why_not = f"the user model's paths are too many to enumerate: {tally.too_large}"
-    elif user.robot_draws is not None and tally.simulated:
+    elif tally.drawn and tally.user_dialogues == 0:
         s = user.robot_draws
         why_not = (f"the robot's own rules draw random numbers during a dialogue (at {s.file}:{s.line}): a "
-                   f"replay of the {tally.simulated:,} simulated logs cannot know what they drew")
+                   f"replay of the {tally.drawn:,} simulated logs cannot know what they drew (live logs can be "
+                   "replayed)")
     elif tally.user_dialogues == 0:
         why_not = "no annotated dialogue replayed (see the notes)"
     if why_not is not None:
@@ -1535,11 +1630,14 @@ def fit(game: CompiledGame, program, paths: list[Path], jobs: int | None = None)
     for q in params:
         if q.name in done:
             continue
+        number = int(q.name.split(".")[2]) if q.name.startswith("user.choose.") else None
         if q.kind == "constant":
             unfitted.append(Unfitted(q.name, q.text, q, "a constant: part of the game's structure, not one of the "
                                      "simulator's numbers"))
         elif not q.literal:
             unfitted.append(Unfitted(q.name, q.text, q, "written as an expression"))
+        elif number in user.unfitted_chooses:
+            unfitted.append(Unfitted(q.name, q.text, q, user.unfitted_chooses[number]))
         else:
             unfitted.append(Unfitted(q.name, q.text, q, "the logs do not inform it"))
 
@@ -1547,6 +1645,12 @@ def fit(game: CompiledGame, program, paths: list[Path], jobs: int | None = None)
     if tally.unaligned:
         notes.append(f"{tally.unaligned:,} recognitions at a position the annotation has no act for, or of an act "
                      "their channel does not carry, are left out of the channels' estimates")
+    if tally.echoed:
+        notes.append(f"{tally.echoed:,} turn(s) were heard by the game's own channels (\"simulated\": true, the "
+                     "console's noisy mode): their recognitions are left out of the channels' estimates")
+    if tally.drawn and tally.user_dialogues:
+        notes.append(f"{tally.drawn:,} simulated log(s) are left out of the user model's estimates: the robot's "
+                     "rules draw random numbers during a dialogue, which a replay cannot know")
     if tally.unreplayed:
         path, why = tally.unreplayed[0]
         notes.append(f"{len(tally.unreplayed):,} log(s) do not replay to their recorded states, and their user "
@@ -1584,7 +1688,13 @@ def _confidence(name: str, kind: str, x: np.ndarray, side: str, channel: str, p,
             return None, f"{k:,} of the {n:,} confidences of {what} are exactly 0 or 1, which no Beta gives"
         if np.var(x) == 0:
             return None, f"the {n:,} confidences of {what} are all {x[0]:g}: no Beta fits them"
-        a, b, cov = fit_beta(x)
+        try:
+            a, b, cov = fit_beta(x)
+        except (np.linalg.LinAlgError, FloatingPointError, ValueError):
+            a = b = math.nan
+            cov = np.full((2, 2), math.nan)
+        if not all(math.isfinite(v) and v > 0 for v in (a, b, cov[0, 0], cov[1, 1])):
+            return None, f"the Beta fit of the {n:,} confidences of {what} did not converge"
         ia = _log_wald(a, math.sqrt(cov[0, 0]))
         ib = _log_wald(b, math.sqrt(cov[1, 1]))
         return Estimate(name, "distribution", ("Beta", (a, b)), (ia, ib), n,
@@ -1659,8 +1769,10 @@ def _fit_user(user: UserPaths, tally: Tally, declared, estimates: list, unfitted
         if keep:
             sub = info[np.ix_(keep, keep)]
             cov = np.zeros_like(info)
-            cov[np.ix_(keep, keep)] = np.linalg.inv(sub)
-    group_of = {a: gi for gi, g in enumerate(groups) for a in g}
+            try:
+                cov[np.ix_(keep, keep)] = np.linalg.inv(sub)
+            except np.linalg.LinAlgError:
+                cov = None
 
     def interval(atom: int) -> tuple[float, float]:
         value = float(q[atom])
@@ -1693,7 +1805,6 @@ def _fit_user(user: UserPaths, tally: Tally, declared, estimates: list, unfitted
             estimates.append(Estimate(qp.name, "weight", float(q[a]), interval(a), n,
                                       method if 0 < q[a] < 1 else "EM; profile likelihood (on the boundary)",
                                       qp, qp.text))
-    _ = group_of
 
 
 # ====================================================================== the pass, in processes
@@ -1858,10 +1969,8 @@ def run(args) -> int:
     game = cli._game(args)
     if game is None:
         return EXIT_ERROR
-    from rdsl.compiler.compile import compile_file
-
     try:
-        program = _program(args, compile_file)
+        program = _program(args)
         paths = log_paths(args.logs)
         result = fit(game, program, paths)
     except (FitError, L.LogError) as e:
@@ -1879,7 +1988,7 @@ def run(args) -> int:
     return EXIT_OK
 
 
-def _program(args, compile_file):
+def _program(args):
     """The game's syntax (its parameters' spans and texts), read as the game was."""
     from rdsl.syntax.parser import load_program
 
