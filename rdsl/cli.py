@@ -50,7 +50,7 @@ def _parser() -> argparse.ArgumentParser:
     k = sub.add_parser("compile", help="compile a game: summary, compiled files and a report", epilog=EPILOG,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     k.add_argument("file", metavar="FILE")
-    k.add_argument("-o", "--out", metavar="DIR", help="write game.json, game.npz and report.md to DIR")
+    k.add_argument("-o", "--out", type=_name, metavar="DIR", help="write game.json, game.npz and report.md to DIR")
     k.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     _compile_flags(k)
 
@@ -60,10 +60,10 @@ def _parser() -> argparse.ArgumentParser:
     _learning_flags(t)
     t.add_argument("--seed", type=_seed_value, default=None,
                    help="the one seed every random draw flows from (default: the game's learning seed, else 0)")
-    t.add_argument("--channels", default="joint", metavar="C",
+    t.add_argument("--channels", type=_name, default="joint", metavar="C",
                    help="channels that feed the beliefs: joint (all), or names such as speech or speech,gesture")
-    t.add_argument("--window", type=_count, default=None, metavar="W", help="dialogues in the first and last windows (default 1000)")
-    t.add_argument("--out", metavar="DIR", help="write policy.npz, curve.csv and summary.json to DIR")
+    t.add_argument("--window", type=_window, default=None, metavar="W", help="dialogues in the first and last windows (default 1000)")
+    t.add_argument("--out", type=_name, metavar="DIR", help="write policy.npz, curve.csv and summary.json to DIR")
     t.add_argument("--json", action="store_true", help="print the summary as one JSON object (no progress bar)")
     t.add_argument("--resume", metavar="DIR", help="continue the interrupted run whose checkpoint is in DIR "
                    "(its settings, seed and channels; outputs go to --out or DIR)")
@@ -75,25 +75,25 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--policy", metavar="P", help="a policy.npz from rdsl train (default: random among the allowed acts)")
     s.add_argument("--seed", type=_seed_value, default=None, help="default: the game's learning seed, else 0")
     s.add_argument("-n", type=_count, default=1, metavar="N", help="number of dialogues (default 1)")
-    s.add_argument("--channels", default="joint", metavar="C")
-    s.add_argument("--max-turns", type=_count, default=None, metavar="N")
+    s.add_argument("--channels", type=_name, default="joint", metavar="C")
+    s.add_argument("--max-turns", type=_turns, default=None, metavar="N")
     s.add_argument("--unbind", action="append", default=[], metavar="FIELD")
     s.add_argument("--json", action="store_true",
                    help="print the dialogues as log records, one JSON object per line (docs/serve.md, \"Logs\")")
-    s.add_argument("--log", metavar="DIR", help="write each dialogue's log to DIR/<n>.jsonl (the same records)")
+    s.add_argument("--log", type=_name, metavar="DIR", help="write each dialogue's log to DIR/<n>.jsonl (the same records)")
     _backend_flag(s, "dialogues printed turn by turn always run on the interpreter, which gives the same dialogues")
 
     e = sub.add_parser("experiment", help="the paper's Section 4.3: joint, speech-only and gesture-only beliefs over seeds",
                        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     e.add_argument("file", metavar="FILE")
     _learning_flags(e)
-    e.add_argument("--seeds", type=_count, default=10, metavar="N", help="seeds 0..N-1 for every condition (default 10)")
-    e.add_argument("--window", type=_count, default=1000, metavar="W")
+    e.add_argument("--seeds", type=_seeds, default=10, metavar="N", help="seeds 0..N-1 for every condition (default 10)")
+    e.add_argument("--window", type=_window, default=1000, metavar="W")
     e.add_argument("--conditions", default=None, metavar="C,…",
                    help="comma-separated channel conditions (default: joint, then each of the game's channels "
                         "alone when it has more than one)")
-    e.add_argument("--jobs", type=_count, default=None, metavar="N", help="parallel processes (default: the number of cores)")
-    e.add_argument("--out", metavar="DIR", default=None, help="write results.json, results.csv and learning_curves.png (default out/experiment)")
+    e.add_argument("--jobs", type=_jobs, default=None, metavar="N", help="parallel processes (default: the number of cores)")
+    e.add_argument("--out", type=_name, metavar="DIR", default=None, help="write results.json, results.csv and learning_curves.png (default out/experiment)")
     e.add_argument("--json", action="store_true", help="print the results as one JSON object (no progress bar)")
     _backend_flag(e)
     f = sub.add_parser("fmt", help="print game files in canonical form (or check or rewrite them)", epilog=EPILOG,
@@ -113,7 +113,7 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument("--noise", action="store_true", help="pass your acts through the game's simulated channels")
     pl.add_argument("--trace", action="store_true", help="after each turn: state, belief, allowed acts with values, why this form")
     pl.add_argument("--seed", type=_seed_value, default=None)
-    pl.add_argument("--channels", default="joint", metavar="C")
+    pl.add_argument("--channels", type=_name, default="joint", metavar="C")
     pl.add_argument("--json", action="store_true", help="print each turn as one JSON line")
     pl.set_defaults(face="rdsl.faces.play")
 
@@ -125,7 +125,7 @@ def _parser() -> argparse.ArgumentParser:
                     help="the address to listen on (default 127.0.0.1; any other needs --token)")
     sv.add_argument("--port", type=_port, default=8765, help="default 8765; 0 picks a free port (printed)")
     sv.add_argument("--token", metavar="T", help="a bearer token every request must carry")
-    sv.add_argument("--log", metavar="DIR", help="append every turn of every session to DIR/<session>.jsonl; "
+    sv.add_argument("--log", type=_name, metavar="DIR", help="append every turn of every session to DIR/<session>.jsonl; "
                     "restarted with the same DIR, the server resumes the open sessions")
     sv.add_argument("--seed", type=_seed_value, default=0, help="session n is seeded with SEED + n (default 0)")
     sv.set_defaults(face="rdsl.faces.serve")
@@ -135,9 +135,9 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("file", metavar="FILE")
     sw.add_argument("--grid", action="append", default=[], metavar="NAME=V1,V2,…",
                     help="a learning setting and its values, e.g. alpha=0.05,0.1,0.2; repeatable")
-    sw.add_argument("--seeds", type=_count, default=3, metavar="N")
-    sw.add_argument("--dialogues", type=_count, default=None, metavar="N")
-    sw.add_argument("--window", type=_count, default=1000, metavar="W")
+    sw.add_argument("--seeds", type=_seeds, default=3, metavar="N")
+    sw.add_argument("--dialogues", type=_dialogues, default=None, metavar="N")
+    sw.add_argument("--window", type=_window, default=1000, metavar="W")
     sw.add_argument("--conditions", default=None, metavar="C,…",
                     help="default: joint, then each of the game's channels alone when it has more than one")
     sw.add_argument("--backend", choices=("compiled", "interp", "local", "ray"), default="compiled",
@@ -148,8 +148,8 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--set", action="append", default=[], metavar="NAME=V1,V2,…", dest="sets",
                     help="a number of the game and its values, e.g. channel.speech.error=0.1,0.2 (rdsl evaluate "
                          "--help lists the names); repeatable: the grid is every combination")
-    sw.add_argument("--jobs", type=_count, default=None, metavar="N")
-    sw.add_argument("--out", metavar="DIR", default=None)
+    sw.add_argument("--jobs", type=_jobs, default=None, metavar="N")
+    sw.add_argument("--out", type=_name, metavar="DIR", default=None)
     sw.add_argument("--json", action="store_true")
     sw.set_defaults(face="rdsl.runtime.sweep")
 
@@ -159,15 +159,15 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--policy", action="append", default=[], metavar="[LABEL=]P",
                     help="a policy.npz from rdsl train, optionally labelled; repeatable")
     ev.add_argument("--random", action="store_true", help="also the policy that picks uniformly among the allowed acts")
-    ev.add_argument("--dialogues", type=_count, default=1000, metavar="N", help="dialogues per policy and seed (default 1000)")
-    ev.add_argument("--seeds", type=_count, default=10, metavar="K", help="seeds 0..K-1 (default 10)")
-    ev.add_argument("--max-turns", type=_count, default=None, metavar="N", help="default: the game's learning block")
-    ev.add_argument("--channels", default=None, metavar="C",
+    ev.add_argument("--dialogues", type=_dialogues, default=1000, metavar="N", help="dialogues per policy and seed (default 1000)")
+    ev.add_argument("--seeds", type=_seeds, default=10, metavar="K", help="seeds 0..K-1 (default 10)")
+    ev.add_argument("--max-turns", type=_turns, default=None, metavar="N", help="default: the game's learning block")
+    ev.add_argument("--channels", type=_name, default=None, metavar="C",
                     help="the channels that feed the beliefs (default: each policy's own, as it was trained)")
     ev.add_argument("--set", action="append", default=[], metavar="NAME=VALUE[,VALUE…]", dest="sets",
                     help="a number of the game for this evaluation only; several values give a robustness table")
-    ev.add_argument("--jobs", type=_count, default=None, metavar="N", help="parallel runs (default: the number of cores)")
-    ev.add_argument("--out", metavar="DIR", help="write evaluation.json, evaluation.csv (and robustness.png) to DIR")
+    ev.add_argument("--jobs", type=_jobs, default=None, metavar="N", help="parallel runs (default: the number of cores)")
+    ev.add_argument("--out", type=_name, metavar="DIR", help="write evaluation.json, evaluation.csv (and robustness.png) to DIR")
     ev.add_argument("--json", action="store_true", help="print the results as one JSON object (no progress bar)")
     _backend_flag(ev)
     ev.set_defaults(face="rdsl.runtime.evaluation")
@@ -176,14 +176,14 @@ def _parser() -> argparse.ArgumentParser:
                         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     ft.add_argument("file", metavar="FILE")
     ft.add_argument("logs", nargs="+", metavar="LOG", help="rdsl-log files (.jsonl), or folders of them")
-    ft.add_argument("-o", "--output", metavar="FITTED.rdl", help="write the game with the fitted numbers in place")
+    ft.add_argument("-o", "--output", type=_name, metavar="FITTED.rdl", help="write the game with the fitted numbers in place")
     ft.add_argument("--json", action="store_true", help="print the estimates as one JSON object")
     ft.set_defaults(face="rdsl.runtime.fit")
 
     rp = sub.add_parser("report", help="one self-contained HTML page of a run's tables and pictures", epilog=EPILOG,
                         formatter_class=argparse.RawDescriptionHelpFormatter)
     rp.add_argument("dir", metavar="DIR", help="the --out folder of rdsl experiment, sweep or train")
-    rp.add_argument("-o", "--output", metavar="FILE", help="default: DIR/report.html")
+    rp.add_argument("-o", "--output", type=_name, metavar="FILE", help="default: DIR/report.html")
     rp.add_argument("--json", action="store_true")
     rp.set_defaults(face="rdsl.faces.report")
     for command in sub.choices.values():  # every command that reads a game reads its imports the same way
@@ -230,20 +230,39 @@ def _flag_type(parse, what: str, ok, why: str):
     return convert
 
 
-_count = _flag_type(int, "a whole number", lambda v: v >= 1, "is less than 1")
-_seed_value = _flag_type(int, "a whole number", lambda v: v >= 0, "is negative; a seed is 0 or more")  # as SeedSequence
+def _count_upto(limit: int, what: str):
+    """A count flag: a whole number from 1 to `limit` (the language's own limits where it has them)."""
+    def ok(v: int) -> bool:
+        return 1 <= v <= limit
+    return _flag_type(int, "a whole number", ok, f"is outside 1 to {limit:,} ({what})")
+
+
+_count = _count_upto(10**6, "the most a count flag takes")
+_dialogues = _count_upto(10**8, "the language's limit on dialogues")
+_turns = _count_upto(10**6, "the language's limit on max_turns")
+_seeds = _count_upto(10_000, "seeds per condition")
+_jobs = _count_upto(1024, "parallel runs")
+_window = _count_upto(10**8, "the language's limit on dialogues")
+_states = _count_upto(10**9, "the largest state budget")
+_seed_value = _flag_type(int, "a whole number", lambda v: 0 <= v < 2**63,  # as SeedSequence and the language
+                         "is not a seed: a seed is a whole number from 0 to 2**63 - 1")
+def _name(text: str) -> str:
+    """A folder, file or channel flag: anything but nothing."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty value; give a name")
+    return text
 _probability = _flag_type(float, "a number", lambda v: 0.0 <= v <= 1.0, "is outside [0, 1]")  # rates and decays
 
 
 def _compile_flags(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--max-states", type=_count, default=None, metavar="N", help="relational state budget (default 10,000,000)")
+    p.add_argument("--max-states", type=_states, default=None, metavar="N", help="relational state budget (default 10,000,000)")
     p.add_argument("--verify-networks", action="store_true", help="also run pgmpy's check_model on every network (slower)")
 
 
 def _learning_flags(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("learning settings (default: the game's learning block)")
-    g.add_argument("--dialogues", type=_count, default=None, metavar="N")
-    g.add_argument("--max-turns", type=_count, default=None, metavar="N")
+    g.add_argument("--dialogues", type=_dialogues, default=None, metavar="N")
+    g.add_argument("--max-turns", type=_turns, default=None, metavar="N")
     g.add_argument("--alpha", type=_probability, default=None)
     g.add_argument("--alpha-decay", type=_probability, default=None)
     g.add_argument("--gamma", type=_probability, default=None)
@@ -460,6 +479,11 @@ def cmd_train(args) -> int:
             print(f"rdsl: {e}", file=sys.stderr)
             return EXIT_ERROR
         settings, seed, channels = checkpoint.settings, checkpoint.seed, checkpoint.channels
+        changed = _resume_changes(args, checkpoint)
+        if changed:
+            print(f"rdsl: --resume continues the run as it began ({', '.join(changed)}); drop those flags, or start "
+                  "a new run without --resume", file=sys.stderr)
+            return EXIT_USAGE
         if args.window is None:
             args.window = checkpoint.window
     else:
@@ -517,6 +541,21 @@ def cmd_train(args) -> int:
         if out is not None:
             print(f"  wrote {out}/policy.npz, curve.csv, summary.json")
     return EXIT_OK
+
+
+def _resume_changes(args, checkpoint) -> list[str]:
+    """The flags of `train --resume` that would change the run the checkpoint continues: each as
+    'FLAG gives X, the run has Y'."""
+    out = []
+    if args.seed is not None and args.seed != checkpoint.seed:
+        out.append(f"--seed {args.seed}, the run's seed is {checkpoint.seed}")
+    if args.channels != "joint" and args.channels != checkpoint.channels:
+        out.append(f"--channels {args.channels}, the run's are {checkpoint.channels}")
+    for name in ("dialogues", "max_turns", "alpha", "alpha_decay", "gamma", "epsilon", "epsilon_decay", "epsilon_min"):
+        given, had = getattr(args, name), getattr(checkpoint.settings, name)
+        if given is not None and given != had:
+            out.append(f"--{name.replace('_', '-')} {given}, the run's is {had}")
+    return out
 
 
 def cmd_simulate(args) -> int:

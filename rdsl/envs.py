@@ -37,6 +37,7 @@ Without the import, gymnasium's module prefix loads it: ``gymnasium.make("rdsl.e
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 from typing import Any
@@ -105,6 +106,12 @@ class DialogueGymEnv(gymnasium.Env):
                  max_turns: int | None = None, unbind: tuple[str, ...] | list[str] = (),
                  max_states: int | None = None, observe: tuple[str, ...] | list[str] = ("state", "belief"),
                  masked: str = "skip", masked_reward: float | None = None, render_mode: str | None = None):
+        if max_turns is not None and (not isinstance(max_turns, (int, np.integer)) or isinstance(max_turns, bool)
+                                      or max_turns < 1):
+            raise ValueError(f"max_turns {max_turns!r} is not a whole number from 1")
+        if masked_reward is not None and not (isinstance(masked_reward, (int, float, np.number))
+                                              and math.isfinite(masked_reward)):
+            raise ValueError(f"masked_reward {masked_reward!r} is not a finite number")
         self.game = load_game(game, unbind, max_states)
         self.core = DialogueEnv(self.game, channels=channels, max_turns=max_turns, trace=True)
         if masked not in ("skip", "raise"):
@@ -135,6 +142,17 @@ class DialogueGymEnv(gymnasium.Env):
         self._draws_for: np.random.Generator | None = None
         self._last: tuple[str, int] | None = None
 
+    def _action(self, action) -> int:
+        """An action as an int, or ValueError: integers only (numpy's and 0-d integer arrays too), never a
+        bool, a float, None or an array of several."""
+        if isinstance(action, np.ndarray) and action.ndim == 0:
+            action = action[()]
+        ok = isinstance(action, (int, np.integer)) and not isinstance(action, (bool, np.bool_))
+        if not ok or not 0 <= int(action) < self.action_space.n:
+            raise ValueError(f"action {action!r} is not in the action space Discrete({self.action_space.n}): "
+                             "give a whole number")
+        return int(action)
+
     # ------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
@@ -149,9 +167,7 @@ class DialogueGymEnv(gymnasium.Env):
         core = self.core
         if core.ctx is None or core.done:
             raise RuntimeError("call reset() before step(), and again after an episode ends")
-        act = int(action)
-        if not 0 <= act < self.action_space.n or act != action:
-            raise ValueError(f"action {action!r} is not in the action space Discrete({self.action_space.n})")
+        act = self._action(action)
         masked = not core.mask[act]
         if masked:
             form = self.game.form_names[core.form]

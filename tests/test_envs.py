@@ -282,3 +282,27 @@ def test_maskable_ppo_example_runs(capsys):
     result = example.main(["--steps", "128", "--n-steps", "64", "--episodes", "2", "--max-turns", "20"])
     assert set(result) == {"steps", "trained", "random"} and np.isfinite(result["trained"])
     assert "MaskablePPO after 128 steps: mean reward" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("action", [None, float("inf"), 1.0, 0.5, True, np.bool_(False), 1 + 0j, "1",
+                                    np.array([0, 1]), [0], -1, 10**6])
+def test_every_invalid_action_is_a_value_error(action):
+    env = DialogueGymEnv(compile_file(ARM)[0])
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="is not in the action space"):
+        env.step(action)
+
+
+def test_integer_actions_of_every_kind_are_accepted():
+    env = DialogueGymEnv(compile_file(ARM)[0])
+    for action in (0, np.int64(0), np.array(0), np.uint8(0)):
+        env.reset(seed=0)
+        env.step(action)
+
+
+@pytest.mark.parametrize("kwargs, message", [({"max_turns": 0}, "max_turns 0"), ({"max_turns": -3}, "max_turns -3"),
+                                             ({"masked_reward": float("nan")}, "masked_reward nan"),
+                                             ({"masked_reward": float("inf")}, "masked_reward inf")])
+def test_settings_that_cannot_work_are_refused(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        DialogueGymEnv(compile_file(ARM)[0], **kwargs)

@@ -13,6 +13,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 GAME = ROOT / "games" / "arm_imitation.rdl"
+QUIZ = ROOT / "games" / "quiz.rdl"
 # long enough on each backend to be stopped part-way: the compiled one runs about 15 times faster
 DIALOGUES = {"interp": 6000, "compiled": 120_000}
 BACKENDS = ("interp", "compiled")
@@ -97,3 +98,37 @@ def test_resume_without_a_checkpoint_says_so(tmp_path):
     r = subprocess.run(rdsl("train", GAME, "--resume", tmp_path), capture_output=True, text=True)
     assert r.returncode == 1
     assert "no checkpoint here" in r.stderr
+
+
+def test_resume_with_other_settings_says_what_it_does(tmp_path, capsys):
+    """A flag that would change the run being continued is a usage error that names it; the same value is fine."""
+    from rdsl.cli import main
+    from rdsl.compiler.compile import compile_file
+    from rdsl.runtime.agent import Settings
+    from rdsl.runtime.train import save_checkpoint, train
+
+    game = compile_file(QUIZ)[0]
+    stop = iter([False] * 10 + [True] * 1000)
+    result = train(game, Settings.from_game(game, dialogues=40), seed=2, should_stop=lambda: next(stop))
+    save_checkpoint(tmp_path / "checkpoint.npz", game, result, window=5)
+    capsys.readouterr()
+    assert main(["train", str(QUIZ), "--resume", str(tmp_path), "--seed", "5", "--dialogues", "99"]) == 2
+    err = capsys.readouterr().err
+    assert "--seed 5, the run's seed is 2" in err and "--dialogues 99, the run's is 40" in err
+    assert (tmp_path / "checkpoint.npz").exists()
+    assert main(["train", str(QUIZ), "--resume", str(tmp_path), "--seed", "2", "--json"]) == 0
+    assert not (tmp_path / "checkpoint.npz").exists()
+
+
+def test_count_flags_have_the_languages_bounds(capsys):
+    from rdsl.cli import main
+
+    for argv, message in ((["train", str(QUIZ), "--dialogues", "1000000000000"], "outside 1 to 100,000,000"),
+                          (["train", str(QUIZ), "--max-turns", "2000000"], "outside 1 to 1,000,000"),
+                          (["train", str(QUIZ), "--seed", str(2**64)], "a seed is a whole number from 0 to 2**63 - 1"),
+                          (["train", str(QUIZ), "--out", ""], "argument --out: an empty value"),
+                          (["train", str(QUIZ), "--channels", " "], "argument --channels: an empty value"),
+                          (["evaluate", str(QUIZ), "--random", "--seeds", "100000"], "outside 1 to 10,000")):
+        with pytest.raises(SystemExit) as e:
+            main(argv)
+        assert e.value.code == 2 and message in capsys.readouterr().err

@@ -211,3 +211,16 @@ def test_step_takes_the_users_acts_and_exact_perception():
         env.step(sys_act(g, "Acknowledgement(Play)"), user_acts=[len(g.user_acts)])
     env.step(sys_act(g, "Acknowledgement(Play)"), user_acts=[])  # nothing said: the game's silence
     assert env.history[-1].perceived == [user_act(g, "Silence()")]
+
+
+def test_an_unknown_line_is_repeated_cut_and_printable():
+    m = game("arm").model
+    acts = m.user_acts
+    matcher = Matcher.build([a.label for a in acts], [a.name for a in acts], [a.args for a in acts],
+                            [a.template or "" for a in acts])
+    pasted = "\x1b]0;owned\x07" + "jump " * 20_000  # a pasted page, with a terminal title escape
+    with pytest.raises(InputError) as e:
+        matcher.act(pasted)
+    message = str(e.value)
+    assert len(message) < 200 and "\x1b" not in message and "\x07" not in message
+    assert message.startswith("unknown act '") and "…'" in message

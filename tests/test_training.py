@@ -4,6 +4,7 @@ arm game, determinism, and the `rdsl train` / `rdsl simulate` commands."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 import subprocess
 import sys
 
@@ -271,3 +272,13 @@ def test_a_missing_or_damaged_policy_is_a_clear_error(tmp_path):
     bad.write_bytes(b"not a zip")
     with pytest.raises(T.PolicyError, match="bad.npz"):
         T.load_policy(bad, game("semi"))
+
+
+def test_a_run_shorter_than_its_window_says_the_window_it_used(tmp_path, capsys):
+    from rdsl.cli import main
+
+    quiz = Path(__file__).resolve().parent.parent / "games" / "quiz.rdl"
+    assert main(["train", str(quiz), "--dialogues", "50", "--window", "1000", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "first 50: mean reward" in out and "1,000" not in out
+    assert json.loads((tmp_path / "summary.json").read_text())["window"] == 50

@@ -33,6 +33,16 @@ import numpy as np
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 
+
+SHOWN = 60  # the most of an input line a message repeats
+MAX_MATCHED = 200  # the most of it compared with the acts' phrases
+
+
+def _cut(text: str) -> str:
+    """What a message repeats of a line typed: printable, and at most SHOWN characters."""
+    text = "".join(c if c.isprintable() else " " for c in text)
+    return text if len(text) <= SHOWN else text[:SHOWN] + "…"
+
 class InputError(Exception):
     """A line that names no act (or names one ambiguously): its one-line help is the message."""
 
@@ -87,18 +97,18 @@ class Matcher:
         """One act typed in words."""
         key = _compact(part)
         if not key:
-            raise InputError(f"unknown act {part!r}; type ? for the list")
+            raise InputError(f"unknown act {_cut(part)!r}; type ? for the list")
         for table in (self.strong, self.keys):
             hit = table.get(key)
             if hit and len(hit) == 1:
                 return next(iter(hit))
             if hit:
-                raise InputError(f"{part!r} is ambiguous: {self._some(hit)}; type more of it, or ? for the list")
+                raise InputError(f"{_cut(part)!r} is ambiguous: {self._some(hit)}; type more of it, or ? for the list")
         hit = {i for k, acts in self.keys.items() if k.startswith(key) for i in acts}
         if len(hit) == 1:
             return next(iter(hit))
         if hit:
-            raise InputError(f"{part!r} is ambiguous: {self._some(hit)}; type more of it, or ? for the list")
+            raise InputError(f"{_cut(part)!r} is ambiguous: {self._some(hit)}; type more of it, or ? for the list")
         return self._unknown(part)
 
     def _some(self, acts: set[int]) -> str:
@@ -106,12 +116,12 @@ class Matcher:
         return ", ".join(shown[:6]) + (", …" if len(shown) > 6 else "")
 
     def _unknown(self, part: str) -> int:
-        text = " ".join(part.lower().split())
+        text = " ".join(part.lower().split())[:MAX_MATCHED]  # difflib is quadratic: a pasted page would stall it
         close = [self.phrases[c] for c in difflib.get_close_matches(text, list(self.phrases), n=1, cutoff=0.6)]
         if not close and " " in text:  # a misspelt first word
             close = difflib.get_close_matches(text.split()[0], self.names, n=1, cutoff=0.6)
         hint = f"; did you mean '{close[0]}'?" if close else ";"
-        raise InputError(f"unknown act {part.strip()!r}{hint} type ? for the list")
+        raise InputError(f"unknown act {_cut(part.strip())!r}{hint} type ? for the list")
 
     def line(self, text: str) -> list[int]:
         """A line's acts in order: comma-separated parts, each words or menu numbers (`3 3 5`)."""

@@ -357,6 +357,8 @@ def curve_csv(result: TrainResult) -> bytes:
 
 
 def summary(result: TrainResult, window: int, game: CompiledGame) -> dict:
+    """A run's summary; its window is the one its means are over (no wider than the run)."""
+    window = max(1, min(window, len(result.rewards)))
     first, last = result.window_means(window)
     total_turns = int(result.turns.sum())
     return {
