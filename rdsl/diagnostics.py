@@ -60,6 +60,15 @@ class Sources:
         return lines[number - 1] if number <= len(lines) else None
 
 
+def visible(text: str) -> str:
+    """`text` with every character a terminal would act on written as its escape (\\x1b, \\n, \\u202e):
+    a title or an utterance can neither clear nor retitle the terminal it is printed to."""
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else repr(c)[1:-1] if c in "\n\t\r" or ord(c) < 0x100 else f"\\u{ord(c):04x}"
+                   for c in text)
+
+
 def suggest(name: str, candidates: Iterable[str]) -> str | None:
     """A `did you mean` hint for a misspelt name."""
     close = difflib.get_close_matches(name, list(candidates), n=1, cutoff=0.6)

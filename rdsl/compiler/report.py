@@ -6,6 +6,18 @@ from pathlib import Path
 
 from rdsl.compiler.game import CompiledGame, _atomic_write
 from rdsl.compiler.summary import summary
+from rdsl.diagnostics import visible
+
+
+_MARKDOWN = str.maketrans({c: "\\" + c for c in "\\`*_{}[]()#+!|~"})
+_HTML = str.maketrans({"&": "&amp;", "<": "&lt;", ">": "&gt;"})
+
+
+def markdown_text(text: str) -> str:
+    """Free text (a game's title, a warning) as one line of Markdown that shows it as written: no
+    markup, no HTML, no link, no new line or heading, control characters visibly escaped. Names need
+    none of this: the grammar makes them identifiers."""
+    return visible(" ".join(str(text).split())).translate(_HTML).translate(_MARKDOWN)
 
 
 def render_report(game: CompiledGame) -> str:
@@ -14,6 +26,7 @@ def render_report(game: CompiledGame) -> str:
     env = Environment(loader=PackageLoader("rdsl", "templates"), undefined=StrictUndefined,
                       trim_blocks=True, lstrip_blocks=True, keep_trailing_newline=True)
     env.filters["thousands"] = lambda n: f"{n:,}"
+    env.filters["md"] = markdown_text
     nodes = {b.name: b.nodes for b in game.model.beliefs}
     return env.get_template("report.md.j2").render(s=summary(game), nodes=nodes)
 

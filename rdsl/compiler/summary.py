@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from rdsl.compiler.game import CompiledGame
+from rdsl.diagnostics import visible
 from rdsl.semantics import domains as D
 
 
@@ -68,7 +69,7 @@ def summary(game: CompiledGame, program=None) -> dict:
 def summary_text(info: dict) -> str:
     c = info["counts"]
     lines = [
-        f"game {info['game']}: {info['title']}",
+        f"game {info['game']}: {visible(info['title'])}",
         f"  predicates          {c['predicates']}",
         f"  logical forms       {c['forms']} ({'goal ' + info['goal'] if info['goal'] else 'no goal'}; {c['shadowed_forms']} never current)",
         f"  system acts         {c['system_acts']}",

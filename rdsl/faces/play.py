@@ -163,7 +163,11 @@ class Player:
 
     # ------------------------------------------------------------ output
     def say(self, text: str = "") -> None:
-        print(text, file=self.ui, flush=True)
+        """A line to the person playing: titles and utterances come from the game file, so what a
+        terminal would act on is shown escaped."""
+        from rdsl.diagnostics import visible
+
+        print(visible(text), file=self.ui, flush=True)
 
     def emit(self, obj: dict) -> None:
         print(json.dumps(obj), file=self.out, flush=True)

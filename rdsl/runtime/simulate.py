@@ -9,6 +9,7 @@ import numpy as np
 from rdsl.compiler.game import CompiledGame
 from rdsl.runtime.agent import QAgent
 from rdsl.runtime.env import DialogueEnv
+from rdsl.diagnostics import visible
 from rdsl.runtime.train import streams
 from rdsl.semantics.templates import render, template_names
 
@@ -110,6 +111,13 @@ def _belief_text(tracker) -> str:
 
 
 def format_rows(rows: Iterator[dict], form_width: int = 5) -> Iterator[str]:
+    """Rows as the paper's Table 2 prints them; utterances come from the game file, so what a terminal
+    would act on in them is shown escaped."""
+    for line in _format_rows(rows, form_width):
+        yield visible(line)
+
+
+def _format_rows(rows: Iterator[dict], form_width: int = 5) -> Iterator[str]:
     w = max(5, form_width)
     pad = " " * (w + 10)
     for r in rows:
