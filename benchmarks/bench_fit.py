@@ -1,6 +1,6 @@
 """`rdsl fit`: the coverage of its 95% intervals over repeated seeds, and its speed on 10,000 logs.
 
-Run: python benchmarks/bench_fit.py [--reps 20] [--dialogues 500] [--speed 10000] [--jobs 2]
+Run: python benchmarks/bench_fit.py [--reps 20] [--dialogues 500] [--speed 10000] [--jobs 2] [--seed-base S]
 
 Coverage: the loop of tests/test_fit.py, repeated. Each repetition simulates `--dialogues` dialogues
 (random policy, seeds of its own) from a copy of the arm game with speech error 0.35, gesture
@@ -76,26 +76,26 @@ def scalars(result: F.Result) -> dict[str, tuple[float, float, float]]:
     return out
 
 
-def repetition(args: tuple[int, int]) -> dict[str, tuple[float, float, float]]:
-    rep, n = args
+def repetition(args: tuple[int, int, int]) -> dict[str, tuple[float, float, float]]:
+    rep, n, base = args
     changed = compile_with(ARM, CHANGED)[0]
     game, _, program = compile_file(ARM)
     with tempfile.TemporaryDirectory() as tmp:
-        write_logs(changed, Path(tmp), n, start=1_000_000 + rep * n)
+        write_logs(changed, Path(tmp), n, start=base + rep * n)
         result = F.fit(game, program, F.log_paths([tmp]), jobs=1)
     return scalars(result)
 
 
-def coverage(reps: int, n: int, jobs: int) -> None:
+def coverage(reps: int, n: int, jobs: int, base: int) -> None:
     changed, _, changed_program = compile_with(ARM, CHANGED)
     truth = truths(changed, changed_program)
     started = time.perf_counter()
     with ProcessPoolExecutor(jobs) as pool:
-        results = list(pool.map(repetition, [(r, n) for r in range(reps)]))
+        results = list(pool.map(repetition, [(r, n, base) for r in range(reps)]))
     seconds = time.perf_counter() - started
     print(f"coverage of the 95% intervals: {reps} repetitions × {n:,} arm dialogues (speech error 0.35, "
-          f"gesture right Beta(4, 3), coherence 0.8), fitted with the shipped game; {seconds:.0f} s on {jobs} "
-          "process(es)")
+          f"gesture right Beta(4, 3), coherence 0.8; seeds from {base:,}), fitted with the shipped game; "
+          f"{seconds:.0f} s on {jobs} process(es)")
     print(f"{'number':36} {'true':>6} {'covered':>8} {'rate':>6}  {'rate 95% CI':>13} {'mean estimate':>14} "
           f"{'mean width':>11}")
     every = np.ones(reps, bool)
@@ -147,11 +147,12 @@ def main() -> None:
     ap.add_argument("--speed", type=int, default=10_000, help="dialogues for the speed run (default 10,000; 0: none)")
     ap.add_argument("--logs", help="a folder of logs to time instead of simulating them")
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="processes for the repetitions")
+    ap.add_argument("--seed-base", type=int, default=1_000_000, help="the first repetition's first seed")
     args = ap.parse_args()
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     print(f"machine: {cores} core(s); load average {os.getloadavg()[0]:.2f} at the start")
     if args.reps:
-        coverage(args.reps, args.dialogues, args.jobs)
+        coverage(args.reps, args.dialogues, args.jobs, args.seed_base)
     if args.speed:
         speed(args.speed, args.logs)
 

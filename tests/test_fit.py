@@ -435,6 +435,42 @@ def test_weights_written_as_expressions_are_named_and_uniforms_fitted(tmp_path, 
     assert "half: say Yes()" in text and "1 - 0.3: say No()" in text and right["fitted"] in text
 
 
+def test_estimates_on_the_boundary_get_profile_intervals(tmp_path, capsys):
+    """A user who is always coherent and never takes a branch: the estimates are 1 and 0, each with a
+    profile-likelihood interval reaching from the boundary, and they are written back."""
+    text = (EXPRESSIONS.replace("coherence 0.9", "coherence 1")
+            .replace("half: say Yes()", "1: say Yes()").replace("1 - half: say No()", "0: say No()"))
+    path = tmp_path / "edge.rdl"
+    path.write_text(text)
+    game = compile_file(path)[0]
+    write_logs(game, tmp_path / "logs", 200)
+    code, out, err = run(capsys, path, tmp_path / "logs", "--json", "-o", tmp_path / "fitted.rdl")
+    assert code == 0, err
+    fitted = {e["name"]: e for e in strict(out)["fitted"]}
+    for name, value in (("user.coherence", 1.0), ("user.choose.1.1", 1.0), ("user.choose.1.2", 0.0)):
+        e = fitted[name]
+        assert e["value"] == value and "profile" in e["method"], e
+        lo, hi = e["interval"]
+        assert (lo == 0.0 < hi < 0.2) if value == 0 else (0.8 < lo < hi == 1.0)
+    written = (tmp_path / "fitted.rdl").read_text()
+    assert "coherence 1\n" in written and "1: say Yes()" in written and "0: say No()" in written
+    assert compile_file(tmp_path / "fitted.rdl")[0].structure_hash == game.structure_hash
+
+
+def test_an_enumeration_over_its_bound_names_the_numbers_and_why(tmp_path, monkeypatch):
+    """The quiz's child hides its role, patience and knowledge: with room for only 8 hidden states its
+    numbers are named as not fitted, with the bound and where it was passed; the channels are fitted."""
+    game, _, program = compile_file(ROOT / "games" / "quiz.rdl")
+    write_logs(game, tmp_path / "logs", 20)
+    monkeypatch.setattr(F, "MAX_HIDDEN", 8)
+    r = F.fit(game, program, F.log_paths([str(tmp_path / "logs")]), jobs=1)
+    why = {u.name: u.why for u in r.unfitted}
+    user = [p.name for p in parameters(program.items, program.sources.texts) if p.name.startswith("user.")]
+    assert user and all("more than 8 hidden states" in why[n] and "turn" in why[n] and ".jsonl" in why[n]
+                        for n in user)
+    assert {"channel.speech.error", "channel.touch.error"} <= {e.name for e in r.estimates}
+
+
 def test_an_imported_channel_is_fitted_but_not_written(tmp_path, capsys):
     text = (TESTGAMES / "notes.rdl").read_text()
     start = text.index("channel speech {")

@@ -966,7 +966,7 @@ class _Scanner:
                 e = errors[ci]
                 e[0] += 1
                 e[1] += truth != u
-        return act, said, recs, r.get("state"), r.get("next_state")
+        return act, said, recs, r.get("state"), r.get("next_state"), bool(r.get("simulated"))
 
     def _bad(self, h) -> str:
         """What is wrong with a recognition that did not pass."""
@@ -1025,12 +1025,11 @@ class _Scanner:
                     exps.append(e)
                     coefs.append(c)
             if len(index) > MAX_HIDDEN:
-                raise _TooLarge(f"{path}: more than {MAX_HIDDEN:,} hidden states of the user model at turn "
-                                f"{state.get('turn', 0)}")
+                raise _TooLarge(f"more than {MAX_HIDDEN:,} hidden states of the user model at once")
             state["entries"] += len(src)
             if state["entries"] > MAX_TRANSITIONS:
-                raise _TooLarge(f"{path}: more than {MAX_TRANSITIONS:,} transitions between the user model's hidden "
-                                f"states by turn {state.get('turn', 0)}")
+                raise _TooLarge(f"more than {MAX_TRANSITIONS:,} transitions between the user model's hidden "
+                                "states in one dialogue")
             if src:
                 state["seg"].append((src, dst, exps, coefs))
             return list(index)
@@ -1086,12 +1085,14 @@ class _Scanner:
                 state["seg"] = []
                 step([(0, trans)])
             env.hook = hook
-            for k, (act, said, recs, s, nxt) in enumerate(turns, 1):
+            live = bool(head.get("live", False))
+            for k, (act, said, recs, s, nxt, simulated) in enumerate(turns, 1):
                 if env.state != s:
                     t.unreplayed.append((str(path), f"turn {k} starts in state {env.state}, the log says {s!r}"))
                     return
                 state["act"], state["said"], state["turn"] = act, said, k
-                env.said = said
+                # what the simulator perceived of an act no channel carries (a live recogniser cannot)
+                env.said = said if (simulated or not live) else None
                 env.step(act, heard=recs)
                 if state["impossible"] is not None:
                     t.impossible.append((str(path), state["impossible"]))
@@ -1100,7 +1101,7 @@ class _Scanner:
                     t.unreplayed.append((str(path), f"turn {k} replays to state {env.state}, the log says {nxt!r}"))
                     return
         except _TooLarge as e:
-            t.too_large = str(e)
+            t.too_large = f"{e} ({path}, turn {state.get('turn', 0)})"
             return
         except (GameRuntimeError, ValueError, RuntimeError) as e:
             t.unreplayed.append((str(path), f"the replay stops: {e}"))
@@ -1612,7 +1613,7 @@ def fit(game: CompiledGame, program, paths: list[Path], jobs: int | None = None)
     if user.problems:
         why_not = user.problems[0]
     elif tally.too_large:
-        why_not = f"the user model's paths are too many to enumerate: {tally.too_large}"
+        why_not = f"the enumeration of the user model's paths stops: {tally.too_large}"
     elif tally.drawn and tally.user_dialogues == 0:
         s = user.robot_draws
         why_not = (f"the robot's own rules draw random numbers during a dialogue (at {s.file}:{s.line}): a "
@@ -1742,15 +1743,18 @@ def _fit_user(user: UserPaths, tally: Tally, declared, estimates: list, unfitted
         k = len(ws)
         q0[spec["atom"]:spec["atom"] + k] = 0.5 * ws / max(ws.sum(), 1e-12) + 0.5 / k
     q, ll, _ = em(lik, groups, q0)
-    # an atom EM drives towards 0 is on the boundary: its interval is a profile likelihood's
-    edge = 1e-6
+    # EM creeps towards a boundary (a branch the logs never need) and stops short of it: an atom left small
+    # is set to 0 when the likelihood loses nothing by it, and its interval is then a profile likelihood's
     for g in groups:
-        small = [a for a in g if q[a] < edge]
-        if small and len(small) < len(g):
-            q[small] = 0.0
-            q[g] /= q[g].sum()
-    if any(q[a] == 0 for g in groups for a in g):
-        q, ll, _ = em(lik, groups, q, tol=1e-12)
+        for a in sorted(g, key=lambda a: q[a]):
+            if q[a] >= 1e-3 or sum(1 for b in g if q[b] > 0) < 2:
+                break
+            trial = q.copy()
+            trial[a] = 0.0
+            trial[g] /= trial[g].sum()
+            snapped, ll_snapped, _ = em(lik, groups, trial, tol=1e-12)
+            if ll_snapped >= ll - 1e-9 and snapped[a] == 0.0:
+                q, ll = snapped, max(ll, ll_snapped)
     free = []
     for g in groups:
         active = [a for a in g if q[a] > 0]
