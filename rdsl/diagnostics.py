@@ -51,12 +51,16 @@ class Sources:
     """The text of every file read, so diagnostics can quote their line."""
 
     texts: dict[str, str] = field(default_factory=dict)
+    _lines: dict = field(default_factory=dict, repr=False, compare=False)  # file -> (its text, its lines)
 
     def line(self, file: str, number: int) -> str | None:
         text = self.texts.get(file)
         if text is None or number < 1:
             return None
-        lines = text.splitlines()
+        cached = self._lines.get(file)
+        if cached is None or cached[0] is not text:  # split once per text: a file may have thousands of diagnostics
+            cached = self._lines[file] = (text, text.splitlines())
+        lines = cached[1]
         return lines[number - 1] if number <= len(lines) else None
 
 

@@ -11,7 +11,7 @@ import numpy as np
 from rdsl.compiler.game import CompiledGame, build_space
 from rdsl.compiler.parameters import parameters, structure_hash
 from rdsl.compiler.program import lower
-from rdsl.compiler.statespace import StateSpaceError, StateSpaceTooLarge
+from rdsl.compiler.statespace import MAX_AMBIGUOUS, StateSpaceError, StateSpaceTooLarge
 from rdsl.diagnostics import Diagnostic, RdslError
 from rdsl.semantics.check import check_program
 from rdsl.semantics.model import Model
@@ -62,6 +62,10 @@ def compile_program(program: Program, *, budget: int = DEFAULT_STATE_BUDGET, ver
     for i, j in space.ambiguous:
         out.append(Diagnostic("error", f"forms '{forms[i].name}' and '{forms[j].name}' cover the same number of states and can hold together: the current state would be ambiguous",
                               forms[j].span, f"make one more specific than the other (both cover {space.coverage[i]:,} states)", code="ambiguous"))
+    if len(space.ambiguous) >= MAX_AMBIGUOUS:
+        out.append(Diagnostic("error", f"more than {MAX_AMBIGUOUS} pairs of forms tie; the first {MAX_AMBIGUOUS} are above",
+                              forms[space.ambiguous[-1][1]].span, "forms written alike tie with each other: keep one",
+                              code="ambiguous"))
     mask = np.zeros((len(forms), len(model.system_acts)), dtype=bool)
     for i, acts in enumerate(model.allowed):
         mask[i, list(acts)] = True

@@ -96,6 +96,61 @@ def _vs_count(a: _VSet, size: int) -> int:
     return size - len(a[1]) if a[0] else len(a[1])
 
 
+MAX_AMBIGUOUS = 100  # ties reported: each is an error, and a file of copies would have n² of them
+
+
+class _Overlaps:
+    """Which forms' boxes may meet a given box: an index on one field (the one most boxes pin to a few
+    values), so that forms over distinct values of it are never compared. Boxes that do not pin the
+    field may meet anything and are always returned; the algebra then decides exactly."""
+
+    def __init__(self, all_boxes: Sequence[Sequence[_Box]], count) -> None:
+        self.all_boxes = all_boxes
+        # every box once, biggest first (as any_left wants them), each with its form
+        ranked = sorted(((count(b), k, t) for k, boxes in enumerate(all_boxes) for t, b in enumerate(boxes)),
+                        key=lambda x: -x[0])
+        self.place = {(k, t): r for r, (_, k, t) in enumerate(ranked)}
+        pinned: dict[int, int] = {}
+        for boxes in all_boxes:
+            for box in boxes:
+                for f, (neg, _) in box.items():
+                    if not neg:
+                        pinned[f] = pinned.get(f, 0) + 1
+        self.field = max(pinned, key=lambda f: (pinned[f], -f)) if pinned else None
+        self.by_value: dict[int, set[int]] = {}
+        self.wide: set[int] = set()
+        for k, boxes in enumerate(all_boxes):
+            for box in boxes:
+                vs = box.get(self.field) if self.field is not None else None
+                if vs is None or vs[0]:
+                    self.wide.add(k)
+                else:
+                    for v in vs[1]:
+                        self.by_value.setdefault(v, set()).add(k)
+
+    def near(self, boxes: Sequence[_Box]) -> set[int]:
+        """The forms with a box that may meet one of `boxes`."""
+        out = set(self.wide)
+        for box in boxes:
+            vs = box.get(self.field) if self.field is not None else None
+            if vs is None or vs[0]:
+                return set(range(len(self.all_boxes)))
+            for v in vs[1]:
+                out |= self.by_value.get(v, set())
+        return out
+
+    def boxes_of(self, forms: set[int], keep) -> list[_Box]:
+        """The boxes of those `forms` that `keep` keeps, biggest first."""
+        picked = [(self.place[(k, t)], b) for k in forms if keep(k) for t, b in enumerate(self.all_boxes[k])]
+        picked.sort(key=lambda x: x[0])
+        return [b for _, b in picked]
+
+
+def _key(boxes: Sequence[_Box]):
+    """A form's boxes as a hashable value: equal for forms written alike."""
+    return tuple(tuple(sorted(box.items())) for box in boxes)
+
+
 class _Boxes:
     """Box algebra over fixed field sizes, with the box cap enforced on every working set."""
 
@@ -172,10 +227,12 @@ class _Boxes:
             boxes = out
         return boxes
 
-    def any_left(self, boxes: Sequence[_Box], others: Sequence[_Box], what: str) -> bool:
+    def any_left(self, boxes: Sequence[_Box], others: Sequence[_Box], what: str, presorted: bool = False) -> bool:
         """Whether ``∪ boxes \\ ∪ others`` is non-empty, depth first so that the usual
-        answer (yes) comes after a single path instead of the whole difference."""
-        others = sorted(others, key=self.count, reverse=True)  # big boxes first: less splitting
+        answer (yes) comes after a single path instead of the whole difference. `others` go
+        biggest first (less splitting); `presorted` says they already do."""
+        if not presorted:
+            others = sorted(others, key=self.count, reverse=True)
         stack: list[tuple[_Box, int]] = [(b, 0) for b in boxes]
         made = 0
         while stack:
@@ -227,6 +284,8 @@ class StateSpace:
         "_boxes",
         "_algebra",
         "_rank",
+        "_index",
+        "_shadowed_set",
         "_strides",
         "_masks",
         "_field_sizes",
@@ -330,23 +389,40 @@ class StateSpace:
         self.order = tuple(sorted(range(len(self.forms)), key=lambda i: (coverage[i], i)))
 
         # a form is current where it holds and no form earlier in order does
-        self._rank = tuple(sorted(range(len(self.forms)), key=self.order.__getitem__))
+        rank = [0] * len(self.forms)
+        for r, k in enumerate(self.order):
+            rank[k] = r
+        self._rank = tuple(rank)
+        index = _Overlaps(all_boxes, algebra.count)
+        first_alike: dict = {}  # forms written alike hold in the same states: all but the first in order are shadowed
+        for k in self.order:
+            first_alike.setdefault(_key(all_boxes[k]), k)
         self.shadowed = tuple(
             i
             for i in range(len(self.forms))
-            if not algebra.any_left(all_boxes[i], self._before(i), f"shadowing of {self.forms[i].name}")
+            if first_alike[_key(all_boxes[i])] != i or not algebra.any_left(
+                all_boxes[i], index.boxes_of(index.near(all_boxes[i]), lambda k: rank[k] < rank[i]),
+                f"shadowing of {self.forms[i].name}", presorted=True)
         )
 
-        # ties: two forms of equal coverage that overlap outside every smaller form
+        # ties: two forms of equal coverage that overlap outside every smaller form; only forms that may
+        # meet are compared (the index), so forms over distinct values cost nothing pairwise
         ambiguous: list[tuple[int, int]] = []
-        for i, j in itertools.combinations(range(len(self.forms)), 2):
-            if coverage[i] != coverage[j]:
-                continue
-            meet = [m for p in all_boxes[i] for q in all_boxes[j] if (m := algebra.intersect(p, q)) is not None]
-            smaller = [b for k in self.order if coverage[k] < coverage[i] for b in all_boxes[k]]
-            if meet and algebra.any_left(meet, smaller, f"tie of {self.forms[i].name} and {self.forms[j].name}"):
-                ambiguous.append((i, j))
+        for i in range(len(self.forms)):
+            for j in sorted(k for k in index.near(all_boxes[i]) if k > i and coverage[k] == coverage[i]):
+                meet = [m for p in all_boxes[i] for q in all_boxes[j] if (m := algebra.intersect(p, q)) is not None]
+                if not meet:
+                    continue
+                smaller = index.boxes_of(index.near(meet), lambda k: coverage[k] < coverage[i])
+                if algebra.any_left(meet, smaller, f"tie of {self.forms[i].name} and {self.forms[j].name}",
+                                    presorted=True):
+                    ambiguous.append((i, j))
+                    if len(ambiguous) >= MAX_AMBIGUOUS:
+                        break
+            if len(ambiguous) >= MAX_AMBIGUOUS:
+                break
         self.ambiguous = tuple(ambiguous)
+        self._index, self._shadowed_set = index, frozenset(self.shadowed)
 
         # classification masks: per form, per term, (field, bool mask over its values)
         masks: list[tuple[tuple[tuple[int, np.ndarray], ...], ...]] = []
@@ -371,7 +447,10 @@ class StateSpace:
         """Whether form ``i`` is the most specific at some assignment outside form ``avoid``
         (``None``: anywhere) -- e.g. a current non-goal form must allow some act."""
         self._check_form(i)
-        others = self._before(i)
+        if i in self._shadowed_set:  # current nowhere, so nowhere outside `avoid` either
+            return False
+        rank, index = self._rank, self._index
+        others = index.boxes_of(index.near(self._boxes[i]), lambda k: rank[k] < rank[i])
         if avoid is not None:
             self._check_form(avoid)
             others = others + list(self._boxes[avoid])
