@@ -8,6 +8,7 @@ sandbox starts with `''.__class__`) is refused before anything renders.
 from __future__ import annotations
 
 import functools
+import re
 from typing import Any, Iterable
 
 from rdsl.diagnostics import suggest
@@ -21,12 +22,40 @@ def environment():
     return SandboxedEnvironment(undefined=StrictUndefined, autoescape=False)
 
 
+# A template of text and {{ NAME }} only, as nearly every utterance is, is read and rendered here in
+# one pass (a 2 MB template in well under a second); anything else goes to jinja2, which renders it
+# or says what is wrong with it. Both give the same text: `tests/test_templates.py` compares them.
+_PLACE = re.compile(r"\{\{[ \t\n]*([A-Za-z_][A-Za-z0-9_]*)[ \t\n]*\}\}")
+_JINJA = ("{{", "{%", "{#")
+
+
+@functools.lru_cache(maxsize=1024)
+def _simple(text: str) -> tuple | None:
+    """(texts, names): the template split at its {{ NAME }}s, when that is all it holds; else None."""
+    texts, names, at = [], [], 0
+    for m in _PLACE.finditer(text):
+        texts.append(text[at:m.start()])
+        names.append(m.group(1))
+        at = m.end()
+    texts.append(text[at:])
+    if any(mark in t for t in texts for mark in _JINJA) or any(t.endswith("{") and i < len(names)
+                                                               for i, t in enumerate(texts)):
+        return None  # a tag, a comment, an expression or a brace jinja2 might read otherwise
+    if text.endswith("\n"):  # jinja2 drops one trailing newline (keep_trailing_newline is off)
+        texts[-1] = texts[-1][:-1]
+    return tuple(texts), tuple(names)
+
+
 def check_template(text: str, names: Iterable[str]) -> list[tuple[str, str | None]]:
     """Problems with a template: syntax, undefined names, attribute access."""
+    known = set(names)
+    simple = _simple(text)
+    if simple is not None:
+        return [(f"the utterance template uses the undefined name '{name}'", suggest(name, known))
+                for name in sorted(set(simple[1]) - known)]
     from jinja2 import TemplateSyntaxError, nodes
 
     env = environment()
-    known = set(names)
     try:
         tree = env.parse(text)
     except TemplateSyntaxError as e:
@@ -68,6 +97,9 @@ def _names(tree) -> set[str]:
 @functools.lru_cache(maxsize=1024)
 def template_names(text: str) -> frozenset[str]:
     """The names a template reads (none when it does not parse: that is reported on its own)."""
+    simple = _simple(text)
+    if simple is not None:
+        return frozenset(simple[1])
     from jinja2 import TemplateSyntaxError
 
     try:
@@ -77,7 +109,19 @@ def template_names(text: str) -> frozenset[str]:
 
 
 def render(text: str, values: dict[str, Any]) -> str:
-    return _compiled(text).render(**values)
+    simple = _simple(text)
+    if simple is None:
+        return _compiled(text).render(**values)
+    texts, names = simple
+    out = [texts[0]]
+    for name, after in zip(names, texts[1:]):
+        if name not in values:
+            from jinja2 import UndefinedError
+
+            raise UndefinedError(f"'{name}' is undefined")
+        out.append(str(values[name]))
+        out.append(after)
+    return "".join(out)
 
 
 @functools.lru_cache(maxsize=1024)
