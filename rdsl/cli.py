@@ -232,9 +232,14 @@ def _flag_type(parse, what: str, ok, why: str):
 
 def _count_upto(limit: int, what: str):
     """A count flag: a whole number from 1 to `limit` (the language's own limits where it has them)."""
-    def ok(v: int) -> bool:
-        return 1 <= v <= limit
-    return _flag_type(int, "a whole number", ok, f"is outside 1 to {limit:,} ({what})")
+    at_least_one = _flag_type(int, "a whole number", lambda v: v >= 1, "is less than 1")
+
+    def convert(text: str) -> int:
+        value = at_least_one(text)
+        if value > limit:
+            raise argparse.ArgumentTypeError(f"{value} is more than {limit:,} ({what})")
+        return value
+    return convert
 
 
 _count = _count_upto(10**6, "the most a count flag takes")
@@ -245,7 +250,7 @@ _jobs = _count_upto(1024, "parallel runs")
 _window = _count_upto(10**8, "the language's limit on dialogues")
 _states = _count_upto(10**9, "the largest state budget")
 _seed_value = _flag_type(int, "a whole number", lambda v: 0 <= v < 2**63,  # as SeedSequence and the language
-                         "is not a seed: a seed is a whole number from 0 to 2**63 - 1")
+                         "is negative or too large; a seed is 0 or more, below 2**63")
 def _name(text: str) -> str:
     """A folder, file or channel flag: anything but nothing."""
     if not text.strip():

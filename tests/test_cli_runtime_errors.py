@@ -89,7 +89,7 @@ def test_a_run_time_error_reads_like_a_compile_error(tmp_path, backend):
 @pytest.mark.parametrize("command, flag, value, message", [
     ("train", "--dialogues", "0", "argument --dialogues: 0 is less than 1"),
     ("train", "--window", "-3", "argument --window: -3 is less than 1"),
-    ("train", "--seed", "-1", "argument --seed: -1 is negative; a seed is 0 or more"),
+    ("train", "--seed", "-1", "argument --seed: -1 is negative or too large; a seed is 0 or more"),
     ("train", "--alpha", "1.5", "argument --alpha: 1.5 is outside [0, 1]"),
     ("train", "--gamma", "x", "argument --gamma: 'x' is not a number"),
     ("simulate", "-n", "0", "argument -n: 0 is less than 1"),

@@ -123,12 +123,12 @@ def test_resume_with_other_settings_says_what_it_does(tmp_path, capsys):
 def test_count_flags_have_the_languages_bounds(capsys):
     from rdsl.cli import main
 
-    for argv, message in ((["train", str(QUIZ), "--dialogues", "1000000000000"], "outside 1 to 100,000,000"),
-                          (["train", str(QUIZ), "--max-turns", "2000000"], "outside 1 to 1,000,000"),
-                          (["train", str(QUIZ), "--seed", str(2**64)], "a seed is a whole number from 0 to 2**63 - 1"),
+    for argv, message in ((["train", str(QUIZ), "--dialogues", "1000000000000"], "is more than 100,000,000"),
+                          (["train", str(QUIZ), "--max-turns", "2000000"], "is more than 1,000,000"),
+                          (["train", str(QUIZ), "--seed", str(2**64)], "a seed is 0 or more, below 2**63"),
                           (["train", str(QUIZ), "--out", ""], "argument --out: an empty value"),
                           (["train", str(QUIZ), "--channels", " "], "argument --channels: an empty value"),
-                          (["evaluate", str(QUIZ), "--random", "--seeds", "100000"], "outside 1 to 10,000")):
+                          (["evaluate", str(QUIZ), "--random", "--seeds", "100000"], "is more than 10,000")):
         with pytest.raises(SystemExit) as e:
             main(argv)
         assert e.value.code == 2 and message in capsys.readouterr().err
