@@ -101,7 +101,8 @@ def _parser() -> argparse.ArgumentParser:
     f.add_argument("files", nargs="+", metavar="FILE")
     mode = f.add_mutually_exclusive_group()
     mode.add_argument("--check", action="store_true",
-                      help="print nothing; name each file that is not in canonical form and exit 1 if any")
+                      help="change nothing: name each file that is not in canonical form, print a unified diff of "
+                           "what --write would change, and exit 1 if any")
     mode.add_argument("--write", action="store_true", help="rewrite the files that are not in canonical form, in place")
     f.add_argument("--json", action="store_true",
                    help='print {"files": [{"file", "canonical", "written", "error"}], "ok"} instead of the text')
@@ -679,6 +680,17 @@ def cmd_experiment(args) -> int:
     return EXIT_OK
 
 
+def _format_diff(path: str, text: str, formatted: str) -> list[str]:
+    """What `rdsl fmt --write` would change, as a unified diff (control characters shown escaped)."""
+    import difflib
+
+    from rdsl.diagnostics import visible
+
+    lines = difflib.unified_diff(text.splitlines(keepends=True), formatted.splitlines(keepends=True),
+                                 fromfile=path, tofile=f"{path} (formatted)")
+    return [visible(line.rstrip("\n")) + "\n" for line in lines]
+
+
 def cmd_fmt(args) -> int:
     from rdsl.diagnostics import RdslError, Sources
     from rdsl.syntax.format import FormatError, format_text, write_in_place
@@ -717,6 +729,9 @@ def cmd_fmt(args) -> int:
             if not canonical:
                 if not args.json:
                     print(f"{path}: not formatted", file=sys.stderr)
+                    sys.stdout.writelines(_format_diff(path, text, out))
+                else:
+                    entry["diff"] = "".join(_format_diff(path, text, out))
                 status = EXIT_ERROR
         elif args.write:
             if not canonical:

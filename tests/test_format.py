@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import random
+import difflib
 import subprocess
 import sys
 from pathlib import Path
@@ -394,9 +395,13 @@ def test_cli_check(tmp_path):
     r = rdsl("--check", b)
     assert (r.returncode, r.stdout, r.stderr) == (0, "", "")
     r = rdsl("--check", a, b)
-    assert r.returncode == 1 and r.stdout == ""
+    assert r.returncode == 1
     assert r.stderr == f"{a}: not formatted\n"
     assert a.read_text(encoding="utf-8") == MESSY
+    # what it would change, as a unified diff that patch(1) applies: the result is the canonical text
+    expected = "".join(difflib.unified_diff(MESSY.splitlines(keepends=True), TIDY.splitlines(keepends=True),
+                                            fromfile=str(a), tofile=f"{a} (formatted)"))
+    assert r.stdout == expected and r.stdout.startswith(f"--- {a}\n+++ {a} (formatted)\n@@")
 
 
 def test_cli_check_passes_on_the_arm_game():
