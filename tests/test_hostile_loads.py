@@ -210,3 +210,23 @@ def test_files_take_the_users_umask(quiz, tmp_path):
     assert r.returncode == 0, r.stderr
     for name in ("policy.npz", "curve.csv", "summary.json"):
         assert (tmp_path / "o" / name).stat().st_mode & 0o777 == 0o644, name
+
+
+def test_a_set_of_outputs_written_half_way_is_never_taken_for_one_run(tmp_path, capsys):
+    """Item 7: the last file of a set (summary.json, results.json, evaluation.json) carries the hashes of the
+    others; a folder with a new policy.npz beside an old curve.csv and summary.json is refused by name."""
+    from rdsl.faces.report import ReportError, build
+
+    out = tmp_path / "run"
+    assert main(["train", str(QUIZ), "--dialogues", "60", "--seed", "1", "--out", str(out), "--json"]) == 0
+    old = {name: (out / name).read_bytes() for name in ("curve.csv", "summary.json")}
+    build(out)  # one run's set: reported
+    # a second run dies after its policy: the new policy.npz sits beside the old curve and summary
+    assert main(["train", str(QUIZ), "--dialogues", "60", "--seed", "2", "--out", str(tmp_path / "other"),
+                 "--json"]) == 0
+    shutil.copy(tmp_path / "other" / "policy.npz", out / "policy.npz")
+    assert {name: (out / name).read_bytes() for name in old} == old
+    with pytest.raises(ReportError, match=r"policy.npz is not the file summary.json was written with"):
+        build(out)
+    recorded = json.loads((out / "summary.json").read_text())["files"]
+    assert set(recorded) == {"policy.npz", "curve.csv", "policy_usage.npz"}

@@ -204,6 +204,26 @@ def _npz_bytes(**arrays: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
+def file_hashes(folder: Path, names) -> dict[str, str]:
+    """The SHA-256 of each named file in `folder`: what the last file of an output set records, so that
+    a reader can tell one run's files from a mix of two (a write that died part-way through the set)."""
+    import hashlib
+
+    return {name: hashlib.sha256((Path(folder) / name).read_bytes()).hexdigest() for name in names}
+
+
+def mixed_files(folder: Path, recorded: dict) -> list[str]:
+    """The files of a set that are missing or are not the ones its last file recorded."""
+    out = []
+    for name, digest in sorted(recorded.items()):
+        try:
+            if file_hashes(folder, [name])[name] != digest:
+                out.append(name)
+        except OSError:
+            out.append(name)
+    return out
+
+
 class NpzError(Exception):
     """An .npz file that is not one of ours, or too large for what it claims to hold."""
 

@@ -60,6 +60,8 @@ class Page:
 
 # ------------------------------------------------------------------ reading
 def _json(path: Path) -> dict:
+    """A run's JSON document. When it records the hashes of the files written before it ("files"), they
+    must be those files: otherwise the folder holds parts of two runs (a write that died part-way)."""
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError) as e:
@@ -68,6 +70,15 @@ def _json(path: Path) -> dict:
         raise ReportError(f"{path}: not valid JSON ({e})") from None
     if not isinstance(doc, dict):
         raise ReportError(f"{path}: not a JSON object")
+    recorded = doc.get("files")
+    if isinstance(recorded, dict):
+        from rdsl.compiler.game import mixed_files
+
+        mixed = mixed_files(path.parent, recorded)
+        if mixed:
+            raise ReportError(f"{path.parent}: {', '.join(mixed)} {'is' if len(mixed) == 1 else 'are'} not the "
+                              f"file{'s' if len(mixed) > 1 else ''} {path.name} was written with: the folder holds "
+                              "parts of two runs (a write that stopped part-way?); run it again")
     return doc
 
 

@@ -31,7 +31,7 @@ from typing import Callable
 
 import numpy as np
 
-from rdsl.compiler.game import CompiledGame, _atomic_write
+from rdsl.compiler.game import CompiledGame, _atomic_write, file_hashes
 from rdsl.runtime.agent import QAgent, Settings
 from rdsl.runtime.evaluate import GameRuntimeError
 from rdsl.runtime.experiment import ci95
@@ -293,11 +293,14 @@ def _is_number(text: str) -> bool:
 def write_outputs(out: Path, doc: dict) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     (out / "robustness.png").unlink(missing_ok=True)  # an earlier evaluation's plot must not pass for this one's
-    _atomic_write(out / "evaluation.json", (json.dumps(doc, indent=2, sort_keys=True, allow_nan=False) + "\n").encode())
     _atomic_write(out / "evaluation.csv", results_csv(doc))
     paths = [out / "evaluation.json", out / "evaluation.csv"]
     if plot(doc, out / "robustness.png"):
         paths.append(out / "robustness.png")
+    # evaluation.json last, with the hashes of the others: a reader tells one evaluation's set from a mix
+    doc["files"] = file_hashes(out, [p.name for p in paths[1:]])  # in the caller's doc too: --json prints it
+    text = json.dumps(doc, indent=2, sort_keys=True, allow_nan=False)
+    _atomic_write(out / "evaluation.json", (text + "\n").encode())
     return paths
 
 

@@ -17,7 +17,7 @@ from typing import Callable
 
 import numpy as np
 
-from rdsl.compiler.game import CompiledGame, _atomic_write
+from rdsl.compiler.game import CompiledGame, _atomic_write, file_hashes
 from rdsl.runtime.agent import Settings
 from rdsl.runtime.train import USAGE_FILE, reduce_trace, reduced_record, train, usage_npz
 
@@ -375,13 +375,15 @@ def usage_file(raw: dict, results: dict) -> bytes | None:
 def write_outputs(out: Path, raw: dict, results: dict, title: str) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / "results.json", out / "results.csv", out / "learning_curves.png"]
-    _atomic_write(paths[0], (json.dumps(results, indent=2, sort_keys=True) + "\n").encode())
     _atomic_write(paths[1], results_csv(results))
     plot_curves(raw, results, paths[2], title)
     usage = usage_file(raw, results)
     if usage is not None:
         paths.append(out / USAGE_FILE)
         _atomic_write(paths[-1], usage)
+    # results.json last, with the hashes of the others: a reader tells this run's set from a half-written one
+    results["files"] = file_hashes(out, [p.name for p in paths[1:]])  # in the caller's results too: --json prints them
+    _atomic_write(paths[0], (json.dumps(results, indent=2, sort_keys=True, allow_nan=False) + "\n").encode())
     return paths
 
 

@@ -14,7 +14,7 @@ from typing import Callable
 
 import numpy as np
 
-from rdsl.compiler.game import CompiledGame, _atomic_write, _npz_bytes
+from rdsl.compiler.game import CompiledGame, _atomic_write, _npz_bytes, file_hashes
 from rdsl.runtime.agent import QAgent, Settings
 from rdsl.runtime.draws import Draws
 from rdsl.runtime.env import DialogueEnv
@@ -448,6 +448,9 @@ def write_outputs(out: Path, game: CompiledGame, result: TrainResult, window: in
     doc = dict(info)
     doc.pop("seconds")  # summary.json stays byte-identical across runs of one seed
     doc.pop("turns_per_second")
+    # written last, with the hashes of the others: a reader tells this run's set from a half-written one
+    names = ["policy.npz", "curve.csv"] + ([USAGE_FILE] if result.trace is not None else [])
+    doc["files"] = info["files"] = file_hashes(out, names)
     _atomic_write(out / "summary.json", (json.dumps(doc, indent=2, sort_keys=True, allow_nan=False) + "\n").encode())
     return info
 
