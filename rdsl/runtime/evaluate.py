@@ -510,6 +510,20 @@ class Compiler:
             bodies[-1](ctx)
         return choose
 
+    def s_let(self, node: I.Let) -> Proc:
+        name, value, body = node.var, self.expr(node.value), self.block(node.body)
+
+        def let(ctx):
+            v = value(ctx)  # read where the let stands, before its name is bound
+            outer = ctx.locals
+            inner = ctx.locals = dict(outer)  # a copy: the dicts of pattern bindings are shared
+            inner[name] = v
+            try:
+                body(ctx)
+            finally:
+                ctx.locals = outer
+        return let
+
     def s_for(self, node: I.For) -> Proc:
         name, it, body = node.var, self.expr(node.iterable), self.block(node.body)
 

@@ -383,7 +383,31 @@ class StmtChecker:
 
     # ------------------------------------------------------------ statements
     def block(self, stmts: tuple[A.Stmt, ...], local: set[str], side: str) -> I.Block:
-        return tuple(s for s in (self.stmt(x, local, side) for x in stmts) if s is not None)
+        """A block's statements; a `let` takes the statements after it as its body, which see its name."""
+        out = []
+        for k, x in enumerate(stmts):
+            if isinstance(x, A.Let):
+                out.append(self._let(x, stmts[k + 1:], local, side))
+                break
+            s = self.stmt(x, local, side)
+            if s is not None:
+                out.append(s)
+        return tuple(out)
+
+    def _let(self, s: A.Let, rest: tuple[A.Stmt, ...], local: set[str], side: str) -> I.Node:
+        c = self.c
+        if s.name in local:
+            c.error(s.span, f"'{s.name}' is already a local name here; a 'let' needs a new one", code="let")
+        elif s.name in c.variables or s.name in c.predicates or s.name in c.consts or s.name in c.belief_names:
+            c.error(s.span, f"'let {s.name}' would hide the {self._declared(s.name)} '{s.name}'; choose another name",
+                    code="let")
+        value = self.expr(s.value, local)
+        return I.Let(s.name, value, self.block(rest, local | {s.name}, side), span=s.span)
+
+    def _declared(self, name: str) -> str:
+        c = self.c
+        return ("variable" if name in c.variables else "predicate" if name in c.predicates
+                else "constant" if name in c.consts else "belief")
 
     def stmt(self, s: A.Stmt, local: set[str], side: str) -> I.Node | None:
         c = self.c
@@ -409,6 +433,15 @@ class StmtChecker:
             if constant and not bad and abs(total - 1.0) > 1e-9:
                 c.error(s.span, f"the probabilities of 'choose' sum to {total:g}, not 1", code="probability")
             return I.Choose(tuple(choices), span=s.span)
+        if isinstance(s, A.Maybe):  # a choose of two branches, the second taking what is left
+            p = self.expr(s.probability, local)
+            if not self.typed("a 'maybe' probability", [(p, "num", s.probability.span)]):
+                return None
+            if isinstance(p, I.Const) and not 0.0 <= p.value <= 1.0:
+                c.error(s.probability.span, f"the probability {p.value} must lie in [0, 1]", code="probability")
+            rest = I.Const(0.0, span=s.probability.span)  # the last branch runs when the draw passes the others
+            return I.Choose((I.Choice(p, self.block(s.then, local, side), span=s.span),
+                             I.Choice(rest, self.block(s.orelse, local, side), span=s.span)), span=s.span)
         if isinstance(s, A.For):
             iterable = self.expr(s.iterable, local)
             if not self.typed("'for'", [(iterable, "seq", s.iterable.span)]):

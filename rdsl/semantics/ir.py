@@ -205,6 +205,15 @@ class Choose(Node):
 
 
 @dataclass(frozen=True, slots=True)
+class Let(Node):
+    """`let NAME = VALUE`, and the statements after it in its block, which see NAME."""
+    op: ClassVar[str] = "let"
+    var: str
+    value: Node
+    body: tuple[Node, ...]
+
+
+@dataclass(frozen=True, slots=True)
 class For(Node):
     op: ClassVar[str] = "for"
     var: str
@@ -231,7 +240,7 @@ Block = tuple[Node, ...]
 
 NODE_TYPES: tuple[type, ...] = (
     Const, Sym, Var, Local, FieldValue, BeliefEstimate, BeliefScore, Draw, Confidence, Call, Binary, Not, Neg,
-    Cond, Index, Slice, ListOf, TupleOf, TableEntry, AssignVar, AssignFields, IfStmt, Choice, Choose, For, Say, Reset,
+    Cond, Index, Slice, ListOf, TupleOf, TableEntry, AssignVar, AssignFields, IfStmt, Choice, Choose, Let, For, Say, Reset,
 )
 
 

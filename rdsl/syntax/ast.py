@@ -376,6 +376,25 @@ class Choose:
 
 
 @dataclass(frozen=True)
+class Maybe:
+    """`maybe P { … } else { … }`: a two-way `choose`, the first block with probability P."""
+
+    probability: Expr
+    then: tuple["Stmt", ...]
+    orelse: tuple["Stmt", ...]
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class Let:
+    """`let NAME = EXPR`: a local value for the rest of the block."""
+
+    name: str
+    value: Expr
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
 class For:
     var: str
     iterable: Expr
@@ -396,7 +415,7 @@ class Reset:
     span: Span = _span()
 
 
-Stmt = Union[Assign, If, Choose, For, Say, Reset]
+Stmt = Union[Assign, If, Choose, Maybe, Let, For, Say, Reset]
 
 
 @dataclass(frozen=True)

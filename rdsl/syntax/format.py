@@ -543,6 +543,10 @@ class _Formatter:
             self.if_stmt(s, level, prefix)
         elif isinstance(s, A.Choose):
             self.choose(s, level, prefix)
+        elif isinstance(s, A.Maybe):
+            self.maybe(s, level, prefix)
+        elif isinstance(s, A.Let):
+            self.valued(level, f"{prefix}let {s.name} = ", s.value)
         else:  # pragma: no cover
             raise TypeError(f"cannot format {type(s).__name__}")
 
@@ -569,6 +573,19 @@ class _Formatter:
             self.stmts(orelse, level + 1)
             self.flush(_end(s.span), level + 1)
             break
+        self.line(level, "}")
+
+    def maybe(self, s: A.Maybe, level: int, prefix: str) -> None:
+        header = f"{prefix}maybe {expr(s.probability)}"
+        if not s.orelse:
+            self.block(level, header, s.then, s.span)
+            return
+        self.line(level, header + " {")
+        self.stmts(s.then, level + 1)
+        self.flush(_start(s.orelse[0].span), level + 1)
+        self.line(level, "} else {")
+        self.stmts(s.orelse, level + 1)
+        self.flush(_end(s.span), level + 1)
         self.line(level, "}")
 
     def choose(self, s: A.Choose, level: int, prefix: str) -> None:

@@ -561,6 +561,12 @@ class _ToAst(Transformer):
         body = c[1] if isinstance(c[1], tuple) else (c[1],)
         return A.Choice(c[0], body, self._s(meta))
 
+    def maybe_stmt(self, meta, c):
+        return A.Maybe(c[0], c[1], c[2] if len(c) > 2 else (), self._s(meta))
+
+    def let_stmt(self, meta, c):
+        return A.Let(str(c[0]), c[1], self._s(meta))
+
     def for_stmt(self, meta, c):
         return A.For(str(c[0]), c[1], c[2], self._s(meta))
 

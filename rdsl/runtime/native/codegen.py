@@ -779,6 +779,13 @@ class Generator:
             self.emit(depth, "else:")
             depth += 1
 
+    def s_let(self, s, env, depth):
+        code, t = self.expr(s.value, env, depth)
+        v = self.fresh("let")
+        self.emit(depth, f"{v} = {'np.copy(' + code + ')' if isinstance(t, Seq) else code}")  # a value, not a view
+        self.check_beliefs(depth)
+        self.block(s.body, {**env, s.var: (v, t)}, depth)
+
     def s_for(self, s, env, depth):
         name, (code, t), body = s.var, self.expr(s.iterable, env, depth), s.body
         if not isinstance(t, Seq):
