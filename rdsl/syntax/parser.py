@@ -84,6 +84,22 @@ def _expected_words(expected: set[str]) -> str:
     return ", ".join(words)
 
 
+_COMPARISONS = {">=", "<=", "<", ">", "==", "!=", ".."}
+FORM_COMPARISON_HINT = ("forms group states by values: give the groups a predicate of their own, e.g. "
+                        "'predicate Many = {few, many}', set it in a rule ('Many := if Count >= 5 then many else few') "
+                        "and write 'Many(many)' in the form")
+
+
+def _in_form_argument(text: str, line: int, column: int) -> bool:
+    """Whether a position is inside the parentheses of a literal in a form (`name := Pred(…`)."""
+    lines = text.splitlines()
+    if not 1 <= line <= len(lines):
+        return False
+    before = lines[line - 1][:column - 1]
+    head = re.match(r"[A-Za-z_][\w-]*[ \t]*:=", before)  # a form is declared at the start of a line
+    return head is not None and re.search(r"[A-Za-z_][\w-]*\([^()]*$", before[head.end():]) is not None
+
+
 def _syntax_diagnostic(err: UnexpectedInput, path: str, text: str) -> Diagnostic:
     line, column = max(1, err.line), max(1, err.column)
     if isinstance(err, UnexpectedToken) and err.token.type == "$END":
@@ -105,6 +121,9 @@ def _syntax_diagnostic(err: UnexpectedInput, path: str, text: str) -> Diagnostic
             msg = f"unexpected {_token_words(tok)}"
             span = A.Span(path, line, column, line, column + max(1, len(str(tok))))
         exp = _expected_words(set(err.expected or ()))
+        if str(tok) in _COMPARISONS and _in_form_argument(text, line, column):
+            return Diagnostic("error", f"a form cannot compare numbers: a form's argument is a value, a bound field "
+                                       f"or '_', not '{tok}'", span, FORM_COMPARISON_HINT, code="syntax")
     elif isinstance(err, UnexpectedEOF):
         msg = "unexpected end of file"
         exp = _expected_words(set(err.expected or ()))
