@@ -70,6 +70,16 @@ def check_against_brute(fields: list[FieldSpec], forms: list[FormSpec]) -> State
         assert sp.current_outside(i, None) == (i in bf["current"])
         for avoid in range(len(forms)):
             assert sp.current_outside(i, avoid) == bf["outside"][(i, avoid)], (i, avoid)
+            example = sp.current_example(i, avoid)
+            assert (example is not None) == bf["outside"][(i, avoid)], (i, avoid)
+            if example is not None:  # every completion of the example makes i current, outside avoid
+                free = [f for f in range(len(fields)) if f not in example]
+                for rest in itertools.product(*(range(fields[f].size) for f in free)):
+                    a = [0] * len(fields)
+                    for f, v in {**example, **dict(zip(free, rest))}.items():
+                        a[f] = v
+                    k = bf["assignments"].index(tuple(a))
+                    assert bf["current"][k] == i and not bf_holds(forms[avoid], tuple(a)), (i, avoid, a)
     for a, cur in zip(bf["assignments"], bf["current"]):
         for i, fm in enumerate(forms):
             assert sp.holds(i, a) == bf_holds(fm, a)

@@ -72,9 +72,12 @@ def compile_program(program: Program, *, budget: int = DEFAULT_STATE_BUDGET, ver
     for i, f in enumerate(forms):
         if i == model.goal or mask[i].any():
             continue
-        if space.current_outside(i, model.goal):
+        example = space.current_example(i, model.goal)
+        if example is not None:
+            where = ", ".join(f"{model.fields[k].label} = {model.fields[k].domain.value(v)}" for k, v in example.items())
             out.append(Diagnostic("error", f"form '{f.name}' can be the current state, is not the goal, and allows no act",
-                                  f.span, f"add 'allow {f.name}: ACT, …'", code="no-act"))
+                                  f.span, f"add 'allow {f.name}: ACT, …'; it is current where "
+                                          f"{where or 'any values hold'}", code="no-act"))
     spans = model.act_spans or (NOWHERE,) * len(model.system_acts)
     for a, act in enumerate(model.system_acts):
         if not mask[:, a].any():

@@ -231,6 +231,11 @@ class _Boxes:
         """Whether ``∪ boxes \\ ∪ others`` is non-empty, depth first so that the usual
         answer (yes) comes after a single path instead of the whole difference. `others` go
         biggest first (less splitting); `presorted` says they already do."""
+        return self.witness(boxes, others, what, presorted) is not None
+
+    def witness(self, boxes: Sequence[_Box], others: Sequence[_Box], what: str,
+                presorted: bool = False) -> _Box | None:
+        """A box of ``∪ boxes \\ ∪ others`` (`any_left`'s first find), or None when it is empty."""
         if not presorted:
             others = sorted(others, key=self.count, reverse=True)
         stack: list[tuple[_Box, int]] = [(b, 0) for b in boxes]
@@ -240,7 +245,7 @@ class _Boxes:
             while k < len(others) and not self.meets(box, others[k]):
                 k += 1
             if k == len(others):
-                return True
+                return box
             pieces = self.subtract(box, others[k])
             made += len(pieces)
             if made > self.max_boxes:
@@ -249,7 +254,7 @@ class _Boxes:
                     " simplify the forms or raise max_boxes"
                 )
             stack.extend((p, k + 1) for p in pieces)
-        return False
+        return None
 
     def count(self, box: _Box) -> int:
         n = self.total
@@ -442,6 +447,24 @@ class StateSpace:
         return self
 
     # ------------------------------------------------------------------ queries
+
+    def current_example(self, i: int, avoid: int | None) -> dict[int, int] | None:
+        """An assignment where form ``i`` is the most specific and ``avoid`` does not hold: {field: value}
+        for the fields that decide it (any value will do for the others), or None when there is none."""
+        self._check_form(i)
+        if i in self._shadowed_set:
+            return None
+        rank, index = self._rank, self._index
+        others = index.boxes_of(index.near(self._boxes[i]), lambda k: rank[k] < rank[i])
+        if avoid is not None:
+            others = others + list(self._boxes[avoid])
+        box = self._algebra.witness(self._boxes[i], others, f"an example of {self.forms[i].name}")
+        if box is None:
+            return None
+        out = {}
+        for f, (neg, vals) in sorted(box.items()):
+            out[f] = min(vals) if not neg else next(v for v in range(self._field_sizes[f]) if v not in vals)
+        return out
 
     def current_outside(self, i: int, avoid: int | None) -> bool:
         """Whether form ``i`` is the most specific at some assignment outside form ``avoid``
