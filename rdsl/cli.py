@@ -645,11 +645,27 @@ def cmd_experiment(args) -> int:
             pass
     _prepare_backend(game, args.backend, args.json)
     started = time.perf_counter()
-    with _bar(len(seeds) * len(conditions), "runs", not args.json) as advance:
-        raw, failures = X.run(game, settings, seeds, conditions, jobs=jobs, progress=lambda t: advance(),
-                              backend=args.backend)
+    import signal
+
+    caught: list[int] = []
+
+    def terminate(signum, frame):  # SIGTERM as Ctrl-C: the finished runs are kept and written
+        caught.append(signum)
+        raise KeyboardInterrupt
+    previous = signal.signal(signal.SIGTERM, terminate)
+    try:
+        with _bar(len(seeds) * len(conditions), "runs", not args.json) as advance:
+            raw, failures = X.run(game, settings, seeds, conditions, jobs=jobs, progress=lambda t: advance(),
+                                  backend=args.backend)
+    except X.Interrupted as e:
+        raw, failures = e.raw, e.failures
+        caught.append(caught[0] if caught else signal.SIGINT)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     seconds = time.perf_counter() - started
     results = X.analyse(raw, args.window, settings.dialogues, seeds, conditions, failures)
+    if caught:
+        results["complete"], results["interrupted"] = False, True
     results["game"] = game.name
     results["settings"] = {k: v for k, v in vars(settings).items()}
     try:
@@ -671,6 +687,10 @@ def cmd_experiment(args) -> int:
         print(f"{len(raw)} run{'s' if len(raw) != 1 else ''}, {turns:,} turns in {seconds:.1f} s on {where}, "
               f"{args.backend} backend ({turns / max(seconds, 1e-9):,.0f} turns/s)")
         print("wrote " + ", ".join(str(p) for p in paths))
+    if caught:
+        print(f"rdsl: interrupted after {len(raw)} of {len(seeds) * len(conditions)} runs; their results are in {out} "
+              "(results.json says \"interrupted\": true)", file=sys.stderr)
+        return 128 + caught[0]
     if failures:
         print(f"rdsl: {len(failures)} of {len(seeds) * len(conditions)} runs failed; the others' results are in {out} "
               f"(results.json says \"complete\": false):", file=sys.stderr)

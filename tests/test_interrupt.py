@@ -132,3 +132,48 @@ def test_count_flags_have_the_languages_bounds(capsys):
         with pytest.raises(SystemExit) as e:
             main(argv)
         assert e.value.code == 2 and message in capsys.readouterr().err
+
+
+def children_of(pid: int) -> list[int]:
+    out = []
+    for d in os.listdir("/proc"):
+        try:
+            if d.isdigit() and Path(f"/proc/{d}/stat").read_text().rsplit(")", 1)[1].split()[1] == str(pid):
+                out.append(int(d))
+        except OSError:
+            pass
+    return out
+
+
+def running(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_experiment_on_sigterm_writes_what_finished_and_leaves_no_worker(tmp_path, backend):
+    """Issue 15, item 6: the parent used to die with -15, write nothing, and leave its workers at 100% CPU."""
+    out = tmp_path / "exp"
+    p = subprocess.Popen([sys.executable, "-m", "rdsl.cli", "experiment", str(QUIZ), "--dialogues",
+                          "200000" if backend == "compiled" else "20000", "--seeds", "10", "--jobs", "2",
+                          "--backend", backend, "--out", str(out), "--json"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    deadline = time.monotonic() + 120
+    kids: list[int] = []
+    while time.monotonic() < deadline and p.poll() is None:  # until some runs are done: the CPU time says so
+        kids = children_of(p.pid) or kids
+        if cpu_seconds(p.pid) + sum(cpu_seconds(k) for k in kids if running(k)) > 8:
+            break
+        time.sleep(0.2)
+    assert p.poll() is None, "the experiment finished before it could be stopped"
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 143, err
+    assert "interrupted after" in err and "Traceback" not in err
+    time.sleep(0.5)
+    assert not [k for k in kids if running(k)], "a worker is still running"
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["interrupted"] is True and doc["complete"] is False
+    assert sum(len(c["seeds"]) for c in doc["conditions"].values()) < 30

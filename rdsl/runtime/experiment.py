@@ -11,6 +11,7 @@ import io
 import json
 import math
 import multiprocessing as mp
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -54,6 +55,20 @@ class Outcome:
         return self.error is None
 
 
+# Set when a run of this process is interrupted: the learners of this process (threads, or the one
+# in-process run) stop at their next dialogue boundary. Worker processes are terminated instead.
+STOP = threading.Event()
+INTERRUPTED = "interrupted before it finished"
+
+
+class Interrupted(Exception):
+    """Ctrl-C or SIGTERM during `run`: the tasks that finished, as `run` returns them."""
+
+    def __init__(self, raw: dict, failures: list[dict]):
+        super().__init__("interrupted")
+        self.raw, self.failures = raw, failures
+
+
 class RunData(tuple):
     """A finished task's (rewards, turns, seconds): a plain 3-tuple to whoever reads it.
 
@@ -77,7 +92,9 @@ def train_task(game: CompiledGame, settings: Settings, condition: str, seed: int
     from rdsl.runtime.evaluate import GameRuntimeError
 
     try:
-        result = train(game, settings, seed=seed, channels=condition, backend=backend)
+        result = train(game, settings, seed=seed, channels=condition, backend=backend, should_stop=STOP.is_set)
+        if not result.complete:
+            return Outcome(error=INTERRUPTED)
     except GameRuntimeError as e:
         return Outcome(error=f"the game did something impossible at run time: {e}")
     except Exception as e:  # any other failure of this run: reported with its settings, the others go on
@@ -187,7 +204,9 @@ def run_local(game: CompiledGame | list[CompiledGame], items: list[Item], jobs: 
                 except Exception as e:  # an outcome that could not come back
                     outcome = Outcome(error=f"{type(e).__name__}: {e}")
                 done(i, outcome)
-        except BaseException:
+        except BaseException:  # Ctrl-C, SIGTERM: no worker may go on computing for nobody
+            for process in list(getattr(pool, "_processes", {}).values()):
+                process.terminate()
             pool.shutdown(wait=False, cancel_futures=True)
             raise
         pool.shutdown()
@@ -215,7 +234,8 @@ def _run_threads(games: list[CompiledGame], items: list[Item], jobs: int, order:
         try:
             for f in as_completed(futures):
                 done(futures[f], f.result())  # train_task never raises for a failed run
-        except BaseException:
+        except BaseException:  # the running learners stop at their next dialogue, the others never start
+            STOP.set()
             for f in futures:
                 f.cancel()
             raise
@@ -237,14 +257,33 @@ def run(game: CompiledGame, settings: Settings, seeds: list[int], conditions: tu
     items = [(settings, t.condition, t.seed) for t in tasks]
     # later conditions (single channels) make longer dialogues: start them first to pack the pool
     order = sorted(range(len(tasks)), key=lambda i: -conditions.index(tasks[i].condition))
-    import threading
 
     prepare(game, backend)
     threading.Thread(target=_preload_plotting, daemon=True).start()
-    outcomes = run_local(game, items, jobs, workdir, order=order,
-                         on_outcome=(lambda i, o: progress(tasks[i])) if progress else None, backend=backend)
-    raw = {t: RunData.of(o, game) for t, o in zip(tasks, outcomes) if o.ok}
-    failures = [{"condition": t.condition, "seed": t.seed, "error": o.error} for t, o in zip(tasks, outcomes) if not o.ok]
+    finished: dict[int, Outcome] = {}
+
+    def arrived(i: int, outcome: Outcome) -> None:
+        finished[i] = outcome
+        if progress:
+            progress(tasks[i])
+
+    STOP.clear()
+    try:
+        run_local(game, items, jobs, workdir, order=order, on_outcome=arrived, backend=backend)
+    except KeyboardInterrupt:  # Ctrl-C, or SIGTERM as the command line turns it into one: keep what finished
+        STOP.set()
+        raw, failures = _gathered(game, tasks, finished)
+        raise Interrupted(raw, failures) from None
+    finally:
+        STOP.clear()
+    return _gathered(game, tasks, finished)
+
+
+def _gathered(game: CompiledGame, tasks: list[Task], finished: dict[int, Outcome]) -> tuple[dict, list[dict]]:
+    """The finished tasks' data and the failed ones, in task order; tasks that never ended are in neither."""
+    done = [(t, finished[i]) for i, t in enumerate(tasks) if i in finished and finished[i].error != INTERRUPTED]
+    raw = {t: RunData.of(o, game) for t, o in done if o.ok}
+    failures = [{"condition": t.condition, "seed": t.seed, "error": o.error} for t, o in done if not o.ok]
     return raw, failures
 
 
@@ -352,7 +391,8 @@ def plot_curves(raw: dict, results: dict, path: Path, title: str) -> None:
     ax.set_ylabel(f"average reward (window of {w})")
     ax.set_title(title)
     ax.grid(alpha=0.3)
-    ax.legend(title="beliefs from")
+    if ax.get_legend_handles_labels()[0]:  # an interrupted run may have no curve yet
+        ax.legend(title="beliefs from")
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", metadata={"Software": None})
