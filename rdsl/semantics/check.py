@@ -491,6 +491,11 @@ class Checker:
             carries: set[int] = set()
             for pat in c.carries:
                 carries.update(self.match_acts("user", pat, binding=False)[0])
+            if error > 0 and len(carries) == 1:
+                (only,) = carries
+                self.warning(c.error_span, f"channel '{c.name}' carries one act only ({self.acts['user'][only].label}): "
+                             f"its error {error:g} can never make it hear another act, so it never errs",
+                             "carry the acts it may confuse with it, or write 'error 0'", code="channel-error-unused")
             out.append(ChannelSpec(c.name, float(error), dists[0], dists[1], tuple(sorted(carries))))
         self.channels = out
         return tuple(out)
