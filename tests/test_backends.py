@@ -250,3 +250,21 @@ def test_without_the_form_cache_the_kernel_finds_the_same_forms(monkeypatch):
     uncached = kernel.train(settings, 2, "speech")
     reference = train(game, settings, seed=2, channels="speech", backend="interp")
     assert np.array_equal(uncached.rewards, reference.rewards) and uncached.agent.q == reference.agent.q
+
+
+def test_games_that_differ_in_simulator_numbers_share_one_kernel_and_keep_their_own_numbers():
+    """The channels' errors and confidences and the user model's coherence and weights reach the kernel in
+    its frame: a --set cell or a fitted game compiles nothing new, and still runs its own numbers."""
+    from rdsl.compiler.compile import compile_with
+    from rdsl.runtime.native import kernel_for
+
+    arm = ROOT / "games" / "arm_imitation.rdl"
+    base = compile_file(arm)[0]
+    variant = compile_with(arm, [("channel.speech.error", "0.4"), ("user.coherence", "0.7"),
+                                 ("channel.gesture.confidence.right", "Uniform(0.5, 1)"),
+                                 ("user.choose.1.1", "0.5"), ("user.choose.1.2", "0.5")])[0]
+    assert kernel_for(base)[0].folder == kernel_for(variant)[0].folder
+    settings = Settings.from_game(variant, dialogues=300)
+    a, b = (train(variant, settings, seed=1, backend=x) for x in ("interp", "compiled"))
+    assert a.rewards.tolist() == b.rewards.tolist() and a.agent.q == b.agent.q
+    assert train(base, settings, seed=1, backend="compiled").rewards.tolist() != b.rewards.tolist()

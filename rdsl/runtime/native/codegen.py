@@ -32,9 +32,14 @@ from rdsl.semantics import domains as D
 from rdsl.semantics import ir as I
 
 NUMS = ("bool", "int", "float", "num")
+# The simulator's numbers reach the kernel at run time, in its frame, not in its code: games that differ
+# only in them (a --set cell, a fitted game) share one compiled kernel. Per channel plan: the error, and
+# the right (r) and wrong (w) confidence's kind, parameters and Beta stream; sim_p holds the user model's
+# coherence and the literal weights of its chooses (`Generator.sim_values`).
+SIM_FIELDS = ("pl_err", "plr_k", "plr_a", "plr_b", "plr_j", "plw_k", "plw_a", "plw_b", "plw_j", "sim_p")
 SAID_CAPACITY = 1 << 16  # user acts in one turn
 E_FIELDS = ("fl, xv, qv, ql, bev, bhas, bfresh, btop, btopv, best, bestn, bscore, bok, "
-            "rng, ub, us, bb, bs, bp, said, sn, scratch, err, errv, where")
+            "rng, ub, us, bb, bs, bp, " + ", ".join(SIM_FIELDS) + ", said, sn, scratch, err, errv, where")
 # where: [the dialogue, its turn (0 at the start), the place (an index into Generator.sites, -1 for none)]
 ENV_STREAM = ("rng", "ub", "us")
 AGENT_STREAM = ("arng", "aub", "aus")
@@ -158,6 +163,8 @@ class Generator:
         self.var_domain = {v.name: v.domain for v in m.variables}
         self.belief_index = {b.name: i for i, b in enumerate(m.beliefs)}
         self.reads_belief = False  # whether the statement being generated reads a belief
+        self.sim_values: list[float] = []  # sim_p: the user model's coherence, then its chooses' literal weights
+        self.in_user = False  # generating the user model: its literal choose weights are simulator numbers
         self.errors: list[tuple[str, tuple]] = [(CONTRADICTION, ("int", "belief", "float"))]  # "@0" is the belief's
         # the places run-time errors name, as the interpreter's closures do: (the innermost statement, or the
         # guard, reward or belief start, that runs; the rule it is in); `where[2]` holds the current one
@@ -754,12 +761,21 @@ class Generator:
             self.emit(depth, "else:")
             self.block(s.orelse, env, depth + 1)
 
+    def sim_value(self, value: float) -> str:
+        """A simulator's number, read from the frame's sim_p (the same float the interpreter uses)."""
+        self.sim_values.append(value)
+        return f"sim_p[{len(self.sim_values) - 1}]"
+
     def s_choose(self, s, env, depth):
         u, acc = self.uniform(depth, ENV_STREAM), self.fresh("acc")
         self.emit(depth, f"{acc} = 0.0")
         branches = [(c.probability, c.body) for c in s.choices]
         for n, (p, body) in enumerate(branches):
-            code, t = self.expr(p, env, depth)
+            if self.in_user and isinstance(p, I.Const) and isinstance(p.value, (int, float)) \
+                    and not isinstance(p.value, bool):
+                code, t = self.sim_value(float(p.value)), "float"
+            else:
+                code, t = self.expr(p, env, depth)
             if t not in NUMS:
                 raise Unsupported(f"a choose weight that is a {t}")
             if not isinstance(p, (I.Const, I.Sym)):  # the interpreter's `_probability`
@@ -946,13 +962,16 @@ class Generator:
         """Each marker of `template.RUN` and its lines."""
         p, n_sys, n_user = self.p, len(self.p.system_acts), len(self.p.user_acts)
         out = {}
+        self.sim_values = []
 
         def on_start():
             for h in p.rules.on_start:  # the interpreter runs start rules' bodies (a `when` is not read)
                 self.rule_at = h.span
                 self.block(h.body, {}, 0)
                 self.rule_at = None
+            self.in_user = True
             self.block(p.user.on_start, {}, 0)
+            self.in_user = False
 
         def becomes_init():
             for k, b in enumerate(p.reward.becomes):
@@ -965,10 +984,11 @@ class Generator:
             self.rule_dispatch(p.rules.on_system, n_sys, "act", 0)
 
         def respond():
+            self.in_user = True
             self.rule_dispatch(p.user.notices, n_sys, "act", 0)
             self.emit(0, "sn[0] = 0")
             u = self.uniform(0, ENV_STREAM)
-            self.emit(0, f"if {u} < {float(p.user.coherence)!r}:")
+            self.emit(0, f"if {u} < {self.sim_value(float(p.user.coherence))}:")
             self.emit(1, "matched = False")
 
             def matched(depth):
@@ -982,6 +1002,7 @@ class Generator:
             self.emit(0, "else:")
             k = self.integers(1, str(n_user), ENV_STREAM)
             self.emit(1, f"push(said, sn, {k})")
+            self.in_user = False
 
         def user():
             self.reward_items("user", "u", 0)

@@ -35,7 +35,7 @@ from rdsl.runtime.draws import BLOCK, Draws
 from rdsl.runtime.env import DialogueEnv, describe_fields, parse_channels
 from rdsl.runtime.evaluate import GameRuntimeError, magnitude
 from rdsl.runtime.native import codegen, support, template
-from rdsl.runtime.native.codegen import E_FIELDS, SAID_CAPACITY, Unsupported
+from rdsl.runtime.native.codegen import E_FIELDS, SAID_CAPACITY, SIM_FIELDS, Unsupported
 
 # the loop releases the GIL (learners run side by side in threads) and takes it back for the
 # moment a block of random numbers is drawn by numpy: numba warns that that part is serial
@@ -112,6 +112,10 @@ class Layout:
             if len(t[k]) == 0:
                 t[k] = np.zeros(1, dtype=t[k].dtype)
         self.beta_params = np.array(self.betas or [(1.0, 1.0)], dtype=np.float64)
+        # the simulator's numbers go in the frame, not the code: they leave the kernel's key (codegen.SIM_FIELDS)
+        self.sim = {name.lower(): t.pop(name) for name in ("PL_ERR", "PL_RK", "PL_RA", "PL_RB", "PL_RJ",
+                                                           "PL_WK", "PL_WA", "PL_WB", "PL_WJ")}
+        self.sim = {("pl_err" if k == "pl_err" else "pl" + k[3] + "_" + k[4]): v for k, v in self.sim.items()}
 
     def _beliefs(self, env: DialogueEnv) -> None:
         trackers = env._trackers
@@ -245,6 +249,7 @@ def _package_hash() -> str:
 def source(layout: Layout) -> tuple[str, dict[str, np.ndarray]]:
     """The module's text and its tables."""
     parts = layout.gen.parts()
+    layout.sim_p = np.array(layout.gen.sim_values or [0.0], dtype=np.float64)  # filled as the parts were made
     parts["UNPACK"] = [f"{E_FIELDS} = E"]
     parts["CLOSE"] = template.CLOSE.strip("\n").split("\n")
     tables = {**layout.gen.tables, **layout.tables}
@@ -359,7 +364,8 @@ class Kernel:
                 lay.tables["QL_INIT"].copy(), np.ones((nb, smax, kmax)), np.zeros((nb, smax), dtype=np.bool_),
                 np.zeros((nb, smax), dtype=np.bool_), np.zeros((nb, smax), dtype=np.int64), np.zeros((nb, smax)),
                 np.zeros((nb, smax)), np.zeros(nb, dtype=np.int64), np.zeros(nb), np.zeros(nb, dtype=np.bool_),
-                env_draws.rng, *betas, np.zeros(SAID_CAPACITY, dtype=np.int64), np.zeros(1, dtype=np.int64),
+                env_draws.rng, *betas, *(lay.sim[k] for k in SIM_FIELDS[:-1]), lay.sim_p,
+                np.zeros(SAID_CAPACITY, dtype=np.int64), np.zeros(1, dtype=np.int64),
                 np.zeros(kmax + 1), np.zeros(1, dtype=np.int64), np.zeros(4), np.full(3, -1, dtype=np.int64))
 
     def warm(self) -> float:

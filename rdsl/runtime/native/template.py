@@ -111,13 +111,13 @@ def run(ep0, ep1, E, route_node, route_value, max_turns, alpha0, alpha_decay, al
                         ci = PL_CH[k]
                         n_options = PL_OPT_START[k + 1] - PL_OPT_START[k]
                         #@PERCEIVE_UNIFORM
-                        if perceive_u < PL_ERR[k] and n_options:
+                        if perceive_u < pl_err[k] and n_options:
                             #@PERCEIVE_INTEGERS
                             heard = PL_OPT[PL_OPT_START[k] + perceive_k]
-                            kind, ca, cb, cj = PL_WK[k], PL_WA[k], PL_WB[k], PL_WJ[k]
+                            kind, ca, cb, cj = plw_k[k], plw_a[k], plw_b[k], plw_j[k]
                         else:
                             heard = said_u
-                            kind, ca, cb, cj = PL_RK[k], PL_RA[k], PL_RB[k], PL_RJ[k]
+                            kind, ca, cb, cj = plr_k[k], plr_a[k], plr_b[k], plr_j[k]
                         # the confidence: fixed, Beta (its own stream) or Uniform (the uniform stream)
                         if kind == 1:
                             if bs[cj, 0] >= bs[cj, 1]:
