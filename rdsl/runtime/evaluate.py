@@ -104,8 +104,10 @@ def _probability(f, branch: int):
     """A weight that is not a constant, checked when it is drawn (a constant one is checked at check time)."""
     def p(ctx):
         v = f(ctx)
-        if 0.0 <= v <= 1.0:
+        if v.__class__ in (int, float) and 0.0 <= v <= 1.0:  # a bool is a truth value, not a probability
             return v
+        if not isinstance(v, (int, float)) or isinstance(v, bool):
+            raise GameRuntimeError(f"the probability of branch {branch} of this 'choose' is {v!r}, not a number")
         raise probability_error(v, branch)
     return p
 

@@ -208,7 +208,10 @@ class StmtChecker:
             if isinstance(e.obj, A.Name) and e.obj.id in c.tables and e.obj.id not in local:
                 table = c.tables[e.obj.id]
                 return self._lookup(table, e.index, local, at) if table is not None else INVALID
-            return I.Index(self.expr(e.obj, local), self.expr(e.index, local), span=at)
+            obj, index = self.expr(e.obj, local), self.expr(e.index, local)
+            if not self.typed("indexing", [(obj, "seq", e.obj.span), (index, "num", e.index.span)]):
+                return INVALID
+            return I.Index(obj, index, span=at)
         if isinstance(e, A.Slice):
             lo = self.expr(e.low, local) if e.low is not None else None
             hi = self.expr(e.high, local) if e.high is not None else None
@@ -249,7 +252,13 @@ class StmtChecker:
                 return INVALID
             return I.Binary(e.op, left, right, span=at)
         if isinstance(e, A.IfExpr):
-            return I.Cond(self.expr(e.cond, local), self.expr(e.then, local), self.expr(e.orelse, local), span=at)
+            cond, then, orelse = self.expr(e.cond, local), self.expr(e.then, local), self.expr(e.orelse, local)
+            a, b = (self.kind(x) if x != INVALID else None for x in (then, orelse))
+            if a is not None and b is not None and a != b and {a, b} != {"num", "bool"}:
+                c.error(at, f"the two branches of 'if … then … else' give {KIND_WORDS[a]} and {KIND_WORDS[b]}: "
+                            "a value has one kind", code="type")
+                return INVALID
+            return I.Cond(cond, then, orelse, span=at)
         raise AssertionError(e)
 
     def _lookup(self, table, key: A.Expr, local: set[str], at: A.Span) -> I.Node:
