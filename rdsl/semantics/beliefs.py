@@ -18,13 +18,19 @@ MAX_SLOTS = 64
 TOLERANCE = 1e-6
 
 
+def _written(expr: A.DomainExpr, owner: str) -> str:
+    """A domain as a message names it: its name, or the name of what declares it in place."""
+    return expr.name if isinstance(expr, A.DomainRef) else owner
+
+
 def check_belief(c: "Checker", b: A.BeliefDecl) -> BeliefSpec | None:
     ok = True
-    dom = c._resolve_named(b.domain.name, b.domain.span)
+    dom = c.domain(b.domain, _written(b.domain, b.name))  # a domain's name, or one written in place
     if dom is None:
         return None
     if not isinstance(dom, D.SeqDomain) or not isinstance(dom.element, D.EnumDomain):
-        c.error(b.domain.span, f"a belief estimates a sequence over an enumeration; '{b.domain.name}' is not one", code="belief")
+        c.error(b.domain.span, f"a belief estimates a sequence over an enumeration; '{_written(b.domain, b.name)}' is "
+                               "not one", code="belief")
         return None
     slots = dom.max_length
     if b.slots is not None:
@@ -47,11 +53,12 @@ def check_belief(c: "Checker", b: A.BeliefDecl) -> BeliefSpec | None:
         decls[n.name] = n
     states: dict[str, tuple[str, ...]] = {}
     for n in decls.values():
-        nd = c._resolve_named(n.domain.name, n.domain.span)
+        nd = c.domain(n.domain, _written(n.domain, f"{b.name}.{n.name}"))
         if nd is None:
             ok = False
         elif not isinstance(nd, D.EnumDomain):
-            c.error(n.domain.span, f"a network node takes an enumeration; '{n.domain.name}' is not one", code="belief")
+            c.error(n.domain.span, f"a network node takes an enumeration; '{_written(n.domain, n.name)}' is not one",
+                    code="belief")
             ok = False
         else:
             states[n.name] = nd.values

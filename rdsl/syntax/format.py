@@ -667,7 +667,7 @@ class _Formatter:
         self.line(0, "}")
 
     def belief(self, b: A.BeliefDecl) -> None:
-        self.line(0, f"belief {b.name}: {b.domain.name} {{")
+        self.line(0, f"belief {b.name}: {domain(b.domain)} {{")
         parts: list = []
         if b.slots is not None:
             parts.append((b.slots.span, lambda: self.valued(1, "slots ", b.slots)))
@@ -675,7 +675,8 @@ class _Formatter:
             parts.append((b.start.span, lambda: self.valued(1, "start ", b.start)))
         for n in b.nodes:
             given = f" given {', '.join(n.parents)}" if n.parents else ""
-            parts.append((n.span, lambda n=n, given=given: self.cpt(f"node {n.name}: {n.domain.name}{given} = ", n.cpt, n.span)))
+            parts.append((n.span, lambda n=n, given=given: self.cpt(f"node {n.name}: {domain(n.domain)}{given} = ", n.cpt,
+                                                                  n.span)))
         for o in b.observes:
             parts.append((o.span, lambda o=o: self.line(1, f"observe {o.node} from {o.channel} {pattern(o.pattern)}")))
         if b.estimate is not None:
