@@ -78,8 +78,7 @@ def policy_heatmap(acts: np.ndarray, mask: np.ndarray, forms: list[str], system_
     rows = np.asarray(acts).sum(axis=1)
     n_forms, n_acts = share.shape
     fig, ax = plt.subplots(figsize=(2.6 + 0.36 * n_acts, 1.8 + 0.3 * n_forms), dpi=110)
-    cmap = plt.get_cmap("Blues").copy()
-    cmap.set_bad("#e6e6e6")
+    cmap = plt.get_cmap("Blues").with_extremes(bad="#e6e6e6")
     im = ax.imshow(np.ma.masked_invalid(share), cmap=cmap, norm=mcolors.Normalize(0, 1), aspect="auto",
                    interpolation="nearest")
     for i in range(n_forms):

@@ -547,7 +547,7 @@ def _draw(grid, title: str, label: str, diverging: bool, note: str) -> bytes:
     else:
         lo, hi = (min(values), max(values)) if values else (0.0, 1.0)
         norm, cmap = mcolors.Normalize(lo, hi if hi > lo else lo + 1e-9), plt.get_cmap("viridis").copy()
-    cmap.set_bad("#e6e6e6")
+    cmap = cmap.with_extremes(bad="#e6e6e6")
     n = len(panels)
     per_row = min(n, 3)
     nrows = (n + per_row - 1) // per_row
