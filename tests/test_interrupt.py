@@ -152,11 +152,12 @@ def running(pid: int) -> bool:
         return False
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
-def test_experiment_on_sigterm_writes_what_finished_and_leaves_no_worker(tmp_path, backend):
+@pytest.mark.parametrize("command, backend", [("experiment", "interp"), ("experiment", "compiled"),
+                                              ("sweep", "interp")])
+def test_on_sigterm_what_finished_is_written_and_no_worker_is_left(tmp_path, command, backend):
     """Issue 15, item 6: the parent used to die with -15, write nothing, and leave its workers at 100% CPU."""
     out = tmp_path / "exp"
-    p = subprocess.Popen([sys.executable, "-m", "rdsl.cli", "experiment", str(QUIZ), "--dialogues",
+    p = subprocess.Popen([sys.executable, "-m", "rdsl.cli", command, str(QUIZ), "--dialogues",
                           "200000" if backend == "compiled" else "20000", "--seeds", "10", "--jobs", "2",
                           "--backend", backend, "--out", str(out), "--json"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
@@ -176,4 +177,7 @@ def test_experiment_on_sigterm_writes_what_finished_and_leaves_no_worker(tmp_pat
     assert not [k for k in kids if running(k)], "a worker is still running"
     doc = json.loads((out / "results.json").read_text())
     assert doc["interrupted"] is True and doc["complete"] is False
-    assert sum(len(c["seeds"]) for c in doc["conditions"].values()) < 30
+    if command == "experiment":
+        assert sum(len(c["seeds"]) for c in doc["conditions"].values()) < 30
+    else:
+        assert doc["finished"] < doc["tasks"] == 30 and not doc["failures"]  # stopped runs are not failures

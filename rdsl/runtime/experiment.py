@@ -173,6 +173,7 @@ def run_local(game: CompiledGame | list[CompiledGame], items: list[Item], jobs: 
     games = [game] if isinstance(game, CompiledGame) else list(game)
     order = list(range(len(items))) if order is None else order
     out: dict[int, Outcome] = {}
+    STOP.clear()  # an earlier interrupted run of this process must not stop this one
 
     def done(i: int, outcome: Outcome) -> None:
         out[i] = outcome

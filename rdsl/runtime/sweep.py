@@ -35,7 +35,7 @@ import numpy as np
 
 from rdsl.compiler.game import CompiledGame, _atomic_write
 from rdsl.runtime.agent import Settings
-from rdsl.runtime.experiment import Outcome, ci95, describe, prepare, run_local, train_task, window_means
+from rdsl.runtime.experiment import INTERRUPTED, Outcome, ci95, describe, prepare, run_local, train_task, window_means
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE = 0, 1, 2
 # version 2: --set grids (the document's "sets" and "parameters", each row's and failure's "set") and the
@@ -686,6 +686,8 @@ def _run(args, cli) -> int:
     interrupted = False
     with log, cli._bar(len(tasks), "runs", not args.json) as advance:
         def arrived(i: int, outcome: Outcome) -> None:
+            if outcome.error == INTERRUPTED:  # stopped by Ctrl-C or SIGTERM: not a result, nor a failure
+                return
             outcomes[i] = outcome
             log.write(json.dumps(task_line(i, tasks[i], outcome, args.window), sort_keys=True) + "\n")
             log.flush()
@@ -693,6 +695,14 @@ def _run(args, cli) -> int:
                 print("rdsl: failed: " + describe(outcome.error, **tasks[i].where()), file=sys.stderr)
             advance()
 
+        import signal
+
+        caught: list[int] = []
+
+        def terminate(signum, frame):  # SIGTERM as Ctrl-C: what finished is kept and written
+            caught.append(signum)
+            raise KeyboardInterrupt
+        previous = signal.signal(signal.SIGTERM, terminate)
         try:
             if args.runner == "ray":
                 run_ray(games, items, args.address, args.jobs, arrived, args.backend)
@@ -704,6 +714,8 @@ def _run(args, cli) -> int:
                 run_local(games, items, jobs, order=order, on_outcome=arrived, backend=args.backend)
         except KeyboardInterrupt:
             interrupted = True
+        finally:
+            signal.signal(signal.SIGTERM, previous)
 
     rows, failures = analyse(tasks, outcomes, combos, conditions, seeds, args.window, dialogues, variants)
     finished = sum(1 for o in outcomes.values() if o.ok)
@@ -737,7 +749,7 @@ def _run(args, cli) -> int:
     if interrupted:
         print(f"rdsl: interrupted after {len(outcomes)} of {len(tasks)} tasks; results.json says \"complete\": false",
               file=sys.stderr)
-        return 130
+        return 128 + (caught[0] if caught else signal.SIGINT)
     if failures:
         print(f"rdsl: {len(failures)} of {len(tasks)} tasks failed (above, and in results.json, which says "
               f"\"complete\": false); the {finished} finished are in {out}", file=sys.stderr)
