@@ -11,7 +11,6 @@ union of at most (#constrained fields) disjoint boxes.
 
 from __future__ import annotations
 
-import itertools
 import math
 import operator
 from bisect import bisect_right

@@ -167,7 +167,6 @@ def _usage_parts(page: Page, usage: dict | None, groups: dict[str, list[int]], w
         return
     meta = usage["meta"]
     forms, acts = meta["forms"], meta["system_acts"]
-    w = meta["window"]
     for name, runs in groups.items():
         counts = usage["acts"][runs].sum(axis=0)
         label = f" — {name}" if len(groups) > 1 else ""
