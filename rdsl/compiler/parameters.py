@@ -20,6 +20,7 @@ comments, the layout and every other number."""
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 import re
@@ -111,6 +112,7 @@ def _walk_chooses(body) -> Iterator[A.Choose]:
 
 
 # ---------------------------------------------------------------- spans and text
+@functools.lru_cache(maxsize=16)  # every literal of a file looks its place up in the same text
 def _offsets(text: str) -> list[int]:
     starts, at = [0], 0
     for line in text.splitlines(keepends=True):
