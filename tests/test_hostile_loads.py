@@ -40,10 +40,13 @@ def policy(quiz, tmp_path_factory) -> Path:
     return path
 
 
-def with_member(src: Path, dst: Path, name: str, data: bytes, compress: bool = True) -> None:
+def with_zeros(src: Path, dst: Path, name: str, mib: int) -> None:
+    """`src` with one more member of `mib` MiB of zeros, deflated: written a MiB at a time, never held whole."""
     shutil.copy(src, dst)
-    with zipfile.ZipFile(dst, "a", compression=zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED) as zf:
-        zf.writestr(name, data)
+    chunk = b"\0" * (1 << 20)
+    with zipfile.ZipFile(dst, "a", compression=zipfile.ZIP_DEFLATED) as zf, zf.open(name, "w", force_zip64=True) as f:
+        for _ in range(mib):
+            f.write(chunk)
 
 
 def peak_rss_mb(code: str) -> float:
@@ -56,7 +59,7 @@ def peak_rss_mb(code: str) -> float:
 
 def test_an_extra_member_is_never_inflated(policy, tmp_path):
     bomb = tmp_path / "bomb.npz"
-    with_member(policy, bomb, "extra.npy", b"\0" * (400 << 20))  # 400 MiB of zeros, about 0.4 MB deflated
+    with_zeros(policy, bomb, "extra.npy", 400)  # 400 MiB of zeros, about 0.4 MB deflated
     assert bomb.stat().st_size < 2 << 20
     load = (f"from pathlib import Path\nfrom rdsl.compiler.compile import compile_file\n"
             f"from rdsl.runtime.train import load_policy\ng = compile_file({str(QUIZ)!r})[0]\n")

@@ -6,6 +6,7 @@ never a raw Python exception. Derandomised (hypothesis, a fixed number of exampl
 from __future__ import annotations
 
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -97,5 +98,7 @@ def test_every_expression_is_refused_with_a_place_or_runs_cleanly(tmp_path_facto
 
 
 def test_the_fuzz_reached_every_outcome():
+    if not any(COUNT.values()):
+        pytest.skip("the fuzz above did not run in this session")
     print(COUNT)
     assert all(COUNT.values()), COUNT  # some refused, some ran, some stopped at run time
