@@ -4,7 +4,6 @@ large legal template checks and renders in time and memory proportional to its s
 from __future__ import annotations
 
 import random
-import resource
 import subprocess
 import sys
 from pathlib import Path
@@ -13,6 +12,7 @@ import pytest
 from jinja2 import TemplateSyntaxError, UndefinedError
 
 from rdsl.semantics import templates as T
+from test_hostile_files import limited  # a child process under an address-space limit
 
 ROOT = Path(__file__).resolve().parent.parent
 PIECES = ["hello", " ", "{{ x }}", "{{y}}", "{{\tx\n}}", "{", "}", "}}", "{ {", "\n", "é✓", "\\", "'", '"', "{{ x", "x }}"]
@@ -48,12 +48,6 @@ def test_names_come_out_the_same_either_way():
     assert T.template_names("a {{ x }} b {{y}}") == {"x", "y"}
     assert T.check_template("{{ x }} and {{ z }}", ["x"]) == [("the utterance template uses the undefined name 'z'", None)]
     assert T.check_template("{{ x.y }}", ["x"])[0][0].startswith("the utterance template reaches into a value")
-
-
-def limited(memory_bytes: int):
-    def apply():
-        resource.setrlimit(resource.RLIMIT_AS, (memory_bytes, memory_bytes))
-    return apply
 
 
 def test_a_2_mb_legal_template_checks_and_renders_within_bounds(tmp_path):
