@@ -301,6 +301,7 @@ def main(argv: list[str] | None = None) -> int:
         _parser().print_help()
         return EXIT_USAGE
     from rdsl.runtime.evaluate import GameRuntimeError
+    from rdsl.semantics.work import WorkLimitError
 
     try:
         if getattr(args, "face", None):
@@ -311,6 +312,9 @@ def main(argv: list[str] | None = None) -> int:
     except GameRuntimeError as e:
         print(runtime_error_text(e, getattr(args, "file", None), getattr(args, "_sources", None)), file=sys.stderr)
         return EXIT_ERROR
+    except WorkLimitError as e:  # --max-turns (or a grid of it) over what the game's dialogues may compute
+        print(f"rdsl: {getattr(args, 'file', None) or 'the game'}: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
     except KeyboardInterrupt:
         print("rdsl: interrupted", file=sys.stderr)
         return 130
@@ -364,10 +368,13 @@ def runtime_error_text(e, file: str | None, sources) -> str:
 
 def _settings(game, args):
     from rdsl.runtime.agent import Settings
+    from rdsl.runtime.env import check_max_turns
 
-    return Settings.from_game(game, dialogues=args.dialogues, max_turns=args.max_turns, alpha=args.alpha,
-                              alpha_decay=args.alpha_decay, gamma=args.gamma, epsilon=args.epsilon,
-                              epsilon_decay=args.epsilon_decay, epsilon_min=args.epsilon_min)
+    settings = Settings.from_game(game, dialogues=args.dialogues, max_turns=args.max_turns, alpha=args.alpha,
+                                  alpha_decay=args.alpha_decay, gamma=args.gamma, epsilon=args.epsilon,
+                                  epsilon_decay=args.epsilon_decay, epsilon_min=args.epsilon_min)
+    check_max_turns(game, settings.max_turns)  # before any work starts (WorkLimitError: a usage error)
+    return settings
 
 
 def _print_diagnostics(diags, sources) -> None:

@@ -21,6 +21,7 @@ from rdsl.compiler.statespace import FieldSpec, FormSpec, StateSpace
 from rdsl.semantics import domains as D
 from rdsl.semantics import ir as I
 from rdsl.semantics import model as M
+from rdsl.semantics.work import Work, bound
 from rdsl.syntax.ast import Span
 
 FORMAT = "rdsl-compiled-game"
@@ -65,6 +66,15 @@ class CompiledGame:
         if cached is None:
             cached = P.lower(self.model, self.space)
             object.__setattr__(self, "_program", cached)
+        return cached
+
+    @property
+    def work(self) -> Work:
+        """The most one turn and a dialogue's start may compute (`rdsl.semantics.work`)."""
+        cached = self.__dict__.get("_work")
+        if cached is None:
+            cached = bound(self.model)
+            object.__setattr__(self, "_work", cached)
         return cached
 
     @property

@@ -17,10 +17,10 @@ from typing import Any
 from rdsl.compiler.statespace import StateSpace
 from rdsl.semantics import model as M
 from rdsl.semantics import ir as I
+from rdsl.semantics.work import DEFAULT_MAX_TURNS
 from rdsl.semantics.ir import Block, Node
 from rdsl.syntax.ast import NOWHERE, Span
 
-DEFAULT_MAX_TURNS = 100
 
 
 @dataclass(frozen=True)

@@ -56,6 +56,7 @@ def summary(game: CompiledGame, program=None) -> dict:
         "counts": {"predicates": len(m.predicates), "forms": len(m.forms), "system_acts": len(m.system_acts),
                    "user_acts": len(m.user_acts), "shadowed_forms": len(shadowed)},
         "warnings": [f"{w['file']}:{w['line']}:{w['column']}: {w['message']}" for w in game.warnings],
+        "work": _work(game),
     }
     if program is not None:
         from rdsl.compiler.parameters import parameters
@@ -82,6 +83,10 @@ def summary_text(info: dict) -> str:
     if info["relational_states"] and info["propositional_states"]:
         share = 100.0 * info["relational_states"] / info["propositional_states"]
         lines.append(f"  relational/propositional {share:.4f}%")
+    if "work" in info:
+        w = info["work"]
+        lines.append(f"  work                at most {w['turn']:,} statements a turn; {w['dialogue']:,} a dialogue of "
+                     f"{w['max_turns']:,} turns (limits {w['limits']['turn']:,} and {w['limits']['dialogue']:,})")
     if "parameters" in info:
         sim = sum(1 for p in info["parameters"] if p["simulator"])
         lines.append(f"  numbers by name     {len(info['parameters'])} ({sim} of the simulator; --json lists them)")
@@ -89,3 +94,12 @@ def summary_text(info: dict) -> str:
     for w in info.get("written", []):
         lines.append(f"  wrote {w}")
     return "\n".join(lines)
+
+
+def _work(game) -> dict:
+    """What one turn and one dialogue may compute (rdsl.semantics.work), beside the limits."""
+    from rdsl.semantics.work import DIALOGUE_LIMIT, TURN_LIMIT
+
+    w, max_turns = game.work, game.program.max_turns
+    return {**w.to_json(), "max_turns": max_turns, "dialogue": w.dialogue(max_turns),
+            "max_turns_within_limit": w.max_turns_within(), "limits": {"turn": TURN_LIMIT, "dialogue": DIALOGUE_LIMIT}}

@@ -14,12 +14,13 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from rdsl.compiler.game import CompiledGame
+from rdsl.semantics.work import DEFAULT_MAX_TURNS
 
 
 @dataclass(frozen=True)
 class Settings:
     dialogues: int = 10_000
-    max_turns: int = 100
+    max_turns: int = DEFAULT_MAX_TURNS
     alpha: float = 0.1
     alpha_decay: float = 1.0
     alpha_min: float = 0.0

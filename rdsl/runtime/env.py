@@ -27,6 +27,7 @@ from rdsl.runtime.beliefs import BeliefTracker
 from rdsl.runtime.draws import Draws
 from rdsl.runtime.evaluate import Context, GameRuntimeError
 from rdsl.runtime.interpreter import Interpreter
+from rdsl.semantics.work import WorkLimitError, dialogue_problem
 
 
 @dataclass(frozen=True)
@@ -49,6 +50,13 @@ class TurnRecord:
     recognitions: list[Recognition] = field(default_factory=list)
     perceived: list[int] = field(default_factory=list)
     reward: float = 0.0
+
+
+def check_max_turns(game: CompiledGame, max_turns: int) -> None:
+    """Refuse a max_turns whose dialogues could outlast the work limit (a signal waits for the dialogue's end)."""
+    problem = dialogue_problem(game.work, int(max_turns))
+    if problem is not None:
+        raise WorkLimitError(f"max_turns {int(max_turns):,}: {problem}")
 
 
 def parse_channels(game: CompiledGame, spec: str | None) -> frozenset[int]:
@@ -86,6 +94,7 @@ class DialogueEnv:
         self.mask_table = game.mask
         self.channels = channels if isinstance(channels, frozenset) else parse_channels(game, channels)
         self.max_turns = int(max_turns or game.program.max_turns)
+        check_max_turns(game, self.max_turns)
         # everything derived from the game is built once per game and shared: this object holds one dialogue
         self.run = run = Interpreter.of(game)
         self.trackers = {b.name: BeliefTracker(b, self.channels, net)

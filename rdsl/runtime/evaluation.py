@@ -33,6 +33,7 @@ import numpy as np
 
 from rdsl.compiler.game import CompiledGame, _atomic_write, file_hashes
 from rdsl.runtime.agent import QAgent, Settings
+from rdsl.runtime.env import check_max_turns
 from rdsl.runtime.evaluate import GameRuntimeError
 from rdsl.runtime.experiment import ci95
 
@@ -404,6 +405,8 @@ def _run(args, cli) -> int:
     if games is None:
         return EXIT_ERROR
     max_turns = args.max_turns or Settings.from_game(game).max_turns
+    for _, g in games:  # refused before any dialogue starts (a usage error)
+        check_max_turns(g, max_turns)
     seeds = list(range(args.seeds))
     jobs = args.jobs or os.cpu_count() or 1
     for _, g in games:

@@ -11,6 +11,7 @@ import io
 import json
 import math
 import multiprocessing as mp
+import os
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -110,11 +111,13 @@ Item = tuple[Settings, str, int] | tuple[Settings, str, int, int]
 _WORKER: dict = {}
 
 
-def _init_worker(game_dir: str | list[str], backend: str = "compiled") -> None:
-    """A pool worker: the game saved in `game_dir`, or each of several games (loaded when first used)."""
+def _init_worker(game_dir: str | list[str], backend: str = "compiled", marks: str | None = None) -> None:
+    """A pool worker: the game saved in `game_dir`, or each of several games (loaded when first used).
+    Each task it starts leaves a file in `marks`, so that the parent knows which tasks a dead worker held."""
     _WORKER["dirs"] = [game_dir] if isinstance(game_dir, str) else list(game_dir)
     _WORKER["games"] = {}
     _WORKER["backend"] = backend
+    _WORKER["marks"] = marks
 
 
 def _worker_game(k: int) -> CompiledGame:
@@ -131,6 +134,8 @@ def _unpack(item: Item) -> tuple[int, Settings, str, int]:
 
 def _run_item(indexed: tuple[int, Item]) -> tuple[int, Outcome]:
     i, item = indexed
+    if _WORKER.get("marks"):
+        (Path(_WORKER["marks"]) / str(i)).write_text(str(os.getpid()))
     k, settings, condition, seed = _unpack(item)
     return i, train_task(_worker_game(k), settings, condition, seed, _WORKER["backend"])
 
@@ -163,12 +168,11 @@ def run_local(game: CompiledGame | list[CompiledGame], items: list[Item], jobs: 
 
     `game` may be a list of games, each item naming its own by index (its fourth element).
     Workers load the compiled games saved to a temporary folder: no recompilation, no pickled
-    objects of ours. A task that raises becomes a failed Outcome; a worker process that dies
-    fails the tasks it left unfinished, and the others are kept.
+    objects of ours. A task that raises becomes a failed Outcome. When a worker process dies, the
+    finished tasks are kept, those that had not started run in a new pool, and each that had started
+    runs again alone: it fails only if its worker dies again.
     """
     import tempfile
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-    from concurrent.futures.process import BrokenProcessPool
 
     games = [game] if isinstance(game, CompiledGame) else list(game)
     order = list(range(len(items))) if order is None else order
@@ -192,26 +196,68 @@ def run_local(game: CompiledGame | list[CompiledGame], items: list[Item], jobs: 
         for k, g in enumerate(games):
             dirs.append(str(Path(tmp) / str(k)) if len(games) > 1 else tmp)
             g.save(dirs[-1])
-        pool = ProcessPoolExecutor(min(jobs, max(1, len(items))), mp_context=mp.get_context("spawn"),
-                                   initializer=_init_worker, initargs=(dirs if len(games) > 1 else tmp, backend))
+        marks = Path(tmp) / "started"
+        marks.mkdir()
+        passes = _Passes(items, (dirs if len(games) > 1 else tmp, backend, str(marks)), marks, done)
+        pending = list(order)
+        while pending:
+            held, unstarted = passes.run(pending, jobs)
+            if not held and unstarted == pending:  # workers that die before they start anything
+                for i in unstarted:
+                    done(i, Outcome(error="the worker processes died before they could start it"))
+                break
+            for i in held:  # alone, one at a time: a task whose worker dies again is the one that killed it
+                again, not_begun = passes.run([i], 1)
+                if again:
+                    done(i, Outcome(error=WORKER_DIED))
+                unstarted += not_begun
+            pending = unstarted
+    return [out[i] for i in range(len(items))]
+
+
+WORKER_DIED = "the worker process running it died, and again when it ran alone (killed, or out of memory)"
+
+
+class _Passes:
+    """Pools of spawned workers over a run's items: each pass runs some items in a fresh pool. When a worker
+    dies (the OOM killer, a kill -9), the pool is lost: a pass then says which of its items had started
+    and not finished, and which had not started, so that only the former are suspects."""
+
+    def __init__(self, items: list[Item], initargs: tuple, marks: Path, done: Callable[[int, Outcome], None]):
+        self.items, self.initargs, self.marks, self.done = items, initargs, marks, done
+
+    def run(self, indices: list[int], jobs: int) -> tuple[list[int], list[int]]:
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+        from concurrent.futures.process import BrokenProcessPool
+
+        for i in indices:
+            (self.marks / str(i)).unlink(missing_ok=True)
+        pool = ProcessPoolExecutor(min(jobs, len(indices)), mp_context=mp.get_context("spawn"),
+                                   initializer=_init_worker, initargs=self.initargs)
+        finished, broken = set(), False
         try:
-            futures = {pool.submit(_run_item, (i, items[i])): i for i in order}
+            futures = {pool.submit(_run_item, (i, self.items[i])): i for i in indices}
             for f in as_completed(futures):
-                i = futures[f]
                 try:
                     _, outcome = f.result()
                 except BrokenProcessPool:
-                    outcome = Outcome(error="the worker process died (killed, or out of memory)")
+                    broken = True
+                    continue
                 except Exception as e:  # an outcome that could not come back
                     outcome = Outcome(error=f"{type(e).__name__}: {e}")
-                done(i, outcome)
+                finished.add(futures[f])
+                self.done(futures[f], outcome)
         except BaseException:  # Ctrl-C, SIGTERM: no worker may go on computing for nobody
             for process in list(getattr(pool, "_processes", {}).values()):
                 process.terminate()
             pool.shutdown(wait=False, cancel_futures=True)
             raise
         pool.shutdown()
-    return [out[i] for i in range(len(items))]
+        if not broken:
+            return [], []
+        rest = [i for i in indices if i not in finished]
+        held = [i for i in rest if (self.marks / str(i)).exists()]
+        return held, [i for i in rest if i not in held]
 
 
 def _kernel_runs(game: CompiledGame) -> bool:

@@ -35,6 +35,7 @@ import numpy as np
 
 from rdsl.compiler.game import CompiledGame, _atomic_write
 from rdsl.runtime.agent import Settings
+from rdsl.runtime.env import check_max_turns
 from rdsl.runtime.experiment import INTERRUPTED, Outcome, ci95, describe, prepare, run_local, train_task, window_means
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE = 0, 1, 2
@@ -669,6 +670,8 @@ def _run(args, cli) -> int:
     # with --dialogues and the combination's values over it
     settings = [dataclasses.replace(Settings.from_game(games[v], dialogues=args.dialogues), **combo)
                 for combo in combos for v in range(len(variants))]
+    for k, s in enumerate(settings):  # a grid of max_turns is refused before any run starts (a usage error)
+        check_max_turns(games[k % len(variants)], s.max_turns)
     items = [(settings[t.group], t.condition, t.seed, t.variant) for t in tasks]
     dialogues = {g: s.dialogues for g, s in enumerate(settings)}
 

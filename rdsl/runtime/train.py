@@ -17,7 +17,7 @@ import numpy as np
 from rdsl.compiler.game import CompiledGame, _atomic_write, _npz_bytes, file_hashes
 from rdsl.runtime.agent import QAgent, Settings
 from rdsl.runtime.draws import Draws
-from rdsl.runtime.env import DialogueEnv
+from rdsl.runtime.env import DialogueEnv, check_max_turns
 from rdsl.runtime.evaluate import GameRuntimeError
 from rdsl.semantics.check import LEARNING_SETTINGS
 
@@ -79,6 +79,7 @@ def train(game: CompiledGame, settings: Settings, seed: int = 0, channels: str =
 
     `backend` "compiled" runs the game's numba kernel where it can (`rdsl.runtime.native`), else
     the interpreter; "interp" always the interpreter. Both give the same bytes for the same seed."""
+    check_max_turns(game, settings.max_turns)  # a dialogue's work is bounded, so a signal waits a bounded time
     if backend == "compiled":
         from rdsl.runtime.native import kernel_for
 

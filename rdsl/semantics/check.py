@@ -13,6 +13,7 @@ from typing import Any
 from rdsl.diagnostics import Diagnostic, RdslError, suggest
 from rdsl.semantics import domains as D
 from rdsl.semantics import ir as I
+from rdsl.semantics import work
 from rdsl.semantics.expressions import KIND_WORDS, Scope, StmtChecker, show_value
 from rdsl.semantics.model import (
     Act, BeliefSpec, ChannelSpec, Field, Form, Model, Predicate,
@@ -802,4 +803,26 @@ def check_program(program: Program) -> tuple[Model, list[Diagnostic]]:
     except RecursionError:
         raise RdslError(checker.diags + [Diagnostic("error", "the file nests too deeply to check",
                                                     A.Span(program.path, 1, 1, 1, 2), code="limit")]) from None
+    _work_limits(checker, model)
     return model, checker.diags
+
+
+def _work_limits(checker: Checker, model: Model) -> None:
+    """A turn and a dialogue within the limits of rdsl.semantics.work (signals wait for a dialogue's end)."""
+    bound = work.bound(model)
+    games = checker._items(A.GameDecl)
+    place = bound.heaviest if bound.heaviest != A.NOWHERE else (
+        games[0].span if games else A.Span(checker.program.path, 1, 1, 1, 2))
+    problem = work.turn_problem(bound)
+    if problem is not None:
+        checker.error(place, problem, "Ctrl-C and SIGTERM wait for the dialogue they arrive in to end: "
+                      "loop over shorter sequences", code="limit")
+    else:
+        settings = [s for d in checker._items(A.LearningDecl) for s in d.settings if s.name == "max_turns"]
+        max_turns = int(settings[-1].value) if settings else work.DEFAULT_MAX_TURNS
+        problem = work.dialogue_problem(bound, max_turns)
+        if problem is not None:
+            checker.error(settings[-1].span if settings else place, problem,
+                          "Ctrl-C and SIGTERM wait for the dialogue they arrive in to end", code="limit")
+    if any(d.is_error for d in checker.diags):
+        raise RdslError(checker.diags)

@@ -32,7 +32,7 @@ from numba.core.errors import NumbaWarning
 from rdsl.compiler.game import CompiledGame
 from rdsl.runtime.agent import QAgent, Settings
 from rdsl.runtime.draws import BLOCK, Draws
-from rdsl.runtime.env import DialogueEnv, describe_fields, parse_channels
+from rdsl.runtime.env import DialogueEnv, check_max_turns, describe_fields, parse_channels
 from rdsl.runtime.evaluate import GameRuntimeError, magnitude
 from rdsl.runtime.native import codegen, support, template
 from rdsl.runtime.native.codegen import E_FIELDS, SAID_CAPACITY, SIM_FIELDS, Unsupported
@@ -403,6 +403,7 @@ class Kernel:
 
     def _drive(self, start: "_Start", settings: Settings, channels: str, table, progress, should_stop):
         """The kernel's calls for dialogues start.first .. settings.dialogues - 1."""
+        check_max_turns(self.game, settings.max_turns)
         lay = self.layout
         for a, b in lay.betas:  # the streams the interpreter binds at its first reset, in its order
             start.env_rng.beta_sampler(a, b)
