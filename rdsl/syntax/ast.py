@@ -603,10 +603,41 @@ class LearningDecl:
     span: Span = _span()
 
 
+# ----------------------------------------------- published results to compare with
+@dataclass(frozen=True)
+class RefCondition:
+    """A condition of the experiment: `joint`, a channel, or a set of channels `{a, b}`."""
+
+    channels: tuple[str, ...]  # ("joint",) for `joint`; one name for a channel; `{a, b}` as written
+    written_as_set: bool = False
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class RefFigure:
+    """`A - B = FIGURE`: A's last window less B's; `A: last - first = FIGURE`: A's last less its first."""
+
+    minuend: RefCondition
+    subtrahend: RefCondition | None  # None for `A: last - first`
+    figure: Expr
+    note: str | None
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class ReferenceDecl:
+    """`reference NAME "SOURCE" { … }`: published figures the game's experiment is compared with."""
+
+    name: str
+    source: str
+    figures: tuple[RefFigure, ...]
+    span: Span = _span()
+
+
 Item = Union[
     GameDecl, ImportDecl, DomainDecl, PredicateDecl, FormDecl, GoalDecl, ActDecl,
     AllowDecl, ConstDecl, TableDecl, VarDecl, RuleDecl, UserModel, ChannelDecl, BeliefDecl,
-    RewardDecl, LearningDecl,
+    RewardDecl, LearningDecl, ReferenceDecl,
 ]
 
 

@@ -460,6 +460,8 @@ class _Formatter:
             self.reward(it)
         elif isinstance(it, A.LearningDecl):
             self.learning(it)
+        elif isinstance(it, A.ReferenceDecl):
+            self.reference(it)
         else:  # pragma: no cover - a new kind of item needs a case here
             raise TypeError(f"cannot format {type(it).__name__}")
 
@@ -740,6 +742,26 @@ class _Formatter:
                 text += f" min {signed(s.minimum)}"
             entries.append((text, _start(s.span)))
         self._one_item_block("learning", entries, lg.span)
+
+    def reference(self, r: A.ReferenceDecl) -> None:
+        """The figures' `=` aligned; a figure that is a number keeps its sign, `+` included."""
+        pairs = [reference_pair(f) for f in r.figures]
+        width = max((len(p) for p in pairs), default=0)
+        entries = []
+        for f, p in zip(r.figures, pairs):
+            figure = f"+{number(f.figure.value)}" if isinstance(f.figure, A.Num) else expr(f.figure)
+            note = f" {quote(f.note)}" if f.note is not None else ""
+            entries.append((f"{p.ljust(width)} = {figure}{note}", _start(f.span)))
+        self._one_item_block(f"reference {r.name} {quote(r.source)}", entries, r.span)
+
+
+def reference_pair(f: A.RefFigure) -> str:
+    def side(c: A.RefCondition) -> str:
+        return "{" + ", ".join(c.channels) + "}" if c.written_as_set else c.channels[0]
+
+    if f.subtrahend is None:
+        return f"{side(f.minuend)}: last - first"
+    return f"{side(f.minuend)} - {side(f.subtrahend)}"
 
 
 def _in_source_order(entries: list[tuple[str, tuple[int, int] | None]]) -> list:

@@ -827,6 +827,36 @@ class _ToAst(Transformer):
                 minimum = v
         return A.Setting(str(c[0]), c[1], decay, minimum, self._s(meta))
 
+    # -- published results
+    def reference_decl(self, meta, c):
+        return A.ReferenceDecl(str(c[0]), _unquote(c[1]), tuple(c[2:]), self._s(meta))
+
+    def reference_entry(self, meta, c):
+        pair, rest = c[0], [x for x in c[1:] if not (isinstance(x, Token) and x.type == "PLUS")]
+        note = _unquote(rest[1]) if len(rest) > 1 else None
+        return A.RefFigure(pair[0], pair[1], rest[0], note, self._s(meta))
+
+    def ref_between(self, meta, c):
+        return (c[0], c[2])
+
+    def ref_within(self, meta, c):
+        return (c[0], None)
+
+    def ref_glued(self, meta, c):
+        name = str(c[0])
+        parts = name.split("-")
+        raise RdslError([Diagnostic(
+            "error", f"'{name}' is one name (a name may hold a hyphen): write spaces around '-'",
+            _tok_span(self.path, c[0]), f"write '{parts[0]} - {'-'.join(parts[1:])}'" if len(parts) > 1
+            else "a figure compares two conditions: 'A - B = FIGURE', or 'A: last - first = FIGURE'",
+            code="syntax")])
+
+    def ref_named(self, meta, c):
+        return A.RefCondition((str(c[0]),), False, self._s(meta))
+
+    def ref_set(self, meta, c):
+        return A.RefCondition(tuple(c[0]), True, self._s(meta))
+
     def setting_decay(self, meta, c):
         return ("decay", c[0])
 
