@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from rdsl.compiler.game import CompiledGame, build_space
-from rdsl.compiler.parameters import parameters, structure_hash
+from rdsl.compiler.parameters import parameters, structure_hash, without_references
 from rdsl.compiler.program import lower
 from rdsl.compiler.statespace import MAX_AMBIGUOUS, StateSpaceError, StateSpaceTooLarge
 from rdsl.diagnostics import Diagnostic, RdslError
@@ -88,7 +88,8 @@ def compile_program(program: Program, *, budget: int = DEFAULT_STATE_BUDGET, ver
     if any(d.is_error for d in out):
         raise RdslError(out)
     mask.setflags(write=False)
-    structure = structure_hash(parameters(program.items, program.sources.texts), program.sources.texts)
+    texts = program.sources.texts
+    structure = structure_hash(parameters(program.items, texts), texts, program.items)
     game = CompiledGame(model, source_hash(program, unbind), mask, tuple(d.to_json() for d in out if not d.is_error),
                         _with_unbind(structure, unbind))
     object.__setattr__(game, "_space", space)
@@ -99,10 +100,11 @@ def compile_program(program: Program, *, budget: int = DEFAULT_STATE_BUDGET, ver
 def source_hash(program: Program, unbind: tuple[str, ...] = ()) -> str:
     """The content hash that policies carry: every source text in import order, and the fields unbound.
 
-    File names are left out, so the hash does not depend on how the path was typed.
+    File names are left out, so the hash does not depend on how the path was typed, and so are the
+    `reference` declarations (published figures to compare with, which change nothing that is learned).
     """
     h = hashlib.sha256()
-    for text in program.sources.texts.values():
+    for text in without_references(program.items, program.sources.texts).values():
         h.update(text.encode("utf-8"))
         h.update(b"\0")
     for label in sorted(unbind):

@@ -30,7 +30,7 @@ FORMAT_VERSION = 2  # 2: expressions are typed nodes with their spans
 # Only these types may be rebuilt from a file: loading never instantiates anything else.
 _TYPES = {cls.__name__: cls for cls in (
     M.Field, M.Predicate, M.Act, M.Form, M.Variable, M.Rule, M.UserSpec, M.ChannelSpec,
-    M.ObserveSpec, M.NodeDef, M.BeliefSpec, M.RewardSpec, M.Model,
+    M.ObserveSpec, M.NodeDef, M.BeliefSpec, M.RewardSpec, M.Model, M.Reference, M.ReferenceFigure,
     D.EnumDomain, D.RangeDomain, D.SeqDomain, Span, *I.NODE_TYPES,
     P.Program, P.Handler, P.Rules, P.User, P.Distribution, P.Channel, P.Becomes, P.ActReward, P.Reward, P.FormIndex, P.Setting,
 )}
@@ -80,6 +80,11 @@ class CompiledGame:
     @property
     def name(self) -> str:
         return self.model.name
+
+    @property
+    def references(self) -> tuple[M.Reference, ...]:
+        """The published results the game declares it should be compared with (`reference` blocks)."""
+        return self.model.references
 
     @property
     def form_names(self) -> tuple[str, ...]:

@@ -20,6 +20,7 @@ comments, the layout and every other number."""
 
 from __future__ import annotations
 
+import bisect
 import functools
 import hashlib
 import math
@@ -156,15 +157,46 @@ def rewrite(sources: dict[str, str], changes: dict[A.Span, str]) -> dict[str, st
     return out
 
 
-def structure_hash(params: Iterable[Parameter], sources: dict[str, str]) -> str:
-    """The game's texts with the simulator's literals left out: equal for two games that differ
-    only in their channels' errors and confidences and their user model's coherence and weights."""
-    masked = rewrite(sources, {p.span: "#" for p in params if p.simulator and p.literal})
+def structure_hash(params: Iterable[Parameter], sources: dict[str, str], items: Iterable[A.Item] = ()) -> str:
+    """The game's texts with the simulator's literals and the `reference` declarations of `items` left
+    out: equal for two games that differ only in their channels' errors and confidences, their user
+    model's coherence and weights, and the published figures they are compared with."""
+    edits = {p.span: "#" for p in params if p.simulator and p.literal}
+    masked = rewrite(sources, {**edits, **reference_edits(items, sources)})
     h = hashlib.sha256(b"rdsl-structure 1\0")
     for text in masked.values():
         h.update(text.encode("utf-8"))
         h.update(b"\0")
     return h.hexdigest()
+
+
+def reference_edits(items: Iterable[A.Item], sources: dict[str, str]) -> dict[A.Span, str]:
+    """Each `reference` declaration replaced by nothing, with the comments inside it, the full-line
+    comments just above it and the blank space before them: a file with a reference block reads as
+    the same file without it."""
+    edits = {}
+    for item in items:
+        if isinstance(item, A.ReferenceDecl):
+            text = sources[item.span.file]
+            start = _range(item.span, text)[0]
+            while True:  # the comment lines right above it introduce it: they go with it
+                above = text[:start].rstrip(" \t")
+                if not above.endswith("\n"):
+                    break
+                head = text.rfind("\n", 0, len(above) - 1) + 1
+                if not text[head:len(above)].lstrip().startswith(("//", "#")):
+                    break
+                start = head
+            start = len(text[:start].rstrip())
+            line = bisect.bisect_right(_offsets(text), start)
+            column = start - _offsets(text)[line - 1] + 1
+            edits[A.Span(item.span.file, line, column, item.span.end_line, item.span.end_column)] = ""
+    return edits
+
+
+def without_references(items: Iterable[A.Item], sources: dict[str, str]) -> dict[str, str]:
+    """The texts as they would be without their `reference` declarations (what the source hash covers)."""
+    return rewrite(sources, reference_edits(items, sources))
 
 
 # ---------------------------------------------------------------- values

@@ -19,6 +19,7 @@ from rdsl.semantics.model import (
     Act, BeliefSpec, ChannelSpec, Field, Form, Model, Predicate,
     RewardSpec, Rule, Table, UserSpec, Variable,
 )
+from rdsl.semantics.references import check_references
 from rdsl.semantics.tables import check_table
 from rdsl.semantics.templates import check_template, template_names
 from rdsl.syntax import ast as A
@@ -100,6 +101,7 @@ class Checker:
         reward = self._reward(stmts)
         learning = self._learning()
         self._templates()
+        references = check_references(self)  # rdsl.semantics.references: published figures, never learned
         if any(d.is_error for d in self.diags):
             raise RdslError(self.diags)
         return Model(
@@ -108,7 +110,7 @@ class Checker:
             system_acts=tuple(self.acts["system"]), user_acts=tuple(self.acts["user"]), allowed=allowed,
             consts=tuple(self.consts.items()), variables=tuple(self.variables.values()), rules=rules,
             user=user, channels=channels, beliefs=beliefs, reward=reward, learning=learning,
-            act_spans=tuple(self.act_spans["system"]), goal_span=goal_span,
+            act_spans=tuple(self.act_spans["system"]), goal_span=goal_span, references=references,
         )
 
     # -- domains

@@ -141,6 +141,32 @@ class RewardSpec:
 
 
 @dataclass(frozen=True)
+class ReferenceFigure:
+    """A published figure: `minuend`'s `windows[0]` less `subtrahend`'s `windows[1]`, paired by seed.
+
+    Conditions are named canonically: "joint" for every channel, otherwise the channels' names in
+    the order the game declares them, joined by "," (rdsl.semantics.references.condition_name)."""
+
+    minuend: str
+    subtrahend: str
+    windows: tuple[str, str]  # ("last", "last") for `A - B`; ("last", "first") for `A: last - first`
+    figure: float
+    note: str | None = None
+    span: Span = field(default=NOWHERE, compare=False)
+
+
+@dataclass(frozen=True)
+class Reference:
+    """`reference NAME "SOURCE" { … }`: what a game's experiment is compared with. It takes no part in
+    learning: the program, the kernel and the hashes leave it out (docs/language.md, section 19)."""
+
+    name: str
+    source: str
+    figures: tuple[ReferenceFigure, ...]
+    span: Span = field(default=NOWHERE, compare=False)
+
+
+@dataclass(frozen=True)
 class Model:
     name: str
     title: str
@@ -162,3 +188,4 @@ class Model:
     learning: tuple[tuple[str, tuple[float, float | None, float | None]], ...]
     act_spans: tuple[Span, ...] = field(default=(), compare=False)  # system acts, for warnings
     goal_span: Span = field(default=NOWHERE, compare=False)
+    references: tuple[Reference, ...] = ()  # published results to compare the experiment with
