@@ -187,6 +187,14 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("-o", "--output", type=_name, metavar="FILE", help="default: DIR/report.html")
     rp.add_argument("--json", action="store_true")
     rp.set_defaults(face="rdsl.faces.report")
+
+    ls = sub.add_parser("lsp", help="a language server for editors, over stdio (needs rdsl[lsp]; docs/lsp.md)",
+                        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ls.add_argument("--max-states", type=_states, default=None, metavar="N",
+                    help="relational state budget of each check (default 10,000,000)")
+    ls.add_argument("--import-path", action="append", default=[], metavar="DIR",
+                    help="a folder imports may come from, besides each game's own folder tree; repeatable")
+    ls.set_defaults(face="rdsl.faces.lsp")
     for command in sub.choices.values():  # every command that reads a game reads its imports the same way
         if any(a.dest in ("file", "files") for a in command._actions):
             command.add_argument("--import-path", action="append", default=[], metavar="DIR",
