@@ -678,7 +678,8 @@ def cmd_experiment(args) -> int:
     finally:
         signal.signal(signal.SIGTERM, previous)
     seconds = time.perf_counter() - started
-    results = X.analyse(raw, args.window, settings.dialogues, seeds, conditions, failures)
+    results = X.analyse(raw, args.window, settings.dialogues, seeds, conditions, failures,
+                        X.references_for(game, conditions))  # the figures the game's `reference` blocks give
     if caught:
         results["complete"], results["interrupted"] = False, True
     results["game"] = game.name

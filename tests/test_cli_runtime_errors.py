@@ -111,7 +111,8 @@ def test_experiment_conditions_default_to_joint_and_each_channel(tmp_path):
     result = json.loads(r.stdout)
     assert result["condition_list"] == ["joint", "speech", "touch"]
     assert set(result["differences"]) == {"joint_minus_speech", "joint_minus_touch", "joint_last_minus_first"}
-    assert all(d["paper"] is None for d in result["differences"].values())  # not the paper's conditions
+    # the quiz declares no reference: no figures beside its differences, whatever its conditions are called
+    assert result["references"] == [] and all(d["references"] == [] for d in result["differences"].values())
     bad = rdsl("experiment", ROOT / "games" / "quiz.rdl", "--conditions", "joint,gesture", "--out", tmp_path)
     assert bad.returncode == 2 and "--conditions: unknown channel 'gesture'" in bad.stderr
 

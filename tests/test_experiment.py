@@ -59,6 +59,17 @@ def test_json_shape(runs):
     j, s = doc["conditions"]["joint"], doc["conditions"]["speech"]
     assert diffs["joint_minus_speech"]["mean"] == pytest.approx(j["last_mean"] - s["last_mean"])
     assert diffs["joint_last_minus_first"]["mean"] == pytest.approx(j["last_mean"] - j["first_mean"])
+    # beside each, the figure the game's `reference` block gives for that pair (games/arm_imitation.rdl)
+    from runtime_helpers import game
+
+    (paper,) = game("arm").references
+    assert doc["references"] == [{"name": "paper", "source": paper.source}]
+    figures = {(f.minuend, f.subtrahend, f.windows): f for f in paper.figures}
+    for d in diffs.values():
+        (ref,) = d["references"]
+        f = figures[(*d["conditions"], tuple(d["windows"]))]
+        assert ref == {"name": "paper", "source": paper.source, "figure": f.figure, "note": f.note}
+    assert sorted(r["figure"] for d in diffs.values() for r in d["references"]) == [9.4, 10.0, 13.0]
 
 
 def test_csv_rows(runs):

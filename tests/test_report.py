@@ -116,7 +116,9 @@ def test_experiment_tables_hold_the_conditions_and_the_papers_figures(runs):
     for c, info in results["conditions"].items():
         assert c in cells
         assert f"{info['last_mean']:.2f} [{info['last_ci95'][0]:.2f}, {info['last_ci95'][1]:.2f}]" in cells
-    for label, paper in (("joint − speech, last window", "+10.0"), ("joint − gesture, last window", "+13.0"),
+    # the figures the arm game's `reference paper` block declares, in a column named after it
+    assert cells[cells.index("difference") + 2] == "paper"
+    for label, paper in (("joint − speech, last window", "+10"), ("joint − gesture, last window", "+13"),
                          ("joint, last − first window", "+9.4")):
         i = cells.index(label)
         assert cells[i + 2] == paper

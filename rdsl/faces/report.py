@@ -24,6 +24,7 @@ from rdsl.faces import pictures
 
 EXIT_OK, EXIT_ERROR = 0, 1
 USAGE_FILE = "policy_usage.npz"
+# the labels of the differences of a results.json written before differences named their conditions
 DIFFERENCES = {"joint_minus_speech": "joint − speech, last window", "joint_minus_gesture": "joint − gesture, last window",
                "joint_last_minus_first": "joint, last − first window"}
 
@@ -148,10 +149,65 @@ def _ci(mean: float, ci: list[float], signed: bool = False) -> str:
     return f"{f.format(mean)} [{f.format(ci[0])}, {f.format(ci[1])}]"
 
 
-def _ordered(names) -> list:
-    """The paper's conditions (and differences) in the paper's order, then any others as they come."""
-    rank = {c: i for i, c in enumerate(("joint", "speech", "gesture", *DIFFERENCES))}
+def _ordered(names, order=()) -> list:
+    """In the run's own order (its condition_list), then, for files from before it was recorded, joint,
+    speech, gesture and their differences, then any others as they come."""
+    rank = {c: i for i, c in enumerate(dict.fromkeys((*order, "joint", "speech", "gesture", *DIFFERENCES)))}
     return sorted(names, key=lambda c: rank.get(c, len(rank)))
+
+
+def _difference_order(diffs: dict, order: list) -> list[str]:
+    """Differences between conditions in the run's order of conditions, then each last − first."""
+    rank = {c: i for i, c in enumerate(order)}
+
+    def key(k: str):
+        d = diffs[k]
+        if not isinstance(d.get("conditions"), list):
+            return (2, _ordered(diffs).index(k), 0)
+        a, b = (rank.get(c, len(rank)) for c in d["conditions"])
+        return (int(list(d.get("windows", ())) == ["last", "first"]), a, b)
+
+    return sorted(diffs, key=key)
+
+
+def _difference_label(k: str, d: dict) -> str:
+    if not isinstance(d.get("conditions"), list):
+        return DIFFERENCES.get(k, k)
+    a, b = d["conditions"]
+    return f"{a}, last − first window" if list(d.get("windows", ())) == ["last", "first"] else f"{a} − {b}, last window"
+
+
+def _figure(x) -> str:
+    return f"{float(x):+g}"
+
+
+def _differences_table(res: dict) -> dict | None:
+    """The paired differences with a column per reference that gives a figure for one of them (the game's
+    `reference` blocks); a results.json from before them has the paper's figures under "paper"."""
+    diffs = res.get("differences") or {}
+    order = _difference_order(diffs, [c for c in res.get("condition_list") or res["conditions"] if isinstance(c, str)])
+    if not order:
+        return None
+    figures = {k: {r["name"]: r for r in diffs[k].get("references") or ()} for k in order}
+    declared = list(res.get("references") or ())
+    if not any(figures.values()):  # a results.json from before references: the paper's figures, if any
+        figures = {k: {"the paper": {"figure": diffs[k]["paper"]}} if diffs[k].get("paper") is not None else {}
+                   for k in order}
+        declared = [{"name": "the paper"}]
+    given = {name for f in figures.values() for name in f}
+    columns = [r for r in declared if r["name"] in given]
+    columns += [{"name": n} for n in sorted(given - {r["name"] for r in columns})]
+    rows = [[_difference_label(k, diffs[k]), _ci(diffs[k]["mean"], diffs[k]["ci95"], signed=True)]
+            + [_figure(figures[k][r["name"]]["figure"]) if r["name"] in figures[k] else "—" for r in columns]
+            for k in order]
+    notes = []
+    for r in (r for r in columns if r.get("source")):
+        said = [f"{_difference_label(k, diffs[k])}: {figures[k][r['name']]['note']}" for k in order
+                if figures[k].get(r["name"], {}).get("note")]
+        notes.append(f"{r['name']}: {r['source']}" + (f" ({'; '.join(said)})" if said else "") + ".")
+    title = "Differences (paired by seed)" + (" beside the published figures" if columns else "")
+    return {"title": title, "head": ["difference", "ours", *(r["name"] for r in columns)],
+            "numeric": list(range(1, 2 + len(columns))), "rows": rows, "note": " ".join(notes)}
 
 
 def _settings_table(settings: dict) -> dict:
@@ -395,31 +451,27 @@ def experiment_page(folder: Path) -> Page:
     if not isinstance(res.get("conditions"), dict):
         raise ReportError(f"{folder / 'results.json'}: not the results of rdsl experiment (no conditions)")
     try:
-        conditions = {c: res["conditions"][c] for c in _ordered(res["conditions"])}
+        listed = [c for c in res.get("condition_list") or () if isinstance(c, str)]  # the run's order
+        conditions = {c: res["conditions"][c] for c in _ordered(res["conditions"], listed)}
         w = int(res["window"])
         page = Page("experiment", f"Experiment: {res.get('game', 'a game')}",
                     f"{int(res['dialogues']):,} training dialogues × {int(res['seeds'])} seeds per condition; "
                     f"windows of {w:,}; mean [95% confidence interval of the mean over seeds]")
         page.tables.append({
-            "title": "Section 4.3: average reward by where the beliefs come from",
+            "title": "Average reward by where the beliefs come from",
             "head": ["beliefs from", f"first {w:,}", f"last {w:,}", "robot turns per dialogue"], "numeric": [1, 2, 3],
             "rows": [[c, _ci(r["first_mean"], r["first_ci95"]), _ci(r["last_mean"], r["last_ci95"]),
                       f"{r['mean_turns']:.1f}"] for c, r in conditions.items()]})
-        diffs = res.get("differences") or {}
-        diffs = {k: diffs[k] for k in _ordered(diffs)}
-        if diffs:
-            page.tables.append({
-                "title": "Differences (paired by seed) beside the paper's figures",
-                "head": ["difference", "ours", "the paper"], "numeric": [1, 2],
-                "rows": [[DIFFERENCES.get(k, k), _ci(d["mean"], d["ci95"], signed=True),
-                          f"{d['paper']:+.1f}" if d.get("paper") is not None else "—"] for k, d in diffs.items()]})
+        differences = _differences_table(res)
+        if differences is not None:
+            page.tables.append(differences)
         page.details.append({
             "title": "Per seed", "head": ["beliefs from", "seed", f"first {w:,}", f"last {w:,}"], "numeric": [1, 2, 3],
             "rows": [[c, str(s["seed"]), f"{s['first_mean']:.2f}", f"{s['last_mean']:.2f}"]
                      for c, r in conditions.items() for s in r["seeds"]]})
         if isinstance(res.get("settings"), dict):
             page.details.append(_settings_table(res["settings"]))
-    except (KeyError, TypeError, ValueError, IndexError) as e:
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as e:
         raise ReportError(f"{folder / 'results.json'}: damaged results ({type(e).__name__}: {e})") from None
     curves = folder / "learning_curves.png"
     if curves.is_file():
@@ -436,7 +488,7 @@ def experiment_page(folder: Path) -> Page:
     if usage is not None:
         for i, r in enumerate(usage["meta"]["runs"]):
             groups.setdefault(r.get("condition") or r.get("channels") or "run", []).append(i)
-        groups = {g: groups[g] for g in _ordered(groups)}
+        groups = {g: groups[g] for g in _ordered(groups, listed)}
     _usage_parts(page, usage, groups, "summed over the condition's seeds")
     return page
 

@@ -23,9 +23,8 @@ from rdsl.compiler.game import CompiledGame, _atomic_write, file_hashes
 from rdsl.runtime.agent import Settings
 from rdsl.runtime.train import USAGE_FILE, reduce_trace, reduced_record, train, usage_npz
 
-# Section 4.3 of the paper, in the same units as our rewards (points out of 100).
-PAPER = {"joint_minus_speech": 10.0, "joint_minus_gesture": 13.0, "joint_last_minus_first": 9.4}
 CONDITIONS = ("joint", "speech", "gesture")
+BETWEEN, WITHIN = ("last", "last"), ("last", "first")  # which windows a difference compares
 
 
 def default_conditions(game: CompiledGame) -> tuple[str, ...]:
@@ -352,10 +351,42 @@ def window_means(rewards: np.ndarray, window: int) -> tuple[float, float]:
     return float(rewards[:w].mean()), float(rewards[-w:].mean())
 
 
+def references_for(game: CompiledGame, conditions: tuple[str, ...]) -> list[dict]:
+    """The game's `reference` declarations as `analyse` takes them: each with its name, its source and
+    the figures whose two conditions are among these (named as the experiment names them; a figure
+    of a condition that is not run is left out)."""
+    from rdsl.runtime.env import parse_channels
+    from rdsl.semantics.references import condition_name
+
+    channels = tuple(c.name for c in game.model.channels)
+    named: dict[str, str] = {}  # canonical name -> the first condition of the run that is it
+    for c in conditions:
+        try:
+            named.setdefault(condition_name({channels[i] for i in parse_channels(game, c)}, channels), c)
+        except ValueError:  # not a condition of this game: nothing to compare it with
+            continue
+    out = []
+    for ref in game.references:
+        figures = [{"conditions": [named[f.minuend], named[f.subtrahend]], "windows": list(f.windows),
+                    "figure": f.figure, "note": f.note}
+                   for f in ref.figures if f.minuend in named and f.subtrahend in named]
+        out.append({"name": ref.name, "source": ref.source, "figures": figures})
+    return out
+
+
+def difference_key(a: str, b: str, windows) -> str:
+    """`joint_minus_speech` (last windows), `joint_last_minus_first`."""
+    return f"{a}_last_minus_first" if tuple(windows) == WITHIN else f"{a}_minus_{b}"
+
+
 def analyse(raw: dict, window: int, dialogues: int, seeds: list[int], conditions: tuple[str, ...],
-            failures: list[dict] | None = None) -> dict:
+            failures: list[dict] | None = None, references: list[dict] | None = None) -> dict:
     """Means and CIs over the seeds that finished. A condition with no finished seed is left out
-    of `conditions`; `complete` is False whenever a task failed, and `failures` lists them."""
+    of `conditions`; `complete` is False whenever a task failed, and `failures` lists them.
+
+    The differences are joint less each other condition and joint's last window less its first, and
+    any other pair a reference (`references_for`) gives a figure for; each carries the figures of the
+    references that give one (`references`: name, source, figure, note), none when none does."""
     w = max(1, min(window, dialogues))
     failures = list(failures or [])
     per: dict[str, dict] = {}
@@ -373,28 +404,35 @@ def analyse(raw: dict, window: int, dialogues: int, seeds: list[int], conditions
             "mean_turns": float(turns.mean()),
             "seeds": [{"seed": s, "first_mean": float(f), "last_mean": float(l)} for s, f, l in zip(done, firsts, lasts)],
         }
-    diffs = {}
+    diffs: dict[str, dict] = {}
 
-    def paired(name, a, b, which_a="last_mean", which_b="last_mean"):
-        if a not in per or b not in per:
-            return
-        xa = {x["seed"]: x[which_a] for x in per[a]["seeds"]}
-        xb = {x["seed"]: x[which_b] for x in per[b]["seeds"]}
+    def paired(a: str, b: str, windows=BETWEEN) -> str | None:
+        name = difference_key(a, b, windows)
+        if name in diffs or a not in per or b not in per:
+            return name if name in diffs else None
+        xa = {x["seed"]: x[f"{windows[0]}_mean"] for x in per[a]["seeds"]}
+        xb = {x["seed"]: x[f"{windows[1]}_mean"] for x in per[b]["seeds"]}
         common = [s for s in seeds if s in xa and s in xb]  # paired by seed: only seeds both finished
         if not common:
-            return
+            return None
         m, lo, hi = ci95(np.array([xa[s] for s in common]) - np.array([xb[s] for s in common]))
-        diffs[name] = {"mean": m, "ci95": [lo, hi], "paper": PAPER.get(name) if paper_setup else None}
-
-    paper_setup = tuple(conditions) == CONDITIONS  # the paper's figures beside the paper's conditions only
+        diffs[name] = {"mean": m, "ci95": [lo, hi], "conditions": [a, b], "windows": list(windows), "references": []}
+        return name
 
     if "joint" in conditions:
         for c in conditions:
             if c != "joint":
-                paired(f"joint_minus_{c}", "joint", c)
-        paired("joint_last_minus_first", "joint", "joint", "last_mean", "first_mean")
+                paired("joint", c)
+        paired("joint", "joint", WITHIN)
+    for ref in references or ():
+        for f in ref["figures"]:
+            name = paired(*f["conditions"], tuple(f["windows"]))
+            if name is not None:
+                diffs[name]["references"].append({"name": ref["name"], "source": ref["source"],
+                                                  "figure": f["figure"], "note": f["note"]})
     return {"dialogues": dialogues, "seeds": len(seeds), "seed_list": seeds, "window": w,
             "conditions": per, "condition_list": list(conditions), "differences": diffs,
+            "references": [{"name": r["name"], "source": r["source"]} for r in references or ()],
             "complete": not failures, "failures": failures}
 
 
@@ -489,11 +527,37 @@ def table_text(results: dict) -> str:
         lines.append(f"INCOMPLETE: {len(failed)} run{'s' if len(failed) != 1 else ''} failed "
                      f"({', '.join(sorted({f['condition'] for f in failed}))}); the means are over the seeds that finished")
     if results["differences"]:
-        lines.append("")
-        lines.append(f"{'difference':28} {'ours':>24} {'paper':>7}")
-        for k, d in results["differences"].items():
-            ours = f"{d['mean']:+7.2f} [{d['ci95'][0]:+6.2f}, {d['ci95'][1]:+6.2f}]"
-            paper = f"{d['paper']:+.1f}" if d["paper"] is not None else ""
-            name = "joint: last − first" if k == "joint_last_minus_first" else f"joint − {k[len('joint_minus_'):]} (last)"
-            lines.append(f"{name:28} {ours:>24} {paper:>7}")
+        lines += [""] + difference_lines(results)
     return "\n".join(lines)
+
+
+def difference_label(key: str, d: dict) -> str:
+    """`joint − speech (last)`, `joint: last − first`."""
+    if "conditions" not in d:
+        return key
+    a, b = d["conditions"]
+    return f"{a}: last − first" if tuple(d["windows"]) == WITHIN else f"{a} − {b} (last)"
+
+
+def figure_text(x: float) -> str:
+    """A published figure as it is given: +10, +9.4, -1.25."""
+    return f"{x:+g}"
+
+
+def difference_lines(results: dict) -> list[str]:
+    """The differences, a column per reference that gives a figure for one of them, and each such
+    reference's source beneath."""
+    diffs = results["differences"]
+    given = {r["name"] for d in diffs.values() for r in d.get("references", ())}
+    columns = [r for r in results.get("references", ()) if r["name"] in given]
+    labels = {k: difference_label(k, d) for k, d in diffs.items()}
+    width = max([28] + [len(x) for x in labels.values()])
+    widths = [max(7, len(r["name"])) for r in columns]
+    lines = [f"{'difference':{width}} {'ours':>24}" + "".join(f" {r['name']:>{n}}" for r, n in zip(columns, widths))]
+    for k, d in diffs.items():
+        ours = f"{d['mean']:+7.2f} [{d['ci95'][0]:+6.2f}, {d['ci95'][1]:+6.2f}]"
+        figures = {r["name"]: figure_text(r["figure"]) for r in d.get("references", ())}
+        cells = "".join(f" {figures.get(r['name'], ''):>{n}}" for r, n in zip(columns, widths))
+        lines.append(f"{labels[k]:{width}} {ours:>24}{cells}".rstrip())
+    lines += [f"{r['name']}: {r['source']}" for r in columns]
+    return lines
