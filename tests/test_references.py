@@ -66,9 +66,12 @@ def compiled(tmp_path: Path, text: str, name: str = "three.rdl") -> CompiledGame
 
 # ------------------------------------------------------------------ the language
 def test_a_block_formats_to_aligned_figures_and_parses_back_the_same():
-    text = 'reference paper "A" {\n  joint-  speech=10 "n" // why\n  {b,a} - joint = -GAP\n  joint : last-first = 9.4\n}\n'
-    with pytest.raises(Exception):  # `joint-` glues to a name only without spaces: here it does not
-        parse_text("reference paper \"A\" { joint-speech = 1 }")
+    text = ('reference paper "A" {\n  joint-  speech=10 "n" // why\n  {b,a} - joint = -GAP\n'
+            '  joint : last-first = 9.4\n}\n')
+    from rdsl.diagnostics import RdslError
+
+    with pytest.raises(RdslError, match="'joint-speech' is one name"):  # a hyphen before a letter is a name's
+        parse_text('reference paper "A" { joint-speech = 1 }')
     out = format_text(text)
     assert out == ('reference paper "A" {\n'
                    '    joint - speech      = +10 "n"  // why\n'

@@ -121,7 +121,8 @@ class _References:
         if not self.channels:
             return "the game has no channels: its only condition is 'joint'"
         sets = ", or a set of them such as {" + ", ".join(self.channels[:2]) + "}" if len(self.channels) > 2 else ""
-        return f"the game's conditions are 'joint' (every channel) and each of its channels ({', '.join(self.channels)}){sets}"
+        listed = ", ".join(self.channels)
+        return f"the game's conditions are 'joint' (every channel) and each of its channels ({listed}){sets}"
 
     def figure(self, e: A.Expr) -> float | None:
         """The figure's value: a finite number, from literals and the game's constants."""
