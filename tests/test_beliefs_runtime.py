@@ -365,7 +365,7 @@ def numpy_star_reference(tracker, observations):
     ev = np.ones((spec.slots, k))
     seen = np.zeros(spec.slots, dtype=bool)
     for slot, channel, act, conf in observations:
-        node, value = tracker.routes[channel][act]
+        node, value, _ = tracker.routes[channel][act]
         target, cpt = tracker.lift[node]
         conf = np.array([conf])
         other = (1.0 - conf) / (len(cpt) - 1)

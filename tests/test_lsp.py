@@ -244,7 +244,8 @@ def test_definition_goes_to_the_declaration(lsp):
     (belief,) = locations(lsp, "definition", uri, spot(text, "belief(heard)", into=8))
     assert belief.uri == uri and belief.range.start == spot(text, "heard: Answers")
     (value,) = locations(lsp, "definition", uri, spot(text, "Question := robot-asked", into=17))  # in a hyphenated name
-    assert value.range.start == spot(text, "robot-asked") and value.range.end.character - value.range.start.character == 11
+    assert value.range.start == spot(text, "robot-asked")
+    assert value.range.end.character - value.range.start.character == len("robot-asked")
     (form,) = locations(lsp, "definition", uri, spot(text, "allow q06", into=7))
     assert form.range.start == spot(text, "q06 :=")
 
@@ -257,7 +258,8 @@ def test_references_find_every_use(lsp):
     assert len(every) == words(text, "next_q") == 5  # the template's {{ next_q }} too
     uses = locations(lsp, "references", uri, where, context=T.ReferenceContext(include_declaration=False))
     assert len(uses) == 4 and spot(text, "var next_q") not in [u.range.start for u in uses]
-    assert {text.split("\n")[r.range.start.line][r.range.start.character:r.range.end.character] for r in every} == {"next_q"}
+    lines = text.split("\n")
+    assert {lines[r.range.start.line][r.range.start.character:r.range.end.character] for r in every} == {"next_q"}
 
 
 # ---------------------------------------------------------------- rename
@@ -358,7 +360,7 @@ def test_document_symbols_outline_the_game(lsp):
     assert subgame.kind == T.SymbolKind.Struct and [c.name for c in subgame.children] == ["asker", "wish", "rounds"]
     lines = text.split("\n")
     for s in result:
-        if s.kind != T.SymbolKind.Event and s.name != "user model" and s.kind in (T.SymbolKind.Struct, T.SymbolKind.Class):
+        if s.kind in (T.SymbolKind.Struct, T.SymbolKind.Class, T.SymbolKind.Function, T.SymbolKind.Enum):
             r = s.selection_range
             assert lines[r.start.line][r.start.character:r.end.character] == s.name
             assert (s.range.start.line, s.range.start.character) <= (r.start.line, r.start.character)
@@ -440,3 +442,31 @@ def test_the_textmate_grammar_knows_every_keyword():
     words = set(re.findall(r'"([a-z]+)"', lark)) | set(re.findall(r"/(\w+)\(\?!", lark))  # and the word operators
     assert {"and", "or", "not", "in", "game", "allow"} <= words
     assert words <= listed, sorted(words - listed)
+
+
+# ---------------------------------------------------------------- the index, without the protocol
+@pytest.mark.parametrize("game", ["arm_imitation", "quiz", "wayfinding"])
+def test_the_index_finds_every_name_of_a_game(game, tmp_path):
+    """Every symbol renamed at once, from the index's occurrences alone: the game still compiles, to the
+    same forms, states and acts. A use the index missed would be an unknown name."""
+    from rdsl.faces.lsp.analysis import analyse
+
+    path = GAMES / f"{game}.rdl"
+    text = path.read_text(encoding="utf-8")
+    a = analyse(str(path), text)
+    assert a.game is not None and len(a.index.declared) > 40
+    assert not a.index.shared or game == "wayfinding"  # only a template's names are left out
+    new = {key: f"z{k}_{key[0]}" for k, key in enumerate(a.index.declared) if key not in a.index.shared}
+    lines = text.split("\n")
+    spots = sorted(((o.line, o.column, o.end, new[o.key]) for o in a.index.occurrences if o.key in new), reverse=True)
+    for line, column, end, name in spots:  # the last first, so each spot is where the index saw it
+        lines[line - 1] = lines[line - 1][: column - 1] + name + lines[line - 1][end - 1:]
+    renamed = "\n".join(lines)
+    assert all(re.search(rf"\b{name}\b", renamed) for name in new.values())  # each declaration, at least
+    out = tmp_path / f"{game}.rdl"
+    out.write_text(renamed, encoding="utf-8")
+    assert check(out)["ok"], check(out)["diagnostics"][:3]
+    after, before = shape(out), shape(path)
+    assert (after["states"], after["acts"]) == (before["states"], before["acts"])
+    assert [(c, s, len(allowed), g) for c, s, allowed, g in after["forms"]] == [
+        (c, s, len(allowed), g) for c, s, allowed, g in before["forms"]]

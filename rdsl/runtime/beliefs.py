@@ -46,13 +46,13 @@ class BeliefTracker:
         self.cards = {n.name: len(n.states) for n in spec.nodes}
         self.to_element = spec.to_element
         self.element_values = spec.element.values
-        # per enabled channel: act index -> (observed node, value index)
-        self.routes: dict[int, dict[int, tuple[str, int]]] = {}
-        for o in spec.observes:
+        # per enabled channel: act index -> (observed node, value index, the observe's index)
+        self.routes: dict[int, dict[int, tuple[str, int, int]]] = {}
+        for k, o in enumerate(spec.observes):
             if o.channel not in enabled_channels:
                 continue
             for act, value in zip(o.acts, o.values):
-                self.routes.setdefault(o.channel, {})[act] = (o.node, value)
+                self.routes.setdefault(o.channel, {})[act] = (o.node, value, k)
         self.nodes = [n.name for n in spec.nodes]
         self.node_index = {n: i for i, n in enumerate(self.nodes)}
         # the star shortcut keeps its evidence in Python lists: a slot has a handful of
@@ -102,33 +102,42 @@ class BeliefTracker:
             route = self.routes.get(channel, {}).get(act)
             if route is None or not 0 <= slot < self.slots:
                 continue
-            by_node.setdefault(route[0], []).append((slot, route[1], conf))
+            by_node.setdefault(route[0], []).append((slot, route[1], conf, False))
         used = 0
         for node, obs in by_node.items():
-            slots, values, conf = zip(*obs)
-            self.enter(node, slots, values, conf)
+            slots, values, conf, against = zip(*obs)
+            self.enter(node, slots, values, conf, against)
             used += len(obs)
         return used
 
-    def enter_groups(self, groups: dict[str, list[tuple[int, int, float]]]) -> None:
+    def enter_groups(self, groups: dict[str, list[tuple[int, int, float, bool]]]) -> None:
         """Routed recognitions, node by node in the dict's order (products of floats depend on
-        their order): node -> [(slot, value index, confidence)]."""
+        their order): node -> [(slot, value index, confidence, against)]."""
         for node, group in groups.items():
             if self.star is not None:
                 self._enter_star(node, group)
             else:
-                slots, values, confs = zip(*group)
-                self.enter(node, slots, values, confs)
+                slots, values, confs, against = zip(*group)
+                self.enter(node, slots, values, confs, against)
 
-    def enter(self, node: str, slots, values, confidences) -> None:
-        """Recognitions of one node, at once: slots, value indices and confidences side by side."""
+    def enter(self, node: str, slots, values, confidences, against=None) -> None:
+        """Recognitions of one node, at once: slots, value indices and confidences side by side.
+
+        A recognition of confidence c is evidence c on its value and (1 − c)/(k − 1) on each other
+        one; one `against` its value (a "no" to "did you say X?") is 1 − c on the value and c on each
+        other one, so it lowers the value whatever k is."""
+        if against is None:
+            against = [False] * len(slots)
         if self.star is not None:
-            self._enter_star(node, zip(slots, values, confidences))
+            self._enter_star(node, zip(slots, values, confidences, against))
             return
         k = self.cards[node]
         slots, values, conf = np.array(slots), np.array(values), np.array(confidences, dtype=float)
+        neg = np.array(against, dtype=bool)
         n = len(slots)
         other = (1.0 - conf) / (k - 1) if k > 1 else np.ones_like(conf)
+        other = np.where(neg, conf, other)
+        conf = np.where(neg, 1.0 - conf, conf)
         lifted = self.lift.get(node)
         if lifted is not None:
             target, cpt = lifted
@@ -152,8 +161,11 @@ class BeliefTracker:
         """`enter` on the star shortcut: the arithmetic of the arrays in `enter`, element by
         element, so both give equal floats."""
         k, rows, ev, tops = self.cards[node], self._rows.get(node), self._ev, self._tops
-        for slot, v, c in group:
-            o = (1.0 - c) / (k - 1) if k > 1 else 1.0
+        for slot, v, c, against in group:
+            if against:
+                o, c = c, 1.0 - c
+            else:
+                o = (1.0 - c) / (k - 1) if k > 1 else 1.0
             cur = ev[slot]
             if rows is not None:
                 d = c - o

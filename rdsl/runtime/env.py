@@ -291,7 +291,8 @@ class DialogueEnv:
         trackers, start_fns = self._trackers, self.run.belief_starts
         starts: list[int] | None = None  # evaluated once, and only if a recognition concerns a belief
         counters: list[list[int]] | None = None
-        pending: list[dict] | None = None  # per belief: node -> [(slot, value, confidence)], nodes in order of first use
+        pending: list[dict] | None = None  # per belief: node -> [(slot, value, confidence, against)], in order of use
+        clauses: list | None = None
         perceived, confidences = [], []
         random, integers, plans = self.rng.random, self.rng.integers, self._plans
         for pos, u in enumerate(said):
@@ -311,6 +312,14 @@ class DialogueEnv:
                         starts = [int(f(ctx)) if f is not None else 0 for f in start_fns]
                         counters = [[0] * len(self.run.program.channels) for _ in trackers]
                         pending = [{} for _ in trackers]
+                        clauses = self._clauses()
+                    value, against = target[1], False
+                    if clauses is not None:
+                        gate, value_of = clauses[b][target[2]]
+                        if not gate:  # `observe … when`: no evidence, and no slot taken
+                            continue
+                        if value_of is not None:
+                            value, against = value_of, True
                     row = counters[b]
                     slot = starts[b] + row[ci]
                     row[ci] += 1
@@ -318,7 +327,7 @@ class DialogueEnv:
                         group = pending[b].get(target[0])
                         if group is None:
                             group = pending[b][target[0]] = []
-                        group.append((slot, target[1], conf))
+                        group.append((slot, value, conf, against))
                 if conf > best_conf:
                     best, best_conf = heard, conf
             perceived.append(best)
@@ -342,6 +351,7 @@ class DialogueEnv:
         starts: list[int] | None = None
         counters: list[list[int]] = []
         pending: list[dict] = []
+        clauses: list | None = None
         best: dict[int, tuple[int, float]] = {}
         for h in heard:
             if rec is not None:
@@ -355,10 +365,18 @@ class DialogueEnv:
                     starts = [int(f(ctx)) if f is not None else 0 for f in start_fns]
                     counters = [[0] * len(self.run.program.channels) for _ in trackers]
                     pending = [{} for _ in trackers]
+                    clauses = self._clauses()
+                value, against = target[1], False
+                if clauses is not None:
+                    gate, value_of = clauses[b][target[2]]
+                    if not gate:
+                        continue
+                    if value_of is not None:
+                        value, against = value_of, True
                 slot = starts[b] + counters[b][h.channel]
                 counters[b][h.channel] += 1
                 if 0 <= slot < tracker.slots:
-                    pending[b].setdefault(target[0], []).append((slot, target[1], h.confidence))
+                    pending[b].setdefault(target[0], []).append((slot, value, h.confidence, against))
             if h.position not in best or h.confidence > best[h.position][1]:
                 best[h.position] = (h.heard, h.confidence)
         for tracker, groups in zip(trackers, pending):
@@ -369,6 +387,16 @@ class DialogueEnv:
         if rec is not None:
             rec.perceived = perceived
         return perceived
+
+    def _clauses(self) -> list | None:
+        """Per belief and observe, at the turn's first recognition for a belief: (its guard holds, the node
+        state its `against` names or None); None when no observe has either."""
+        run = self.run
+        if not run.clauses_matter:
+            return None
+        ctx = self.ctx
+        return [[(when is None or bool(when(ctx)), None if against is None else against[1][against[0](ctx)])
+                 for when, against in row] for row in run.observe_clauses]
 
     def _locate(self) -> None:
         """The current form, state id and whether the goal holds; the first two need only the

@@ -17,6 +17,7 @@ from rdsl.compiler.game import CompiledGame
 from rdsl.compiler.networks import CompiledNetwork, belief_network
 from rdsl.compiler.program import PERFECT, Handler, Program, reads_user_variables
 from rdsl.runtime.evaluate import Compiler, _constant, located
+from rdsl.semantics.ir import FieldValue
 
 _BUILT: dict[int, "Interpreter"] = {}
 _LOCK = threading.Lock()
@@ -61,6 +62,9 @@ class Interpreter:
             for a in item.acts:
                 (self.system_rewards if item.side == "system" else self.user_rewards)[a].append(f)
         self.belief_starts = [self._expr(b.start) for b in p.beliefs]
+        # per belief, per observe: (guard or None, `against` value -> node state index, or None)
+        self.observe_clauses = [[(self._expr(o.when), self._against(o)) for o in b.observes] for b in p.beliefs]
+        self.clauses_matter = any(w is not None or a is not None for row in self.observe_clauses for w, a in row)
         self.reward_reads_user = reads_user_variables(p)
         self.networks = [CompiledNetwork.from_spec(belief_network(b)) for b in p.beliefs]
         self.carriers: list[list[int]] = [[] for _ in p.user_acts]
@@ -70,6 +74,14 @@ class Interpreter:
         self.mask_rows = game.mask.tolist()  # indexed once per turn: lists beat numpy there
         self._index_forms()
         self._plans: dict[tuple[frozenset[int], bool], list] = {}
+
+    def _against(self, o) -> tuple | None:
+        """`observe … against X`: X's expression, and its value's index among the node's states."""
+        if o.against is None:
+            return None
+        fields, variables = self.program.fields, {v.name: v for v in self.program.variables}
+        dom = fields[o.against.field].domain if isinstance(o.against, FieldValue) else variables[o.against.name].domain
+        return self._expr(o.against), dict(zip(dom.values, o.against_states))
 
     def _expr(self, node, rule=None):
         """A guard, reward or belief start: an expression that is a place of its own for errors."""

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from itertools import product
 from typing import TYPE_CHECKING
 
 from rdsl.diagnostics import suggest
 from rdsl.semantics import domains as D
+from rdsl.semantics import ir as I
 from rdsl.semantics.expressions import eval_const
 from rdsl.semantics.model import BeliefSpec, NodeDef, ObserveSpec
 from rdsl.syntax import ast as A
@@ -94,6 +96,14 @@ def check_belief(c: "Checker", b: A.BeliefDecl) -> BeliefSpec | None:
         acts, binds = c.match_acts("user", o.pattern, binding=True)
         values = []
         for i, env in zip(acts, binds):
+            if o.against is not None:  # the value comes from `against`, not from the act
+                if env:
+                    c.error(o.pattern.span, "an observation with 'against' binds no variable: the value it speaks "
+                            f"against is '{_text(o.against)}'", code="belief")
+                    ok = False
+                    break
+                values.append(0)
+                continue
             if len(env) != 1:
                 c.error(o.pattern.span, "an observation pattern binds exactly one variable: the observed value", code="belief")
                 ok = False
@@ -110,6 +120,8 @@ def check_belief(c: "Checker", b: A.BeliefDecl) -> BeliefSpec | None:
             if missing:
                 c.warning(o.span, f"channel '{o.channel}' does not carry {', '.join(missing[:3])}: this observation never happens", code="belief")
             observes.append(ObserveSpec(o.node, names.index(o.channel), tuple(acts), tuple(values)))
+            bound = {name for env in binds for name, _ in env}
+            c.observe_clauses.append((b.name, len(observes) - 1, o, states[o.node], bound))
 
     if b.estimate is None:
         c.error(b.span, f"belief '{b.name}' needs 'estimate NODE'", code="belief")
@@ -230,3 +242,60 @@ def _find_cycle(parents: dict[str, tuple[str, ...]]) -> list[str] | None:
             if found:
                 return found
     return None
+
+
+def lower_observe_clauses(c: "Checker", stmts, beliefs: tuple[BeliefSpec, ...]) -> tuple[BeliefSpec, ...]:
+    """The observations' guards (`when`, a truth value of the state) and `against` values (a variable or
+    field whose every value is a state of the node), once expressions can be lowered."""
+    by_name = {b.name: list(b.observes) for b in beliefs}
+    for belief, k, o, states, bound in c.observe_clauses:
+        if belief not in by_name:
+            continue
+        spec = by_name[belief][k]
+        seen = sorted({e.id for e in _names(o.when)} & bound)
+        if seen:
+            c.error(o.when.span, f"an observation's guard reads the game's state, not the observed value '{seen[0]}'",
+                    "it decides whether a recognition counts before its value is entered", code="belief")
+        elif o.when is not None:
+            when = stmts.expr(o.when, set())
+            if stmts.typed("an observation's guard", [(when, "bool", o.when.span)]):
+                spec = replace(spec, when=when)
+        if o.against is not None:
+            against = stmts.expr(o.against, set())
+            dom = stmts.domain_of(against) if isinstance(against, (I.Var, I.FieldValue)) else None
+            if against == I.INVALID:
+                pass
+            elif not isinstance(dom, D.EnumDomain):
+                c.error(o.against.span, "'against' takes a variable or predicate field over an enumeration, whose "
+                        f"value the recognition speaks against; '{_text(o.against)}' is not one", code="belief")
+            else:
+                missing = [v for v in dom.values if v not in states]
+                if missing:
+                    c.error(o.against.span, f"'{_text(o.against)}' can be '{missing[0]}', which is not a state of "
+                            f"node '{o.node}'", code="unknown-value")
+                else:
+                    spec = replace(spec, against=against, against_states=tuple(states.index(v) for v in dom.values))
+        by_name[belief][k] = spec
+    return tuple(replace(b, observes=tuple(by_name[b.name])) for b in beliefs)
+
+
+def _text(e) -> str:
+    from rdsl.syntax.format import expr
+
+    return expr(e)
+
+
+def _names(e) -> list:
+    """The bare names in an expression (none for no expression)."""
+    if e is None:
+        return []
+    out, stack = [], [e]
+    while stack:
+        x = stack.pop()
+        if isinstance(x, A.Name):
+            out.append(x)
+        elif hasattr(x, "__dataclass_fields__"):
+            for f in x.__dataclass_fields__:
+                v = getattr(x, f)
+                stack.extend(v if isinstance(v, tuple) else [v])
+    return out

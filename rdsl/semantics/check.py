@@ -14,6 +14,7 @@ from rdsl.diagnostics import Diagnostic, RdslError, suggest
 from rdsl.semantics import domains as D
 from rdsl.semantics import ir as I
 from rdsl.semantics import work
+from rdsl.semantics.beliefs import lower_observe_clauses
 from rdsl.semantics.expressions import KIND_WORDS, Scope, StmtChecker, show_value
 from rdsl.semantics.model import (
     Act, BeliefSpec, ChannelSpec, Field, Form, Model, Predicate,
@@ -52,6 +53,7 @@ class Checker:
         self.channels: list[ChannelSpec] = []
         self.belief_names: list[str] = []
         self._belief_starts: dict[str, A.Expr | None] = {}
+        self.observe_clauses: list = []  # (belief, observe index, Observe, node states): guards lowered later
 
     # ------------------------------------------------------------ reporting
     def error(self, span: A.Span, message: str, hint: str | None = None, code: str = "") -> None:
@@ -95,6 +97,7 @@ class Checker:
             replace(b, start=stmts.expr(self._belief_starts[b.name], set())) if self._belief_starts.get(b.name) else b
             for b in beliefs
         )
+        beliefs = lower_observe_clauses(self, stmts, beliefs)
         rules = self._rules(stmts)
         self._robot_side(rules, beliefs)
         user = self._user(stmts)

@@ -108,7 +108,10 @@ class ObserveSpec:
     node: str
     channel: int
     acts: tuple[int, ...]
-    values: tuple[int, ...]  # for each act, the index of its argument among the node's states
+    values: tuple[int, ...]  # for each act, the index of its argument among the node's states (0 with `against`)
+    when: IR | None = None  # the guard: a recognition is no evidence while it is false
+    against: IR | None = None  # a variable or field: the recognition is evidence against its value
+    against_states: tuple[int, ...] = ()  # per value of `against`'s domain, its index among the node's states
 
 
 @dataclass(frozen=True)

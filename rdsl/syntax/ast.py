@@ -537,6 +537,8 @@ class Observe:
     channel: str
     pattern: ActPattern
     span: Span = _span()
+    against: "Expr | None" = None  # negative evidence: the recognition speaks against this value
+    when: "Expr | None" = None  # a guard: no evidence while it is false
 
 
 @dataclass(frozen=True)

@@ -680,7 +680,7 @@ class _Formatter:
             parts.append((n.span, lambda n=n, given=given: self.cpt(f"node {n.name}: {domain(n.domain)}{given} = ", n.cpt,
                                                                   n.span)))
         for o in b.observes:
-            parts.append((o.span, lambda o=o: self.line(1, f"observe {o.node} from {o.channel} {pattern(o.pattern)}")))
+            parts.append((o.span, lambda o=o: self.line(1, _observe(o))))
         if b.estimate is not None:
             parts.append((b.estimate_span, lambda: self.line(1, f"estimate {b.estimate}")))
         for ch in b.chains:
@@ -774,3 +774,9 @@ def _in_source_order(entries: list[tuple[str, tuple[int, int] | None]]) -> list:
 
 def distribution(d: A.Distribution) -> str:
     return f"{d.name}({', '.join(coerced(v) for v in d.params)})"
+
+
+def _observe(o: A.Observe) -> str:
+    against = f" against {expr(o.against)}" if o.against is not None else ""
+    when = f" when {expr(o.when)}" if o.when is not None else ""
+    return f"observe {o.node} from {o.channel} {pattern(o.pattern)}{against}{when}"

@@ -763,7 +763,15 @@ class _ToAst(Transformer):
         return ("node", A.BeliefNode(str(name), domain, parents, rest[-1], self._s(meta)), self._s(meta))
 
     def belief_observe(self, meta, c):
-        return ("observe", A.Observe(str(c[0]), str(c[1]), c[2], self._s(meta)), self._s(meta))
+        extra = dict(x for x in c[3:] if isinstance(x, tuple))
+        return ("observe", A.Observe(str(c[0]), str(c[1]), c[2], self._s(meta), against=extra.get("against"),
+                                     when=extra.get("when")), self._s(meta))
+
+    def observe_against(self, meta, c):
+        return ("against", c[0])
+
+    def observe_when(self, meta, c):
+        return ("when", c[0])
 
     def belief_estimate(self, meta, c):
         return ("estimate", str(c[0]), _tok_span(self.path, c[0]))

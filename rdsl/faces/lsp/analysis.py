@@ -202,8 +202,10 @@ def _hover_var(a: Analysis, key: tuple) -> str | None:
     if not decls:
         return None
     d = decls[0]
-    text = _code(f"var {d.name}: {F.domain(d.domain)} = {F.expr(d.init)}")
-    users = [v for v in (a.game.model.variables if a.game is not None else ()) if v.name == d.name and v.owner == "user"]
+    init = f" = {F.expr(d.init)}" if d.init is not None else ""
+    text = _code(f"var {d.name}: {F.domain(d.domain)}{init}")
+    variables = a.game.model.variables if a.game is not None else ()
+    users = [v for v in variables if v.name == d.name and v.owner == "user"]
     return text + ("\n\nknown to the simulated user only" if users else "")
 
 
@@ -368,9 +370,11 @@ def symbols(a: Analysis) -> list[Symbol]:
 
 def _named(index: Index, key: tuple, node, kind: str, detail: str, children=()) -> Symbol | None:
     occ = next((o for o in index.definitions(key) if _inside(o, node.span)), None)
-    if occ is None:
+    span = node.span
+    if occ is None and span not in index.written.get(key, ()):
         return None
-    return Symbol(key[-1], kind, detail, node.span, (occ.line, occ.column, occ.end), [c for c in children if c])
+    where = (occ.line, occ.column, occ.end) if occ else (span.line, span.column, span.column)  # a template writes it
+    return Symbol(key[-1], kind, detail, span, where, [c for c in children if c])
 
 
 def _inside(o: Occurrence, span: A.Span) -> bool:
@@ -441,13 +445,15 @@ _WORDS = {"domain": "domain", "predicate": "predicate", "form": "form", "const":
 
 def target(a: Analysis, file: str, line: int, column: int) -> Occurrence:
     """The symbol a rename at this position renames."""
-    if a.index is None:
+    if a is None or a.index is None:
         raise Refused("the game does not parse; fix its syntax first")
     occ = a.index.at(file, line, column)
     if occ is None:
         raise Refused("there is no name of the game here to rename")
     if occ.key not in a.index.declared:
         raise Refused(f"'{occ.name}' is not declared in this game, so it cannot be renamed")
+    if occ.key in a.index.shared:
+        raise Refused(f"'{occ.name}' is written once for several names (by a template); rename it by hand")
     return occ
 
 

@@ -12,8 +12,9 @@ from rdsl.faces.lsp.server import RdslServer, RequestRefused, _located, _Lines, 
 _COMPLETION_KINDS = {
     "predicate": T.CompletionItemKind.Struct, "field": T.CompletionItemKind.Field, "form": T.CompletionItemKind.Class,
     "act": T.CompletionItemKind.Function, "value": T.CompletionItemKind.EnumMember, "domain": T.CompletionItemKind.Enum,
-    "const": T.CompletionItemKind.Constant, "var": T.CompletionItemKind.Variable, "belief": T.CompletionItemKind.Variable,
-    "channel": T.CompletionItemKind.Module, "node": T.CompletionItemKind.Property, "keyword": T.CompletionItemKind.Keyword,
+    "const": T.CompletionItemKind.Constant, "var": T.CompletionItemKind.Variable,
+    "belief": T.CompletionItemKind.Variable, "channel": T.CompletionItemKind.Module,
+    "node": T.CompletionItemKind.Property, "keyword": T.CompletionItemKind.Keyword,
 }
 _SYMBOL_KINDS = {
     "game": T.SymbolKind.File, "domain": T.SymbolKind.Enum, "predicate": T.SymbolKind.Struct,
@@ -68,7 +69,9 @@ def _navigation(ls: RdslServer) -> None:
         a, occ, _ = await _under_cursor(ls, params)
         if occ is None:
             return None
-        return [_located(ls, a, o.file, o.line, o.column, o.end) for o in a.index.definitions(occ.key)] or None
+        found = [_located(ls, a, o.file, o.line, o.column, o.end) for o in a.index.definitions(occ.key)]
+        written = [_located(ls, a, s.file, s.line, s.column, s.column) for s in a.index.written.get(occ.key, ())]
+        return found + written or None  # a template's declaration: where the template writes it
 
     @ls.feature(T.TEXT_DOCUMENT_REFERENCES)
     async def references(ls: RdslServer, params: T.ReferenceParams):
@@ -116,7 +119,7 @@ def _editing(ls: RdslServer) -> None:
     async def prepare_rename(ls: RdslServer, params: T.PrepareRenameParams):
         a, _, lines = await _under_cursor(ls, params)
         try:
-            occ = X.target(a, a.path, *lines.cursor(params.position))
+            occ = X.target(a, a.path if a else "", *lines.cursor(params.position) if a else (0, 0))
         except X.Refused as e:
             raise RequestRefused(str(e)) from None
         return T.PrepareRenamePlaceholder(lines.range(occ.line, occ.column, occ.end), occ.name)
@@ -125,6 +128,8 @@ def _editing(ls: RdslServer) -> None:
     async def rename(ls: RdslServer, params: T.RenameParams):
         a, _, lines = await _under_cursor(ls, params)
         try:
+            if a is None:
+                raise X.Refused("the file is still being checked; try again")
             edits = await ls.run(X.rename, a, a.path, *lines.cursor(params.position), params.new_name)
         except X.Refused as e:
             raise RequestRefused(str(e)) from None

@@ -100,6 +100,8 @@ class Index:
 
     occurrences: list[Occurrence] = field(default_factory=list)
     declared: dict[tuple, list] = field(default_factory=dict)  # key -> [(declaring node, its item)]
+    shared: set[tuple] = field(default_factory=set)  # symbols not written as themselves everywhere (templates)
+    written: dict[tuple, list] = field(default_factory=dict)  # such a symbol's declarations: their spans
     _by_key: dict[tuple, list[Occurrence]] = field(default_factory=dict)
     _by_file: dict[str, list[Occurrence]] = field(default_factory=dict)
 
@@ -142,7 +144,7 @@ class _Walker:
         self.texts = texts
         self._tokens: dict[str, _Tokens] = {}
         self.index = Index()
-        self._seen: set[tuple] = set()
+        self._seen: dict[tuple, tuple] = {}  # (file, line, column) -> the key found there
         self.domains = {i.name: i.domain for i in items if isinstance(i, A.DomainDecl)}
         self.predicates = {i.name: i for i in items if isinstance(i, A.PredicateDecl)}
         self.consts = {i.name for i in items if isinstance(i, (A.ConstDecl, A.TableDecl))}
@@ -166,15 +168,25 @@ class _Walker:
         if not span.line:
             return None
         tok = self.tokens(span.file).find(name, after or _start(span), before or _stop(span))
-        if tok is None:
+        if tok is None:  # made by a template (`Inform{S}`, or S standing for a list's row): not renamed
+            self.index.shared.add(key)
+            if decl:
+                self.index.written.setdefault(key, []).append(span)
+                self.index.declared.setdefault(key, []).append((node, owner))
             return None
-        spot = (span.file, tok.line, tok.column)
-        if spot not in self._seen:
-            self._seen.add(spot)
-            self.index.add(Occurrence(key, span.file, tok.line, tok.column, tok.end, decl))
+        self.record(Occurrence(key, span.file, tok.line, tok.column, tok.end, decl))
         if decl:
             self.index.declared.setdefault(key, []).append((node, owner))
         return tok
+
+    def record(self, occ: Occurrence) -> None:
+        """Each spot once; a spot two symbols are found at is text that writes both (a template's)."""
+        spot = (occ.file, occ.line, occ.column)
+        if spot not in self._seen:
+            self._seen[spot] = occ.key
+            self.index.add(occ)
+        elif self._seen[spot] != occ.key:
+            self.index.shared.update((self._seen[spot], occ.key))
 
     def declare(self, key: tuple, node, span: A.Span, owner=None, after=None) -> Token | None:
         return self.emit(key, span, key[-1], after=after, decl=True, node=node, owner=owner)
@@ -258,10 +270,7 @@ class _Walker:
             if key[0] == "value":
                 continue
             column = tok.column + m.start(1)
-            spot = (a.span.file, tok.line, column)
-            if spot not in self._seen:
-                self._seen.add(spot)
-                self.index.add(Occurrence(key, a.span.file, tok.line, column, column + len(name)))
+            self.record(Occurrence(key, a.span.file, tok.line, column, column + len(name)))
 
 
 def _children(w: _Walker, e, local, scope) -> None:

@@ -19,7 +19,7 @@ from pygls.exceptions import JsonRpcException
 from pygls.lsp.server import LanguageServer
 from pygls.uris import from_fs_path, to_fs_path
 
-from rdsl.diagnostics import Diagnostic, RdslError
+from rdsl.diagnostics import Diagnostic
 from rdsl.faces.lsp import analysis as X
 
 DELAY = 0.25  # seconds after the last change before a check starts
@@ -115,7 +115,8 @@ class RdslServer(LanguageServer):
         if state.task is not None and not state.task.done():
             state.task.cancel()  # only ever cancelled while it waits: a running check finishes
         state.version = doc.version
-        state.task = asyncio.ensure_future(self._check(uri, doc.version, doc.source, self.delay if delay is None else delay))
+        wait = self.delay if delay is None else delay
+        state.task = asyncio.ensure_future(self._check(uri, doc.version, doc.source, wait))
         return state.task
 
     async def _check(self, uri: str, version, text: str, delay: float) -> X.Analysis:

@@ -67,6 +67,9 @@ class Layout:
         for t in env._trackers:
             if t.star is None:
                 raise Unsupported(f"the belief '{t.spec.name}' is not star-shaped (its network runs on the interpreter)")
+            if any(o.when is not None or o.against is not None for o in t.spec.observes):
+                raise Unsupported(f"the guarded or negative observations of belief '{t.spec.name}' (observe … when, "
+                                  "against): they run on the interpreter")
         self._plans(env)
         self._beliefs(env)
         self._forms(env)
