@@ -192,6 +192,10 @@ class _Walker:
         return self.emit(key, span, key[-1], after=after, decl=True, node=node, owner=owner)
 
     # -- what a name means
+    def locals(self, scope) -> frozenset:
+        """The local names a rule's (or response's, or observation's) patterns bind."""
+        return frozenset(k[2] for k in self.index.declared if k[0] == "local" and k[1] == scope)
+
     def enum_values(self, d, seen: frozenset = frozenset()) -> set[str]:
         if isinstance(d, A.EnumDomain):
             return set(d.values)
@@ -449,7 +453,7 @@ def _rule(w: _Walker, r: A.RuleDecl) -> None:
     if isinstance(r.trigger, A.TriggerAct):
         for p in r.trigger.patterns:
             w.pattern(p, r.trigger.side, scope)
-    local = frozenset(k[2] for k in w.index.declared if k[0] == "local" and k[1] == scope)
+    local = w.locals(scope)
     w.expr(r.when, local, scope)
     w.block(r.body, local, scope)
 
@@ -459,7 +463,7 @@ def _responds(w: _Walker, responses) -> None:
         scope = _scope(r.span)
         for p in r.patterns:
             w.pattern(p, "system", scope)
-        local = frozenset(k[2] for k in w.index.declared if k[0] == "local" and k[1] == scope)
+        local = w.locals(scope)
         w.expr(r.when, local, scope)
         w.block(r.body, local, scope)
 
@@ -490,7 +494,11 @@ def _belief(w: _Walker, b: A.BeliefDecl) -> None:
     for o in b.observes:
         tok = w.emit(("node", b.name, o.node), o.span, o.node)
         w.emit(("channel", o.channel), o.span, o.channel, after=(tok.line, tok.end) if tok else None)
-        w.pattern(o.pattern, "user", _scope(o.span))
+        scope = _scope(o.span)
+        w.pattern(o.pattern, "user", scope)
+        local = w.locals(scope)
+        for guard in (getattr(o, "against", None), getattr(o, "when", None)):  # `against EXPR`, `when EXPR`
+            w.expr(guard, local, scope)
     if b.estimate is not None:
         w.emit(("node", b.name, b.estimate), b.estimate_span, b.estimate)
     for c in b.chains:
