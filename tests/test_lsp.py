@@ -47,10 +47,15 @@ class Session:
         self.loop = asyncio.new_event_loop()
         self.client = LanguageClient("rdsl-tests", "0")
         self.published: dict[str, T.PublishDiagnosticsParams] = {}
-        self.client.feature(T.TEXT_DOCUMENT_PUBLISH_DIAGNOSTICS)(lambda ls, p: self.published.__setitem__(p.uri, p))
+        self.counts: dict[str, int] = {}  # publications per document
+        self.client.feature(T.TEXT_DOCUMENT_PUBLISH_DIAGNOSTICS)(lambda ls, p: self._published(p))
         self.capabilities = self.run(self._start()).capabilities
         self.client.initialized(T.InitializedParams())
         self.versions: dict[str, int] = {}
+
+    def _published(self, p: T.PublishDiagnosticsParams) -> None:
+        self.published[p.uri] = p
+        self.counts[p.uri] = self.counts.get(p.uri, 0) + 1
 
     async def _start(self):
         await self.client.start_io(sys.executable, "-X", "importtime", "-c", START, str(self.stderr),
@@ -79,10 +84,11 @@ class Session:
             T.VersionedTextDocumentIdentifier(self.versions[uri], uri), [change]))
         return self.versions[uri]
 
-    def diagnostics(self, uri: str) -> list[T.Diagnostic]:
-        """The diagnostics published for the document's latest version."""
+    def diagnostics(self, uri: str, after: int = 0) -> list[T.Diagnostic]:
+        """The diagnostics published for the document's latest version (and after `after` publications)."""
         async def published():
-            while (p := self.published.get(uri)) is None or p.version != self.versions[uri]:
+            while ((p := self.published.get(uri)) is None or p.version != self.versions[uri]
+                   or self.counts[uri] <= after):
                 await asyncio.sleep(0.02)
             return list(p.diagnostics)
         return self.run(published())
@@ -202,6 +208,26 @@ def test_columns_are_utf16_units(lsp):
     (d,) = lsp.diagnostics(uri)
     assert check(path)["diagnostics"][0]["column"] == 30  # characters
     assert (d.range.start.line, d.range.start.character, d.range.end.character) == (6, 31, 36)  # UTF-16 units
+
+
+def test_imports_are_followed_and_read_as_the_editor_has_them(lsp):
+    lib = "domain Mood = {calm, excited}\npredicate Feeling = Mood\n"
+    main = ('import "mood_lib.rdl"\ngame moods\nf1 := Feeling(calm)\nf2 := Feeling(excited)\n'
+            'system Soothe() "There."\nallow f1, f2: Soothe()\non system Soothe() { Feeling := calm }\n')
+    lib_uri, lib_path = lsp.open("mood_lib.rdl", lib)
+    main_uri, main_path = lsp.open("moods.rdl", main)
+    assert lsp.diagnostics(main_uri) == []
+    (there,) = locations(lsp, "definition", main_uri, spot(main, "Feeling(calm)"))
+    assert there.uri == lib_uri and there.range.start == spot(lib, "Feeling")
+    changes = rename(lsp, main_uri, spot(main, "Feeling := calm"), "Mind")
+    assert sorted(changes) == sorted([lib_uri, main_uri])
+    assert words(applied(main, changes[main_uri]), "Mind") == 3 and "predicate Mind" in applied(lib, changes[lib_uri])
+    seen = lsp.counts[main_uri]
+    lsp.change(lib_uri, lib.replace("= Mood", "= Moood"))  # unsaved: the importer is checked with it
+    d = next(d for d in lsp.diagnostics(main_uri, after=seen) if d.related_information)
+    assert d.range.start == T.Position(0, 0) and d.message.startswith("mood_lib.rdl:2:21: unknown domain 'Moood'")
+    assert d.related_information[0].location.uri == lib_uri and lib_path.read_text() == lib
+    assert d.related_information[0].location.range.start == spot(lib.replace("= Mood", "= Moood"), "Moood")
 
 
 # ---------------------------------------------------------------- hover
