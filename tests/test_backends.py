@@ -19,7 +19,8 @@ from rdsl.runtime.train import train, write_outputs
 ROOT = Path(__file__).resolve().parent.parent
 GAMES = sorted(ROOT.glob("games/*.rdl")) + [ROOT / "docs" / "tutorial" / "colours.rdl"] + \
     sorted(ROOT.glob("tests/games/*.rdl"))
-INTERPRETED = {"chained.rdl": "is not star-shaped", "colour_check.rdl": "observe … when, against"}  # games the compiled backend hands to the interpreter, and why
+# games the compiled backend hands to the interpreter, and why
+INTERPRETED = {"chained.rdl": "is not star-shaped", "colour_check.rdl": "observe … when, against"}
 DIALOGUES = {"arm_imitation.rdl": 300}
 OUTPUTS = ("policy.npz", "curve.csv", "summary.json", "policy_usage.npz")
 
