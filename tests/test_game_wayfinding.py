@@ -1,6 +1,7 @@
 """The wayfinding game (games/wayfinding.rdl): it compiles to the documented state space,
 learns with its own learning block, beats a uniformly random policy, learns to confirm
-explicitly at low confidence and not at high confidence, and trains from the command line."""
+explicitly at low confidence and not at high confidence, and trains from the command line.
+(tests/test_template_expansion.py checks that its templates make the game it was written out as.)"""
 
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ ROOT = Path(__file__).resolve().parent.parent
 GAME = ROOT / "games" / "wayfinding.rdl"
 SEED = 0
 WINDOW = 1000
+SLOTS = ("Destination", "Time", "Mode")  # the list Slots, in the order the slots are filled
 
 
 @pytest.fixture(scope="module")
@@ -43,7 +45,8 @@ def test_compiles_without_warnings(compiled):
     game, warnings = compiled
     assert warnings == []
     assert game.space.n_states == 39
-    assert [f.name for f in game.model.forms] == [f"l{i:02d}" for i in range(1, 13)]
+    per_slot = [f"{kind}_{slot}" for slot in SLOTS for kind in ("asking", "deciding", "confirming")]
+    assert [f.name for f in game.model.forms] == ["greeting", *per_slot, "routing", "done"]
     labels = [a.label for a in game.model.system_acts]
     for slot in ("Destination", "Time", "Mode"):
         assert f"ExplicitConfirm({slot})" in labels
@@ -74,7 +77,7 @@ def test_confirms_explicitly_when_unsure_and_not_when_sure(compiled, run):
         values = run.agent.values(state, i)
         return labels[run.agent.allowed[i][int(np.argmax(values))]]
 
-    for form in ("l03", "l06", "l09"):
+    for form in (f"deciding_{slot}" for slot in SLOTS):
         for conf in (0.2, 0.3, 0.4):
             assert best(form, conf).startswith("ExplicitConfirm"), (form, conf, best(form, conf))
         assert not best(form, 0.9).startswith("ExplicitConfirm"), (form, best(form, 0.9))
@@ -108,7 +111,7 @@ def test_becomes_items_pay_what_the_per_act_items_paid(compiled):
     compiled, _ = compiled
     text = GAME.read_text(encoding="utf-8")
     start = text.index("    // a slot settled on a wrong value")
-    end = text.index("}\n", start)
+    end = text.index("\n}\n", start) + 1  # the reward block's closing brace
     old, _, _ = compile_file(GAME, text=text[:start] + PER_ACT_ITEMS + text[end:])
     assert len(old.model.reward.acts) == 8 and not old.model.reward.becomes
     assert len(compiled.model.reward.becomes) == 3 and not compiled.model.reward.acts

@@ -56,8 +56,16 @@ class ParameterError(Exception):
 
 
 def parameters(items: Iterable[A.Item], sources: dict[str, str]) -> tuple[Parameter, ...]:
-    """Every named number of a game's items (imports included), in the order of the text."""
-    return tuple(_params(tuple(items), sources))
+    """Every named number of a game's items (imports included), in the order of the text. A literal in a
+    template is one literal of the text, named once (by its first instance): setting it sets it in all."""
+    seen: set[tuple[str, int, int]] = set()
+    out = []
+    for p in _params(tuple(items), sources):
+        place = (p.span.file, p.span.line, p.span.column)
+        if place not in seen:
+            seen.add(place)
+            out.append(p)
+    return tuple(out)
 
 
 def _params(items: tuple[A.Item, ...], sources: dict[str, str]) -> Iterator[Parameter]:
@@ -92,11 +100,11 @@ def _chooses(user: A.UserModel) -> Iterator[A.Choose]:
     """The user model's `choose` statements in the order of the text (nested ones after their parent)."""
     bodies: list[tuple] = [r.body for r in user.notices] + [r.body for r in user.responses]
     bodies += [user.otherwise or (), user.on_start]
-    found = []
+    found = {}  # by place: a template's instances share their text, so one `choose` of the text is one
     for body in bodies:
-        found.extend(_walk_chooses(body))
-    found.sort(key=lambda c: (c.span.file, c.span.line, c.span.column))
-    yield from found
+        for c in _walk_chooses(body):
+            found.setdefault((c.span.file, c.span.line, c.span.column), c)
+    yield from (found[k] for k in sorted(found))
 
 
 def _walk_chooses(body) -> Iterator[A.Choose]:

@@ -253,6 +253,9 @@ class Checker:
             dom = self.domain(v.domain, v.name if not isinstance(v.domain, A.DomainRef) else v.domain.name)
             if dom is None:
                 continue
+            if v.init is None:  # `var x: D` starts at D's first value, as a predicate field does
+                self.variables[v.name] = Variable(v.name, dom, dom.value(0), owner)
+                continue
             try:
                 init = eval_const(v.init, self.consts)
             except ValueError as e:

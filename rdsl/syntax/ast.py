@@ -9,20 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Union
 
-
-@dataclass(frozen=True)
-class Span:
-    file: str
-    line: int
-    column: int
-    end_line: int
-    end_column: int
-
-    def __str__(self) -> str:
-        return f"{self.file}:{self.line}:{self.column}"
-
-
-NOWHERE = Span("<none>", 0, 0, 0, 0)
+from rdsl.source import NOWHERE, Span  # noqa: F401 (below the syntax stage, for diagnostics; re-exported)
 
 
 def _span() -> Span:
@@ -341,7 +328,7 @@ class TableDecl:
 class VarDecl:
     name: str
     domain: DomainExpr
-    init: Expr
+    init: Expr | None  # None: `var x: D` starts at the first value of D
     span: Span = _span()
 
 
@@ -636,10 +623,68 @@ class ReferenceDecl:
     span: Span = _span()
 
 
+# ------------------------------------------------------------ templates
+# Written once, expanded at compile time for every row of a list (rdsl/syntax/expand.py), so that
+# the checker sees ordinary declarations; the formatter prints them as written.
+@dataclass(frozen=True)
+class ListDecl:
+    """`list NAME = [ROW, …]`: the rows a template is written over, each one name or a tuple of names."""
+
+    name: str
+    rows: tuple[tuple[str, ...], ...]
+    span: Span = _span()
+    row_spans: tuple[Span, ...] = field(default=(), compare=False, repr=False)
+
+
+@dataclass(frozen=True)
+class Over:
+    """`V, W in LIST [before|after|except X]`: the rows a template or a fold runs over, and the names
+    that stand for a row's columns."""
+
+    names: tuple[str, ...]
+    list: str
+    relation: str | None = None  # "before" | "after" | "except"
+    anchor: str | None = None  # a variable of an enclosing template over the same list
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class Template:
+    """`for OVER { … }`: the body once for every row. It holds what the place it stands in holds:
+    declarations, `respond` or `on system` items of the user model, reward items, or statements."""
+
+    over: Over
+    body: tuple
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class TemplateIf:
+    """`if V.first { … } else { … }` (`V.last`, `not …`) in a template: decided for each row."""
+
+    var: str
+    test: str  # "first" | "last"
+    negated: bool
+    then: tuple
+    orelse: tuple
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class Fold:
+    """`all OVER: PART` or `any OVER: PART`: PART once per row, joined by ∧, `and` or `,` (all), or by
+    ∨, `or` or `|` (any). PART is a formula, an expression or an act pattern."""
+
+    kind: str  # "all" | "any"
+    over: Over
+    body: object
+    span: Span = _span()
+
+
 Item = Union[
     GameDecl, ImportDecl, DomainDecl, PredicateDecl, FormDecl, GoalDecl, ActDecl,
     AllowDecl, ConstDecl, TableDecl, VarDecl, RuleDecl, UserModel, ChannelDecl, BeliefDecl,
-    RewardDecl, LearningDecl, ReferenceDecl,
+    RewardDecl, LearningDecl, ReferenceDecl, ListDecl, Template, TemplateIf,
 ]
 
 

@@ -20,6 +20,9 @@ The canonical style is the style of games/arm_imitation.rdl:
 * comma lists (predicate fields, `allow` acts, `carries`) that pass 100 columns
   continue under their first element, and an assignment of a long `if … then …
   else if …` breaks before each `else`;
+* templates (`list`, `for … in LIST { … }`, `if S.last { … }`, `all …: …`) print as written, not
+  expanded; a template whose body is one declaration, item or statement that fits stays on its
+  header's line, and a fold inside a chain of ∧, ∨, `and` or `or` is put in parentheses;
 * strings are quoted with `\\"`, `\\n`, `\\\\` escapes; numbers are printed so that
   they parse back to the same value (a decimal keeps its point).
 
@@ -149,7 +152,15 @@ def domain(d: A.DomainExpr) -> str:
     raise TypeError(f"not a domain: {d!r}")
 
 
+def over(o: A.Over) -> str:
+    """`S, D in Slots before T`: what a template or a fold runs over."""
+    return f"{', '.join(o.names)} in {o.list}" + (f" {o.relation} {o.anchor}" if o.relation else "")
+
+
 def formula(f: A.Formula, ctx: str = "top") -> str:
+    if isinstance(f, A.Fold):
+        s = f"{f.kind} {over(f.over)}: {formula(f.body, 'and')}"
+        return f"({s})" if ctx in ("or", "and") else s
     if isinstance(f, A.Literal):
         return f"{f.predicate}({', '.join(literal_arg(a) for a in f.args)})"
     if isinstance(f, A.FormRef):
@@ -181,6 +192,8 @@ def pattern_arg(a: A.PatternArg) -> str:
 
 
 def pattern(p: A.ActPattern) -> str:
+    if isinstance(p, A.Fold):
+        return f"{p.kind} {over(p.over)}: {pattern(p.body)}"
     if p.name == A.ANY_ACT:
         return "_"
     return f"{p.name}({', '.join(pattern_arg(a) for a in p.args)})"
@@ -207,6 +220,8 @@ def _level(e: A.Expr) -> int:
         return _BINARY_LEVEL[e.op]
     if isinstance(e, A.Unary):
         return 3 if e.op == "not" else 7
+    if isinstance(e, A.Fold):
+        return 3
     if isinstance(e, (A.Index, A.Slice, A.Attr)):
         return 8
     return 9
@@ -247,10 +262,17 @@ def _expr(e: A.Expr) -> str:
         level = _BINARY_LEVEL[e.op]
         if level == 4:  # comparisons do not chain
             return f"{expr(e.left, 5)} {e.op} {expr(e.right, 5)}"
-        return f"{expr(e.left, level)} {e.op} {expr(e.right, level + 1)}"
+        return f"{_operand(e.left, level)} {e.op} {_operand(e.right, level + 1)}"
     if isinstance(e, A.IfExpr):
         return f"if {expr(e.cond, 1)} then {expr(e.then)} else {expr(e.orelse)}"
+    if isinstance(e, A.Fold):
+        return f"{e.kind} {over(e.over)}: {expr(e.body, 3)}"
     raise TypeError(f"not an expression: {e!r}")
+
+
+def _operand(e: A.Expr, at_least: int) -> str:
+    """An operand of `and`, `or` or arithmetic; a fold in parentheses, so that its end is plain to see."""
+    return f"({expr(e)})" if isinstance(e, A.Fold) else expr(e, at_least)
 
 
 def simple_stmt(s: A.Stmt) -> str | None:
@@ -292,7 +314,14 @@ def _kind(item: A.Item) -> str:
         return f"act-{item.side}"
     if isinstance(item, (A.ConstDecl, A.TableDecl, A.VarDecl)):
         return "variables"
+    if isinstance(item, (A.Template, A.TemplateIf)):  # a template of one kind groups with that kind
+        kinds = {_kind(x) for x in _template_items(item)}
+        return kinds.pop() if len(kinds) == 1 else "Template"
     return type(item).__name__
+
+
+def _template_items(t: A.Template | A.TemplateIf) -> tuple:
+    return t.body if isinstance(t, A.Template) else t.then + t.orelse
 
 
 @dataclass
@@ -308,18 +337,18 @@ class _Formatter:
         self.comments = sorted(comments, key=lambda c: (c.line, c.column))
         self.next = 0
         self.out: list[_Line] = []
+        self.base = 0  # the levels a template's body is indented by
 
     # -- output
     def line(self, level: int, text: str) -> None:
-        self.out.append(_Line(level, text))
+        self.out.append(_Line(level + self.base, text))
 
     def blank(self) -> None:
         if self.out and self.out[-1].kind != "blank":
             self.out.append(_Line(0, "", kind="blank"))
 
-    @staticmethod
-    def fits(level: int, text: str) -> bool:
-        return len(INDENT) * level + len(text) <= WIDTH
+    def fits(self, level: int, text: str) -> bool:
+        return len(INDENT) * (level + self.base) + len(text) <= WIDTH
 
     def render(self) -> str:
         texts: list[str] = []
@@ -372,14 +401,19 @@ class _Formatter:
                 continue
             if top and (last is None or c.line - last > 1):
                 self.blank()
-            self.out.append(_Line(level, c.text, kind="comment"))
+            self.out.append(_Line(level + self.base, c.text, kind="comment"))
             last = c.line
         return last
 
     # -- the file
     def module(self, items) -> None:
+        self.declarations(items)
+        self.flush(_END, 0, top=True)
+
+    def declarations(self, items, nested: bool = False) -> None:
+        """Top-level items, or a template's: a blank line between kinds (not at the top of a block)."""
         pads = self._pads(items)
-        prev_kind = None
+        prev_kind = _kind(items[0]) if nested and items else None
         for i, item in enumerate(items):
             start = _start(item.span)
             kind = _kind(item)
@@ -391,7 +425,6 @@ class _Formatter:
                 self.blank()
             self.item(item, pads.get(i, 0))
             prev_kind = kind
-        self.flush(_END, 0, top=True)
 
     @staticmethod
     def _pads(items) -> dict[int, int]:
@@ -445,7 +478,7 @@ class _Formatter:
         elif isinstance(it, A.ConstDecl):
             self.valued(0, f"const {it.name} = ", it.value)
         elif isinstance(it, A.VarDecl):
-            self.valued(0, f"var {it.name}: {domain(it.domain)} = ", it.init)
+            self.var(0, it)
         elif isinstance(it, A.TableDecl):
             self.table(it)
         elif isinstance(it, A.RuleDecl):
@@ -462,8 +495,123 @@ class _Formatter:
             self.learning(it)
         elif isinstance(it, A.ReferenceDecl):
             self.reference(it)
+        elif isinstance(it, A.ListDecl):
+            self.list_decl(it)
+        elif isinstance(it, (A.Template, A.TemplateIf)):
+            self.template(0, it, lambda x: self.declarations(x, nested=True))
         else:  # pragma: no cover - a new kind of item needs a case here
             raise TypeError(f"cannot format {type(it).__name__}")
+
+    def var(self, level: int, v: A.VarDecl) -> None:
+        head = f"var {v.name}: {domain(v.domain)}"
+        if v.init is None:
+            self.line(level, head)
+        else:
+            self.valued(level, f"{head} = ", v.init)
+
+    # -- templates, printed as written
+    def list_decl(self, it: A.ListDecl) -> None:
+        rows = [r[0] if len(r) == 1 else f"({', '.join(r)})" for r in it.rows]
+        one = f"list {it.name} = [{', '.join(rows)}]"
+        if self.fits(0, one) and not self.pending_inside(it.span) or not rows:
+            self.line(0, one)
+            return
+        self.line(0, f"list {it.name} = [")
+        spans = it.row_spans if len(it.row_spans) == len(rows) else (None,) * len(rows)
+        for k, (text, span) in enumerate(zip(rows, spans)):
+            self.flush(_start(span), 1)
+            self.line(1, text + ("," if k + 1 < len(rows) else ""))
+        self.flush(_end(it.span), 1)
+        self.line(0, "]")
+
+    def template(self, level: int, t: A.Template | A.TemplateIf, body: Callable[[tuple], None]) -> None:
+        """`for … { … }` or `if S.last { … } else { … }` at `level`, its items printed by `body` one level in;
+        on one line when its body is one item that prints on one line and it holds no comment."""
+        if isinstance(t, A.Template):
+            head, branches = f"for {over(t.over)}", [t.body]
+        else:
+            head, branches = f"if {_test(t)}", [t.then]
+        if isinstance(t, A.Template) or not t.orelse:
+            one = None if self.pending_inside(t.span) else self._one_line(branches[0], body)
+            if one is not None and self.fits(level, f"{head} {{ {one} }}"):
+                self.line(level, f"{head} {{ {one} }}")
+                return
+        self.line(level, head + " {")
+        self._inside(level, branches[0], body)
+        cur = t
+        while isinstance(cur, A.TemplateIf) and cur.orelse:
+            orelse = cur.orelse
+            self.flush(_start(orelse[0].span), level + 1)
+            if len(orelse) == 1 and isinstance(orelse[0], A.TemplateIf):
+                cur = orelse[0]
+                self.line(level, f"}} else if {_test(cur)} {{")
+                self._inside(level, cur.then, body)
+                continue
+            self.line(level, "} else {")
+            self._inside(level, orelse, body)
+            break
+        self.base += 1
+        self.flush(_end(t.span), level)
+        self.base -= 1
+        self.line(level, "}")
+
+    def _inside(self, level: int, items: tuple, body: Callable[[tuple], None]) -> None:
+        self.base += 1
+        body(items)
+        self.base -= 1
+
+    def _one_line(self, items: tuple, body: Callable[[tuple], None]) -> str | None:
+        """The text of a body of one item when it prints as one line without a comment; else None."""
+        if len(items) != 1:
+            return None
+        mark, base, next_comment = len(self.out), self.base, self.next
+        self.base = 0
+        body(items)
+        made = self.out[mark:]
+        del self.out[mark:]
+        self.base, self.next = base, next_comment
+        if len(made) != 1 or made[0].kind != "code" or made[0].comment is not None:
+            return None
+        return made[0].text
+
+    def respond(self, word: str, r) -> None:
+        """A `respond` or `on system` item of the user model, or a template of them."""
+        if isinstance(r, (A.Template, A.TemplateIf)):
+            self.template(1, r, lambda xs: self.responds(word, xs))
+            return
+        head = f"{word} {patterns(r.patterns)}" + (f" when {expr(r.when)}" if r.when is not None else "")
+        self.block(1, head, r.body, r.span)
+
+    def responds(self, word: str, rs: tuple) -> None:
+        for r in rs:
+            self.flush(_start(r.span), 1)
+            self.respond(word, r)
+
+    def reward_with_templates(self, r: A.RewardDecl) -> None:
+        self.line(0, "reward {")
+        parts: list = []
+        if r.turn is not None:
+            parts.append((r.turn.span, lambda: self.line(1, f"turn {expr(r.turn)}")))
+        if r.goal is not None:
+            parts.append((r.goal.span, lambda: self.line(1, f"goal {expr(r.goal)}")))
+        for x in r.acts + r.becomes:
+            parts.append((x.span, lambda x=x: self.reward_entry(x)))
+        self.parts(parts)
+        self.flush(_end(r.span), 1)
+        self.line(0, "}")
+
+    def reward_entry(self, x) -> None:
+        if isinstance(x, (A.Template, A.TemplateIf)):
+            self.template(1, x, self.reward_entries)
+        elif isinstance(x, A.RewardAct):
+            self.line(1, f"on {x.side} {patterns(x.patterns)} {expr(x.value)}")
+        else:
+            self.line(1, f"becomes {expr(x.condition)}: {expr(x.value)}")
+
+    def reward_entries(self, xs: tuple) -> None:
+        for x in xs:
+            self.flush(_start(x.span), 1)
+            self.reward_entry(x)
 
     def table(self, it: A.TableDecl) -> None:
         """On one line when it fits and holds no comment; otherwise an entry per line."""
@@ -549,6 +697,8 @@ class _Formatter:
             self.maybe(s, level, prefix)
         elif isinstance(s, A.Let):
             self.valued(level, f"{prefix}let {s.name} = ", s.value)
+        elif isinstance(s, A.Template):
+            self.block(level, f"{prefix}for {over(s.over)}", s.body, s.span)
         else:  # pragma: no cover
             raise TypeError(f"cannot format {type(s).__name__}")
 
@@ -634,16 +784,13 @@ class _Formatter:
         if u.silence is not None:
             parts.append((u.silence.span, lambda: self.line(1, f"silence {pattern(u.silence)}")))
         for v in u.variables:
-            parts.append((v.span, lambda v=v: self.valued(1, f"var {v.name}: {domain(v.domain)} = ", v.init)))
+            parts.append((v.span, lambda v=v: self.var(1, v)))
         if u.on_start:
             cover = _cover(u.on_start)
             parts.append((cover, lambda: self.block(1, "on start", u.on_start, cover)))
-        for r in u.notices:
-            head = f"on system {patterns(r.patterns)}" + (f" when {expr(r.when)}" if r.when is not None else "")
-            parts.append((r.span, lambda head=head, r=r: self.block(1, head, r.body, r.span)))
-        for r in u.responses:
-            head = f"respond {patterns(r.patterns)}" + (f" when {expr(r.when)}" if r.when is not None else "")
-            parts.append((r.span, lambda head=head, r=r: self.block(1, head, r.body, r.span)))
+        for word, rs in (("on system", u.notices), ("respond", u.responses)):
+            for r in rs:
+                parts.append((r.span, lambda word=word, r=r: self.respond(word, r)))
         if u.otherwise is not None:
             other = _cover(u.otherwise)
             parts.append((other, lambda: self.block(1, "otherwise", u.otherwise, other)))
@@ -721,6 +868,9 @@ class _Formatter:
         self.line(0, "}")
 
     def reward(self, r: A.RewardDecl) -> None:
+        if any(isinstance(x, (A.Template, A.TemplateIf)) for x in r.acts + r.becomes):
+            self.reward_with_templates(r)
+            return
         entries = []
         if r.turn is not None:
             entries.append((f"turn {expr(r.turn)}", _start(r.turn.span)))
@@ -780,3 +930,7 @@ def _observe(o: A.Observe) -> str:
     against = f" against {expr(o.against)}" if o.against is not None else ""
     when = f" when {expr(o.when)}" if o.when is not None else ""
     return f"observe {o.node} from {o.channel} {pattern(o.pattern)}{against}{when}"
+
+
+def _test(t: A.TemplateIf) -> str:
+    return f"{'not ' if t.negated else ''}{t.var}.{t.test}"

@@ -14,6 +14,7 @@ from lark.exceptions import UnexpectedCharacters, UnexpectedEOF, UnexpectedInput
 
 from rdsl.diagnostics import Diagnostic, RdslError, Sources
 from rdsl.syntax import ast as A
+from rdsl.syntax.expand import expand
 
 MAX_FILE_BYTES = 4 * 1024 * 1024
 MAX_IMPORTS = 64
@@ -331,10 +332,11 @@ def load_program(path: str | Path, text: str | None = None, import_path: tuple[s
     allowed = tuple(dict.fromkeys([root.resolve().parent, *(Path(p).resolve() for p in import_path)]))
     try:
         visit(root, str(path), (), text, None)
+        expanded = expand(tuple(items))  # templates become ordinary declarations (rdsl/syntax/expand.py)
     except RdslError as e:
         e.sources = sources  # type: ignore[attr-defined]  # so a syntax error can quote its line
         raise
-    return Program(str(path), tuple(items), sources)
+    return Program(str(path), expanded, sources)
 
 
 def _display(target: Path, written: str, importer: str) -> str:
@@ -540,7 +542,7 @@ class _ToAst(Transformer):
         return A.TableEntry(str(c[0]), c[1], self._s(meta))
 
     def var_decl(self, meta, c):
-        return A.VarDecl(str(c[0]), c[1], c[2], self._s(meta))
+        return A.VarDecl(str(c[0]), c[1], c[2] if len(c) > 2 else None, self._s(meta))
 
     # -- rules and statements
     def rule_decl(self, meta, c):
@@ -870,3 +872,113 @@ class _ToAst(Transformer):
 
     def setting_min(self, meta, c):
         return ("min", c[0])
+
+    # -- templates (rdsl/syntax/expand.py expands them)
+    def list_decl(self, meta, c):
+        rows = [x for x in c[1:]]
+        return A.ListDecl(str(c[0]), tuple(r for r, _ in rows), self._s(meta), tuple(sp for _, sp in rows))
+
+    def list_row(self, meta, c):
+        return tuple(str(t) for t in c), self._s(meta)
+
+    def over(self, meta, c):
+        names = [str(t) for t in c if isinstance(t, Token)]
+        relation = next((x for x in c if isinstance(x, _Relation)), _Relation(None, None))
+        return A.Over(tuple(names[:-1]), names[-1], relation.kind, relation.anchor, self._s(meta))
+
+    def relation_before(self, meta, c):
+        return _Relation("before", str(c[0]))
+
+    def relation_after(self, meta, c):
+        return _Relation("after", str(c[0]))
+
+    def relation_except(self, meta, c):
+        return _Relation("except", str(c[0]))
+
+    def template_for(self, meta, c):
+        return A.Template(c[0], c[1], self._s(meta))
+
+    def for_template(self, meta, c):
+        over = self.over(meta, c[:-1])
+        return A.Template(over, c[-1], self._s(meta))
+
+    def item_block(self, meta, c):
+        return tuple(c)
+
+    def template_test(self, meta, c):
+        names = [str(t) for t in c if isinstance(t, Token) and t.type == "NAME"]
+        return (names[0], names[1], len(c) > 2)
+
+    def template_if(self, meta, c):
+        (var, test, negated), then = c[0], c[1]
+        orelse = () if len(c) < 3 else (c[2] if isinstance(c[2], tuple) else (c[2],))
+        return A.TemplateIf(var, test, negated, then, orelse, self._s(meta))
+
+    def fold_all(self, meta, c):
+        return A.Fold("all", c[0], c[1], self._s(meta))
+
+    def fold_any(self, meta, c):
+        return A.Fold("any", c[0], c[1], self._s(meta))
+
+    # in the user model and the reward, a template holds items of one kind and goes where they go
+    def user_block(self, meta, c):
+        return tuple(c)
+
+    def user_template(self, meta, c):
+        kind, body = _one_kind(self.path, c[1], _USER_KINDS, "the user model", meta)
+        return (kind, A.Template(c[0], body, self._s(meta)), self._s(meta))
+
+    def user_if(self, meta, c):
+        var, test, negated = c[0]
+        branches = [c[1]] + ([c[2] if _is_block(c[2]) else (c[2],)] if len(c) > 2 else [])
+        kind, _ = _one_kind(self.path, tuple(x for b in branches for x in b), _USER_KINDS, "the user model", meta)
+        then, orelse = _values(branches[0]), _values(branches[1]) if len(branches) > 1 else ()
+        return (kind, A.TemplateIf(var, test, negated, then, orelse, self._s(meta)), self._s(meta))
+
+    def reward_block(self, meta, c):
+        return tuple((kind, value, A.NOWHERE) for kind, value in c)
+
+    def reward_template(self, meta, c):
+        kind, body = _one_kind(self.path, c[1], _REWARD_KINDS, "a reward block", meta)
+        return (kind, A.Template(c[0], body, self._s(meta)))
+
+    def reward_if(self, meta, c):
+        var, test, negated = c[0]
+        branches = [c[1]] + ([c[2] if _is_block(c[2]) else ((*c[2], A.NOWHERE),)] if len(c) > 2 else [])
+        kind, _ = _one_kind(self.path, tuple(x for b in branches for x in b), _REWARD_KINDS, "a reward block", meta)
+        then, orelse = _values(branches[0]), _values(branches[1]) if len(branches) > 1 else ()
+        return (kind, A.TemplateIf(var, test, negated, then, orelse, self._s(meta)))
+
+
+@dataclass(frozen=True)
+class _Relation:
+    kind: str | None
+    anchor: str | None
+
+
+# what a template may hold in the user model and in a reward block: the kind of item it goes with
+_USER_KINDS = {"respond": "'respond'", "notice": "'on system'"}
+_REWARD_KINDS = {"becomes": "'becomes'", "act": "'on'"}
+_ITEM_WORDS = {"coherence": "'coherence'", "silence": "'silence'", "otherwise": "'otherwise'", "start": "'on start'",
+               "var": "'var'", "turn": "'turn'", "goal": "'goal'"}
+
+
+def _is_block(x) -> bool:
+    return isinstance(x, tuple) and all(isinstance(y, tuple) for y in x)
+
+
+def _values(block: tuple) -> tuple:
+    return tuple(value for _, value, _ in block)
+
+
+def _one_kind(path: str, items: tuple, kinds: dict[str, str], where: str, meta) -> tuple[str, tuple]:
+    """The one kind of the (kind, value, span) items of a template in the user model or a reward block."""
+    found = list(dict.fromkeys(kind for kind, _, _ in items))
+    allowed = " or ".join(kinds.values())
+    wrong = [k for k in found if k not in kinds]
+    if wrong or len(found) > 1:
+        what = _ITEM_WORDS.get(wrong[0], wrong[0]) if wrong else " and ".join(kinds[k] for k in found)
+        raise RdslError([Diagnostic(
+            "error", f"a template in {where} holds {allowed} items, of one kind; this one holds {what}",
+            _span(path, meta), "write a template for each kind, or put the item outside the template", code="template")])
+    return (found[0] if found else next(iter(kinds))), _values(items)
