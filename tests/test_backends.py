@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parent.parent
 GAMES = sorted(ROOT.glob("games/*.rdl")) + [ROOT / "docs" / "tutorial" / "colours.rdl"] + \
     sorted(ROOT.glob("tests/games/*.rdl"))
 # games the compiled backend hands to the interpreter, and why
-INTERPRETED = {"chained.rdl": "is not star-shaped", "colour_check.rdl": "observe … when, against"}
+INTERPRETED = {"chained.rdl": "is not star-shaped"}
 DIALOGUES = {"arm_imitation.rdl": 300}
 OUTPUTS = ("policy.npz", "curve.csv", "summary.json", "policy_usage.npz")
 

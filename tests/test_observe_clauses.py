@@ -68,15 +68,16 @@ def test_a_guard_is_read_after_the_robots_act(g):
     np.testing.assert_allclose(posterior(env), np.array([0.1, 0.9, 0.9]) / 1.9)
 
 
-def test_simulated_dialogues_use_the_clauses_and_the_kernel_leaves_them_to_the_interpreter(g):
+def test_both_backends_give_the_same_bytes_with_the_clauses(g):
     from rdsl.runtime.agent import Settings
     from rdsl.runtime.native import kernel_for
     from rdsl.runtime.train import train
 
     kernel, why = kernel_for(g)
-    assert kernel is None and "observe … when, against" in why
-    a = train(g, Settings(dialogues=300, max_turns=10), seed=4, backend="interp")
-    b = train(g, Settings(dialogues=300, max_turns=10), seed=4, backend="compiled")
-    assert a.rewards.tobytes() == b.rewards.tobytes()
-    # the guard keeps the settled colour: the learned reward is well above the random policy's
-    assert a.rewards[-100:].mean() > 0
+    assert kernel is not None, why
+    settings = Settings(dialogues=400, max_turns=10)
+    for channels in ("joint", "speech"):
+        a = train(g, settings, seed=4, channels=channels, backend="interp")
+        b = train(g, settings, seed=4, channels=channels, backend="compiled")
+        assert a.rewards.tobytes() == b.rewards.tobytes() and a.turns.tobytes() == b.turns.tobytes()
+        assert {s: list(v) for s, v in a.agent.q.items()} == {s: list(v) for s, v in b.agent.q.items()}

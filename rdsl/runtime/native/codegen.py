@@ -942,6 +942,22 @@ class Generator:
         _, lines = self.capture(make)
         return lines or ["pass"]
 
+    def observe_clauses(self, b: int, spec) -> None:
+        """`observe … when` guards and `against` values, read when a turn's first recognition is routed
+        (as DialogueEnv._clauses): into gate[b, k] and against_v[b, k]."""
+        for k, o in enumerate(spec.observes):
+            if o.when is not None:
+                self.emit(0, f"gate[{b}, {k}] = {self.when(o.when, {}, 0)}")
+            if o.against is not None:
+                self.place(0, o.against.span)
+                if isinstance(o.against, I.FieldValue):
+                    index = f"fl[{o.against.field}]"
+                else:
+                    dom = self.var_domain[o.against.name]
+                    index = f"{self.to_index_table(dom)}[int(xv[{self.scalar_vars[o.against.name]}])]"
+                states = self.table(list(o.against_states), np.int64, stem="X")
+                self.emit(0, f"against_v[{b}, {k}] = {states}[{index}]")
+
     def when(self, ir, env: dict, depth: int) -> str:
         """A rule's condition, in a variable (its draws and belief checks come first)."""
         self.place(depth, ir.span)
@@ -1036,6 +1052,7 @@ class Generator:
 
         def starts():
             for b, spec in enumerate(p.beliefs):
+                self.observe_clauses(b, spec)
                 if spec.start is None:
                     self.emit(0, f"starts[{b}] = 0")
                     continue

@@ -67,9 +67,6 @@ class Layout:
         for t in env._trackers:
             if t.star is None:
                 raise Unsupported(f"the belief '{t.spec.name}' is not star-shaped (its network runs on the interpreter)")
-            if any(o.when is not None or o.against is not None for o in t.spec.observes):
-                raise Unsupported(f"the guarded or negative observations of belief '{t.spec.name}' (observe … when, "
-                                  "against): they run on the interpreter")
         self._plans(env)
         self._beliefs(env)
         self._forms(env)
@@ -151,6 +148,14 @@ class Layout:
                     node_lift[b, n] = True
                     node_rows[b, n, :len(rows), :len(rows[0])] = rows
         t.update(PRIOR=prior, TO_VALUE=to_value, KEEP=keep, NODE_K=node_k, NODE_LIFT=node_lift, NODE_ROWS=node_rows)
+        # which observe routes each (belief, channel, act), as BeliefTracker.routes (a later one wins)
+        m = self.game.model
+        obs_of = np.zeros((nb, max(len(m.channels), 1), max(len(m.user_acts), 1)), dtype=np.int64)
+        for b, tr in enumerate(trackers):
+            for k, o in enumerate(tr.spec.observes):
+                obs_of[b, o.channel, list(o.acts)] = k
+        t["OBS_OF"] = obs_of
+        self.scalars["MAX_OBS"] = max([len(tr.spec.observes) for tr in trackers] + [1])
         self.shape = (nb, smax, kmax)
 
     def routes(self, channels: frozenset[int]) -> tuple[np.ndarray, np.ndarray]:

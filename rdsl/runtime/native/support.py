@@ -300,9 +300,14 @@ def _pairwise(a, start, n):
 
 
 @njit(cache=True)
-def star_enter(ev, has, fresh, b, slot, k_node, rows, lifted, v, c, k):
-    """`BeliefTracker._enter_star` for one recognition: value v of a node of k_node states, confidence c."""
-    o = (1.0 - c) / (k_node - 1) if k_node > 1 else 1.0
+def star_enter(ev, has, fresh, b, slot, k_node, rows, lifted, v, c, k, against):
+    """`BeliefTracker._enter_star` for one recognition: value v of a node of k_node states, confidence c
+    (or, `against`, evidence against v: 1 - c on it and c on each other state)."""
+    if against:
+        o = c
+        c = 1.0 - c
+    else:
+        o = (1.0 - c) / (k_node - 1) if k_node > 1 else 1.0
     if lifted:
         d = c - o
         if has[b, slot]:
@@ -339,7 +344,7 @@ def belief_reset(b, slots, has, fresh, ok):
 
 @njit(cache=True)
 def enter_pending(pend, pconf, pdone, n, ev, has, fresh, ok, node_k, node_rows, node_lift, k):
-    """Routed recognitions (belief, node, slot, value; confidence), node by node in order of first use
+    """Routed recognitions (belief, node, slot, value, against; confidence), node by node in order of first use
     (`BeliefTracker.enter_groups`: products of floats depend on their order)."""
     pdone[:n] = False
     for i in range(n):
@@ -349,7 +354,7 @@ def enter_pending(pend, pconf, pdone, n, ev, has, fresh, ok, node_k, node_rows, 
         for j in range(i, n):
             if not pdone[j] and pend[j, 0] == b and pend[j, 1] == node:
                 star_enter(ev, has, fresh, b, pend[j, 2], node_k[b, node], node_rows[b, node], node_lift[b, node],
-                           pend[j, 3], pconf[j], k[b])
+                           pend[j, 3], pconf[j], k[b], pend[j, 4] != 0)
                 pdone[j] = True
         ok[b] = False
 

@@ -25,7 +25,9 @@ def run(ep0, ep1, E, route_node, route_value, max_turns, alpha0, alpha_decay, al
     confs = np.empty(len(said))
     starts = np.zeros(max(N_BELIEFS, 1), dtype=np.int64)
     counters = np.zeros((max(N_BELIEFS, 1), max(N_CHANNELS, 1)), dtype=np.int64)
-    pend = np.empty((len(said), 4), dtype=np.int64)
+    pend = np.empty((len(said), 5), dtype=np.int64)
+    gate = np.ones((max(N_BELIEFS, 1), MAX_OBS), dtype=np.bool_)  # per belief and observe: its `when` holds
+    against_v = np.full((max(N_BELIEFS, 1), MAX_OBS), -1, dtype=np.int64)  # the state its `against` names
     pconf = np.empty(len(said))
     pdone = np.empty(len(said), dtype=np.bool_)
     held = np.zeros(max(N_BECOMES, 1), dtype=np.bool_)
@@ -140,6 +142,13 @@ def run(ep0, ep1, E, route_node, route_value, max_turns, alpha0, alpha_decay, al
                                 #@STARTS
                                 counters[:, :] = 0
                                 started = True
+                            ko = OBS_OF[b, ci, heard]
+                            if not gate[b, ko]:  # observe … when: no evidence, and no slot taken
+                                continue
+                            value = route_value[b, ci, heard]
+                            against = against_v[b, ko] >= 0
+                            if against:
+                                value = against_v[b, ko]
                             slot = starts[b] + counters[b, ci]
                             counters[b, ci] += 1
                             if 0 <= slot < SLOTS[b]:
@@ -148,7 +157,8 @@ def run(ep0, ep1, E, route_node, route_value, max_turns, alpha0, alpha_decay, al
                                 pend[n_pend, 0] = b
                                 pend[n_pend, 1] = node
                                 pend[n_pend, 2] = slot
-                                pend[n_pend, 3] = route_value[b, ci, heard]
+                                pend[n_pend, 3] = value
+                                pend[n_pend, 4] = 1 if against else 0
                                 pconf[n_pend] = c
                                 n_pend += 1
                         if c > top_conf:
