@@ -11,6 +11,13 @@ import sys
 import time
 from pathlib import Path
 
+from rdsl.runtime.command import channels_ok as _check_channels  # cheap: their own imports wait for a call
+from rdsl.runtime.command import compile_game as _compile
+from rdsl.runtime.command import game_of as _game
+from rdsl.runtime.command import prepare_backend as _prepare_backend
+from rdsl.runtime.command import print_diagnostics as _print_diagnostics
+from rdsl.runtime.command import progress as _bar
+
 EXIT_OK, EXIT_ERROR, EXIT_USAGE = 0, 1, 2
 
 SET_EPILOG = """\
@@ -208,24 +215,6 @@ def _backend_flag(parser, note: str = "") -> None:
                              "interp: the Python interpreter. Both give the same bytes" + (f"; {note}" if note else ""))
 
 
-def _prepare_backend(game, backend: str, quiet: bool = False) -> None:
-    """Before a run on the compiled backend: say once why the interpreter runs instead, or that the
-    game is being compiled (the first time only; the kernel is cached)."""
-    if backend != "compiled":
-        return
-    from rdsl.runtime.native import kernel_for
-
-    kernel, why = kernel_for(game)
-    if kernel is None:
-        print(f"rdsl: note: {why}; running the interpreter", file=sys.stderr)
-        return
-    if not kernel.cached:
-        if not quiet and sys.stderr.isatty():  # a note for a person waiting, as the progress bar is
-            print(f"rdsl: compiling {game.name} for the compiled backend (once: the kernel is cached in "
-                  f"{kernel.folder})", file=sys.stderr)
-        kernel.warm()
-
-
 def _flag_type(parse, what: str, ok, why: str):
     """A flag's type: argparse reports a value it refuses as a usage error (exit 2)."""
     def convert(text: str):
@@ -330,29 +319,6 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_OK
 
 
-def _compile(path: str, args):
-    from rdsl.compiler.compile import DEFAULT_STATE_BUDGET, compile_file
-
-    budget = getattr(args, "max_states", None)
-    budget = budget if budget is not None else DEFAULT_STATE_BUDGET
-    return compile_file(path, budget=budget, verify_networks=getattr(args, "verify_networks", False),
-                        unbind=tuple(getattr(args, "unbind", ()) or ()),
-                        import_path=tuple(getattr(args, "import_path", ()) or ()))
-
-
-def _game(args):
-    """The compiled game of a runtime command, or None after printing its diagnostics."""
-    from rdsl.diagnostics import RdslError
-
-    try:
-        game, diags, program = _compile(args.file, args)
-    except RdslError as e:
-        _print_diagnostics(e.diagnostics, getattr(e, "sources", None))
-        return None
-    args._sources = program.sources  # a run-time error quotes the line it happened at
-    return game
-
-
 def runtime_error_text(e, file: str | None, sources) -> str:
     """A run-time error as a compile error reads: FILE:LINE:COL: error: …, the line with a caret, then
     the rule it was in, the dialogue (and its seed) and the turn."""
@@ -383,13 +349,6 @@ def _settings(game, args):
                                   epsilon_decay=args.epsilon_decay, epsilon_min=args.epsilon_min)
     check_max_turns(game, settings.max_turns)  # before any work starts (WorkLimitError: a usage error)
     return settings
-
-
-def _print_diagnostics(diags, sources) -> None:
-    from rdsl.diagnostics import render
-
-    for d in diags:
-        print(render(d, sources), file=sys.stderr)
 
 
 def cmd_check(args) -> int:
@@ -454,34 +413,6 @@ def _seed(game, args) -> int:
         return args.seed
     seed = Settings.game_seed(game)
     return seed if seed is not None else 0
-
-
-def _bar(total: int, label: str, enabled: bool):
-    """A rich progress bar on a terminal; a no-op elsewhere."""
-    import contextlib
-
-    if not enabled or not sys.stderr.isatty():
-        return contextlib.nullcontext(lambda n=1: None)
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
-    @contextlib.contextmanager
-    def bar():
-        with Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-                      transient=True) as progress:
-            task = progress.add_task(label, total=total)
-            yield lambda n=1: progress.advance(task, n)
-    return bar()
-
-
-def _check_channels(game, spec: str, flag: str = "--channels") -> bool:
-    from rdsl.runtime.env import parse_channels
-
-    try:
-        parse_channels(game, spec)
-        return True
-    except ValueError as e:
-        print(f"rdsl: {flag}: {e}", file=sys.stderr)
-        return False
 
 
 def cmd_train(args) -> int:

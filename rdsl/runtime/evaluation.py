@@ -348,10 +348,8 @@ def table_text(doc: dict) -> str:
 
 # ------------------------------------------------------------------ the command
 def run(args) -> int:
-    from rdsl import cli
-
     try:
-        return _run(args, cli)
+        return _run(args)
     except EvaluationError as e:
         print(f"rdsl: {e}", file=sys.stderr)
         return e.code
@@ -390,18 +388,20 @@ def _label(path: Path) -> str:
     return path.parent.name or path.stem if path.name == "policy.npz" else path.stem
 
 
-def _run(args, cli) -> int:
+def _run(args) -> int:
+    from rdsl.runtime.command import channels_ok, game_of, prepare_backend, progress
+
     if not args.policy and not args.random:
         raise EvaluationError("give one or more --policy P, or --random, or both")
     sets = parse_sets(args.sets)
-    game = cli._game(args)
+    game = game_of(args)
     if game is None:
         return EXIT_ERROR
     contenders = contenders_of(args, game)
     for c in contenders:
-        if not cli._check_channels(game, c.channels, "--channels" if args.channels else f"--policy {c.label}"):
+        if not channels_ok(game, c.channels, "--channels" if args.channels else f"--policy {c.label}"):
             return EXIT_USAGE
-    games = variants(args, cli, game, sets)
+    games = variants(args, game, sets)
     if games is None:
         return EXIT_ERROR
     max_turns = args.max_turns or Settings.from_game(game).max_turns
@@ -410,10 +410,10 @@ def _run(args, cli) -> int:
     seeds = list(range(args.seeds))
     jobs = args.jobs or os.cpu_count() or 1
     for _, g in games:
-        cli._prepare_backend(g, args.backend, args.json)
+        prepare_backend(g, args.backend, args.json)
     started = time.perf_counter()
     total = len(games) * len(contenders) * len(seeds)
-    with cli._bar(total, "runs", not args.json) as advance:
+    with progress(total, "runs", not args.json) as advance:
         cells = evaluate(games, game, contenders, seeds, args.dialogues, max_turns, args.backend, jobs,
                          progress=lambda: advance())
     seconds = time.perf_counter() - started
@@ -436,11 +436,12 @@ def _run(args, cli) -> int:
     return EXIT_OK
 
 
-def variants(args, cli, game: CompiledGame, sets) -> list[tuple[dict[str, str], CompiledGame]] | None:
+def variants(args, game: CompiledGame, sets) -> list[tuple[dict[str, str], CompiledGame]] | None:
     """The game of each cell: compiled with the cell's --set values (the game itself with none)."""
     from rdsl.compiler.compile import compile_with
     from rdsl.compiler.parameters import ParameterError
     from rdsl.diagnostics import RdslError
+    from rdsl.runtime.command import print_diagnostics
 
     out = []
     for values in cells_of(sets):
@@ -456,7 +457,7 @@ def variants(args, cli, game: CompiledGame, sets) -> list[tuple[dict[str, str], 
         except RdslError as e:
             said = ", ".join(f"{k}={v}" for k, v in values.items())
             print(f"rdsl: --set {said} makes the game wrong:", file=sys.stderr)
-            cli._print_diagnostics(e.diagnostics, getattr(e, "sources", None))
+            print_diagnostics(e.diagnostics, getattr(e, "sources", None))
             return None
         if not same_states(game, variant):
             said = ", ".join(f"{k}={v}" for k, v in values.items())

@@ -1968,9 +1968,9 @@ def write_fitted(r: Result, program, game: CompiledGame, args) -> str | None:
 
 
 def run(args) -> int:
-    from rdsl import cli
+    from rdsl.runtime.command import game_of
 
-    game = cli._game(args)
+    game = game_of(args)
     if game is None:
         return EXIT_ERROR
     try:

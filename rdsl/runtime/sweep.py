@@ -608,16 +608,16 @@ def heatmaps(doc: dict) -> dict[str, bytes]:
 
 # ------------------------------------------------------------------ the command
 def run(args) -> int:
-    from rdsl import cli
-
     try:
-        return _run(args, cli)
+        return _run(args)
     except SweepError as e:
         print(f"rdsl: {e}", file=sys.stderr)
         return e.code
 
 
-def _run(args, cli) -> int:
+def _run(args) -> int:
+    from rdsl.runtime.command import channels_ok, game_of, progress
+
     grid = parse_grid(args.grid)
     if args.dialogues is not None and "dialogues" in grid:
         raise SweepError("--dialogues and --grid dialogues=… together: give one")
@@ -635,7 +635,7 @@ def _run(args, cli) -> int:
         raise SweepError("--address is for --runner ray")
     if args.runner == "ray":
         _import_ray()  # before compiling: a missing extra is the first thing to say
-    game = cli._game(args)
+    game = game_of(args)
     if game is None:
         return EXIT_ERROR
     sets, parameters = {}, {}
@@ -658,7 +658,7 @@ def _run(args, cli) -> int:
     if not conditions:
         raise SweepError("--conditions: give at least one")
     for c in conditions:
-        if not cli._check_channels(game, c, "--conditions"):
+        if not channels_ok(game, c, "--conditions"):
             return EXIT_USAGE
     games = compile_variants(args.file, sets, options, game)
     variants = combinations(sets)
@@ -687,7 +687,7 @@ def _run(args, cli) -> int:
     quiet = args.json or not sys.stderr.isatty()  # a note for a person waiting, as the progress bar is
     outcomes: dict[int, Outcome] = {}
     interrupted = False
-    with log, cli._bar(len(tasks), "runs", not args.json) as advance:
+    with log, progress(len(tasks), "runs", not args.json) as advance:
         def arrived(i: int, outcome: Outcome) -> None:
             if outcome.error == INTERRUPTED:  # stopped by Ctrl-C or SIGTERM: not a result, nor a failure
                 return
