@@ -7,10 +7,10 @@ Every user mistake becomes a `Diagnostic` rendered as
 from __future__ import annotations
 
 import difflib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Iterable
 
-from rdsl.syntax.ast import NOWHERE, Span
+from rdsl.source import NOWHERE, Sources, Span  # Sources: re-exported
 
 
 @dataclass(frozen=True)
@@ -50,24 +50,6 @@ class RdslError(Exception):
         self.diagnostics = list(diagnostics)
         first = next((d for d in self.diagnostics if d.is_error), None)
         super().__init__(f"{first.span}: {first.message}" if first else "rdsl error")
-
-
-@dataclass
-class Sources:
-    """The text of every file read, so diagnostics can quote their line."""
-
-    texts: dict[str, str] = field(default_factory=dict)
-    _lines: dict = field(default_factory=dict, repr=False, compare=False)  # file -> (its text, its lines)
-
-    def line(self, file: str, number: int) -> str | None:
-        text = self.texts.get(file)
-        if text is None or number < 1:
-            return None
-        cached = self._lines.get(file)
-        if cached is None or cached[0] is not text:  # split once per text: a file may have thousands of diagnostics
-            cached = self._lines[file] = (text, text.splitlines())
-        lines = cached[1]
-        return lines[number - 1] if number <= len(lines) else None
 
 
 def visible(text: str) -> str:

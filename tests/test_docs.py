@@ -184,11 +184,12 @@ STAGES = ["syntax", "semantics", "compiler", "runtime"]
 
 
 def test_each_stage_imports_only_earlier_ones():
-    """docs/architecture.md: syntax < semantics < compiler < runtime < cli; diagnostics is shared."""
+    """docs/architecture.md: syntax < semantics < compiler < runtime < cli; errors, source and diagnostics
+    are shared (tests/test_layers.py checks every form of import; this checks what the document says)."""
     pattern = re.compile(r"^\s*(?:from|import)\s+rdsl\.(\w+)", re.M)
     bad = []
     for k, stage in enumerate(STAGES):
-        allowed = set(STAGES[: k + 1]) | {"diagnostics"}
+        allowed = set(STAGES[: k + 1]) | {"errors", "source", "diagnostics"}
         for path in sorted((ROOT / "rdsl" / stage).rglob("*.py")):
             for name in pattern.findall(path.read_text(encoding="utf-8")):
                 if name not in allowed:

@@ -9,23 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Union
 
-
-@dataclass(frozen=True)
-class Span:
-    file: str
-    line: int
-    column: int
-    end_line: int
-    end_column: int
-    # on what a template's expansion made (rdsl/syntax/expand.py): which instance, e.g. "in the template
-    # instance S = Time, expanded from line 30"; diagnostics at the span say it
-    instance: str = field(default="", compare=False, repr=False)
-
-    def __str__(self) -> str:
-        return f"{self.file}:{self.line}:{self.column}"
-
-
-NOWHERE = Span("<none>", 0, 0, 0, 0)
+from rdsl.source import NOWHERE, Span  # noqa: F401 (below the syntax stage, for diagnostics; re-exported)
 
 
 def _span() -> Span:
