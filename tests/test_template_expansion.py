@@ -271,6 +271,65 @@ def test_the_formatter_prints_templates_as_written():
     assert "    goal if all S, D, s in Slots: heard_{s} == heard_{s} then 1 else 0" in out
 
 
+COMMENTED = """\
+game c
+// lists
+list Slots = [
+    // first
+    (Dest, Place),
+    (Time, Hour)  // second
+]
+domain Place = {a, b}
+domain Hour = {x, y}
+predicate G = {no, yes}
+for S, D in Slots {  // head
+    // inside
+    predicate S(status: {u, g})
+    var heard_{S}: D  // end of line
+    // before close
+}
+g := G(no)
+allow g: Hello()
+system Hello()
+for S in Slots {
+    if S.first {
+        // first only
+        system Ask(S)
+    } else {
+        // the others
+        system Ask(S) "again"
+        // trailing
+    }
+}
+user model {
+    for S, D in Slots {
+        // respond comment
+        respond Ask(S) { say Hello2() }
+        // end of user template
+    }
+}
+user Hello2()
+reward {
+    turn -1
+    for S in Slots {
+        // per slot
+        becomes S.status == g: 1
+    }
+}
+"""
+
+
+def test_the_formatter_keeps_every_comment_in_a_template_where_it_was():
+    out = format_text(COMMENTED)
+    assert out == format_text(out)
+    comments = [line.strip() for line in COMMENTED.splitlines() if "//" in line]
+    assert [c[c.index("//"):] for c in comments] == [line[line.index("//"):].strip() for line in out.splitlines()
+                                                     if "//" in line]
+    assert "for S, D in Slots {  // head\n    // inside\n    predicate S(status: {u, g})" in out  # no blank line
+    assert "        // per slot\n        becomes S.status == g: 1\n    }\n}" in out
+    assert "        // respond comment\n        respond Ask(S) { say Hello2() }\n        // end of user template" in out
+
+
 def test_a_game_without_templates_is_not_rebuilt():
     items = load_program(ROOT / "games" / "arm_imitation.rdl").items
     assert expand(items) is items

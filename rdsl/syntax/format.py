@@ -44,6 +44,7 @@ from decimal import Decimal
 from pathlib import Path
 from typing import Callable
 
+from rdsl.errors import RdslUserError
 from rdsl.syntax import ast as A
 from rdsl.syntax.parser import Comment, _unquote, parse_text, parse_text_with_comments
 
@@ -52,7 +53,7 @@ INDENT = "    "
 _END = (1 << 62, 0)
 
 
-class FormatError(Exception):
+class FormatError(RdslUserError):
     """The formatter produced text that does not parse back to the same tree (a bug in rdsl)."""
 
 
@@ -344,7 +345,9 @@ class _Formatter:
         self.out.append(_Line(level + self.base, text))
 
     def blank(self) -> None:
-        if self.out and self.out[-1].kind != "blank":
+        last = self.out[-1] if self.out else None
+        # never at the top of a block: a template's first declaration or comment follows its header
+        if last is not None and last.kind != "blank" and not (last.kind == "code" and last.text.endswith("{")):
             self.out.append(_Line(0, "", kind="blank"))
 
     def fits(self, level: int, text: str) -> bool:
