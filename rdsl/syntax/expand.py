@@ -167,6 +167,7 @@ class _Expander:
 
     def _list_names_free(self, items: list) -> None:
         declared = {i.name: i for i in items if isinstance(i, _DECLARED)}
+        declared.update((v.name, v) for u in items if isinstance(u, A.UserModel) for v in u.variables)
         for name, d in self.lists.items():
             if name in declared:
                 kind = type(declared[name]).__name__.removesuffix("Decl").lower()
