@@ -297,6 +297,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         _parser().print_help()
         return EXIT_USAGE
+    from rdsl.errors import RdslUserError
     from rdsl.runtime.evaluate import GameRuntimeError
     from rdsl.semantics.work import WorkLimitError
 
@@ -312,11 +313,23 @@ def main(argv: list[str] | None = None) -> int:
     except WorkLimitError as e:  # --max-turns (or a grid of it) over what the game's dialogues may compute
         print(f"rdsl: {getattr(args, 'file', None) or 'the game'}: error: {e}", file=sys.stderr)
         return EXIT_USAGE
+    except RdslUserError as e:  # the last resort: an error a user can meet that no command turned into words
+        print(last_resort_text(e), file=sys.stderr)
+        return EXIT_ERROR
     except KeyboardInterrupt:
         print("rdsl: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:
         return EXIT_OK
+
+
+def last_resort_text(e) -> str:
+    """An error that reached `main`: diagnostics as the compiler prints them, anything else after `rdsl: error: `."""
+    from rdsl.diagnostics import RdslError, render
+
+    if isinstance(e, RdslError) and e.diagnostics:
+        return "\n".join(render(d, getattr(e, "sources", None)) for d in e.diagnostics)
+    return f"rdsl: error: {e}"
 
 
 def runtime_error_text(e, file: str | None, sources) -> str:

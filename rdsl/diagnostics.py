@@ -10,6 +10,7 @@ import difflib
 from dataclasses import dataclass
 from typing import Iterable
 
+from rdsl.errors import RdslUserError
 from rdsl.source import NOWHERE, Sources, Span  # Sources: re-exported
 
 
@@ -43,7 +44,7 @@ class Diagnostic:
         }
 
 
-class RdslError(Exception):
+class RdslError(RdslUserError):
     """Raised with the diagnostics that stopped a stage; at least one is an error."""
 
     def __init__(self, diagnostics: Iterable[Diagnostic]):

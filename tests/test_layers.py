@@ -21,6 +21,7 @@ STAGE_OF = {
     "envs": "faces",  # a top-level module that is a face (the Gymnasium environments)
     "__version__": "errors",  # `from rdsl import __version__`: a string of the package, importing nothing
     **{name: "runtime" for name in rdsl.__all__},  # the package's API (rdsl.Session, …): the runtime's names
+    "RdslUserError": "errors",  # but for the base of its errors
 }
 EXCEPTIONS: set[tuple[str, str]] = set()  # (stage, module) pairs allowed against the order; none now
 LOADERS = {"import_module", "__import__"}  # importlib.import_module(NAME), __import__(NAME)

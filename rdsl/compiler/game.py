@@ -18,6 +18,7 @@ import numpy as np
 
 from rdsl.compiler import program as P
 from rdsl.compiler.statespace import FieldSpec, FormSpec, StateSpace
+from rdsl.errors import RdslUserError
 from rdsl.semantics import domains as D
 from rdsl.semantics import ir as I
 from rdsl.semantics import model as M
@@ -36,7 +37,7 @@ _TYPES = {cls.__name__: cls for cls in (
 )}
 
 
-class GameFileError(Exception):
+class GameFileError(RdslUserError):
     """A compiled game that cannot be loaded; the message names the file."""
 
 
@@ -239,7 +240,7 @@ def mixed_files(folder: Path, recorded: dict) -> list[str]:
     return out
 
 
-class NpzError(Exception):
+class NpzError(RdslUserError):
     """An .npz file that is not one of ours, or too large for what it claims to hold."""
 
 

@@ -33,6 +33,8 @@ from typing import Any
 
 import numpy as np
 
+from rdsl.errors import RdslUserError
+
 __all__ = [
     "NetworkError",
     "NodeSpec",
@@ -50,7 +52,7 @@ __all__ = [
 SUM_TOL = 1e-9
 
 
-class NetworkError(ValueError):
+class NetworkError(ValueError, RdslUserError):
     """A belief network is malformed, pgmpy rejected it, or evidence is impossible."""
 
 

@@ -28,6 +28,7 @@ import re
 from dataclasses import dataclass
 from typing import Iterable, Iterator
 
+from rdsl.errors import RdslUserError
 from rdsl.syntax import ast as A
 
 SIMULATOR = ("error", "confidence", "coherence", "choose")
@@ -51,7 +52,7 @@ class Parameter:
         return parse_value(self.kind, self.text) if self.literal else None
 
 
-class ParameterError(Exception):
+class ParameterError(RdslUserError):
     """A --set that names no parameter, or gives it a value of the wrong kind."""
 
 

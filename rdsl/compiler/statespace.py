@@ -19,6 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rdsl.errors import RdslUserError
+
 __all__ = [
     "FieldSpec",
     "FormSpec",
@@ -56,7 +58,7 @@ class FormSpec:
     bound: tuple[int, ...] = ()
 
 
-class StateSpaceError(Exception):
+class StateSpaceError(RdslUserError):
     """The forms cannot be turned into a state space (e.g. too complex to analyse)."""
 
 

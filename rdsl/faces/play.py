@@ -30,6 +30,8 @@ from typing import Callable, TextIO
 
 import numpy as np
 
+from rdsl.errors import RdslUserError
+
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 
@@ -43,7 +45,7 @@ def _cut(text: str) -> str:
     text = "".join(c if c.isprintable() else " " for c in text)
     return text if len(text) <= SHOWN else text[:SHOWN] + "…"
 
-class InputError(Exception):
+class InputError(RdslUserError):
     """A line that names no act (or names one ambiguously): its one-line help is the message."""
 
 

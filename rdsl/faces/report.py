@@ -20,6 +20,7 @@ from typing import Callable
 
 import numpy as np
 
+from rdsl.errors import RdslUserError
 from rdsl.faces import pictures
 
 EXIT_OK, EXIT_ERROR = 0, 1
@@ -29,7 +30,7 @@ DIFFERENCES = {"joint_minus_speech": "joint − speech, last window", "joint_min
                "joint_last_minus_first": "joint, last − first window"}
 
 
-class ReportError(Exception):
+class ReportError(RdslUserError):
     """A folder or file the report cannot use; the message names it."""
 
 

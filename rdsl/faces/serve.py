@@ -20,6 +20,7 @@ from typing import Any
 from urllib.parse import quote
 
 from rdsl.compiler.game import CompiledGame
+from rdsl.errors import RdslUserError
 from rdsl.runtime import dialogue_log as L
 from rdsl.runtime.evaluate import GameRuntimeError
 from rdsl.runtime.session import Session, SessionError, Step
@@ -30,7 +31,7 @@ LOCAL_HOSTS = {"127.0.0.1", "localhost", "::1"}
 EXIT_OK, EXIT_ERROR, EXIT_USAGE = 0, 1, 2
 
 
-class ApiError(Exception):
+class ApiError(RdslUserError):
     def __init__(self, status: int, message: str):
         super().__init__(message)
         self.status = status

@@ -28,13 +28,14 @@ from pathlib import Path
 from typing import Any, Iterator
 
 from rdsl.compiler.game import CompiledGame
+from rdsl.errors import RdslUserError
 from rdsl.runtime.env import DialogueEnv, TurnRecord
 
 FORMAT = "rdsl-log"
 VERSION = 1
 
 
-class LogError(Exception):
+class LogError(RdslUserError):
     """A log that cannot be read or replayed; the message names the file and line."""
 
 

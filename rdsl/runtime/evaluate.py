@@ -15,9 +15,10 @@ from typing import Any, Callable
 from rdsl.semantics import domains as D
 from rdsl.semantics import ir as I
 from rdsl.compiler.program import Program
+from rdsl.errors import RdslUserError
 
 
-class GameRuntimeError(RuntimeError):
+class GameRuntimeError(RuntimeError, RdslUserError):
     """A game that does something impossible at run time (an index out of range, no form holds, …).
 
     Where it happened travels with it, filled in on the way out: `span`, the innermost statement

@@ -32,6 +32,7 @@ from typing import Callable
 import numpy as np
 
 from rdsl.compiler.game import CompiledGame, _atomic_write, file_hashes
+from rdsl.errors import RdslUserError
 from rdsl.runtime.agent import QAgent, Settings
 from rdsl.runtime.env import check_max_turns
 from rdsl.runtime.evaluate import GameRuntimeError
@@ -43,7 +44,7 @@ EVAL_KEY = 0x6576616C  # "eval": the evaluation streams of seed k are not the tr
 MEASURES = ("reward", "goal_rate", "turns")
 
 
-class EvaluationError(Exception):
+class EvaluationError(RdslUserError):
     """An evaluation that cannot start; `code` is the exit status."""
 
     def __init__(self, message: str, code: int = EXIT_USAGE):

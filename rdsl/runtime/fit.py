@@ -41,6 +41,7 @@ import numpy as np
 
 from rdsl.compiler.game import CompiledGame
 from rdsl.compiler.parameters import Parameter, choose_statements, literal, parameters, rewrite
+from rdsl.errors import RdslUserError
 from rdsl.runtime import dialogue_log as L
 from rdsl.runtime.env import DialogueEnv, parse_channels
 from rdsl.runtime.evaluate import Compiler, Context, GameRuntimeError
@@ -63,7 +64,7 @@ BITS = 32  # an exponent vector is one integer: BITS bits per atom
 PARALLEL_FROM = 2_000  # logs from which the reading and replay are shared among processes
 
 
-class FitError(Exception):
+class FitError(RdslUserError):
     """A fit that cannot start or go on: the message is printed after `rdsl: `."""
 
 

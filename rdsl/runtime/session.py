@@ -31,6 +31,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from rdsl.compiler.game import CompiledGame
+from rdsl.errors import RdslUserError
 from rdsl.runtime import dialogue_log as L
 from rdsl.runtime.agent import QAgent
 from rdsl.runtime.env import DialogueEnv, Recognition as Heard, parse_channels
@@ -38,7 +39,7 @@ from rdsl.runtime.simulate import utterance
 from rdsl.runtime.train import load_policy, streams
 
 
-class SessionError(ValueError):
+class SessionError(ValueError, RdslUserError):
     """A call a session cannot take: an unknown act or channel, a confidence outside [0, 1], a turn
     after the end. The session is unchanged."""
 

@@ -34,6 +34,7 @@ from typing import Callable
 import numpy as np
 
 from rdsl.compiler.game import CompiledGame, _atomic_write
+from rdsl.errors import RdslUserError
 from rdsl.runtime.agent import Settings
 from rdsl.runtime.env import check_max_turns
 from rdsl.runtime.experiment import INTERRUPTED, Outcome, ci95, describe, prepare, run_local, train_task, window_means
@@ -48,7 +49,7 @@ INTEGER_SETTINGS = frozenset({"dialogues", "max_turns"})
 HEATMAP = "heatmap_joint_minus_{}.png"
 
 
-class SweepError(Exception):
+class SweepError(RdslUserError):
     """A sweep that cannot start; `code` is the exit status."""
 
     def __init__(self, message: str, code: int = EXIT_USAGE):

@@ -15,6 +15,7 @@ from typing import Callable
 import numpy as np
 
 from rdsl.compiler.game import CompiledGame, _atomic_write, _npz_bytes, file_hashes
+from rdsl.errors import RdslUserError
 from rdsl.runtime.agent import QAgent, Settings
 from rdsl.runtime.draws import Draws
 from rdsl.runtime.env import DialogueEnv, check_max_turns
@@ -206,7 +207,7 @@ def save_policy(path: Path, game: CompiledGame, result: TrainResult) -> None:
     _atomic_write(path, data)
 
 
-class PolicyError(Exception):
+class PolicyError(RdslUserError):
     """A policy file that cannot be used with this game; the message names the file."""
 
 

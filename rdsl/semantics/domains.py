@@ -9,11 +9,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Iterator
 
+from rdsl.errors import RdslUserError
+
 MAX_ENUM_VALUES = 10_000
 MAX_DOMAIN_SIZE = 10**12
 
 
-class DomainError(ValueError):
+class DomainError(ValueError, RdslUserError):
     pass
 
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Iterable
 
+from rdsl.errors import RdslUserError
 from rdsl.semantics import domains as D
 from rdsl.semantics import ir as I
 from rdsl.semantics.model import Model, Rule
@@ -29,7 +30,7 @@ DIALOGUE_LIMIT = 10_000_000  # statements in one dialogue: its start and max_tur
 DEFAULT_MAX_TURNS = 100  # the learning block's max_turns when it names none
 
 
-class WorkLimitError(ValueError):
+class WorkLimitError(ValueError, RdslUserError):
     """Dialogues of so many turns could compute more than DIALOGUE_LIMIT allows."""
 
 

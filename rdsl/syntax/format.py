@@ -44,6 +44,7 @@ from decimal import Decimal
 from pathlib import Path
 from typing import Callable
 
+from rdsl.errors import RdslUserError
 from rdsl.syntax import ast as A
 from rdsl.syntax.parser import Comment, _unquote, parse_text, parse_text_with_comments
 
@@ -52,7 +53,7 @@ INDENT = "    "
 _END = (1 << 62, 0)
 
 
-class FormatError(Exception):
+class FormatError(RdslUserError):
     """The formatter produced text that does not parse back to the same tree (a bug in rdsl)."""
 
 

@@ -13,6 +13,7 @@ from lark import Lark, Token, Transformer, v_args
 from lark.exceptions import UnexpectedCharacters, UnexpectedEOF, UnexpectedInput, UnexpectedToken, VisitError
 
 from rdsl.diagnostics import Diagnostic, RdslError, Sources
+from rdsl.errors import RdslUserError
 from rdsl.syntax import ast as A
 from rdsl.syntax.expand import expand
 
@@ -238,7 +239,7 @@ class Program:
     sources: Sources
 
 
-class SourceRefused(Exception):
+class SourceRefused(RdslUserError):
     """A file a game may not read; the message says why."""
 
 
@@ -980,5 +981,6 @@ def _one_kind(path: str, items: tuple, kinds: dict[str, str], where: str, meta) 
         what = _ITEM_WORDS.get(wrong[0], wrong[0]) if wrong else " and ".join(kinds[k] for k in found)
         raise RdslError([Diagnostic(
             "error", f"a template in {where} holds {allowed} items, of one kind; this one holds {what}",
-            _span(path, meta), "write a template for each kind, or put the item outside the template", code="template")])
+            _span(path, meta), "write a template for each kind, or put the item outside the template",
+            code="template")])
     return (found[0] if found else next(iter(kinds))), _values(items)

@@ -30,6 +30,7 @@ import numpy as np
 from numba.core.errors import NumbaWarning
 
 from rdsl.compiler.game import CompiledGame
+from rdsl.errors import RdslUserError
 from rdsl.runtime.agent import QAgent, Settings
 from rdsl.runtime.draws import BLOCK, Draws
 from rdsl.runtime.env import DialogueEnv, check_max_turns, describe_fields, parse_channels
@@ -277,7 +278,7 @@ def source(layout: Layout) -> tuple[str, dict[str, np.ndarray]]:
 _LOADED: dict[str, object] = {}
 
 
-class CacheError(Exception):
+class CacheError(RdslUserError):
     """The kernel cache cannot be written or read: the interpreter runs instead (the message says where)."""
 
 
