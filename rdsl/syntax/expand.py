@@ -98,7 +98,10 @@ class _Env:
             return ""
         rows = ", ".join(label for label, _ in self.frames)
         lines = [line for _, line in self.frames]
-        where = f"line {lines[0]}" if len(set(lines)) == 1 else "lines " + ", ".join(map(str, lines[:-1])) + f" and {lines[-1]}"
+        if len(set(lines)) == 1:
+            where = f"line {lines[0]}"
+        else:
+            where = "lines " + ", ".join(map(str, lines[:-1])) + f" and {lines[-1]}"
         return f"in the template instance {rows}, expanded from {where}"
 
 
@@ -324,10 +327,12 @@ class _Expander:
             return self.chain(x, env)
         if isinstance(x, A.Attr) and isinstance(x.obj, A.Name) and env.get(x.obj.id) is not None:
             if x.name in _TESTS:
-                raise _fail(self.span(x.span, env), f"'{x.obj.id}.{x.name}' is a template test: it stands alone as "
-                                                    "the condition of an 'if'", f"write 'if {x.obj.id}.{x.name} {{ … }}'")
+                raise _fail(self.span(x.span, env),
+                            f"'{x.obj.id}.{x.name}' is a template test: it stands alone as the condition of an 'if'",
+                            f"write 'if {x.obj.id}.{x.name} {{ … }}'")
             if x.name in _NEIGHBOURS:
-                raise _fail(self.span(x.span, env), f"a neighbour is spliced in braces: write '{{{x.obj.id}.{x.name}}}'")
+                raise _fail(self.span(x.span, env),
+                            f"a neighbour is spliced in braces: write '{{{x.obj.id}.{x.name}}}'")
         return self._fields(x, env)
 
     def _fields(self, x, env: _Env):
@@ -413,8 +418,9 @@ class _Expander:
         place = _fold_place(x)  # a fold of act patterns always stands in a list of them (the grammar)
         parts = [self.node(x.body, e) for e in self.instances(x.over, env, x.span)]
         if not parts:
-            raise _fail(self.span(x.span, env), f"'{x.kind} … in {_over_text(x.over)}' has no rows here, and "
-                                                "nothing is left to write", "the fold needs a row, or other parts beside it")
+            raise _fail(self.span(x.span, env),
+                        f"'{x.kind} … in {_over_text(x.over)}' has no rows here, and nothing is left to write",
+                        "the fold needs a row, or other parts beside it")
         span = self.span(x.span, env)
         if place == "formula":
             if len(parts) == 1:
@@ -483,7 +489,8 @@ def _over_text(o: A.Over) -> str:
 
 def _declared_name(item) -> str | None:
     if isinstance(item, A.ActDecl):
-        params = ", ".join(p.value if isinstance(p, A.ParamConst) else f"{p.name}: {p.domain.name}" for p in item.params)
+        params = ", ".join(p.value if isinstance(p, A.ParamConst) else f"{p.name}: {p.domain.name}"
+                           for p in item.params)
         return f"the {item.side} act '{item.name}({params})'"
     if isinstance(item, _DECLARED):
         return f"'{item.name}'"
