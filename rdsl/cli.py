@@ -347,7 +347,7 @@ def runtime_error_text(e, file: str | None, sources) -> str:
     if e.turn is not None:
         context.append("at its start" if e.turn == 0 else f"turn {e.turn}")
     if e.span is not None:
-        text = render(Diagnostic("error", f"at run time: {e}", e.span), sources)
+        text = render(Diagnostic("error", f"at run time: {e}", e.span, code="runtime"), sources)
     else:
         text = f"rdsl: {file or 'the game'}: error: the game did something impossible at run time: {e}"
     return text + ("\n    " + ", ".join(context) if context else "")

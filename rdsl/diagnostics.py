@@ -7,11 +7,85 @@ Every user mistake becomes a `Diagnostic` rendered as
 from __future__ import annotations
 
 import difflib
+import enum
 from dataclasses import dataclass
 from typing import Iterable
 
 from rdsl.errors import RdslUserError
 from rdsl.source import NOWHERE, Sources, Span  # Sources: re-exported
+
+
+class DiagnosticCode(enum.StrEnum):
+    """The kind of a diagnostic: its `code` in `rdsl check --json`, `rdsl compile --json` and the language
+    server. A call site may give the plain string (`code="limit"`): `Diagnostic` turns it into its member,
+    and refuses a code that is none (a bug in rdsl, not the user's). docs/architecture.md says what each
+    means; tests/test_diagnostics.py checks that the fixtures of tests/bad/ give each."""
+
+    # reading the files
+    IO = "io"
+    ENCODING = "encoding"
+    LIMIT = "limit"
+    SYNTAX = "syntax"
+    IMPORT_MISSING = "import-missing"
+    IMPORT_REFUSED = "import-refused"
+    IMPORT_CYCLE = "import-cycle"
+    TEMPLATE = "template"
+    # names
+    DUPLICATE = "duplicate"
+    UNKNOWN_NAME = "unknown-name"
+    UNKNOWN_ACT = "unknown-act"
+    UNKNOWN_CHANNEL = "unknown-channel"
+    UNKNOWN_CONDITION = "unknown-condition"
+    UNKNOWN_DISTRIBUTION = "unknown-distribution"
+    UNKNOWN_DOMAIN = "unknown-domain"
+    UNKNOWN_FIELD = "unknown-field"
+    UNKNOWN_FORM = "unknown-form"
+    UNKNOWN_FUNCTION = "unknown-function"
+    UNKNOWN_NODE = "unknown-node"
+    UNKNOWN_PREDICATE = "unknown-predicate"
+    UNKNOWN_SETTING = "unknown-setting"
+    UNKNOWN_VALUE = "unknown-value"
+    HIDDEN_VALUE = "hidden-value"
+    LET = "let"
+    CYCLE = "cycle"
+    # values and types
+    TYPE = "type"
+    ARITY = "arity"
+    DOMAIN = "domain"
+    RANGE = "range"
+    OUT_OF_DOMAIN = "out-of-domain"
+    PROBABILITY = "probability"
+    CONST = "const"
+    TABLE = "table"
+    SETTING = "setting"
+    # statements and the user model
+    ASSIGN = "assign"
+    SAY = "say"
+    SILENCE = "silence"
+    USER_ONLY = "user-only"
+    UNUSED_BINDING = "unused-binding"
+    SHADOWED = "shadowed"
+    # beliefs and channels
+    BELIEF = "belief"
+    CPT_SHAPE = "cpt-shape"
+    CPT_SUM = "cpt-sum"
+    NETWORK = "network"
+    NETWORK_CYCLE = "network-cycle"
+    CHANNEL_ERROR_UNUSED = "channel-error-unused"
+    # forms and the state space
+    UNSATISFIABLE = "unsatisfiable"
+    AMBIGUOUS = "ambiguous"
+    NO_ACT = "no-act"
+    ACT_UNUSED = "act-unused"
+    STATE_BUDGET = "state-budget"
+    STATE_SPACE = "state-space"
+    UNBIND = "unbind"
+    # references
+    REFERENCE_FIGURE = "reference-figure"
+    REFERENCE_PAIR = "reference-pair"
+    # outside the checker
+    RUNTIME = "runtime"
+    INTERNAL = "internal"
 
 
 @dataclass(frozen=True)
@@ -20,9 +94,14 @@ class Diagnostic:
     message: str
     span: Span = NOWHERE
     hint: str | None = None
-    code: str = ""
+    code: DiagnosticCode | str = ""  # required in effect: "" is no code, and is refused
 
     def __post_init__(self) -> None:
+        try:
+            object.__setattr__(self, "code", DiagnosticCode(self.code))
+        except ValueError:
+            raise ValueError(f"a diagnostic's code must be a DiagnosticCode, not {self.code!r} "
+                             f"(for {self.message!r})") from None
         # a span a template's expansion made names its instance (rdsl/syntax/expand.py): every message says it
         note = getattr(self.span, "instance", "")
         if note and not self.message.endswith(f"({note})"):
@@ -35,7 +114,7 @@ class Diagnostic:
     def to_json(self) -> dict:
         return {
             "severity": self.severity,
-            "code": self.code,
+            "code": str(self.code),
             "message": self.message,
             "file": self.span.file,
             "line": self.span.line,

@@ -23,11 +23,22 @@ from pathlib import Path
 import pytest
 
 from rdsl.compiler.compile import compile_file
-from rdsl.diagnostics import Diagnostic, RdslError
+from rdsl.diagnostics import Diagnostic, DiagnosticCode, RdslError
 
 ROOT = Path(__file__).resolve().parent.parent
 BAD = ROOT / "tests" / "bad"
 GAME = ROOT / "games" / "arm_imitation.rdl"
+ARCHITECTURE = ROOT / "docs" / "architecture.md"
+# the codes no fixture gives, each with why (docs/architecture.md's table says the same)
+UNCOVERED = {
+    "io": "a fixture is a file that is read; test_missing_root_file checks the code",
+    "encoding": "a fixture's header is read as UTF-8; test_not_utf8 writes a file that is not",
+    "network": "pgmpy's own check (--verify-networks) finds nothing the checker's have not",
+    "state-space": "forms that need over 200,000 boxes to analyse: no small fixture does",
+    "unbind": "a flag, not the text; test_unbind_names_no_field checks the code",
+    "runtime": "a run-time error rendered as a diagnostic (tests/test_cli_runtime_errors.py), not found by checking",
+    "internal": "the language server's report of a bug in rdsl",
+}
 
 EXPECT = re.compile(
     r"^//\s*expect:\s*(?:(?P<file>[^:\s]+\.rdl):)?(?P<line>\d+):(?P<col>\d+):\s*(?P<sev>error|warning):\s*(?P<msg>.+?)\s*$")
@@ -57,8 +68,8 @@ def test_there_are_enough_fixtures():
     assert helpers, "the import helpers are not fixtures"
 
 
-@pytest.mark.parametrize("path", fixtures(), ids=lambda p: p.stem)
-def test_bad_file(path: Path):
+def expected(path: Path) -> tuple[list[Diagnostic], list[Diagnostic], re.Match]:
+    """A fixture's diagnostics, those of them its header expects, and the header."""
     text = path.read_text(encoding="utf-8")
     m = EXPECT.match(text.splitlines()[0])
     assert m, f"{path.name}: malformed expect header"
@@ -69,14 +80,22 @@ def test_bad_file(path: Path):
     hits = [d for d in diags
             if d.severity == sev and d.span.line == line and d.span.column == col and msg in d.message
             and Path(d.span.file).resolve() == where]
+    return diags, hits, m
+
+
+@pytest.mark.parametrize("path", fixtures(), ids=lambda p: p.stem)
+def test_bad_file(path: Path):
+    diags, hits, m = expected(path)
+    line, col, sev, msg = int(m["line"]), int(m["col"]), m["sev"], m["msg"]
     assert hits, f"{path.name}: no {sev} at {line}:{col} containing {msg!r}; got\n{show(diags)}"
     errors = [d for d in diags if d.is_error]
     if sev == "error":
         assert len(errors) == 1, f"{path.name}: one error expected, got\n{show(errors)}"
     else:
         assert not errors, f"{path.name}: a warning fixture must compile; got\n{show(errors)}"
-    for d in diags:  # every diagnostic points somewhere real
+    for d in diags:  # every diagnostic points somewhere real, and has a code of the enumeration
         assert d.span.file and d.span.line >= 1 and d.span.column >= 1, d
+        assert type(d.code) is DiagnosticCode, d
 
 
 def test_not_utf8(tmp_path: Path):
@@ -85,6 +104,7 @@ def test_not_utf8(tmp_path: Path):
     diags = run(path)
     assert [(d.severity, d.span.line, d.span.column) for d in diags] == [("error", 2, 7)]
     assert "not UTF-8" in diags[0].message and "0xe9" in diags[0].message
+    assert diags[0].code == "encoding"
 
 
 def test_not_utf8_in_an_import(tmp_path: Path):
@@ -106,6 +126,51 @@ def test_utf8_byte_order_mark_is_accepted(tmp_path: Path):
 def test_missing_root_file(tmp_path: Path):
     diags = run(tmp_path / "nothing.rdl")
     assert len(diags) == 1 and diags[0].is_error and "cannot read" in diags[0].message
+    assert diags[0].code == "io"
+
+
+def test_unbind_names_no_field():
+    diags = run(GAME, unbind=("Nope.x",))
+    assert [d.code for d in diags if d.is_error] == ["unbind"], show(diags)
+    assert "--unbind: the game has no field 'Nope.x'" in diags[-1].message
+
+
+# ------------------------------------------------------------------ the codes
+def test_every_code_a_fixture_expects_is_a_member_and_every_member_is_given():
+    given: dict[str, list[str]] = {}
+    for path in fixtures():
+        _, hits, _ = expected(path)
+        for d in hits:
+            assert type(d.code) is DiagnosticCode, (path.name, d)
+            given.setdefault(d.code.value, []).append(path.name)
+    members = {c.value for c in DiagnosticCode}
+    assert set(UNCOVERED) <= members, set(UNCOVERED) - members
+    missing = members - set(given) - set(UNCOVERED)
+    assert not missing, f"no fixture gives {sorted(missing)}: add one, or list the code in UNCOVERED with why"
+    stale = set(UNCOVERED) & set(given)
+    assert not stale, f"{sorted(stale)} are listed as uncovered but fixtures give them: {[given[c] for c in stale]}"
+
+
+def test_a_diagnostic_refuses_a_code_that_is_no_member():
+    assert Diagnostic("error", "x", code="limit").code is DiagnosticCode.LIMIT  # the plain string is normalised
+    assert Diagnostic("error", "x", code=DiagnosticCode.SYNTAX).code == "syntax"
+    for bad in ("bogus", "", "Limit"):
+        with pytest.raises(ValueError, match="a diagnostic's code must be a DiagnosticCode"):
+            Diagnostic("error", "x", code=bad)
+    with pytest.raises(ValueError):
+        Diagnostic("error", "no code given")
+    doc = Diagnostic("warning", "x", code="shadowed").to_json()
+    assert doc["code"] == "shadowed" and type(doc["code"]) is str
+
+
+def test_the_table_of_codes_in_the_docs_is_the_enumeration():
+    text = ARCHITECTURE.read_text(encoding="utf-8")
+    section = text.split("## Diagnostic codes", 1)[1].split("\n## ", 1)[0]
+    rows = re.findall(r"^\| `([a-z-]+)`", section, re.M)
+    assert sorted(rows) == sorted(c.value for c in DiagnosticCode) and len(rows) == len(set(rows))
+    for code in UNCOVERED:  # the table says which no fixture gives
+        row = next(line for line in section.splitlines() if line.startswith(f"| `{code}`"))
+        assert "no fixture" in row, row
 
 
 def test_flagship_game_compiles():

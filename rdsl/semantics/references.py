@@ -41,7 +41,7 @@ class _References:
         self.checker = checker
         self.channels = tuple(c.name for c in checker.channels)
 
-    def error(self, span: A.Span, message: str, hint: str | None = None, code: str = "reference") -> None:
+    def error(self, span: A.Span, message: str, hint: str | None = None, *, code: str) -> None:
         self.checker.error(span, message, hint, code=code)
 
     def all(self, decls: list[A.ReferenceDecl]) -> tuple[Reference, ...]:
