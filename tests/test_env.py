@@ -403,7 +403,7 @@ def test_channel_subset_on_the_arm_game_feeds_only_its_channel():
             _, _, done = env.step(int(acts[rng.integers(len(acts))]))
         t = env.trackers["heard"]
         assert set(t.routes) == {[c.name for c in g.model.channels].index(spec)}
-        assert {n for route in t.routes.values() for n, _ in route.values()} == {node}
+        assert {n for route in t.routes.values() for n, _, _ in route.values()} == {node}
 
 
 SWAP = """
