@@ -22,7 +22,7 @@ GAME = Path(__file__).parent / "games" / "maybe_let.rdl"
 
 def test_maybe_takes_its_first_block_with_its_probability():
     game = compile_file(GAME)[0]
-    env = DialogueEnv(game, max_turns=10**6, trace=True)
+    env = DialogueEnv(game, max_turns=10**5, trace=True)  # one long dialogue of 20,000 turns
     env.reset(Draws(np.random.default_rng(4)))
     ask, mood = game.system_acts.index("Ask()"), [f.label for f in game.model.fields].index("Mood")
     excited = game.model.fields[mood].domain.index("excited")

@@ -112,16 +112,21 @@ def expand(items: tuple[A.Item, ...]) -> tuple[A.Item, ...]:
     return _Expander(items).run()
 
 
-def _has_templates(x) -> bool:
-    """Whether a tree holds anything expansion changes (a list, a template, a fold, a splice)."""
-    if isinstance(x, (A.ListDecl, A.Template, A.TemplateIf, A.Fold)):
-        return True
-    if isinstance(x, str):
-        return _SPLICE.search(x) is not None
-    if isinstance(x, tuple):
-        return any(_has_templates(v) for v in x)
-    if dataclasses.is_dataclass(x) and not isinstance(x, (type, A.Span)):
-        return any(_has_templates(getattr(x, f.name)) for f in dataclasses.fields(x))
+def _has_templates(tree) -> bool:
+    """Whether a tree holds anything expansion changes (a list, a template, a fold, a splice). A loop
+    over a stack, not recursion: a legal sum of 20,000 terms nests deeper than Python's recursion limit."""
+    stack = [tree]
+    while stack:
+        x = stack.pop()
+        if isinstance(x, (A.ListDecl, A.Template, A.TemplateIf, A.Fold)):
+            return True
+        if isinstance(x, str):
+            if _SPLICE.search(x) is not None:
+                return True
+        elif isinstance(x, tuple):
+            stack.extend(x)
+        elif dataclasses.is_dataclass(x) and not isinstance(x, (type, A.Span)):
+            stack.extend(getattr(x, f.name) for f in dataclasses.fields(x))
     return False
 
 
