@@ -313,13 +313,9 @@ class DialogueEnv:
                         counters = [[0] * len(self.run.program.channels) for _ in trackers]
                         pending = [{} for _ in trackers]
                         clauses = self._clauses()
-                    value, against = target[1], False
-                    if clauses is not None:
-                        gate, value_of = clauses[b][target[2]]
-                        if not gate:  # `observe … when`: no evidence, and no slot taken
-                            continue
-                        if value_of is not None:
-                            value, against = value_of, True
+                    value, against = _routed(target, clauses[b]) if clauses is not None else (target[1], False)
+                    if value is None:  # `observe … when`: no evidence, and no slot taken
+                        continue
                     row = counters[b]
                     slot = starts[b] + row[ci]
                     row[ci] += 1
@@ -366,13 +362,9 @@ class DialogueEnv:
                     counters = [[0] * len(self.run.program.channels) for _ in trackers]
                     pending = [{} for _ in trackers]
                     clauses = self._clauses()
-                value, against = target[1], False
-                if clauses is not None:
-                    gate, value_of = clauses[b][target[2]]
-                    if not gate:
-                        continue
-                    if value_of is not None:
-                        value, against = value_of, True
+                value, against = _routed(target, clauses[b]) if clauses is not None else (target[1], False)
+                if value is None:
+                    continue
                 slot = starts[b] + counters[b][h.channel]
                 counters[b][h.channel] += 1
                 if 0 <= slot < tracker.slots:
@@ -426,6 +418,14 @@ class DialogueEnv:
 
 
 _NO_LOCALS: dict = {}
+
+
+def _routed(target: tuple, clauses: list) -> tuple[int | None, bool]:
+    """A routed recognition's (value, against) under its observe's clauses: (None, False) when its guard is false."""
+    gate, value_of = clauses[target[2]]
+    if not gate:
+        return None, False
+    return (value_of, True) if value_of is not None else (target[1], False)
 
 
 class _NoRewards:
