@@ -264,3 +264,19 @@ def test_rdsl_experiment_prints_the_games_own_references(tmp_path):
     assert "replication: C (2023), Section 5" in lines and "paper" not in p.stdout
     doc = json.loads((tmp_path / "out" / "results.json").read_text())
     assert doc["differences"]["joint_minus_speech"]["references"][0]["figure"] == 7.25
+
+
+def test_compile_summary_lists_each_reference_with_its_figures(tmp_path):
+    from rdsl.compiler.summary import summary, summary_text
+
+    info = summary(compiled(tmp_path, GAME + PAPER + REPLICATION))
+    assert [(r["name"], r["source"]) for r in info["references"]] == [
+        ("paper", "A & B (2020), Table 3"), ("replication", "C (2023), Section 5")]
+    assert [(f["pair"], f["figure"]) for f in info["references"][0]["figures"]] == [
+        ("joint - speech", 10.0), ("joint - speech,touch", 8.0), ("joint: last - first", 9.4), ("speech - touch", -1.5)]
+    assert info["references"][0]["figures"][0]["note"] == "an absolute 10%"
+    text = summary_text(info)
+    assert "reference paper     A & B (2020), Table 3: joint - speech = +10; joint - speech,touch = +8;" in text
+    assert "reference replication C (2023), Section 5: joint - speech = +7.25" in text
+    plain = summary(compiled(tmp_path, GAME, "plain.rdl"))
+    assert plain["references"] == [] and "reference" not in summary_text(plain)

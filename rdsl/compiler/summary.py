@@ -57,6 +57,7 @@ def summary(game: CompiledGame, program=None) -> dict:
                    "user_acts": len(m.user_acts), "shadowed_forms": len(shadowed)},
         "warnings": [f"{w['file']}:{w['line']}:{w['column']}: {w['message']}" for w in game.warnings],
         "work": _work(game),
+        "references": _references(game),
     }
     if program is not None:
         from rdsl.compiler.parameters import parameters
@@ -87,6 +88,9 @@ def summary_text(info: dict) -> str:
         w = info["work"]
         lines.append(f"  work                at most {w['turn']:,} statements a turn; {w['dialogue']:,} a dialogue of "
                      f"{w['max_turns']:,} turns (limits {w['limits']['turn']:,} and {w['limits']['dialogue']:,})")
+    for ref in info.get("references", ()):
+        figures = "; ".join(f"{f['pair']} = {f['figure']:+g}" for f in ref["figures"])
+        lines.append(f"  {'reference ' + ref['name']:<19} {visible(ref['source'])}: {figures}")
     if "parameters" in info:
         sim = sum(1 for p in info["parameters"] if p["simulator"])
         lines.append(f"  numbers by name     {len(info['parameters'])} ({sim} of the simulator; --json lists them)")
@@ -94,6 +98,15 @@ def summary_text(info: dict) -> str:
     for w in info.get("written", []):
         lines.append(f"  wrote {w}")
     return "\n".join(lines)
+
+
+def _references(game: CompiledGame) -> list[dict]:
+    """The published results the game declares (`reference` blocks), each figure with its pair as written."""
+    from rdsl.semantics.references import pair_text
+
+    return [{"name": r.name, "source": r.source,
+             "figures": [{"pair": pair_text(f), "figure": f.figure, "note": f.note} for f in r.figures]}
+            for r in game.references]
 
 
 def _work(game) -> dict:
