@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench clean
+.PHONY: demo test lint bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -20,6 +20,11 @@ demo: $(STAMP)
 # The test suite; pytest exits non-zero when a test fails or none is collected.
 test: $(STAMP)
 	$(BIN)/python -m pytest
+
+# ruff and mypy with pyproject.toml's configuration: rdsl/ at full strength, tests/ benchmarks/ examples/ lighter.
+lint: $(STAMP)
+	$(BIN)/ruff check rdsl tests benchmarks examples
+	$(BIN)/mypy rdsl
 
 bench: $(STAMP)
 	$(BIN)/python -m pip install --quiet -e '.[bench]'  # the peers of bench_backends.py
