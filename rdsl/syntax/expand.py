@@ -200,24 +200,25 @@ class _Expander:
                             "give each template variable its own name")
         indices = list(range(len(d.rows)))
         if over.relation is not None:
-            i = self._anchor(over, d, env, span)
+            assert over.anchor is not None  # the parser makes relation and anchor together (_Relation)
+            i = self._anchor(over, over.anchor, d, env, span)
             indices = {"before": indices[:i], "after": indices[i + 1:],
                        "except": indices[:i] + indices[i + 1:]}[over.relation]
         return [(d, i) for i in indices]
 
-    def _anchor(self, over: A.Over, d: A.ListDecl, env: _Env, span: A.Span) -> int:
-        """The row `before X`, `after X` or `except X` is relative to: X is a variable of an enclosing
-        template over the same list, or the first name of one of its rows."""
-        bound = env.get(over.anchor)
+    def _anchor(self, over: A.Over, anchor: str, d: A.ListDecl, env: _Env, span: A.Span) -> int:
+        """The row `before X`, `after X` or `except X` (X: over.anchor) is relative to: X is a variable of an
+        enclosing template over the same list, or the first name of one of its rows."""
+        bound = env.get(anchor)
         if bound is not None and bound.list is d:
             return bound.index
         firsts = [row[0] for row in d.rows]
-        if bound is None and over.anchor in firsts:
-            return firsts.index(over.anchor)
+        if bound is None and anchor in firsts:
+            return firsts.index(anchor)
         outer = [n for n, b in env.bound if b.list is d]
-        raise _fail(span, f"'{over.relation} {over.anchor}': '{over.anchor}' is neither a variable of an enclosing "
+        raise _fail(span, f"'{over.relation} {anchor}': '{anchor}' is neither a variable of an enclosing "
                           f"template over '{d.name}' nor a row of it",
-                    f"did you mean '{outer[0]}'?" if outer else suggest(over.anchor, firsts) or
+                    f"did you mean '{outer[0]}'?" if outer else suggest(anchor, firsts) or
                     f"its rows: {', '.join(firsts)}")
 
     def instances(self, over: A.Over, env: _Env, span: A.Span) -> list[_Env]:
@@ -226,7 +227,7 @@ class _Expander:
         for d, i in self.rows(over, env, span):
             bound = tuple((name, _Bound(name, d, i, k)) for k, name in enumerate(over.names))
             label = f"{over.names[0]} = {d.rows[i][0]}" if over.names else f"row {i + 1} of {d.name}"
-            out.append(_Env(env.bound + bound, env.frames + ((label, span.line),)))
+            out.append(_Env(env.bound + bound, (*env.frames, (label, span.line))))
         return out
 
     # ------------------------------------------------------------ sequences
@@ -301,8 +302,10 @@ class _Expander:
                 and cond.name in _TESTS)
 
     def _decide(self, cond: A.Expr, env: _Env) -> bool:
+        """The value of a test `_is_test` accepted: `[not] V.first` or `[not] V.last`."""
         negated = isinstance(cond, A.Unary)
-        attr = cond.operand if negated else cond
+        attr = cond.operand if isinstance(cond, A.Unary) else cond
+        assert isinstance(attr, A.Attr) and isinstance(attr.obj, A.Name)  # _is_test held
         return self.test(attr.obj.id, attr.name, negated, env, cond.span)
 
     # ------------------------------------------------------------ nodes
@@ -450,7 +453,7 @@ class _Expander:
         parts = _spine(x)
         if not any(isinstance(p, A.Fold) and p.kind == kind for p in parts):
             return self._fields(x, env)
-        out = []
+        out: list[A.Expr] = []
         for p in parts:
             if isinstance(p, A.Fold) and p.kind == kind:
                 out.extend(self.node(p.body, e) for e in self.instances(p.over, env, p.span))
@@ -462,13 +465,14 @@ class _Expander:
         return _chain(x.op, out, self.span(x.span, env))
 
 
-def _spine(x: A.Binary) -> list:
+def _spine(x: A.Binary) -> list[A.Expr]:
     """The operands of a left-nested chain of one operator: ((a op b) op c) -> [a, b, c]."""
     op, parts = x.op, []
-    while isinstance(x, A.Binary) and x.op == op:
-        parts.append(x.right)
-        x = x.left
-    parts.append(x)
+    y: A.Expr = x
+    while isinstance(y, A.Binary) and y.op == op:
+        parts.append(y.right)
+        y = y.left
+    parts.append(y)
     return parts[::-1]
 
 
