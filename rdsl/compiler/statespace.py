@@ -22,12 +22,12 @@ import numpy as np
 from rdsl.errors import RdslUserError
 
 __all__ = [
+    "MAX_BOXES",
     "FieldSpec",
     "FormSpec",
     "StateSpace",
     "StateSpaceError",
     "StateSpaceTooLarge",
-    "MAX_BOXES",
 ]
 
 #: Default cap on the boxes of one working set; beyond it the forms are too tangled to
@@ -275,26 +275,26 @@ class StateSpace:
     """
 
     __slots__ = (
+        "_algebra",
+        "_boxes",
+        "_field_sizes",
+        "_index",
+        "_masks",
+        "_rank",
+        "_shadowed_set",
+        "_strides",
+        "ambiguous",
+        "budget",
+        "coverage",
         "fields",
         "forms",
         "goal",
-        "budget",
-        "propositional",
-        "coverage",
-        "sizes",
-        "offsets",
         "n_states",
+        "offsets",
         "order",
+        "propositional",
         "shadowed",
-        "ambiguous",
-        "_boxes",
-        "_algebra",
-        "_rank",
-        "_index",
-        "_shadowed_set",
-        "_strides",
-        "_masks",
-        "_field_sizes",
+        "sizes",
     )
 
     fields: tuple[FieldSpec, ...]
@@ -309,6 +309,14 @@ class StateSpace:
     order: tuple[int, ...]
     shadowed: tuple[int, ...]
     ambiguous: tuple[tuple[int, int], ...]
+    _boxes: tuple[list[_Box], ...]  # per form, its terms as boxes
+    _algebra: _Boxes
+    _rank: tuple[int, ...]  # a form's place in order
+    _index: _Overlaps
+    _shadowed_set: frozenset[int]
+    _strides: tuple[tuple[int, ...], ...]  # per form, the mixed-radix stride of each bound field
+    _masks: tuple[tuple[tuple[tuple[int, np.ndarray], ...], ...], ...]  # per form, per term, (field, mask)
+    _field_sizes: tuple[int, ...]
 
     @classmethod
     def build(
@@ -407,7 +415,7 @@ class StateSpace:
             i
             for i in range(len(self.forms))
             if first_alike[_key(all_boxes[i])] != i or not algebra.any_left(
-                all_boxes[i], index.boxes_of(index.near(all_boxes[i]), lambda k: rank[k] < rank[i]),
+                all_boxes[i], index.boxes_of(index.near(all_boxes[i]), lambda k, i=i: rank[k] < rank[i]),
                 f"shadowing of {self.forms[i].name}", presorted=True)
         )
 
@@ -419,7 +427,7 @@ class StateSpace:
                 meet = [m for p in all_boxes[i] for q in all_boxes[j] if (m := algebra.intersect(p, q)) is not None]
                 if not meet:
                     continue
-                smaller = index.boxes_of(index.near(meet), lambda k: coverage[k] < coverage[i])
+                smaller = index.boxes_of(index.near(meet), lambda k, i=i: coverage[k] < coverage[i])
                 if algebra.any_left(meet, smaller, f"tie of {self.forms[i].name} and {self.forms[j].name}",
                                     presorted=True):
                     ambiguous.append((i, j))
@@ -436,12 +444,12 @@ class StateSpace:
             form_masks = []
             for box in boxes:
                 term_masks = []
-                for f, (neg, vals) in sorted(box.items()):
-                    m = np.full(fsizes[f], neg, dtype=bool)
-                    if vals:
-                        m[np.fromiter(vals, dtype=np.int64, count=len(vals))] = not neg
-                    m.flags.writeable = False
-                    term_masks.append((f, m))
+                for f, (neg, members) in sorted(box.items()):
+                    mask = np.full(fsizes[f], neg, dtype=bool)
+                    if members:
+                        mask[np.fromiter(members, dtype=np.int64, count=len(members))] = not neg
+                    mask.flags.writeable = False
+                    term_masks.append((f, mask))
                 form_masks.append(tuple(term_masks))
             masks.append(tuple(form_masks))
         self._masks = tuple(masks)
@@ -497,7 +505,7 @@ class StateSpace:
             sid += v * st
         return sid
 
-    def forms_of(self, state_ids) -> "np.ndarray":
+    def forms_of(self, state_ids) -> np.ndarray:
         """The form of each state id (decode's first part, for many ids at once)."""
         import numpy as np
 

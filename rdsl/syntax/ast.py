@@ -483,7 +483,7 @@ class CptVector:
 
 @dataclass(frozen=True)
 class CptRow:
-    parents: tuple[str, ...]
+    parents: tuple[str | int | float, ...]  # the parents' values: names, or numbers of a range
     values: tuple[float, ...]
     span: Span = _span()
 

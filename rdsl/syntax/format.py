@@ -848,7 +848,7 @@ class _Formatter:
             self.line(1, f"{prefix}{cpt.func}({coerced(cpt.arg)})")
         else:
             self.line(1, prefix + "{")
-            heads = [", ".join(r.parents) + ":" for r in cpt.rows]
+            heads = [", ".join(k if isinstance(k, str) else signed(k) for k in r.parents) + ":" for r in cpt.rows]
             width = max(len(h) for h in heads)
             for r, h in zip(cpt.rows, heads):
                 self.flush(_start(r.span), 2)

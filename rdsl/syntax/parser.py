@@ -789,9 +789,18 @@ class _ToAst(Transformer):
         return A.CptTable(tuple(c), self._s(meta))
 
     def cpt_row(self, meta, c):
-        names = tuple(str(t) for t in c if isinstance(t, Token))
+        keys = tuple(self._cpt_key(t) for t in c if isinstance(t, Token))
         values = tuple(float(x) for x in c if not isinstance(x, Token))
-        return A.CptRow(names, values, self._s(meta))
+        return A.CptRow(keys, values, self._s(meta))
+
+    def _cpt_key(self, tok: Token) -> str | int | float:
+        """A row's key: a parent's value by name, or a number of a parent over a range."""
+        if tok.type != "CPT_NUMBER":
+            return str(tok)
+        digits = Token("INT", str(tok).lstrip("-").replace(".", ""), line=tok.line, column=tok.column,
+                       end_line=tok.end_line, end_column=tok.end_column)
+        self._int(digits)  # the digit limit of every number literal
+        return float(tok) if "." in tok else int(tok)
 
     def cpt_uniform(self, meta, c):
         return A.CptUniform(self._s(meta))
