@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import difflib
 import enum
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Iterable
 
 from rdsl.errors import RdslUserError
 from rdsl.source import NOWHERE, Sources, Span  # Sources: re-exported

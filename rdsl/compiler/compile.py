@@ -45,25 +45,30 @@ def compile_program(program: Program, *, budget: int = DEFAULT_STATE_BUDGET, ver
     try:
         space = build_space(model, budget)
     except StateSpaceTooLarge as e:
-        raise RdslError(diags + [Diagnostic(
+        raise RdslError([*diags, Diagnostic(
             "error", f"the relational state space has {e.count:,} states, over the budget of {e.budget:,}",
             model.forms[0].span if model.forms else file_span,
             "unbind an argument with '_', or raise the budget with --max-states", code="state-budget")]) from None
     except StateSpaceError as e:
-        raise RdslError(diags + [Diagnostic("error", str(e), file_span, code="state-space")]) from None
+        raise RdslError([*diags, Diagnostic("error", str(e), file_span, code="state-space")]) from None
 
     out = list(diags)
     forms = model.forms
     for i in space.shadowed:
         if i == model.goal:  # the goal ends the dialogue when it holds; it need not be current
             continue
-        out.append(Diagnostic("warning", f"form '{forms[i].name}' is never the most specific form: it is never the current state",
+        out.append(Diagnostic("warning",
+                              f"form '{forms[i].name}' is never the most specific form: it is never the current state",
                               forms[i].span, "a more specific form holds wherever it does", code="shadowed"))
     for i, j in space.ambiguous:
-        out.append(Diagnostic("error", f"forms '{forms[i].name}' and '{forms[j].name}' cover the same number of states and can hold together: the current state would be ambiguous",
-                              forms[j].span, f"make one more specific than the other (both cover {space.coverage[i]:,} states)", code="ambiguous"))
+        out.append(Diagnostic("error", f"forms '{forms[i].name}' and '{forms[j].name}' cover the same number of states "
+                                       "and can hold together: the current state would be ambiguous",
+                              forms[j].span,
+                              f"make one more specific than the other (both cover {space.coverage[i]:,} states)",
+                              code="ambiguous"))
     if len(space.ambiguous) >= MAX_AMBIGUOUS:
-        out.append(Diagnostic("error", f"more than {MAX_AMBIGUOUS} pairs of forms tie; the first {MAX_AMBIGUOUS} are above",
+        out.append(Diagnostic("error",
+                              f"more than {MAX_AMBIGUOUS} pairs of forms tie; the first {MAX_AMBIGUOUS} are above",
                               forms[space.ambiguous[-1][1]].span, "forms written alike tie with each other: keep one",
                               code="ambiguous"))
     mask = np.zeros((len(forms), len(model.system_acts)), dtype=bool)
@@ -74,8 +79,10 @@ def compile_program(program: Program, *, budget: int = DEFAULT_STATE_BUDGET, ver
             continue
         example = space.current_example(i, model.goal)
         if example is not None:
-            where = ", ".join(f"{model.fields[k].label} = {model.fields[k].domain.value(v)}" for k, v in example.items())
-            out.append(Diagnostic("error", f"form '{f.name}' can be the current state, is not the goal, and allows no act",
+            where = ", ".join(f"{model.fields[k].label} = {model.fields[k].domain.value(v)}"
+                              for k, v in example.items())
+            out.append(Diagnostic("error",
+                                  f"form '{f.name}' can be the current state, is not the goal, and allows no act",
                                   f.span, f"add 'allow {f.name}: ACT, …'; it is current where "
                                           f"{where or 'any values hold'}", code="no-act"))
     spans = model.act_spans or (NOWHERE,) * len(model.system_acts)
@@ -145,7 +152,8 @@ def _verify_networks(model: Model, span: Span) -> list[Diagnostic]:
     return out
 
 
-def compile_with(path: str | Path, values: list[tuple[str, str]], **options) -> tuple[CompiledGame, list[Diagnostic], Program]:
+def compile_with(path: str | Path, values: list[tuple[str, str]],
+                 **options) -> tuple[CompiledGame, list[Diagnostic], Program]:
     """The game with some of its numbers set (`--set NAME=VALUE`, rdsl.compiler.parameters): its text
     with those literals replaced, compiled as any game is. Raises ParameterError for a name the game
     does not have or a value of the wrong kind, RdslError for a game the values make wrong."""

@@ -8,7 +8,6 @@ from rdsl.compiler.game import CompiledGame, _atomic_write
 from rdsl.compiler.summary import summary
 from rdsl.diagnostics import visible
 
-
 _MARKDOWN = str.maketrans({c: "\\" + c for c in "\\`*_{}[]()#+!|~"})
 _HTML = str.maketrans({"&": "&amp;", "<": "&lt;", ">": "&gt;"})
 

@@ -27,7 +27,7 @@ def game_of(args):
     from rdsl.diagnostics import RdslError
 
     try:
-        game, diags, program = compile_game(args.file, args)
+        game, _diags, program = compile_game(args.file, args)
     except RdslError as e:
         print_diagnostics(e.diagnostics, getattr(e, "sources", None))
         return None
