@@ -74,7 +74,7 @@ class NodeSpec:
     """
 
     name: str
-    states: tuple[str, ...]
+    states: tuple[str | int | float, ...]  # names, or the numbers of a range
     parents: tuple[str, ...]
     cpt: np.ndarray
 
@@ -413,9 +413,9 @@ def to_pgmpy(spec: NetworkSpec):  # -> pgmpy.models.DiscreteBayesianNetwork
         model.add_edges_from([(p, node.name) for node in spec.nodes for p in node.parents])
         cpds = []
         for node in spec.nodes:
-            state_names = {node.name: list(node.states)}
+            state_names = {node.name: [str(s) for s in node.states]}  # a number of a range as its text
             for p in node.parents:
-                state_names[p] = list(by_name[p].states)
+                state_names[p] = [str(s) for s in by_name[p].states]
             cpds.append(
                 TabularCPD(
                     variable=node.name,

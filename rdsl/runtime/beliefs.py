@@ -45,7 +45,7 @@ class BeliefTracker:
         self.star = _star(spec, self.lift)
         self.cards = {n.name: len(n.states) for n in spec.nodes}
         self.to_element = spec.to_element
-        self.element_values = spec.element.values
+        self.element_values = [spec.element.value(i) for i in range(spec.element.size)]  # names or numbers
         # per enabled channel: act index -> (observed node, value index, the observe's index)
         self.routes: dict[int, dict[int, tuple[str, int, int]]] = {}
         for k, o in enumerate(spec.observes):

@@ -17,6 +17,7 @@ from rdsl.compiler.game import CompiledGame
 from rdsl.compiler.networks import CompiledNetwork, belief_network
 from rdsl.compiler.program import PERFECT, Handler, Program, reads_user_variables
 from rdsl.runtime.evaluate import Compiler, _constant, located
+from rdsl.semantics.domains import RangeDomain
 from rdsl.semantics.ir import FieldValue
 
 _BUILT: dict[int, "Interpreter"] = {}
@@ -81,6 +82,8 @@ class Interpreter:
             return None
         fields, variables = self.program.fields, {v.name: v for v in self.program.variables}
         dom = fields[o.against.field].domain if isinstance(o.against, FieldValue) else variables[o.against.name].domain
+        if isinstance(dom, RangeDomain):  # a number: its index in the range, as assignments check it
+            return self._expr(o.against), _ByIndex(dom, o.against_states)
         return self._expr(o.against), dict(zip(dom.values, o.against_states))
 
     def _expr(self, node, rule=None):
@@ -149,3 +152,15 @@ class Interpreter:
 
     def holds(self, form: int, fields) -> bool:
         return any(all(fields[f] in allowed for f, allowed in term) for term in self.form_terms[form])
+
+
+class _ByIndex:
+    """`against` over a range: a value -> its node state, through the value's index in the range."""
+
+    __slots__ = ("domain", "states")
+
+    def __init__(self, domain: RangeDomain, states: tuple[int, ...]):
+        self.domain, self.states = domain, states
+
+    def __getitem__(self, value) -> int:
+        return self.states[self.domain.index(value)]

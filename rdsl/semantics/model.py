@@ -117,7 +117,7 @@ class ObserveSpec:
 @dataclass(frozen=True)
 class NodeDef:
     name: str
-    states: tuple[str, ...]
+    states: tuple[str | int | float, ...]  # names, or the numbers of a range
     parents: tuple[str, ...]
     cpt: tuple[tuple[float, ...], ...]  # rows: child state; columns: parent combinations
 

@@ -521,6 +521,8 @@ def _cpt(w: _Walker, cpt) -> None:
     for row in getattr(cpt, "rows", ()):
         after = _start(row.span)
         for name in row.parents:
+            if not isinstance(name, str):  # a number of a range: no name to find or rename
+                continue
             tok = w.emit(("value", name), row.span, name, after=after)
             after = (tok.line, tok.end) if tok else after
 

@@ -953,8 +953,11 @@ class Generator:
                 if isinstance(o.against, I.FieldValue):
                     index = f"fl[{o.against.field}]"
                 else:
-                    dom = self.var_domain[o.against.name]
-                    index = f"{self.to_index_table(dom)}[int(xv[{self.scalar_vars[o.against.name]}])]"
+                    dom, x = self.var_domain[o.against.name], f"xv[{self.scalar_vars[o.against.name]}]"
+                    if isinstance(dom, D.RangeDomain):  # a number: its index in the range
+                        index = f"int(round(({x} - {float(dom.low)!r}) / {float(dom.step)!r}))"
+                    else:
+                        index = f"{self.to_index_table(dom)}[int({x})]"
                 states = self.table(list(o.against_states), np.int64, stem="X")
                 self.emit(0, f"against_v[{b}, {k}] = {states}[{index}]")
 
