@@ -1,23 +1,51 @@
-"""Belief declarations: per-slot Bayesian-network templates and what feeds them."""
+"""The belief pass: per-slot Bayesian-network templates and what feeds them.
+
+`check_beliefs` (symbols, report, the channels) checks every `belief` declaration: its domain and slots,
+its nodes and their tables, its observations, its estimate and chains. What needs expressions (a belief's
+`start`, an observation's `when` and `against`) is lowered after the expression checker exists, by
+`lower_belief_expressions`, from the `BeliefDeclarations` the first part returns.
+"""
 
 from __future__ import annotations
 
-from dataclasses import replace
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
 from itertools import product
-from typing import TYPE_CHECKING
+from typing import Any
 
 from rdsl.diagnostics import suggest
 from rdsl.semantics import domains as D
 from rdsl.semantics import ir as I
-from rdsl.semantics.expressions import eval_const
-from rdsl.semantics.model import BeliefSpec, NodeDef, ObserveSpec
+from rdsl.semantics.acts import match_acts
+from rdsl.semantics.expressions import StmtChecker, eval_const
+from rdsl.semantics.model import BeliefSpec, ChannelSpec, NodeDef, ObserveSpec
+from rdsl.semantics.report import Report
+from rdsl.semantics.symbols import Symbols, unique
+from rdsl.source import Span
 from rdsl.syntax import ast as A
-
-if TYPE_CHECKING:
-    from rdsl.semantics.check import Checker
 
 MAX_SLOTS = 64
 TOLERANCE = 1e-6
+
+
+@dataclass(frozen=True)
+class ObserveClause:
+    """An observation whose `when` and `against` wait for the expression checker."""
+
+    belief: str
+    index: int  # among the belief's observations
+    decl: A.Observe
+    states: tuple[str, ...]  # the observed node's
+    bound: frozenset[str]  # the pattern's variables
+
+
+@dataclass(frozen=True)
+class BeliefDeclarations:
+    """What the belief pass checked: the specs (no `start`, no guards yet), and what waits for expressions."""
+
+    specs: tuple[BeliefSpec, ...]
+    starts: Mapping[str, A.Expr | None]  # per belief whose name is free
+    clauses: tuple[ObserveClause, ...]
 
 
 def _written(expr: A.DomainExpr, owner: str) -> str:
@@ -25,195 +53,301 @@ def _written(expr: A.DomainExpr, owner: str) -> str:
     return expr.name if isinstance(expr, A.DomainRef) else owner
 
 
-def check_belief(c: "Checker", b: A.BeliefDecl) -> BeliefSpec | None:
-    ok = True
-    dom = c.domain(b.domain, _written(b.domain, b.name))  # a domain's name, or one written in place
-    if dom is None:
-        return None
-    if not isinstance(dom, D.SeqDomain) or not isinstance(dom.element, D.EnumDomain):
-        c.error(b.domain.span, f"a belief estimates a sequence over an enumeration; '{_written(b.domain, b.name)}' is "
-                               "not one", code="belief")
-        return None
-    slots = dom.max_length
-    if b.slots is not None:
+def check_beliefs(symbols: Symbols, report: Report, channels: tuple[ChannelSpec, ...]) -> BeliefDeclarations:
+    """Every belief declaration, in order; a duplicate name, or one that is already defined, is reported."""
+    seen: dict[str, Span] = {}
+    specs: list[BeliefSpec] = []
+    starts: dict[str, A.Expr | None] = {}
+    clauses: list[ObserveClause] = []
+    for b in symbols.of(A.BeliefDecl):
+        if not unique(report, "belief", seen, b.name, b.span):
+            continue
+        if b.name in symbols.variables or b.name in symbols.predicates or b.name in symbols.consts:
+            report.error(b.span, f"'{b.name}' is already defined", code="duplicate")
+            continue
+        starts[b.name] = b.start
+        spec = _Belief(symbols, report, channels, b, clauses).check()
+        if spec is not None:
+            specs.append(spec)
+    return BeliefDeclarations(tuple(specs), starts, tuple(clauses))
+
+
+class _Belief:
+    """The check of one belief declaration; its observations' clauses are added to `clauses`."""
+
+    def __init__(self, symbols: Symbols, report: Report, channels: tuple[ChannelSpec, ...], b: A.BeliefDecl,
+                 clauses: list[ObserveClause]):
+        self.sym, self.report, self.channels, self.b, self.clauses = symbols, report, channels, b, clauses
+        self.decls: dict[str, A.BeliefNode] = {}
+        self.states: dict[str, tuple[str, ...]] = {}
+        self.ok = True
+
+    def error(self, span: Span, message: str, hint: str | None = None, *, code: str) -> None:
+        self.report.error(span, message, hint, code=code)
+        self.ok = False
+
+    def check(self) -> BeliefSpec | None:
+        b = self.b
+        dom = self._domain()
+        slots = self._slots(dom) if dom is not None else None
+        if dom is None or slots is None or not self._nodes():
+            return None
+        cycle = _find_cycle({n.name: n.parents for n in self.decls.values()})
+        if cycle:
+            self.error(self.decls[cycle[0]].span, f"the network of belief '{b.name}' has a cycle: "
+                       f"{' -> '.join(cycle)}", code="network-cycle")
+            return None
+        nodes = self._tables()
+        observes = self._observes()
+        to_element = self._estimate(dom)
+        if to_element is None:
+            return None
+        chains = self._chains()
+        if not self.ok:
+            return None
+        return BeliefSpec(b.name, dom.element, slots, None, tuple(nodes[n] for n in self.decls), tuple(observes),
+                          b.estimate, to_element, tuple(chains))
+
+    def _domain(self) -> D.SeqDomain | None:
+        """The belief's domain: a sequence over an enumeration."""
+        b = self.b
+        dom = self.sym.domains.lower(self.report, b.domain, _written(b.domain, b.name))
+        if dom is None:
+            return None
+        if not isinstance(dom, D.SeqDomain) or not isinstance(dom.element, D.EnumDomain):
+            self.error(b.domain.span, f"a belief estimates a sequence over an enumeration; "
+                       f"'{_written(b.domain, b.name)}' is not one", code="belief")
+            return None
+        return dom
+
+    def _slots(self, dom: D.SeqDomain) -> int | None:
+        b = self.b
+        if b.slots is None:
+            return dom.max_length
         try:
-            slots = eval_const(b.slots, c.consts)
+            slots = eval_const(b.slots, self.sym.consts)
         except ValueError as e:
-            c.error(b.slots.span, str(e), code="const")
+            self.error(b.slots.span, str(e), code="const")
             return None
         if not isinstance(slots, int) or not 1 <= slots <= MAX_SLOTS:
-            c.error(b.slots.span, f"'slots' must be a whole number from 1 to {MAX_SLOTS}", code="range")
+            self.error(b.slots.span, f"'slots' must be a whole number from 1 to {MAX_SLOTS}", code="range")
             return None
+        return slots
 
-    nodes: dict[str, NodeDef] = {}
-    decls: dict[str, A.BeliefNode] = {}
-    for n in b.nodes:
-        if n.name in decls:
-            c.error(n.span, f"duplicate node '{n.name}' in belief '{b.name}'", code="duplicate")
-            ok = False
-            continue
-        decls[n.name] = n
-    states: dict[str, tuple[str, ...]] = {}
-    for n in decls.values():
-        nd = c.domain(n.domain, _written(n.domain, f"{b.name}.{n.name}"))
-        if nd is None:
-            ok = False
-        elif not isinstance(nd, D.EnumDomain):
-            c.error(n.domain.span, f"a network node takes an enumeration; '{_written(n.domain, n.name)}' is not one",
-                    code="belief")
-            ok = False
-        else:
-            states[n.name] = nd.values
-    for n in decls.values():
-        for p in n.parents:
-            if p not in decls:
-                c.error(n.span, f"unknown parent node '{p}' of '{n.name}'", suggest(p, list(decls)), code="unknown-node")
-                ok = False
-    if not ok:
-        return None
-    cycle = _find_cycle({n.name: n.parents for n in decls.values()})
-    if cycle:
-        c.error(decls[cycle[0]].span, f"the network of belief '{b.name}' has a cycle: {' -> '.join(cycle)}", code="network-cycle")
-        return None
-    for n in decls.values():
-        cpt = lower_cpt(c, n.cpt, n.name, states[n.name], [(p, states[p]) for p in n.parents])
-        if cpt is None:
-            ok = False
-            continue
-        nodes[n.name] = NodeDef(n.name, states[n.name], n.parents, cpt)
+    def _nodes(self) -> bool:
+        """The nodes, their states and their parents: whether all of them are right."""
+        b = self.b
+        for n in b.nodes:
+            if n.name in self.decls:
+                self.error(n.span, f"duplicate node '{n.name}' in belief '{b.name}'", code="duplicate")
+                continue
+            self.decls[n.name] = n
+        for n in self.decls.values():
+            nd = self.sym.domains.lower(self.report, n.domain, _written(n.domain, f"{b.name}.{n.name}"))
+            if nd is None:
+                self.ok = False
+            elif not isinstance(nd, D.EnumDomain):
+                self.error(n.domain.span, f"a network node takes an enumeration; '{_written(n.domain, n.name)}' "
+                           "is not one", code="belief")
+            else:
+                self.states[n.name] = nd.values
+        for n in self.decls.values():
+            for p in n.parents:
+                if p not in self.decls:
+                    self.error(n.span, f"unknown parent node '{p}' of '{n.name}'", suggest(p, list(self.decls)),
+                               code="unknown-node")
+        return self.ok
 
-    observes = []
-    for o in b.observes:
-        if o.node not in decls:
-            c.error(o.span, f"unknown node '{o.node}' in belief '{b.name}'", suggest(o.node, list(decls)), code="unknown-node")
-            ok = False
-            continue
-        names = [ch.name for ch in c.channels]
+    def _tables(self) -> dict[str, NodeDef]:
+        nodes: dict[str, NodeDef] = {}
+        for n in self.decls.values():
+            cpt = lower_cpt(self.report, n.cpt, n.name, self.states[n.name], [(p, self.states[p]) for p in n.parents])
+            if cpt is None:
+                self.ok = False
+                continue
+            nodes[n.name] = NodeDef(n.name, self.states[n.name], n.parents, cpt)
+        return nodes
+
+    def _observes(self) -> list[ObserveSpec]:
+        observes: list[ObserveSpec] = []
+        for o in self.b.observes:
+            found = self._observe(o)
+            if found is not None:
+                observes.append(found[0])
+                self.clauses.append(ObserveClause(self.b.name, len(observes) - 1, o, self.states[o.node], found[1]))
+        return observes
+
+    def _observe(self, o: A.Observe) -> tuple[ObserveSpec, frozenset[str]] | None:
+        """An observation and the names its pattern binds, or None after an error."""
+        if o.node not in self.decls:
+            self.error(o.span, f"unknown node '{o.node}' in belief '{self.b.name}'", suggest(o.node, list(self.decls)),
+                       code="unknown-node")
+            return None
+        names = [ch.name for ch in self.channels]
         if o.channel not in names:
-            c.error(o.span, f"unknown channel '{o.channel}'", suggest(o.channel, names), code="unknown-channel")
-            ok = False
-            continue
-        acts, binds = c.match_acts("user", o.pattern, binding=True)
+            self.error(o.span, f"unknown channel '{o.channel}'", suggest(o.channel, names), code="unknown-channel")
+            return None
+        acts, binds = match_acts(self.sym, self.report, "user", o.pattern, binding=True)
+        values = self._observed_values(o, acts, binds)
+        if values is None:
+            return None
+        user = self.sym.acts["user"]
+        carried = set(self.channels[names.index(o.channel)].carries)
+        missing = [user[i].label for i in acts if i not in carried]
+        if missing:
+            self.report.warning(o.span, f"channel '{o.channel}' does not carry {', '.join(missing[:3])}: this "
+                                "observation never happens", code="belief")
+        bound = frozenset(name for env in binds for name, _ in env)
+        return ObserveSpec(o.node, names.index(o.channel), tuple(acts), tuple(values)), bound
+
+    def _observed_values(self, o: A.Observe, acts: list[int], binds: list[Any]) -> list[int] | None:
+        """Per matched act, the index of the state it observes (0 with `against`); None after an error."""
         values = []
         for i, env in zip(acts, binds):
             if o.against is not None:  # the value comes from `against`, not from the act
                 if env:
-                    c.error(o.pattern.span, "an observation with 'against' binds no variable: the value it speaks "
-                            f"against is '{_text(o.against)}'", code="belief")
-                    ok = False
-                    break
+                    self.error(o.pattern.span, "an observation with 'against' binds no variable: the value it speaks "
+                               f"against is '{_text(o.against)}'", code="belief")
+                    return None
                 values.append(0)
                 continue
             if len(env) != 1:
-                c.error(o.pattern.span, "an observation pattern binds exactly one variable: the observed value", code="belief")
-                ok = False
-                break
+                self.error(o.pattern.span, "an observation pattern binds exactly one variable: the observed value",
+                           code="belief")
+                return None
             v = env[0][1]
-            if v not in states.get(o.node, ()):
-                c.error(o.pattern.span, f"the act '{c.acts['user'][i].label}' observes '{v}', which is not a state of node '{o.node}'", code="unknown-value")
-                ok = False
-                break
-            values.append(states[o.node].index(v))
-        else:
-            carried = set(c.channels[names.index(o.channel)].carries)
-            missing = [c.acts["user"][i].label for i in acts if i not in carried]
-            if missing:
-                c.warning(o.span, f"channel '{o.channel}' does not carry {', '.join(missing[:3])}: this observation never happens", code="belief")
-            observes.append(ObserveSpec(o.node, names.index(o.channel), tuple(acts), tuple(values)))
-            bound = {name for env in binds for name, _ in env}
-            c.observe_clauses.append((b.name, len(observes) - 1, o, states[o.node], bound))
+            if v not in self.states.get(o.node, ()):
+                self.error(o.pattern.span, f"the act '{self.sym.acts['user'][i].label}' observes '{v}', which is "
+                           f"not a state of node '{o.node}'", code="unknown-value")
+                return None
+            values.append(self.states[o.node].index(v))
+        return values
 
-    if b.estimate is None:
-        c.error(b.span, f"belief '{b.name}' needs 'estimate NODE'", code="belief")
-        return None
-    if b.estimate not in decls:
-        c.error(b.estimate_span, f"unknown node '{b.estimate}'", suggest(b.estimate, list(decls)), code="unknown-node")
-        return None
-    to_element = tuple(dom.element.values.index(s) if s in dom.element.values else -1 for s in states[b.estimate])
-    if all(i < 0 for i in to_element):
-        c.error(b.estimate_span, f"no state of '{b.estimate}' is a value of '{dom.element.name}'", code="belief")
-        ok = False
+    def _estimate(self, dom: D.SeqDomain) -> tuple[int, ...] | None:
+        """Per state of the estimated node, the index of its value in the element domain (-1: dropped)."""
+        b = self.b
+        if b.estimate is None:
+            self.error(b.span, f"belief '{b.name}' needs 'estimate NODE'", code="belief")
+            return None
+        if b.estimate not in self.decls:
+            self.error(b.estimate_span, f"unknown node '{b.estimate}'", suggest(b.estimate, list(self.decls)),
+                       code="unknown-node")
+            return None
+        element = dom.element
+        assert isinstance(element, D.EnumDomain)  # _domain made sure
+        to_element = tuple(element.values.index(s) if s in element.values else -1 for s in self.states[b.estimate])
+        if all(i < 0 for i in to_element):
+            self.error(b.estimate_span, f"no state of '{b.estimate}' is a value of '{element.name}'", code="belief")
+        return to_element
 
-    chains = []
-    for ch in b.chains:
-        if ch.node not in decls or ch.parent not in decls:
-            bad = ch.node if ch.node not in decls else ch.parent
-            c.error(ch.span, f"unknown node '{bad}'", suggest(bad, list(decls)), code="unknown-node")
-            ok = False
-            continue
-        cpt = lower_cpt(c, ch.cpt, ch.node, states[ch.node], [(ch.parent, states[ch.parent])])
-        if cpt is not None:
-            chains.append((ch.node, ch.parent, cpt))
-    if not ok:
-        return None
-    return BeliefSpec(b.name, dom.element, slots, None, tuple(nodes[n] for n in decls), tuple(observes),
-                      b.estimate, to_element, tuple(chains))
+    def _chains(self) -> list[tuple[str, str, tuple[tuple[float, ...], ...]]]:
+        chains = []
+        for ch in self.b.chains:
+            if ch.node not in self.decls or ch.parent not in self.decls:
+                bad = ch.node if ch.node not in self.decls else ch.parent
+                self.error(ch.span, f"unknown node '{bad}'", suggest(bad, list(self.decls)), code="unknown-node")
+                continue
+            cpt = lower_cpt(self.report, ch.cpt, ch.node, self.states[ch.node], [(ch.parent, self.states[ch.parent])])
+            if cpt is not None:
+                chains.append((ch.node, ch.parent, cpt))
+        return chains
 
 
-def lower_cpt(c: "Checker", cpt: A.Cpt, node: str, states: tuple[str, ...], parents: list[tuple[str, tuple[str, ...]]]):
+Cpt = tuple[tuple[float, ...], ...]  # rows: one per state of the node; columns: parent combinations
+Parents = list[tuple[str, tuple[str, ...]]]  # each parent node and its states
+
+
+def lower_cpt(report: Report, cpt: A.Cpt, node: str, states: tuple[str, ...], parents: Parents) -> Cpt | None:
     """Rows: one per state of the node; columns: parent combinations, last parent fastest."""
-    k = len(states)
+    return _CPTS[type(cpt)](report, cpt, node, len(states), parents)
+
+
+def _cpt_uniform(report: Report, cpt: A.CptUniform, node: str, k: int, parents: Parents) -> Cpt | None:
     combos = list(product(*(s for _, s in parents)))
-    if isinstance(cpt, A.CptUniform):
-        return tuple(tuple(1.0 / k for _ in combos) for _ in range(k))
-    if isinstance(cpt, A.CptVector):
-        if parents:
-            c.error(cpt.span, f"node '{node}' has parents: give one row per parent value ({{ value: p1 p2 … }})", code="cpt-shape")
-            return None
-        if not _probabilities(c, cpt.span, cpt.values, k, node, "the distribution"):
-            return None
-        return tuple((v,) for v in cpt.values)
-    if isinstance(cpt, A.CptCall):
-        if cpt.func != "confusion":
-            c.error(cpt.span, f"unknown table '{cpt.func}'", suggest(cpt.func, ["confusion"]) or "use confusion(p)", code="cpt-shape")
-            return None
-        if len(parents) != 1 or len(parents[0][1]) != k:
-            c.error(cpt.span, f"confusion(p) needs one parent with the same number of states as '{node}'", code="cpt-shape")
-            return None
-        p = cpt.arg
-        if not 0.0 <= p <= 1.0:
-            c.error(cpt.span, f"the probability {p} must lie in [0, 1]", code="probability")
-            return None
-        off = (1.0 - p) / (k - 1) if k > 1 else 0.0
-        return tuple(tuple(p if r == col else off for col in range(k)) for r in range(k))
-    # a table: one row per parent combination
+    return tuple(tuple(1.0 / k for _ in combos) for _ in range(k))
+
+
+def _cpt_vector(report: Report, cpt: A.CptVector, node: str, k: int, parents: Parents) -> Cpt | None:
+    if parents:
+        report.error(cpt.span, f"node '{node}' has parents: give one row per parent value ({{ value: p1 p2 … }})",
+                     code="cpt-shape")
+        return None
+    if not _probabilities(report, cpt.span, cpt.values, k, node, "the distribution"):
+        return None
+    return tuple((v,) for v in cpt.values)
+
+
+def _cpt_call(report: Report, cpt: A.CptCall, node: str, k: int, parents: Parents) -> Cpt | None:
+    if cpt.func != "confusion":
+        report.error(cpt.span, f"unknown table '{cpt.func}'", suggest(cpt.func, ["confusion"]) or "use confusion(p)",
+                     code="cpt-shape")
+        return None
+    if len(parents) != 1 or len(parents[0][1]) != k:
+        report.error(cpt.span, f"confusion(p) needs one parent with the same number of states as '{node}'",
+                     code="cpt-shape")
+        return None
+    p = cpt.arg
+    if not 0.0 <= p <= 1.0:
+        report.error(cpt.span, f"the probability {p} must lie in [0, 1]", code="probability")
+        return None
+    off = (1.0 - p) / (k - 1) if k > 1 else 0.0
+    return tuple(tuple(p if r == col else off for col in range(k)) for r in range(k))
+
+
+def _cpt_table(report: Report, cpt: A.CptTable, node: str, k: int, parents: Parents) -> Cpt | None:
+    """A table: one row per parent combination."""
     if not parents:
-        c.error(cpt.span, f"node '{node}' has no parents: give its distribution as [p1, p2, …]", code="cpt-shape")
+        report.error(cpt.span, f"node '{node}' has no parents: give its distribution as [p1, p2, …]",
+                     code="cpt-shape")
         return None
     columns: dict[tuple[str, ...], tuple[float, ...]] = {}
     for row in cpt.rows:
-        if len(row.parents) != len(parents):
-            c.error(row.span, f"a row of '{node}' names {len(row.parents)} parent value(s); '{node}' has {len(parents)} parent(s)", code="cpt-shape")
-            return None
-        for value, (pname, pstates) in zip(row.parents, parents):
-            if value not in pstates:
-                c.error(row.span, f"'{value}' is not a state of parent '{pname}'", suggest(value, pstates), code="unknown-value")
-                return None
-        if row.parents in columns:
-            c.error(row.span, f"a second row for {', '.join(row.parents)}", code="duplicate")
-            return None
-        label = f"the row for {', '.join(row.parents)}"
-        if not _probabilities(c, row.span, row.values, k, node, label):
+        if not _cpt_row(report, row, node, k, parents, columns):
             return None
         columns[row.parents] = row.values
+    combos = list(product(*(s for _, s in parents)))
     missing = [combo for combo in combos if combo not in columns]
     if missing:
-        c.error(cpt.span, f"the table of '{node}' has no row for {', '.join(missing[0])}" + (f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""), code="cpt-shape")
+        more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
+        report.error(cpt.span, f"the table of '{node}' has no row for {', '.join(missing[0])}{more}", code="cpt-shape")
         return None
     return tuple(tuple(columns[combo][r] for combo in combos) for r in range(k))
 
 
-def _probabilities(c, span, values, k, node, label) -> bool:
+def _cpt_row(report: Report, row: A.CptRow, node: str, k: int, parents: Parents,
+             columns: dict[tuple[str, ...], tuple[float, ...]]) -> bool:
+    """Whether a row of a table is right (reported if not)."""
+    if len(row.parents) != len(parents):
+        report.error(row.span, f"a row of '{node}' names {len(row.parents)} parent value(s); '{node}' has "
+                     f"{len(parents)} parent(s)", code="cpt-shape")
+        return False
+    for value, (pname, pstates) in zip(row.parents, parents):
+        if value not in pstates:
+            report.error(row.span, f"'{value}' is not a state of parent '{pname}'", suggest(value, pstates),
+                         code="unknown-value")
+            return False
+    if row.parents in columns:
+        report.error(row.span, f"a second row for {', '.join(row.parents)}", code="duplicate")
+        return False
+    return _probabilities(report, row.span, row.values, k, node, f"the row for {', '.join(row.parents)}")
+
+
+_CPTS: dict[type, Any] = {A.CptUniform: _cpt_uniform, A.CptVector: _cpt_vector, A.CptCall: _cpt_call,
+                          A.CptTable: _cpt_table}
+
+
+def _probabilities(report: Report, span: Span, values: tuple[float, ...], k: int, node: str, label: str) -> bool:
     if len(values) != k:
-        c.error(span, f"{label} of '{node}' has {len(values)} probabilities; '{node}' has {k} states", code="cpt-shape")
+        report.error(span, f"{label} of '{node}' has {len(values)} probabilities; '{node}' has {k} states",
+                     code="cpt-shape")
         return False
     bad = [v for v in values if not 0.0 <= v <= 1.0]
     if bad:
-        c.error(span, f"the probability {bad[0]} must lie in [0, 1]", code="probability")
+        report.error(span, f"the probability {bad[0]} must lie in [0, 1]", code="probability")
         return False
     total = sum(values)
     if abs(total - 1.0) > TOLERANCE:
-        c.error(span, f"{label} of '{node}' sums to {total:g}, not 1", code="cpt-sum")
+        report.error(span, f"{label} of '{node}' sums to {total:g}, not 1", code="cpt-sum")
         return False
     return True
 
@@ -227,7 +361,7 @@ def _find_cycle(parents: dict[str, tuple[str, ...]]) -> list[str] | None:
         path.append(n)
         for p in parents.get(n, ()):
             if state.get(p) == 1:
-                return path[path.index(p):] + [p]
+                return [*path[path.index(p):], p]
             if state.get(p) is None:
                 found = visit(p)
                 if found:
@@ -244,52 +378,64 @@ def _find_cycle(parents: dict[str, tuple[str, ...]]) -> list[str] | None:
     return None
 
 
-def lower_observe_clauses(c: "Checker", stmts, beliefs: tuple[BeliefSpec, ...]) -> tuple[BeliefSpec, ...]:
-    """The observations' guards (`when`, a truth value of the state) and `against` values (a variable or
-    field whose every value is a state of the node), once expressions can be lowered."""
+def lower_belief_expressions(report: Report, stmts: StmtChecker,
+                             declared: BeliefDeclarations) -> tuple[BeliefSpec, ...]:
+    """The beliefs with their `start`s, then their observations' guards (`when`, a truth value of the state)
+    and `against` values (a variable or field whose every value is a state of the node)."""
+    beliefs = tuple(replace(b, start=stmts.expr(start, set())) if (start := declared.starts.get(b.name)) else b
+                    for b in declared.specs)
     by_name = {b.name: list(b.observes) for b in beliefs}
-    for belief, k, o, states, bound in c.observe_clauses:
-        if belief not in by_name:
-            continue
-        spec = by_name[belief][k]
-        seen = sorted({e.id for e in _names(o.when)} & bound)
-        if seen:
-            c.error(o.when.span, f"an observation's guard reads the game's state, not the observed value '{seen[0]}'",
-                    "it decides whether a recognition counts before its value is entered", code="belief")
-        elif o.when is not None:
-            when = stmts.expr(o.when, set())
-            if stmts.typed("an observation's guard", [(when, "bool", o.when.span)]):
-                spec = replace(spec, when=when)
-        if o.against is not None:
-            against = stmts.expr(o.against, set())
-            dom = stmts.domain_of(against) if isinstance(against, (I.Var, I.FieldValue)) else None
-            if against == I.INVALID:
-                pass
-            elif not isinstance(dom, D.EnumDomain):
-                c.error(o.against.span, "'against' takes a variable or predicate field over an enumeration, whose "
-                        f"value the recognition speaks against; '{_text(o.against)}' is not one", code="belief")
-            else:
-                missing = [v for v in dom.values if v not in states]
-                if missing:
-                    c.error(o.against.span, f"'{_text(o.against)}' can be '{missing[0]}', which is not a state of "
-                            f"node '{o.node}'", code="unknown-value")
-                else:
-                    spec = replace(spec, against=against, against_states=tuple(states.index(v) for v in dom.values))
-        by_name[belief][k] = spec
+    for clause in declared.clauses:
+        if clause.belief in by_name:
+            observes = by_name[clause.belief]
+            observes[clause.index] = _clause(report, stmts, clause, observes[clause.index])
     return tuple(replace(b, observes=tuple(by_name[b.name])) for b in beliefs)
 
 
-def _text(e) -> str:
+def _clause(report: Report, stmts: StmtChecker, clause: ObserveClause, spec: ObserveSpec) -> ObserveSpec:
+    o = clause.decl
+    seen = sorted({e.id for e in _names(o.when)} & clause.bound)
+    if seen and o.when is not None:
+        report.error(o.when.span, f"an observation's guard reads the game's state, not the observed value '{seen[0]}'",
+                     "it decides whether a recognition counts before its value is entered", code="belief")
+    elif o.when is not None:
+        when = stmts.expr(o.when, set())
+        if stmts.typed("an observation's guard", [(when, "bool", o.when.span)]):
+            spec = replace(spec, when=when)
+    if o.against is not None:
+        spec = _against(report, stmts, clause, o.against, spec)
+    return spec
+
+
+def _against(report: Report, stmts: StmtChecker, clause: ObserveClause, e: A.Expr, spec: ObserveSpec) -> ObserveSpec:
+    against = stmts.expr(e, set())
+    dom = stmts.domain_of(against) if isinstance(against, (I.Var, I.FieldValue)) else None
+    if against == I.INVALID:
+        return spec
+    if not isinstance(dom, D.EnumDomain):
+        report.error(e.span, "'against' takes a variable or predicate field over an enumeration, whose value the "
+                     f"recognition speaks against; '{_text(e)}' is not one", code="belief")
+        return spec
+    missing = [v for v in dom.values if v not in clause.states]
+    if missing:
+        report.error(e.span, f"'{_text(e)}' can be '{missing[0]}', which is not a state of node '{clause.decl.node}'",
+                     code="unknown-value")
+        return spec
+    return replace(spec, against=against, against_states=tuple(clause.states.index(v) for v in dom.values))
+
+
+def _text(e: A.Expr) -> str:
     from rdsl.syntax.format import expr
 
     return expr(e)
 
 
-def _names(e) -> list:
+def _names(e: A.Expr | None) -> list[A.Name]:
     """The bare names in an expression (none for no expression)."""
     if e is None:
         return []
-    out, stack = [], [e]
+    out: list[A.Name] = []
+    stack: list[Any] = [e]
     while stack:
         x = stack.pop()
         if isinstance(x, A.Name):

@@ -6,8 +6,9 @@ never Python objects. Sequences are mixed-radix numbers, grouped by length.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Any, Iterator
+from typing import Any
 
 from rdsl.errors import RdslUserError
 

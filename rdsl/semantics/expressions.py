@@ -6,23 +6,23 @@ Every node carries the span of the text it came from, so the runtime can point a
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any
+from collections.abc import Collection, Mapping
+from typing import Any
 
 from rdsl.diagnostics import suggest
 from rdsl.semantics import domains as D
 from rdsl.semantics import ir as I
 from rdsl.semantics.ir import INVALID
+from rdsl.semantics.report import Report
+from rdsl.semantics.symbols import Symbols
 from rdsl.syntax import ast as A
-
-if TYPE_CHECKING:
-    from rdsl.semantics.check import Checker
 
 FUNCTIONS = {"len": (1, 1), "min": (2, 8), "max": (2, 8), "abs": (1, 1), "draw": (1, 1), "belief": (1, 1),
              "confidence": (0, 0)}
 _ARITH = {"+", "-", "*", "/", "%"}
 
 
-def eval_const(e: A.Expr, consts: dict[str, Any]) -> Any:
+def eval_const(e: A.Expr, consts: Mapping[str, Any]) -> Any:
     """The value of an expression made of literals and constants only."""
     if isinstance(e, A.Num):
         return e.value
@@ -64,17 +64,17 @@ def eval_const(e: A.Expr, consts: dict[str, Any]) -> Any:
 class Scope:
     """What a bare name means, outside of local variables."""
 
-    def __init__(self, checker: "Checker"):
-        self.c = checker
+    def __init__(self, symbols: Symbols):
+        self.sym = symbols
         self.symbols: set[str] = set()
-        for dom in checker.domains.values():
+        for dom in symbols.domains.values():
             self._add_symbols(dom)
-        for f in checker.fields:
+        for f in symbols.fields:
             self._add_symbols(f.domain)
-        for v in checker.variables.values():
+        for v in symbols.variables.values():
             self._add_symbols(v.domain)
         for side in ("system", "user"):
-            for act in checker.acts[side]:
+            for act in symbols.acts[side]:
                 self.symbols.update(a for a in act.args if isinstance(a, str))
 
     def _add_symbols(self, dom: D.Domain) -> None:
@@ -84,23 +84,29 @@ class Scope:
             self._add_symbols(dom.element)
 
     def names(self) -> list[str]:
-        c = self.c
-        return list(c.consts) + list(c.tables) + list(c.variables) + list(c.predicates) + c.belief_names + sorted(self.symbols)
+        sym = self.sym
+        return (list(sym.consts) + list(sym.tables) + list(sym.variables) + list(sym.predicates)
+                + list(sym.belief_names) + sorted(self.symbols))
 
 
 class StmtChecker:
-    def __init__(self, checker: "Checker", scope: Scope):
-        self.c = checker
+    """Expressions and statements checked against the symbol table and lowered to IR; `forms` are the
+    names of the forms the forms pass lowered (an expression cannot read one)."""
+
+    def __init__(self, symbols: Symbols, report: Report, scope: Scope, forms: Collection[str]):
+        self.sym = symbols
+        self.report = report
         self.scope = scope
+        self.forms = forms
 
     # ------------------------------------------------------------ expressions
     def domain_of(self, ir: I.Node) -> D.Domain | None:
         if isinstance(ir, I.FieldValue):
-            return self.c.fields[ir.field].domain
+            return self.sym.fields[ir.field].domain
         if isinstance(ir, I.Var):
-            return self.c.variables[ir.name].domain
+            return self.sym.variables[ir.name].domain
         if isinstance(ir, I.TableEntry):
-            return self.c.tables[ir.table].domain
+            return self.sym.tables[ir.table].domain
         return None
 
     def expect(self, ir: I.Node, dom: D.Domain | None, span: A.Span, what: str) -> None:
@@ -112,15 +118,15 @@ class StmtChecker:
             self.expect(ir.orelse, dom, span, what)
         elif isinstance(ir, I.Sym) and isinstance(dom, D.EnumDomain) and not dom.contains(ir.name):
             hint = suggest(ir.name, dom.values) or f"the values are {', '.join(dom.values)}"
-            self.c.error(span, f"'{ir.name}' is not a value of {what}", hint, code="unknown-value")
+            self.report.error(span, f"'{ir.name}' is not a value of {what}", hint, code="unknown-value")
         elif isinstance(ir, I.Const) and not isinstance(ir.value, str) and not dom.contains(_tuple(ir.value)) and not isinstance(dom, D.RangeDomain):
-            self.c.error(span, f"{ir.value!r} is outside the domain of {what}", code="out-of-domain")
+            self.report.error(span, f"{ir.value!r} is outside the domain of {what}", code="out-of-domain")
         elif isinstance(ir, I.Const) and isinstance(dom, D.RangeDomain) and isinstance(ir.value, (int, float)) and not dom.low <= ir.value <= dom.high:
-            self.c.error(span, f"{ir.value!r} is outside the domain of {what} ({dom.describe()})", code="out-of-domain")
+            self.report.error(span, f"{ir.value!r} is outside the domain of {what} ({dom.describe()})", code="out-of-domain")
         else:
             got, want = self.kind(ir), _DOMAIN_KIND[type(dom)]
             if got is not None and got != want:
-                self.c.error(span, f"{what} takes {KIND_WORDS[want]}, not {KIND_WORDS[got]}", code="type")
+                self.report.error(span, f"{what} takes {KIND_WORDS[want]}, not {KIND_WORDS[got]}", code="type")
 
     def kind(self, ir: I.Node) -> str | None:
         """What sort of value an expression gives (None when it cannot be told before running)."""
@@ -133,7 +139,7 @@ class StmtChecker:
         if isinstance(ir, (I.FieldValue, I.Var, I.TableEntry)):
             return _DOMAIN_KIND[type(self.domain_of(ir))]
         if isinstance(ir, I.Draw):
-            return _DOMAIN_KIND[type(self.c.domains[ir.domain])]
+            return _DOMAIN_KIND[type(self.sym.domains[ir.domain])]
         if isinstance(ir, (I.BeliefEstimate, I.Slice, I.ListOf)):
             return "seq"
         if isinstance(ir, (I.BeliefScore, I.Neg, I.Confidence)):
@@ -155,48 +161,48 @@ class StmtChecker:
         return None
 
     def expr(self, e: A.Expr, local: set[str]) -> I.Node:
-        c, at = self.c, e.span
+        sym, at = self.sym, e.span
         if isinstance(e, (A.Num, A.Str)):
             return I.Const(e.value, span=at)
         if isinstance(e, A.Name):
             n = e.id
             if n in local:
                 return I.Local(n, span=at)
-            if n in c.consts:
-                return I.Const(c.consts[n], span=at)
-            if n in c.variables:
+            if n in sym.consts:
+                return I.Const(sym.consts[n], span=at)
+            if n in sym.variables:
                 return I.Var(n, span=at)
-            if n in c.tables:
-                t = c.tables[n]
+            if n in sym.tables:
+                t = sym.tables[n]
                 if t is None:  # already reported
                     return INVALID
-                c.error(e.span, f"'{n}' is a table: read one entry, as in {n}[{t.key.values[0]}]", code="table")
+                self.report.error(e.span, f"'{n}' is a table: read one entry, as in {n}[{t.key.values[0]}]", code="table")
                 return INVALID
-            if n in c.belief_names:
+            if n in sym.belief_names:
                 return I.BeliefEstimate(n, span=at)
-            if n in c.predicates:
-                fields = c.predicates[n].fields
+            if n in sym.predicates:
+                fields = sym.predicates[n].fields
                 return I.FieldValue(fields[0], span=at) if fields else INVALID  # no fields: its domain was reported
             if n in self.scope.symbols:
                 return I.Sym(n, span=at)
-            if n in c.forms:
-                c.error(e.span, f"'{n}' is a form; expressions read predicates and variables", code="unknown-name")
+            if n in self.forms:
+                self.report.error(e.span, f"'{n}' is a form; expressions read predicates and variables", code="unknown-name")
                 return INVALID
             hint = suggest(n, self.scope.names() + sorted(local))
             if "-" in n and hint is None:
                 hint = "write spaces around '-' to subtract"
-            c.error(e.span, f"unknown name '{n}'", hint, code="unknown-name")
+            self.report.error(e.span, f"unknown name '{n}'", hint, code="unknown-name")
             return INVALID
         if isinstance(e, A.Attr):
-            if isinstance(e.obj, A.Name) and e.obj.id in c.predicates and e.obj.id not in local:
-                pred = c.predicates[e.obj.id]
+            if isinstance(e.obj, A.Name) and e.obj.id in sym.predicates and e.obj.id not in local:
+                pred = sym.predicates[e.obj.id]
                 for fi in pred.fields:
-                    if c.fields[fi].name == e.name:
+                    if sym.fields[fi].name == e.name:
                         return I.FieldValue(fi, span=at)
-                names = [c.fields[fi].name for fi in pred.fields]
-                c.error(e.span, f"predicate '{pred.name}' has no field '{e.name}'", suggest(e.name, names), code="unknown-field")
+                names = [sym.fields[fi].name for fi in pred.fields]
+                self.report.error(e.span, f"predicate '{pred.name}' has no field '{e.name}'", suggest(e.name, names), code="unknown-field")
                 return INVALID
-            c.error(e.span, "only a predicate has fields ('Predicate.field')", code="unknown-field")
+            self.report.error(e.span, "only a predicate has fields ('Predicate.field')", code="unknown-field")
             return INVALID
         if isinstance(e, A.Call):
             return self._call(e, local)
@@ -205,8 +211,8 @@ class StmtChecker:
         if isinstance(e, A.TupleExpr):
             return I.TupleOf(tuple(self.expr(x, local) for x in e.items), span=at)
         if isinstance(e, A.Index):
-            if isinstance(e.obj, A.Name) and e.obj.id in c.tables and e.obj.id not in local:
-                table = c.tables[e.obj.id]
+            if isinstance(e.obj, A.Name) and e.obj.id in sym.tables and e.obj.id not in local:
+                table = sym.tables[e.obj.id]
                 return self._lookup(table, e.index, local, at) if table is not None else INVALID
             obj, index = self.expr(e.obj, local), self.expr(e.index, local)
             if not self.typed("indexing", [(obj, "seq", e.obj.span), (index, "num", e.index.span)]):
@@ -221,7 +227,7 @@ class StmtChecker:
                 return INVALID
             for b, n in ((lo, e.low), (hi, e.high)):
                 if isinstance(b, I.Const) and isinstance(b.value, float) and not b.value.is_integer():
-                    c.error(n.span, f"a slice's bound is a whole number, not {b.value}", code="type")
+                    self.report.error(n.span, f"a slice's bound is a whole number, not {b.value}", code="type")
                     return INVALID
             return I.Slice(obj, lo, hi, span=at)
         if isinstance(e, A.Unary):
@@ -255,7 +261,7 @@ class StmtChecker:
             cond, then, orelse = self.expr(e.cond, local), self.expr(e.then, local), self.expr(e.orelse, local)
             a, b = (self.kind(x) if x != INVALID else None for x in (then, orelse))
             if a is not None and b is not None and a != b and {a, b} != {"num", "bool"}:
-                c.error(at, f"the two branches of 'if … then … else' give {KIND_WORDS[a]} and {KIND_WORDS[b]}: "
+                self.report.error(at, f"the two branches of 'if … then … else' give {KIND_WORDS[a]} and {KIND_WORDS[b]}: "
                             "a value has one kind", code="type")
                 return INVALID
             return I.Cond(cond, then, orelse, span=at)
@@ -278,7 +284,7 @@ class StmtChecker:
             dom = self.domain_of(x)
             extra = [v for v in dom.values if v not in table.key.values] if isinstance(dom, D.EnumDomain) else []
             if extra:
-                self.c.error(key.span, f"{self._what(x)} can be {', '.join(repr(v) for v in extra[:3])}, which "
+                self.report.error(key.span, f"{self._what(x)} can be {', '.join(repr(v) for v in extra[:3])}, which "
                              f"'{table.name}' has no entry for", f"its keys are the values of {table.key.name}",
                              code="table")
                 return INVALID
@@ -298,7 +304,7 @@ class StmtChecker:
         right = self.expr(e.right, local)
         kind = self.kind(right)
         if kind is not None and kind != "seq" and right != INVALID:
-            self.c.error(e.right.span, f"'{e.op}' tests membership in a sequence, not in {KIND_WORDS[kind]}",
+            self.report.error(e.right.span, f"'{e.op}' tests membership in a sequence, not in {KIND_WORDS[kind]}",
                          "write the values as a list: x in [a, b]", code="type")
             return INVALID
         rdom = self.domain_of(right)
@@ -311,18 +317,18 @@ class StmtChecker:
         is reported as a value the domain lacks, not as an unknown name."""
         if isinstance(e, A.Name) and isinstance(dom, D.EnumDomain) and not self._known(e.id, local):
             hint = suggest(e.id, dom.values) or f"the values are {', '.join(dom.values)}"
-            self.c.error(e.span, f"'{e.id}' is not a value of {what}", hint, code="unknown-value")
+            self.report.error(e.span, f"'{e.id}' is not a value of {what}", hint, code="unknown-value")
             return INVALID
         return self.expr(e, local)
 
     def _known(self, n: str, local: set[str]) -> bool:
-        c = self.c
-        return (n in local or n in c.consts or n in c.tables or n in c.variables or n in c.belief_names or n in c.predicates
-                or n in self.scope.symbols or n in c.forms)
+        sym = self.sym
+        return (n in local or n in sym.consts or n in sym.tables or n in sym.variables or n in sym.belief_names or n in sym.predicates
+                or n in self.scope.symbols or n in self.forms)
 
     def _what(self, ir: I.Node) -> str:
         if isinstance(ir, I.FieldValue):
-            return f"'{self.c.fields[ir.field].label}'"
+            return f"'{self.sym.fields[ir.field].label}'"
         if isinstance(ir, I.Var):
             return f"'{ir.name}'"
         if isinstance(ir, I.TableEntry):
@@ -330,27 +336,27 @@ class StmtChecker:
         return "it"
 
     def _call(self, e: A.Call, local: set[str]) -> I.Node:
-        c = self.c
+        sym = self.sym
         if e.func not in FUNCTIONS:
-            c.error(e.span, f"unknown function '{e.func}'", suggest(e.func, list(FUNCTIONS)) or f"the functions are {', '.join(FUNCTIONS)}", code="unknown-function")
+            self.report.error(e.span, f"unknown function '{e.func}'", suggest(e.func, list(FUNCTIONS)) or f"the functions are {', '.join(FUNCTIONS)}", code="unknown-function")
             return INVALID
         lo, hi = FUNCTIONS[e.func]
         if not lo <= len(e.args) <= hi:
             want = str(lo) if lo == hi else f"{lo} to {hi}"
-            c.error(e.span, f"{e.func}() takes {want} argument(s), not {len(e.args)}", code="arity")
+            self.report.error(e.span, f"{e.func}() takes {want} argument(s), not {len(e.args)}", code="arity")
             return INVALID
         if e.func == "draw":
             arg = e.args[0]
-            if not isinstance(arg, A.Name) or arg.id not in c.domains:
-                c.error(arg.span, "draw() takes the name of a domain", suggest(getattr(arg, "id", ""), list(c.domains)), code="unknown-domain")
+            if not isinstance(arg, A.Name) or arg.id not in sym.domains:
+                self.report.error(arg.span, "draw() takes the name of a domain", suggest(getattr(arg, "id", ""), list(sym.domains)), code="unknown-domain")
                 return INVALID
             return I.Draw(arg.id, span=e.span)
         if e.func == "confidence":
             return I.Confidence(span=e.span)
         if e.func == "belief":
             arg = e.args[0]
-            if not isinstance(arg, A.Name) or arg.id not in c.belief_names:
-                c.error(arg.span, "belief() takes the name of a belief", suggest(getattr(arg, "id", ""), c.belief_names), code="unknown-name")
+            if not isinstance(arg, A.Name) or arg.id not in sym.belief_names:
+                self.report.error(arg.span, "belief() takes the name of a belief", suggest(getattr(arg, "id", ""), sym.belief_names), code="unknown-name")
                 return INVALID
             return I.BeliefScore(arg.id, span=e.span)
         args = tuple(self.expr(a, local) for a in e.args)
@@ -368,7 +374,7 @@ class StmtChecker:
         for node, want, span in operands:
             got = self.kind(node) if node != INVALID else None
             if got is not None and got != want and not (want == "num" and got == "bool"):
-                self.c.error(span, f"{what} needs {KIND_WORDS[want]}, not {KIND_WORDS[got]}", code="type")
+                self.report.error(span, f"{what} needs {KIND_WORDS[want]}, not {KIND_WORDS[got]}", code="type")
                 return False
         return True
 
@@ -378,7 +384,7 @@ class StmtChecker:
         if e.op in ("and", "or") or None in (a, b):
             return True
         if e.op in ("<", "<=", ">", ">="):
-            ok = a == b and a in ("num", "sym") or {a, b} <= {"num", "bool"}
+            ok = (a == b and a in ("num", "sym")) or {a, b} <= {"num", "bool"}
             words = "two numbers, or two values of an enumeration (compared by name)"
         elif e.op == "+":
             ok = {a, b} <= {"num", "bool"} or "seq" in (a, b)
@@ -387,7 +393,7 @@ class StmtChecker:
             ok = {a, b} <= {"num", "bool"}
             words = "numbers"
         if not ok:
-            self.c.error(e.span, f"'{e.op}' takes {words}, not {KIND_WORDS[a]} and {KIND_WORDS[b]}", code="type")
+            self.report.error(e.span, f"'{e.op}' takes {words}, not {KIND_WORDS[a]} and {KIND_WORDS[b]}", code="type")
         return ok
 
     # ------------------------------------------------------------ statements
@@ -404,22 +410,22 @@ class StmtChecker:
         return tuple(out)
 
     def _let(self, s: A.Let, rest: tuple[A.Stmt, ...], local: set[str], side: str) -> I.Node:
-        c = self.c
+        sym = self.sym
         if s.name in local:
-            c.error(s.span, f"'{s.name}' is already a local name here; a 'let' needs a new one", code="let")
-        elif s.name in c.variables or s.name in c.predicates or s.name in c.consts or s.name in c.belief_names:
-            c.error(s.span, f"'let {s.name}' would hide the {self._declared(s.name)} '{s.name}'; choose another name",
+            self.report.error(s.span, f"'{s.name}' is already a local name here; a 'let' needs a new one", code="let")
+        elif s.name in sym.variables or s.name in sym.predicates or s.name in sym.consts or s.name in sym.belief_names:
+            self.report.error(s.span, f"'let {s.name}' would hide the {self._declared(s.name)} '{s.name}'; choose another name",
                     code="let")
         value = self.expr(s.value, local)
         return I.Let(s.name, value, self.block(rest, local | {s.name}, side), span=s.span)
 
     def _declared(self, name: str) -> str:
-        c = self.c
-        return ("variable" if name in c.variables else "predicate" if name in c.predicates
-                else "constant" if name in c.consts else "belief")
+        sym = self.sym
+        return ("variable" if name in sym.variables else "predicate" if name in sym.predicates
+                else "constant" if name in sym.consts else "belief")
 
     def stmt(self, s: A.Stmt, local: set[str], side: str) -> I.Node | None:
-        c = self.c
+        sym = self.sym
         if isinstance(s, A.Assign):
             return self._assign(s, local)
         if isinstance(s, A.If):
@@ -433,21 +439,21 @@ class StmtChecker:
                     bad = True
                 elif isinstance(p, I.Const) and isinstance(p.value, (int, float)):
                     if not 0.0 <= p.value <= 1.0:
-                        c.error(ch.probability.span, f"the probability {p.value} must lie in [0, 1]", code="probability")
+                        self.report.error(ch.probability.span, f"the probability {p.value} must lie in [0, 1]", code="probability")
                         bad = True
                     total += p.value
                 else:
                     constant = False
                 choices.append(I.Choice(p, self.block(ch.body, local, side), span=ch.span))
             if constant and not bad and abs(total - 1.0) > 1e-9:
-                c.error(s.span, f"the probabilities of 'choose' sum to {total:g}, not 1", code="probability")
+                self.report.error(s.span, f"the probabilities of 'choose' sum to {total:g}, not 1", code="probability")
             return I.Choose(tuple(choices), span=s.span)
         if isinstance(s, A.Maybe):  # a choose of two branches, the second taking what is left
             p = self.expr(s.probability, local)
             if not self.typed("a 'maybe' probability", [(p, "num", s.probability.span)]):
                 return None
             if isinstance(p, I.Const) and not 0.0 <= p.value <= 1.0:
-                c.error(s.probability.span, f"the probability {p.value} must lie in [0, 1]", code="probability")
+                self.report.error(s.probability.span, f"the probability {p.value} must lie in [0, 1]", code="probability")
             rest = I.Const(0.0, span=s.probability.span)  # the last branch runs when the draw passes the others
             return I.Choose((I.Choice(p, self.block(s.then, local, side), span=s.span),
                              I.Choice(rest, self.block(s.orelse, local, side), span=s.span)), span=s.span)
@@ -458,89 +464,89 @@ class StmtChecker:
             return I.For(s.var, iterable, self.block(s.body, local | {s.var}, side), span=s.span)
         if isinstance(s, A.Say):
             if side == "user-start":
-                c.error(s.span, "the user speaks only in response to a system act: 'say' belongs in 'respond' or 'otherwise'", code="say")
+                self.report.error(s.span, "the user speaks only in response to a system act: 'say' belongs in 'respond' or 'otherwise'", code="say")
                 return None
             if side == "user-notice":
-                c.error(s.span, "'on system' in the user model notes what the user saw, whatever it answers; "
+                self.report.error(s.span, "'on system' in the user model notes what the user saw, whatever it answers; "
                         "'say' belongs in 'respond' or 'otherwise'", code="say")
                 return None
             if side != "user":
-                c.error(s.span, "'say' belongs in the user model's responses", code="say")
+                self.report.error(s.span, "'say' belongs in the user model's responses", code="say")
                 return None
-            acts = [a for a in c.acts["user"] if a.name == s.act]
+            acts = [a for a in sym.acts["user"] if a.name == s.act]
             if not acts:
-                names = sorted({a.name for a in c.acts["user"]})
-                c.error(s.span, f"unknown user act '{s.act}'", suggest(s.act, names), code="unknown-act")
+                names = sorted({a.name for a in sym.acts["user"]})
+                self.report.error(s.span, f"unknown user act '{s.act}'", suggest(s.act, names), code="unknown-act")
                 return None
             if not any(len(a.args) == len(s.args) for a in acts):
-                c.error(s.span, f"user act '{s.act}' takes {len(acts[0].args)} argument(s), not {len(s.args)}", code="arity")
+                self.report.error(s.span, f"user act '{s.act}' takes {len(acts[0].args)} argument(s), not {len(s.args)}", code="arity")
                 return None
             args = tuple(self.expr(a, local) for a in s.args)
             for arg, node in zip(args, s.args):
                 if isinstance(arg, I.Sym) and not any(a.args and arg.name in a.args for a in acts):
                     labels = [a.label for a in acts]
-                    c.error(node.span, f"no user act '{s.act}({arg.name})'", suggest(f"{s.act}({arg.name})", labels), code="unknown-act")
+                    self.report.error(node.span, f"no user act '{s.act}({arg.name})'", suggest(f"{s.act}({arg.name})", labels), code="unknown-act")
             return I.Say(s.act, args, span=s.span)
         if isinstance(s, A.Reset):
-            if s.belief not in c.belief_names:
-                c.error(s.span, f"unknown belief '{s.belief}'", suggest(s.belief, c.belief_names), code="unknown-name")
+            if s.belief not in sym.belief_names:
+                self.report.error(s.span, f"unknown belief '{s.belief}'", suggest(s.belief, sym.belief_names), code="unknown-name")
                 return None
             return I.Reset(s.belief, span=s.span)
         raise AssertionError(s)
 
     def _assign(self, s: A.Assign, local: set[str]) -> I.Node | None:
-        c = self.c
+        sym = self.sym
         dom, what = None, ""
-        if s.target in c.predicates and s.target not in local and not c.predicates[s.target].fields:
+        if s.target in sym.predicates and s.target not in local and not sym.predicates[s.target].fields:
             return None  # its domains were already reported: its values cannot be told apart from typos
-        if s.target in c.variables and s.field is None:
-            dom, what = c.variables[s.target].domain, f"'{s.target}'"
-        elif s.target in c.predicates and s.target not in local:
-            fis = [fi for fi in c.predicates[s.target].fields if s.field is None or c.fields[fi].name == s.field]
+        if s.target in sym.variables and s.field is None:
+            dom, what = sym.variables[s.target].domain, f"'{s.target}'"
+        elif s.target in sym.predicates and s.target not in local:
+            fis = [fi for fi in sym.predicates[s.target].fields if s.field is None or sym.fields[fi].name == s.field]
             if fis:
-                dom, what = c.fields[fis[0]].domain, f"'{c.fields[fis[0]].label}'"
-        if isinstance(s.value, A.TupleExpr) and s.target in c.predicates and s.field is None and s.target not in local:
-            fields = c.predicates[s.target].fields
+                dom, what = sym.fields[fis[0]].domain, f"'{sym.fields[fis[0]].label}'"
+        if isinstance(s.value, A.TupleExpr) and s.target in sym.predicates and s.field is None and s.target not in local:
+            fields = sym.predicates[s.target].fields
             value: I.Node = I.TupleOf(tuple(
-                self._value(x, local, c.fields[fields[k]].domain, f"'{c.fields[fields[k]].label}'") if k < len(fields) else self.expr(x, local)
+                self._value(x, local, sym.fields[fields[k]].domain, f"'{sym.fields[fields[k]].label}'") if k < len(fields) else self.expr(x, local)
                 for k, x in enumerate(s.value.items)), span=s.value.span)
         else:
             value = self._value(s.value, local, dom, what)
-        if s.target in c.variables and s.field is None:
-            var = c.variables[s.target]
+        if s.target in sym.variables and s.field is None:
+            var = sym.variables[s.target]
             self.expect(value, var.domain, s.value.span, f"'{var.name}'")
             return I.AssignVar(s.target, value, span=s.span)
-        if s.target in c.predicates:
-            pred = c.predicates[s.target]
+        if s.target in sym.predicates:
+            pred = sym.predicates[s.target]
             if s.field is not None:
-                fis = [fi for fi in pred.fields if c.fields[fi].name == s.field]
+                fis = [fi for fi in pred.fields if sym.fields[fi].name == s.field]
                 if not fis:
-                    names = [c.fields[fi].name for fi in pred.fields]
-                    c.error(s.span, f"predicate '{pred.name}' has no field '{s.field}'", suggest(s.field, names), code="unknown-field")
+                    names = [sym.fields[fi].name for fi in pred.fields]
+                    self.report.error(s.span, f"predicate '{pred.name}' has no field '{s.field}'", suggest(s.field, names), code="unknown-field")
                     return None
-                self.expect(value, c.fields[fis[0]].domain, s.value.span, f"'{c.fields[fis[0]].label}'")
+                self.expect(value, sym.fields[fis[0]].domain, s.value.span, f"'{sym.fields[fis[0]].label}'")
                 return I.AssignFields((fis[0],), value, span=s.span)
             if isinstance(value, I.TupleOf):
                 items = value.items
                 if len(items) > len(pred.fields):
-                    c.error(s.value.span, f"'{pred.name}' has {len(pred.fields)} field(s), not {len(items)}", code="arity")
+                    self.report.error(s.value.span, f"'{pred.name}' has {len(pred.fields)} field(s), not {len(items)}", code="arity")
                     return None
                 for item, fi, node in zip(items, pred.fields, s.value.items):
-                    self.expect(item, c.fields[fi].domain, node.span, f"'{c.fields[fi].label}'")
+                    self.expect(item, sym.fields[fi].domain, node.span, f"'{sym.fields[fi].label}'")
                 return I.AssignFields(tuple(pred.fields[: len(items)]), value, span=s.span)
             fi = pred.fields[0]
-            self.expect(value, c.fields[fi].domain, s.value.span, f"'{c.fields[fi].label}'")
+            self.expect(value, sym.fields[fi].domain, s.value.span, f"'{sym.fields[fi].label}'")
             return I.AssignFields((fi,), value, span=s.span)
-        if s.target in c.consts or s.target in c.tables:
-            c.error(s.span, f"'{s.target}' is a {'constant' if s.target in c.consts else 'table'} and cannot be assigned",
+        if s.target in sym.consts or s.target in sym.tables:
+            self.report.error(s.span, f"'{s.target}' is a {'constant' if s.target in sym.consts else 'table'} and cannot be assigned",
                     code="assign")
-        elif s.target in c.belief_names:
-            c.error(s.span, f"'{s.target}' is a belief: it changes only with observations ('reset {s.target}' clears it)", code="assign")
+        elif s.target in sym.belief_names:
+            self.report.error(s.span, f"'{s.target}' is a belief: it changes only with observations ('reset {s.target}' clears it)", code="assign")
         elif s.target in local:
-            c.error(s.span, f"'{s.target}' is bound by the pattern and cannot be assigned", code="assign")
+            self.report.error(s.span, f"'{s.target}' is bound by the pattern and cannot be assigned", code="assign")
         else:
-            hint = suggest(s.target, list(c.variables) + list(c.predicates))
-            c.error(s.span, f"unknown variable or predicate '{s.target}'", hint or "declare it with 'var NAME: DOMAIN = VALUE'", code="unknown-name")
+            hint = suggest(s.target, list(sym.variables) + list(sym.predicates))
+            self.report.error(s.span, f"unknown variable or predicate '{s.target}'", hint or "declare it with 'var NAME: DOMAIN = VALUE'", code="unknown-name")
         return None
 
 

@@ -11,8 +11,9 @@ for the backends' per-type dispatch (`e_<op>`, `s_<op>`). docs/architecture.md,
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterator
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Iterator
+from typing import Any, ClassVar
 
 from rdsl.syntax.ast import NOWHERE, Span
 

@@ -10,11 +10,14 @@ name (`condition_name`), so that `{gesture, speech}` and `{speech, gesture}` are
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Any
 
 from rdsl.diagnostics import suggest
 from rdsl.semantics.expressions import eval_const
-from rdsl.semantics.model import Reference, ReferenceFigure
+from rdsl.semantics.model import ChannelSpec, Reference, ReferenceFigure
+from rdsl.semantics.report import Report
+from rdsl.semantics.symbols import Symbols
 from rdsl.syntax import ast as A
 
 JOINT = "joint"
@@ -37,15 +40,17 @@ def pair_text(f: ReferenceFigure) -> str:
 
 
 class _References:
-    def __init__(self, checker):
-        self.checker = checker
-        self.channels = tuple(c.name for c in checker.channels)
+    def __init__(self, report: Report, consts: Mapping[str, Any], channels: tuple[str, ...]):
+        self.report = report
+        self.consts = consts
+        self.channels = channels
 
     def error(self, span: A.Span, message: str, hint: str | None = None, *, code: str) -> None:
-        self.checker.error(span, message, hint, code=code)
+        self.report.error(span, message, hint, code=code)
 
     def all(self, decls: list[A.ReferenceDecl]) -> tuple[Reference, ...]:
-        out, seen = [], {}
+        out: list[Reference] = []
+        seen: dict[str, A.Span] = {}
         for d in decls:
             if d.name in seen:
                 self.error(d.span, f"duplicate reference '{d.name}'", f"first declared at {seen[d.name]}",
@@ -127,14 +132,14 @@ class _References:
     def figure(self, e: A.Expr) -> float | None:
         """The figure's value: a finite number, from literals and the game's constants."""
         try:
-            v: Any = eval_const(e, self.checker.consts)
+            v: Any = eval_const(e, self.consts)
         except ValueError as err:
             self.error(e.span, f"a figure must be a finite number: {err}", code="reference-figure")
             return None
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             hint = None
-            if isinstance(e, A.Name) and e.id not in self.checker.consts:
-                hint = suggest(e.id, self.checker.consts) or f"the game has no constant '{e.id}'"
+            if isinstance(e, A.Name) and e.id not in self.consts:
+                hint = suggest(e.id, self.consts) or f"the game has no constant '{e.id}'"
             self.error(e.span, f"a figure must be a finite number, not {_shown(v)}", hint, code="reference-figure")
             return None
         try:
@@ -167,7 +172,6 @@ def _shown(v: Any) -> str:
     return repr(v)
 
 
-def check_references(checker) -> tuple[Reference, ...]:
-    """The game's `reference` declarations, checked against its channels and constants (the checker's
-    own errors are reported through it)."""
-    return _References(checker).all([i for i in checker.program.items if isinstance(i, A.ReferenceDecl)])
+def check_references(symbols: Symbols, report: Report, channels: tuple[ChannelSpec, ...]) -> tuple[Reference, ...]:
+    """The game's `reference` declarations, checked against its channels and constants."""
+    return _References(report, symbols.consts, tuple(c.name for c in channels)).all(symbols.of(A.ReferenceDecl))

@@ -16,8 +16,8 @@ both limits and docs/robustness.md what they guarantee.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Iterable
 
 from rdsl.errors import RdslUserError
 from rdsl.semantics import domains as D

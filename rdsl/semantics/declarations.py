@@ -1,0 +1,246 @@
+"""The declaration passes: domains, predicates, constants, tables, variables and acts, resolved into the
+frozen symbol table (`rdsl.semantics.symbols.Symbols`) that every later pass reads.
+
+Each pass takes the report and what the passes before it resolved, and returns its product; `declare`
+runs them in order and freezes what they give.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterator, Mapping
+from itertools import product
+from typing import Any
+
+from rdsl.semantics import domains as D
+from rdsl.semantics.expressions import eval_const, show_value
+from rdsl.semantics.model import Act, Field, Predicate, Table, Variable
+from rdsl.semantics.report import Report
+from rdsl.semantics.symbols import Domains, Symbols, frozen, lower_domain, unique
+from rdsl.semantics.tables import check_table
+from rdsl.source import Span
+from rdsl.syntax import ast as A
+from rdsl.syntax.parser import Program
+
+MAX_ACT_EXPANSION = 1000
+SIDES = ("system", "user")
+
+
+def items_of(items: tuple[A.Item, ...], kind: type) -> list[Any]:
+    return [i for i in items if isinstance(i, kind)]
+
+
+def declare(program: Program, report: Report) -> Symbols:
+    """Every declaration pass, in order; the symbol table they resolve, frozen."""
+    items = tuple(program.items)
+    domains = declare_domains(report, items_of(items, A.DomainDecl))
+    fields, predicates = declare_predicates(report, domains, items_of(items, A.PredicateDecl))
+    seen: dict[str, Span] = {}  # constants, tables and variables share one space of names
+    consts = declare_consts(report, seen, items_of(items, A.ConstDecl))
+    variable_names = {v.name for v in items_of(items, A.VarDecl)}
+    tables = declare_tables(report, seen, domains, consts, variable_names, items_of(items, A.TableDecl))
+    variables = declare_variables(report, seen, domains, consts, predicates, variable_decls(items))
+    acts, spans = declare_acts(report, domains, items_of(items, A.ActDecl))
+    beliefs = belief_names(items_of(items, A.BeliefDecl), (variables, predicates, consts))
+    return Symbols(items, program.path, domains, tuple(fields), frozen(predicates), frozen(consts), frozen(tables),
+                   frozen(variables), frozen(acts), frozen(spans), beliefs)
+
+
+def declare_domains(report: Report, decls_in_order: list[A.DomainDecl]) -> Domains:
+    """The named domains, each resolved once, in the order their resolution ends (what a domain is made
+    of first); a cycle is reported once."""
+    decls: dict[str, A.DomainDecl] = {}
+    seen: dict[str, Span] = {}
+    for d in decls_in_order:
+        if unique(report, "domain", seen, d.name, d.span):
+            decls[d.name] = d
+    resolved: dict[str, D.Domain] = {}
+    resolving: list[str] = []
+    failed: set[str] = set()  # already reported: report each mistake once
+
+    def resolve_named(name: str, span: Span) -> D.Domain | None:
+        if name in resolved:
+            return resolved[name]
+        if name not in decls:
+            Domains(resolved, tuple(decls)).named(report, name, span)
+            return None
+        if name in failed:
+            return None
+        if name in resolving:
+            cycle = " -> ".join(resolving[resolving.index(name):] + [name])
+            report.error(decls[name].span, f"domain '{name}' is defined in terms of itself: {cycle}", code="cycle")
+            failed.update(resolving[resolving.index(name):])
+            return None
+        resolving.append(name)
+        dom = lower_domain(report, decls[name].domain, name, resolve_named)
+        resolving.pop()
+        if dom is not None:
+            resolved[name] = dom
+        else:
+            failed.add(name)
+        return dom
+
+    for name, d in decls.items():
+        resolve_named(name, d.span)
+    return Domains(frozen(resolved), tuple(decls))
+
+
+def declare_predicates(report: Report, domains: Domains,
+                       decls: list[A.PredicateDecl]) -> tuple[list[Field], dict[str, Predicate]]:
+    """The predicates and their fields (numbered across every predicate, in order)."""
+    seen: dict[str, Span] = {}
+    fields: list[Field] = []
+    predicates: dict[str, Predicate] = {}
+    for p in decls:
+        if not unique(report, "predicate", seen, p.name, p.span):
+            continue
+        idx, names = [], set()
+        for f in p.fields:
+            if f.name in names:
+                report.error(f.span, f"duplicate field '{f.name}' of predicate '{p.name}'", code="duplicate")
+                continue
+            names.add(f.name)
+            label = p.name if p.single else f"{p.name}.{f.name}"
+            dom = domains.lower(report, f.domain, label if not isinstance(f.domain, A.DomainRef) else f.domain.name)
+            if dom is None:
+                continue
+            idx.append(len(fields))
+            fields.append(Field(p.name, f.name, dom))
+        predicates[p.name] = Predicate(p.name, tuple(idx), p.single)
+    return fields, predicates
+
+
+def declare_consts(report: Report, seen: dict[str, Span], decls: list[A.ConstDecl]) -> dict[str, Any]:
+    """The constants whose values can be computed; what is made of a failed one is not reported again."""
+    consts: dict[str, Any] = {}
+    failed: set[str] = set()
+    for c in decls:
+        if unique(report, "name", seen, c.name, c.span):
+            try:
+                consts[c.name] = eval_const(c.value, consts)
+            except ValueError as e:
+                failed.add(c.name)
+                used = {n.id for n in _walk_ast(c.value) if isinstance(n, A.Name)}
+                if not used & failed:
+                    report.error(c.value.span, str(e), code="const")
+    return consts
+
+
+def declare_tables(report: Report, seen: dict[str, Span], domains: Domains, consts: Mapping[str, Any],
+                   variable_names: set[str], decls: list[A.TableDecl]) -> dict[str, Table | None]:
+    """The tables; one with an error is kept as None, so that its uses give no second diagnostic."""
+    tables: dict[str, Table | None] = {}
+    for t in decls:
+        if unique(report, "name", seen, t.name, t.span):
+            tables[t.name] = check_table(report, domains, consts, variable_names, t)
+    return tables
+
+
+def variable_decls(items: tuple[A.Item, ...]) -> list[tuple[A.VarDecl, str]]:
+    """The game's variables, then those the user model declares (only the simulated user knows them)."""
+    models = items_of(items, A.UserModel)
+    return [(v, "game") for v in items_of(items, A.VarDecl)] + [(v, "user") for v in
+                                                                (models[0].variables if models else ())]
+
+
+def declare_variables(report: Report, seen: dict[str, Span], domains: Domains, consts: Mapping[str, Any],
+                      predicates: Mapping[str, Predicate],
+                      decls: list[tuple[A.VarDecl, str]]) -> dict[str, Variable]:
+    variables: dict[str, Variable] = {}
+    for v, owner in decls:
+        if not unique(report, "name", seen, v.name, v.span):
+            continue
+        if v.name in predicates:
+            report.error(v.span, f"'{v.name}' is already a predicate", code="duplicate")
+            continue
+        var = _variable(report, domains, consts, v, owner)
+        if var is not None:
+            variables[v.name] = var
+    return variables
+
+
+def _variable(report: Report, domains: Domains, consts: Mapping[str, Any], v: A.VarDecl,
+              owner: str) -> Variable | None:
+    dom = domains.lower(report, v.domain, v.name if not isinstance(v.domain, A.DomainRef) else v.domain.name)
+    if dom is None:
+        return None
+    if v.init is None:  # `var x: D` starts at D's first value, as a predicate field does
+        return Variable(v.name, dom, dom.value(0), owner)
+    try:
+        init = eval_const(v.init, consts)
+    except ValueError as e:
+        report.error(v.init.span, str(e), code="const")
+        return None
+    if isinstance(init, list):
+        init = tuple(init)
+    if not dom.contains(init):
+        report.error(v.init.span, f"the initial value {show_value(init)} is outside the domain of '{v.name}'",
+                     code="out-of-domain")
+        return None
+    return Variable(v.name, dom, init, owner)
+
+
+def declare_acts(report: Report, domains: Domains,
+                 decls: list[A.ActDecl]) -> tuple[dict[str, tuple[Act, ...]], dict[str, tuple[Span, ...]]]:
+    """Each side's acts, every typed parameter expanded over its domain, and the declaration of each."""
+    acts: dict[str, list[Act]] = {side: [] for side in SIDES}
+    spans: dict[str, list[Span]] = {side: [] for side in SIDES}
+    labels: dict[tuple[str, str], Span] = {}
+    for a in decls:
+        choices = _act_choices(report, domains, a)
+        if choices is None:
+            continue
+        for combo in product(*choices):
+            act = Act(a.side, a.name, tuple(v for v, _ in combo), tuple(n for _, n in combo), a.template)
+            key = (a.side, act.label)
+            if key in labels:
+                report.error(a.span, f"duplicate {a.side} act '{act.label}'", f"first defined at {labels[key]}",
+                             code="duplicate")
+                continue
+            labels[key] = a.span
+            acts[a.side].append(act)
+            spans[a.side].append(a.span)
+    return {s: tuple(acts[s]) for s in SIDES}, {s: tuple(spans[s]) for s in SIDES}
+
+
+def _act_choices(report: Report, domains: Domains, a: A.ActDecl) -> list[list[tuple[Any, str | None]]] | None:
+    """Per parameter, the (value, parameter name) it may take; None after an error."""
+    choices: list[list[tuple[Any, str | None]]] = []
+    ok = True
+    for p in a.params:
+        if isinstance(p, A.ParamConst):
+            choices.append([(p.value, None)])
+            continue
+        dom = domains.named(report, p.domain.name, p.domain.span)
+        if dom is None:
+            ok = False
+            continue
+        if dom.size > MAX_ACT_EXPANSION:
+            report.error(p.span, f"'{p.domain.name}' has {dom.size} values; an act expands to at most "
+                         f"{MAX_ACT_EXPANSION}", code="limit")
+            ok = False
+            continue
+        choices.append([(v, p.name) for v in D.iter_values(dom)])
+    return choices if ok else None
+
+
+def belief_names(decls: list[A.BeliefDecl], taken: tuple[Mapping[str, Any], ...]) -> tuple[str, ...]:
+    """The beliefs' names that are free (not a second belief's, not a variable's, predicate's or
+    constant's); the belief pass reports the others."""
+    out: list[str] = []
+    for b in decls:
+        if b.name not in out and not any(b.name in names for names in taken):
+            out.append(b.name)
+    return tuple(out)
+
+
+def _walk_ast(e: object) -> Iterator[object]:
+    """Every node of an AST expression (dataclasses whose fields hold nodes or tuples of them)."""
+    stack = [e]
+    while stack:
+        x = stack.pop()
+        if dataclasses.is_dataclass(x) and not isinstance(x, type):
+            yield x
+            stack.extend(getattr(x, f.name) for f in dataclasses.fields(x))
+        elif isinstance(x, tuple):
+            stack.extend(x)
