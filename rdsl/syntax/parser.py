@@ -38,6 +38,8 @@ _TERMINAL_WORDS = {
     "MULOP": "'*', '/' or '%'",
     "CPT_NUMBER": "a number of a range (a row's key)",
     "CPT_PROBABILITY": "a probability",
+    "CPT_NUMBER": "a number of a range (a row's key)",
+    "CPT_PROBABILITY": "a probability",
     "$END": "the end of the file",
 }
 
@@ -75,7 +77,8 @@ def _describe_terminal(name: str) -> str:
 
 def _token_words(tok: Token) -> str:
     """The token that was found, once: "name 'foo'", "number 3", "':='"."""
-    kind = {"NAME": "name ", "INT": "number ", "DECIMAL": "number ", "STRING": "string "}.get(tok.type, "")
+    numbers = ("INT", "DECIMAL", "CPT_NUMBER", "CPT_PROBABILITY")  # the last two: where a CPT row's are looked for
+    kind = {"NAME": "name ", "STRING": "string ", **dict.fromkeys(numbers, "number ")}.get(tok.type, "")
     return f"{kind}{str(tok)!r}"
 
 
@@ -803,6 +806,12 @@ class _ToAst(Transformer):
                        end_line=tok.end_line, end_column=tok.end_column)
         self._int(digits)  # the digit limit of every number literal
         return float(tok) if "." in tok else int(tok)
+
+    def cpt_probability(self, meta, c):
+        tok = c[-1]
+        self._int(Token("INT", str(tok).replace(".", ""), line=tok.line, column=tok.column,
+                        end_line=tok.end_line, end_column=tok.end_column))  # the digit limit of every number
+        return -float(tok) if len(c) == 2 else float(tok)
 
     def cpt_probability(self, meta, c):
         tok = c[-1]
