@@ -6,6 +6,7 @@ Imports are deferred to the command that needs them, so `rdsl --help` is fast.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import time
@@ -69,7 +70,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="the one seed every random draw flows from (default: the game's learning seed, else 0)")
     t.add_argument("--channels", type=_name, default="joint", metavar="C",
                    help="channels that feed the beliefs: joint (all), or names such as speech or speech,gesture")
-    t.add_argument("--window", type=_window, default=None, metavar="W", help="dialogues in the first and last windows (default 1000)")
+    t.add_argument("--window", type=_window, default=None, metavar="W",
+                   help="dialogues in the first and last windows (default 1000)")
     t.add_argument("--out", type=_name, metavar="DIR", help="write policy.npz, curve.csv and summary.json to DIR")
     t.add_argument("--json", action="store_true", help="print the summary as one JSON object (no progress bar)")
     t.add_argument("--resume", metavar="DIR", help="continue the interrupted run whose checkpoint is in DIR "
@@ -79,7 +81,8 @@ def _parser() -> argparse.ArgumentParser:
     s = sub.add_parser("simulate", help="print simulated dialogues in the style of the paper's Table 2", epilog=EPILOG,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     s.add_argument("file", metavar="FILE")
-    s.add_argument("--policy", metavar="P", help="a policy.npz from rdsl train (default: random among the allowed acts)")
+    s.add_argument("--policy", metavar="P",
+                   help="a policy.npz from rdsl train (default: random among the allowed acts)")
     s.add_argument("--seed", type=_seed_value, default=None, help="default: the game's learning seed, else 0")
     s.add_argument("-n", type=_count, default=1, metavar="N", help="number of dialogues (default 1)")
     s.add_argument("--channels", type=_name, default="joint", metavar="C")
@@ -87,20 +90,25 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--unbind", action="append", default=[], metavar="FIELD")
     s.add_argument("--json", action="store_true",
                    help="print the dialogues as log records, one JSON object per line (docs/serve.md, \"Logs\")")
-    s.add_argument("--log", type=_name, metavar="DIR", help="write each dialogue's log to DIR/<n>.jsonl (the same records)")
+    s.add_argument("--log", type=_name, metavar="DIR",
+                   help="write each dialogue's log to DIR/<n>.jsonl (the same records)")
     _backend_flag(s, "dialogues printed turn by turn always run on the interpreter, which gives the same dialogues")
 
-    e = sub.add_parser("experiment", help="the paper's Section 4.3: joint, speech-only and gesture-only beliefs over seeds",
+    e = sub.add_parser("experiment",
+                       help="the paper's Section 4.3: joint, speech-only and gesture-only beliefs over seeds",
                        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     e.add_argument("file", metavar="FILE")
     _learning_flags(e)
-    e.add_argument("--seeds", type=_seeds, default=10, metavar="N", help="seeds 0..N-1 for every condition (default 10)")
+    e.add_argument("--seeds", type=_seeds, default=10, metavar="N",
+                   help="seeds 0..N-1 for every condition (default 10)")
     e.add_argument("--window", type=_window, default=1000, metavar="W")
     e.add_argument("--conditions", default=None, metavar="C,…",
                    help="comma-separated channel conditions (default: joint, then each of the game's channels "
                         "alone when it has more than one)")
-    e.add_argument("--jobs", type=_jobs, default=None, metavar="N", help="parallel processes (default: the number of cores)")
-    e.add_argument("--out", type=_name, metavar="DIR", default=None, help="write results.json, results.csv and learning_curves.png (default out/experiment)")
+    e.add_argument("--jobs", type=_jobs, default=None, metavar="N",
+                   help="parallel processes (default: the number of cores)")
+    e.add_argument("--out", type=_name, metavar="DIR", default=None,
+                   help="write results.json, results.csv and learning_curves.png (default out/experiment)")
     e.add_argument("--json", action="store_true", help="print the results as one JSON object (no progress bar)")
     _backend_flag(e)
     f = sub.add_parser("fmt", help="print game files in canonical form (or check or rewrite them)", epilog=EPILOG,
@@ -117,9 +125,11 @@ def _parser() -> argparse.ArgumentParser:
     pl = sub.add_parser("play", help="play a game yourself as the user, against a policy", epilog=EPILOG,
                         formatter_class=argparse.RawDescriptionHelpFormatter)
     pl.add_argument("file", metavar="FILE")
-    pl.add_argument("--policy", metavar="P", help="a policy.npz from rdsl train (default: random among the allowed acts)")
+    pl.add_argument("--policy", metavar="P",
+                    help="a policy.npz from rdsl train (default: random among the allowed acts)")
     pl.add_argument("--noise", action="store_true", help="pass your acts through the game's simulated channels")
-    pl.add_argument("--trace", action="store_true", help="after each turn: state, belief, allowed acts with values, why this form")
+    pl.add_argument("--trace", action="store_true",
+                    help="after each turn: state, belief, allowed acts with values, why this form")
     pl.add_argument("--seed", type=_seed_value, default=None)
     pl.add_argument("--channels", type=_name, default="joint", metavar="C")
     pl.add_argument("--json", action="store_true", help="print each turn as one JSON line")
@@ -133,7 +143,8 @@ def _parser() -> argparse.ArgumentParser:
                     help="the address to listen on (default 127.0.0.1; any other needs --token)")
     sv.add_argument("--port", type=_port, default=8765, help="default 8765; 0 picks a free port (printed)")
     sv.add_argument("--token", metavar="T", help="a bearer token every request must carry")
-    sv.add_argument("--log", type=_name, metavar="DIR", help="append every turn of every session to DIR/<session>.jsonl; "
+    sv.add_argument("--log", type=_name, metavar="DIR",
+                    help="append every turn of every session to DIR/<session>.jsonl; "
                     "restarted with the same DIR, the server resumes the open sessions")
     sv.add_argument("--seed", type=_seed_value, default=0, help="session n is seeded with SEED + n (default 0)")
     sv.set_defaults(face="rdsl.faces.serve")
@@ -162,20 +173,24 @@ def _parser() -> argparse.ArgumentParser:
     sw.set_defaults(face="rdsl.runtime.sweep")
 
     ev = sub.add_parser("evaluate", help="fixed policies (and chance) on the same simulated dialogues, with CIs "
-                        "and paired differences", epilog=SET_EPILOG + EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+                        "and paired differences", epilog=SET_EPILOG + EPILOG,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
     ev.add_argument("file", metavar="FILE")
     ev.add_argument("--policy", action="append", default=[], metavar="[LABEL=]P",
                     help="a policy.npz from rdsl train, optionally labelled; repeatable")
     ev.add_argument("--random", action="store_true", help="also the policy that picks uniformly among the allowed acts")
-    ev.add_argument("--dialogues", type=_dialogues, default=1000, metavar="N", help="dialogues per policy and seed (default 1000)")
+    ev.add_argument("--dialogues", type=_dialogues, default=1000, metavar="N",
+                    help="dialogues per policy and seed (default 1000)")
     ev.add_argument("--seeds", type=_seeds, default=10, metavar="K", help="seeds 0..K-1 (default 10)")
     ev.add_argument("--max-turns", type=_turns, default=None, metavar="N", help="default: the game's learning block")
     ev.add_argument("--channels", type=_name, default=None, metavar="C",
                     help="the channels that feed the beliefs (default: each policy's own, as it was trained)")
     ev.add_argument("--set", action="append", default=[], metavar="NAME=VALUE[,VALUE…]", dest="sets",
                     help="a number of the game for this evaluation only; several values give a robustness table")
-    ev.add_argument("--jobs", type=_jobs, default=None, metavar="N", help="parallel runs (default: the number of cores)")
-    ev.add_argument("--out", type=_name, metavar="DIR", help="write evaluation.json, evaluation.csv (and robustness.png) to DIR")
+    ev.add_argument("--jobs", type=_jobs, default=None, metavar="N",
+                    help="parallel runs (default: the number of cores)")
+    ev.add_argument("--out", type=_name, metavar="DIR",
+                    help="write evaluation.json, evaluation.csv (and robustness.png) to DIR")
     ev.add_argument("--json", action="store_true", help="print the results as one JSON object (no progress bar)")
     _backend_flag(ev)
     ev.set_defaults(face="rdsl.runtime.evaluation")
@@ -184,7 +199,8 @@ def _parser() -> argparse.ArgumentParser:
                         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     ft.add_argument("file", metavar="FILE")
     ft.add_argument("logs", nargs="+", metavar="LOG", help="rdsl-log files (.jsonl), or folders of them")
-    ft.add_argument("-o", "--output", type=_name, metavar="FITTED.rdl", help="write the game with the fitted numbers in place")
+    ft.add_argument("-o", "--output", type=_name, metavar="FITTED.rdl",
+                    help="write the game with the fitted numbers in place")
     ft.add_argument("--json", action="store_true", help="print the estimates as one JSON object")
     ft.set_defaults(face="rdsl.runtime.fit")
 
@@ -258,8 +274,10 @@ _probability = _flag_type(float, "a number", lambda v: 0.0 <= v <= 1.0, "is outs
 
 
 def _compile_flags(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--max-states", type=_states, default=None, metavar="N", help="relational state budget (default 10,000,000)")
-    p.add_argument("--verify-networks", action="store_true", help="also run pgmpy's check_model on every network (slower)")
+    p.add_argument("--max-states", type=_states, default=None, metavar="N",
+                   help="relational state budget (default 10,000,000)")
+    p.add_argument("--verify-networks", action="store_true",
+                   help="also run pgmpy's check_model on every network (slower)")
 
 
 def _learning_flags(p: argparse.ArgumentParser) -> None:
@@ -341,7 +359,8 @@ def runtime_error_text(e, file: str | None, sources) -> str:
     if e.rule is not None and e.rule != e.span:
         context.append(f"in the rule at {e.rule.file}:{e.rule.line}:{e.rule.column}")
     if e.dialogue is not None:
-        context.append(f"in dialogue {e.dialogue:,}" + (f" of the run with seed {e.seed}" if e.seed is not None else ""))
+        run = f" of the run with seed {e.seed}" if e.seed is not None else ""
+        context.append(f"in dialogue {e.dialogue:,}{run}")
     elif e.seed is not None:
         context.append(f"in the dialogue with seed {e.seed}")
     if e.turn is not None:
@@ -396,7 +415,8 @@ def cmd_compile(args) -> int:
         game, diags, program = _compile(args.file, args)
     except RdslError as e:
         if args.json:
-            print(json.dumps({"game": None, "ok": False, "diagnostics": [d.to_json() for d in e.diagnostics]}, indent=2))
+            diagnostics = [d.to_json() for d in e.diagnostics]
+            print(json.dumps({"game": None, "ok": False, "diagnostics": diagnostics}, indent=2))
         else:
             _print_diagnostics(e.diagnostics, getattr(e, "sources", None))
         return EXIT_ERROR
@@ -586,7 +606,8 @@ def cmd_experiment(args) -> int:
     if args.conditions is None:
         conditions = X.default_conditions(game)
     else:  # `;` separates conditions that are themselves channel sets: "joint;speech,touch"
-        conditions = tuple(c.strip() for c in args.conditions.split(";" if ";" in args.conditions else ",") if c.strip())
+        parts = args.conditions.split(";" if ";" in args.conditions else ",")
+        conditions = tuple(c.strip() for c in parts if c.strip())
         if not conditions:
             print("rdsl: --conditions: give at least one", file=sys.stderr)
             return EXIT_USAGE
@@ -598,10 +619,8 @@ def cmd_experiment(args) -> int:
     jobs = args.jobs or os.cpu_count() or 1
     out = Path(args.out or "out/experiment")
     for stale in ("results.json", "results.csv"):  # an earlier run's files must not pass for this run's
-        try:
+        with contextlib.suppress(OSError):
             (out / stale).unlink(missing_ok=True)
-        except OSError:
-            pass
     _prepare_backend(game, args.backend, args.json)
     started = time.perf_counter()
     import signal

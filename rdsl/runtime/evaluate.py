@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import math
 import operator
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
-from rdsl.semantics import domains as D
-from rdsl.semantics import ir as I
 from rdsl.compiler.program import Program
 from rdsl.errors import RdslUserError
+from rdsl.semantics import domains as D
+from rdsl.semantics import ir as I
 
 
 class GameRuntimeError(RuntimeError, RdslUserError):
@@ -52,14 +53,14 @@ def located(fn, span, rule):
 class Context:
     """The mutable state of one dialogue that expressions read and statements write."""
 
-    __slots__ = ("fields", "vars", "beliefs", "locals", "rng", "said", "conf")
+    __slots__ = ("beliefs", "conf", "fields", "locals", "rng", "said", "vars")
 
     def __init__(self, n_fields: int):
         self.fields: list[int] = [0] * n_fields
         self.vars: dict[str, Any] = {}
         self.beliefs: dict[str, Any] = {}
         self.locals: dict[str, Any] = {}
-        self.rng = None
+        self.rng: Any = None  # the dialogue's Generator, set by the environment before any draw
         self.said: list[int] | None = None
         self.conf = 1.0  # the confidence of the user act being perceived (1 when perceived exactly)
 
@@ -188,11 +189,11 @@ def _writer(dom: D.Domain, label: str) -> Callable[[Any], int]:
     if isinstance(dom, D.RangeDomain):
         snap = dom.snap
 
-        def write(v):
+        def write_number(v):
             if v.__class__ is not float and (isinstance(v, bool) or not isinstance(v, (int, float))):
                 raise GameRuntimeError(f"{label}: {v!r} is not a number")
             return snap(v)
-        return write
+        return write_number
 
     def write(v):
         try:
@@ -205,7 +206,7 @@ def _writer(dom: D.Domain, label: str) -> Callable[[Any], int]:
 def _Constant(value: Any) -> Fn:
     """A compiled expression known before it runs: a plain closure (the fastest call) marked foldable."""
     f = lambda ctx: value  # noqa: E731
-    f.folded = (value,)
+    f.folded = (value,)  # type: ignore[attr-defined]  # a function attribute, which mypy does not model
     return f
 
 
@@ -304,7 +305,8 @@ class Compiler:
             try:
                 return seq[k]
             except (IndexError, TypeError):
-                raise GameRuntimeError(f"index {k!r} outside a sequence of length {len(seq) if hasattr(seq, '__len__') else '?'}") from None
+                length = len(seq) if hasattr(seq, "__len__") else "?"
+                raise GameRuntimeError(f"index {k!r} outside a sequence of length {length}") from None
         return index
 
     def e_slice(self, node: I.Slice) -> Fn:
@@ -312,11 +314,13 @@ class Compiler:
         lo = self.expr(node.low) if node.low is not None else None
         hi = self.expr(node.high) if node.high is not None else None
         if lo is None and hi is not None:
-            return lambda ctx: o(ctx)[:hi(ctx)]
+            high = hi
+            return lambda ctx: o(ctx)[:high(ctx)]
         if hi is None and lo is not None:
-            return lambda ctx: o(ctx)[lo(ctx):]
-        lo, hi = lo or (lambda ctx: None), hi or (lambda ctx: None)
-        return lambda ctx: o(ctx)[lo(ctx):hi(ctx)]
+            low = lo
+            return lambda ctx: o(ctx)[low(ctx):]
+        low, high = lo or (lambda ctx: None), hi or (lambda ctx: None)
+        return lambda ctx: o(ctx)[low(ctx):high(ctx)]
 
     def e_list(self, node: I.ListOf | I.TupleOf) -> Fn:
         items = [self.expr(x) for x in node.items]
@@ -350,7 +354,7 @@ class Compiler:
                 and all(isinstance(x, (I.Sym, I.Const)) for x in right.items)):
             dom = self.fields[left.field].domain
             if isinstance(dom, D.EnumDomain):
-                values = [_symbol(x) for x in right.items]
+                values = [_symbol(x) for x in right.items if isinstance(x, (I.Sym, I.Const))]  # all are
                 i, ks = left.field, frozenset(dom.index(v) for v in values if dom.contains(v))
                 if op == "in":
                     return lambda ctx: ctx.fields[i] in ks
@@ -466,13 +470,14 @@ class Compiler:
             if k is not None:
                 def assign_constant(ctx):
                     ctx.fields[i] = k
-                assign_constant.safe = True  # it cannot fail: no place to name, no wrapper to pay for
+                assign_constant.safe = True  # type: ignore[attr-defined]  # it cannot fail: no place to name
                 return assign_constant
 
             def assign_one(ctx):
                 ctx.fields[i] = g(ctx)
             return assign_one
-        if isinstance(value, (I.TupleOf, I.ListOf)) and len(value.items) == len(fields):  # one value per field, no tuple built
+        # one value per field: no tuple built
+        if isinstance(value, (I.TupleOf, I.ListOf)) and len(value.items) == len(fields):
             parts = [self._index_expr(v, i) for i, v in zip(fields, value.items)]
 
             def assign_parts(ctx):
@@ -546,7 +551,8 @@ class Compiler:
         name, args = node.act, [self.expr(a) for a in node.args]
         table = self.user_act_index
         if len(args) <= 1:  # the common case: index by the argument's value alone
-            by_value = {key[1][0] if key[1] else None: i for key, i in table.items() if key[0] == name and len(key[1]) == len(args)}
+            by_value = {key[1][0] if key[1] else None: i for key, i in table.items()
+                        if key[0] == name and len(key[1]) == len(args)}
             f = args[0] if args else (lambda ctx: None)
 
             def say_one(ctx):
@@ -554,7 +560,8 @@ class Compiler:
                 try:
                     ctx.said.append(by_value[v])
                 except (KeyError, TypeError):
-                    raise GameRuntimeError(f"the user says {name}({'' if v is None else v}), which is not a user act") from None
+                    said = "" if v is None else v
+                    raise GameRuntimeError(f"the user says {name}({said}), which is not a user act") from None
             return say_one
 
         def say(ctx):
@@ -562,7 +569,8 @@ class Compiler:
             try:
                 ctx.said.append(table[key])
             except KeyError:
-                raise GameRuntimeError(f"the user says {name}({', '.join(map(str, key[1]))}), which is not a user act") from None
+                said = ", ".join(map(str, key[1]))
+                raise GameRuntimeError(f"the user says {name}({said}), which is not a user act") from None
         return say
 
     def s_reset(self, node: I.Reset) -> Proc:

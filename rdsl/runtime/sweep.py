@@ -28,8 +28,9 @@ import itertools
 import json
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
+from typing import Any
 
 import numpy as np
 
@@ -37,7 +38,17 @@ from rdsl.compiler.game import CompiledGame, _atomic_write
 from rdsl.errors import RdslUserError
 from rdsl.runtime.agent import Settings
 from rdsl.runtime.env import check_max_turns
-from rdsl.runtime.experiment import INTERRUPTED, Outcome, ci95, describe, prepare, run_local, train_task, window_means
+from rdsl.runtime.experiment import (
+    INTERRUPTED,
+    Item,
+    Outcome,
+    ci95,
+    describe,
+    prepare,
+    run_local,
+    train_task,
+    window_means,
+)
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE = 0, 1, 2
 # version 2: --set grids (the document's "sets" and "parameters", each row's and failure's "set") and the
@@ -78,7 +89,8 @@ def parse_grid(specs: list[str]) -> dict[str, list]:
             try:
                 v = kind(text.strip())
             except ValueError:
-                raise SweepError(f"--grid {spec}: {text.strip()!r} is not {'an integer' if kind is int else 'a number'}") from None
+                what = "an integer" if kind is int else "a number"
+                raise SweepError(f"--grid {spec}: {text.strip()!r} is not {what}") from None
             if kind is float and not np.isfinite(v):
                 raise SweepError(f"--grid {spec}: {text.strip()!r} is not a finite number")
             if name in INTEGER_SETTINGS and v < 1:
@@ -113,7 +125,8 @@ def parse_sets(specs: list[str], params) -> tuple[dict[str, list[str]], dict[str
             raise SweepError(f"--set {spec}: {e}{also}") from None
         if not p.literal:
             raise SweepError(f"--set {spec}: {p.name} is written as an expression ({p.text}) at "
-                             f"{p.span.file}:{p.span.line}:{p.span.column}: only a number written as a number can be set")
+                             f"{p.span.file}:{p.span.line}:{p.span.column}: "
+                             "only a number written as a number can be set")
         if p.name in sets:
             raise SweepError(f"--set {spec}: {p.name} is already in the grid; give all its values in one --set")
         texts, seen = [], []
@@ -275,7 +288,7 @@ def run_ray(game: CompiledGame | list[CompiledGame], items: list, address: str |
         for g in games:  # each variant travels once, as its saved files
             with tempfile.TemporaryDirectory() as tmp:
                 g.save(tmp)
-                files = {n: (Path(tmp) / n).read_bytes() for n in ("game.json", "game.npz")}
+                files: dict[str, bytes | str] = {n: (Path(tmp) / n).read_bytes() for n in ("game.json", "game.npz")}
             files["source_hash"] = g.source_hash
             refs.append(ray.put(files))
         remote = ray.remote(num_cpus=1, max_retries=0)(_ray_train)
@@ -303,14 +316,21 @@ def task_line(index: int, task: SweepTask, outcome: Outcome, window: int) -> dic
     line = {"task": index, "combination": dict(task.combination), "set": dict(task.values),
             "condition": task.condition, "seed": task.seed, "ok": outcome.ok}
     if outcome.ok:
-        first, last = window_means(outcome.rewards, window)
-        line.update(first_mean=first, last_mean=last, mean_turns=float(np.mean(outcome.turns)),
+        rewards, turns = _curves(outcome)
+        first, last = window_means(rewards, window)
+        line.update(first_mean=first, last_mean=last, mean_turns=float(np.mean(turns)),
                     seconds=round(outcome.seconds, 3))
     else:
         line["error"] = outcome.error
         if outcome.traceback:
             line["traceback"] = outcome.traceback
     return line
+
+
+def _curves(outcome: Outcome) -> tuple[np.ndarray, np.ndarray]:
+    """The rewards and turns of a finished task (an outcome that is ok has both)."""
+    assert outcome.rewards is not None and outcome.turns is not None, outcome.error
+    return outcome.rewards, outcome.turns
 
 
 def analyse(tasks: list[SweepTask], outcomes: dict[int, Outcome], combos: list[dict], conditions: tuple[str, ...],
@@ -320,7 +340,8 @@ def analyse(tasks: list[SweepTask], outcomes: dict[int, Outcome], combos: list[d
     finished seeds; and the failures."""
     variants = variants or [{}]
     by_group: dict[tuple[int, str], list[tuple[SweepTask, Outcome]]] = {}
-    failures, failed = [], {}
+    failures: list[dict] = []
+    failed: dict[tuple[int, str], int] = {}
     for i, t in enumerate(tasks):
         o = outcomes.get(i)
         if o is None:
@@ -336,25 +357,27 @@ def analyse(tasks: list[SweepTask], outcomes: dict[int, Outcome], combos: list[d
         w = max(1, min(window, dialogues[g]))
         for c in conditions:
             done = by_group.get((g, c), [])
-            row = {"combination": dict(combo), "set": dict(values), "condition": c, "seeds_done": len(done),
-                   "seeds_failed": failed.get((g, c), 0), "window": w}
+            row: dict[str, Any] = {"combination": dict(combo), "set": dict(values), "condition": c,
+                                   "seeds_done": len(done), "seeds_failed": failed.get((g, c), 0), "window": w}
             if done:
-                firsts = np.array([o.rewards[:w].mean() for _, o in done])
-                lasts = np.array([o.rewards[-w:].mean() for _, o in done])
+                curves_of = [_curves(o) for _, o in done]
+                firsts = np.array([r[:w].mean() for r, _ in curves_of])
+                lasts = np.array([r[-w:].mean() for r, _ in curves_of])
                 fm, flo, fhi = ci95(firsts)
                 lm, llo, lhi = ci95(lasts)
                 n = dialogues[g] // w
-                curves = np.array([o.rewards[: n * w].reshape(n, w).mean(axis=1) for _, o in done])
+                curves = np.array([r[: n * w].reshape(n, w).mean(axis=1) for r, _ in curves_of])
                 row.update(first_mean=fm, first_ci95=[flo, fhi], last_mean=lm, last_ci95=[llo, lhi],
-                           mean_turns=float(np.mean([o.turns.mean() for _, o in done])),
-                           seeds=[{"seed": t.seed, "first_mean": float(f), "last_mean": float(l)}
-                                  for (t, _), f, l in zip(done, firsts, lasts)],
+                           mean_turns=float(np.mean([turns.mean() for _, turns in curves_of])),
+                           seeds=[{"seed": t.seed, "first_mean": float(first), "last_mean": float(last)}
+                                  for (t, _), first, last in zip(done, firsts, lasts)],
                            curve=[float(x) for x in curves.mean(axis=0)])
             else:
                 row.update(first_mean=None, first_ci95=None, last_mean=None, last_ci95=None, mean_turns=None,
                            seeds=[], curve=[])
             rows.append(row)
-    ranked = sorted((r for r in rows if r["last_mean"] is not None), key=lambda r: -r["last_mean"])  # stable: ties in grid order
+    # stable: ties in grid order
+    ranked = sorted((r for r in rows if r["last_mean"] is not None), key=lambda r: -r["last_mean"])
     for k, r in enumerate(ranked, 1):
         r["rank"] = k
     for r in rows:
@@ -381,8 +404,10 @@ def differences(rows: list[dict], conditions: list[str]) -> list[dict]:
     for cell in by_cell.values():
         joint = cell.get("joint")
         for c in others:
-            row = {"combination": dict(joint["combination"]) if joint else {}, "set": dict((joint or {}).get("set", {})),
-                   "versus": c, "name": f"joint_minus_{c}", "mean": None, "ci95": None, "seeds": 0, "excludes_zero": False}
+            row: dict[str, Any] = {
+                "combination": dict(joint["combination"]) if joint else {}, "set": dict((joint or {}).get("set", {})),
+                "versus": c, "name": f"joint_minus_{c}", "mean": None, "ci95": None, "seeds": 0,
+                "excludes_zero": False}
             other = cell.get(c)
             if joint is not None and other is not None:
                 a = {x["seed"]: x["last_mean"] for x in joint["seeds"]}
@@ -518,13 +543,16 @@ def means_png(doc: dict) -> bytes | None:
     ax = axes(doc)
     if not ax or len(ax) > 2:
         return None
-    panels = []
+    panels, layout = [], None
     for c in doc["conditions"]:
         cells = {tuple(cell_value(r, n) for n, _ in ax): (r["last_mean"], r["last_ci95"], False)
                  for r in doc["results"] if r["condition"] == c and r["last_mean"] is not None}
-        rows_ax, cols_ax, one = heatmap_grid(doc, cells.get)
+        rows_ax, cols_ax, one = heatmap_grid(doc, cells.get)  # one or two axes: one panel
+        layout = (rows_ax, cols_ax)
         panels.append((f"beliefs from {c}", one[0][1]))
-    return _draw((rows_ax, cols_ax, panels),
+    if layout is None:
+        return None
+    return _draw((*layout, panels),
                  f"{doc.get('game', '')}: last-window mean reward\n{doc['seeds']} seeds, window {doc['window']:,}",
                  "mean reward", diverging=False, note="")
 
@@ -543,6 +571,7 @@ def _draw(grid, title: str, label: str, diverging: bool, note: str) -> bytes:
         return str(text).replace("$", r"\$")
 
     values = [v[0] for _, m in panels for line in m for v in line if v is not None]
+    norm: mcolors.Normalize
     if diverging:
         top = max([abs(v) for v in values] + [0.0]) or 1.0  # all zero (or none): a scale of ±1
         norm, cmap = mcolors.TwoSlopeNorm(0.0, -top, top), plt.get_cmap("RdBu").copy()
@@ -585,6 +614,7 @@ def _draw(grid, title: str, label: str, diverging: bool, note: str) -> bytes:
             a.set_title(plain(ptitle), fontsize=9)
     for k in range(n, nrows * per_row):
         axs[k // per_row][k % per_row].axis("off")
+    assert im is not None  # a grid has at least one panel
     cb = fig.colorbar(im, ax=axs.ravel().tolist(), fraction=0.04, pad=0.03)
     cb.set_label(plain(label), fontsize=8)
     fig.suptitle(plain(title) + (f"; {note}" if note else ""), fontsize=9)
@@ -639,14 +669,15 @@ def _run(args) -> int:
     game = game_of(args)
     if game is None:
         return EXIT_ERROR
-    sets, parameters = {}, {}
+    sets: dict[str, list[str]] = {}
+    parameters: dict[str, dict] = {}
     options = {"budget": getattr(args, "max_states", None), "unbind": tuple(getattr(args, "unbind", ()) or ()),
                "import_path": tuple(getattr(args, "import_path", ()) or ())}
     if getattr(args, "sets", None):
         from rdsl.compiler.parameters import parameters as game_parameters
         from rdsl.syntax.parser import load_program
 
-        program = load_program(args.file, None, options["import_path"])
+        program = load_program(args.file, None, tuple(getattr(args, "import_path", ()) or ()))
         sets, parameters = parse_sets(args.sets, game_parameters(program.items, program.sources.texts))
     if options["budget"] is None:
         del options["budget"]
@@ -673,7 +704,7 @@ def _run(args) -> int:
                 for combo in combos for v in range(len(variants))]
     for k, s in enumerate(settings):  # a grid of max_turns is refused before any run starts (a usage error)
         check_max_turns(games[k % len(variants)], s.max_turns)
-    items = [(settings[t.group], t.condition, t.seed, t.variant) for t in tasks]
+    items: list[Item] = [(settings[t.group], t.condition, t.seed, t.variant) for t in tasks]
     dialogues = {g: s.dialogues for g, s in enumerate(settings)}
 
     out = Path(args.out or "out/sweep")
@@ -681,7 +712,7 @@ def _run(args) -> int:
         out.mkdir(parents=True, exist_ok=True)
         for stale in ("results.json", "results.csv", *(p.name for p in out.glob(HEATMAP.format("*")))):
             (out / stale).unlink(missing_ok=True)
-        log = open(out / "runs.jsonl", "w", encoding="utf-8")
+        log = open(out / "runs.jsonl", "w", encoding="utf-8")  # noqa: SIM115  # closed by `with log` below
     except OSError as e:
         raise SweepError(f"cannot write {out}: {e}", EXIT_ERROR) from None
     jobs = args.jobs or os.cpu_count() or 1
@@ -696,7 +727,7 @@ def _run(args) -> int:
             log.write(json.dumps(task_line(i, tasks[i], outcome, args.window), sort_keys=True) + "\n")
             log.flush()
             if not outcome.ok:
-                print("rdsl: failed: " + describe(outcome.error, **tasks[i].where()), file=sys.stderr)
+                print("rdsl: failed: " + describe(outcome.error or "", **tasks[i].where()), file=sys.stderr)
             advance()
 
         import signal
@@ -714,7 +745,8 @@ def _run(args) -> int:
                 # the pool gets the longest tasks first; order changes nothing but the time
                 order = sorted(range(len(tasks)), key=lambda i: (-dialogues[tasks[i].group],
                                                                  -conditions.index(tasks[i].condition)))
-                prepare_all(games, args.backend, jobs, None if quiet else lambda m: print(f"rdsl: {m}", file=sys.stderr))
+                say = None if quiet else lambda m: print(f"rdsl: {m}", file=sys.stderr)
+                prepare_all(games, args.backend, jobs, say)
                 run_local(games, items, jobs, order=order, on_outcome=arrived, backend=args.backend)
         except KeyboardInterrupt:
             interrupted = True
