@@ -10,10 +10,12 @@ decision state, so no value is ever stored for a state without a choice.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
 from rdsl.compiler.game import CompiledGame
+from rdsl.runtime.draws import Draws
 from rdsl.semantics.work import DEFAULT_MAX_TURNS
 
 
@@ -36,9 +38,11 @@ class Settings:
         return int(value) if value is not None else None
 
     @classmethod
-    def from_game(cls, game: CompiledGame, **overrides) -> "Settings":
+    def from_game(cls, game: CompiledGame, **overrides) -> Settings:
         s = cls()
-        values = {}
+        # each name is a field of its own type (ints for dialogues and max_turns, floats for the rates); Any,
+        # as mypy would check a **dict against every field of Settings
+        values: dict[str, Any] = {}
         for setting in game.program.learning:
             name, value, decay, minimum = setting.name, setting.value, setting.decay, setting.minimum
             if name in ("dialogues", "max_turns"):
@@ -63,7 +67,7 @@ class QAgent:
         self.allowed = [np.flatnonzero(row).tolist() for row in game.mask]  # lists: indexed per turn
         self.position = [{a: i for i, a in enumerate(acts)} for acts in self.allowed]
         self.decides = [len(acts) > 1 for acts in self.allowed]
-        self.q: dict[int, np.ndarray] = {}
+        self.q: dict[int, list[float]] = {}  # a decision state's values, one per allowed act
         self.epsilon = settings.epsilon
         self.alpha = settings.alpha
         self._pending: tuple | None = None
@@ -82,7 +86,7 @@ class QAgent:
             v = self.q[state] = [0.0] * len(self.allowed[form])
         return v
 
-    def choose(self, state: int, form: int, rng: np.random.Generator, explore: bool = True) -> int:
+    def choose(self, state: int, form: int, rng: Draws, explore: bool = True) -> int:
         acts = self.allowed[form]
         if len(acts) == 1:
             return acts[0]
@@ -91,7 +95,8 @@ class QAgent:
         v = self.q.get(state)
         return acts[v.index(max(v))] if v is not None else acts[0]  # first best, as argmax
 
-    def observe(self, state: int, form: int, act: int, reward: float, next_state: int, next_form: int, done: bool) -> None:
+    def observe(self, state: int, form: int, act: int, reward: float, next_state: int, next_form: int,
+                done: bool) -> None:
         """One environment step: start a decision, accumulate a forced step, or close a decision."""
         if self.decides[form]:
             if self._pending is not None:

@@ -9,15 +9,20 @@ sees the same calls in the same order whatever else is interleaved.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Iterator
 from itertools import chain
 from operator import length_hint
-from typing import Callable, Iterator
 
 import numpy as np
 
 BLOCK = 2048
 BIT_GENERATORS = {g.__name__: g for g in (np.random.PCG64, np.random.PCG64DXSM, np.random.Philox, np.random.SFC64,
                                           np.random.MT19937)}
+
+
+def _beta_fill(rng: np.random.Generator, a: float, b: float) -> Callable[[], list]:
+    """The filler of a Beta(a, b) stream: the next block of its draws."""
+    return lambda: rng.beta(a, b, BLOCK).tolist()
 
 
 def _unit(x) -> float:
@@ -55,7 +60,7 @@ class _Stream:
 
 
 class Draws:
-    __slots__ = ("rng", "_uniform", "_beta", "random")
+    __slots__ = ("_beta", "_uniform", "random", "rng")
 
     def __init__(self, rng: np.random.Generator):
         self.rng = rng
@@ -72,7 +77,7 @@ class Draws:
         """Beta(a, b) draws, one per call; samplers of equal parameters share one stream."""
         stream = self._beta.get((a, b))
         if stream is None:
-            stream = self._beta[(a, b)] = _Stream(lambda: self.rng.beta(a, b, BLOCK).tolist())
+            stream = self._beta[(a, b)] = _Stream(_beta_fill(self.rng, a, b))
         return stream.next
 
     def beta(self, a: float, b: float) -> float:
@@ -88,7 +93,7 @@ class Draws:
                 "beta": [[a, b, list(s.block), s.position] for (a, b), s in self._beta.items()]}
 
     @classmethod
-    def from_state(cls, state: dict) -> "Draws":
+    def from_state(cls, state: dict) -> Draws:
         """A stream where `state()` left it. Anything but such a state is a ValueError: the bit
         generator is one of numpy's by an allow-list, never a name looked up on a module."""
         try:
@@ -97,7 +102,7 @@ class Draws:
             raise ValueError(f"not a random stream's state ({type(e).__name__}: {e})") from None
 
     @classmethod
-    def _from_state(cls, state: dict) -> "Draws":
+    def _from_state(cls, state: dict) -> Draws:
         name = state["bit_generator"]["bit_generator"]
         if name not in BIT_GENERATORS:
             raise ValueError(f"{name!r} is not one of numpy's bit generators ({', '.join(BIT_GENERATORS)})")
@@ -116,5 +121,5 @@ class Draws:
             if not (0.0 < a < math.inf and 0.0 < b < math.inf) or len(buf) > BLOCK or not isinstance(k, int) \
                     or not 0 <= k <= len(buf):
                 raise ValueError("a Beta stream's parameters, block or position are out of range")
-            d._beta[(a, b)] = _Stream(lambda a=a, b=b: rng.beta(a, b, BLOCK).tolist(), [_unit(x) for x in buf], k)
+            d._beta[(a, b)] = _Stream(_beta_fill(rng, a, b), [_unit(x) for x in buf], k)
         return d

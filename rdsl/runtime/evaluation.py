@@ -25,9 +25,10 @@ import json
 import os
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Any
 
 import numpy as np
 
@@ -112,13 +113,15 @@ def run_fixed(game: CompiledGame, base: CompiledGame, who: Contender, seed: int,
     start = Checkpoint(0, np.zeros(0), np.zeros(0, dtype=np.int64), states, q, env_draws, agent_draws, settings,
                        seed, who.channels, None, None, np.zeros(0, dtype=bool))
     result = train(game, settings, seed=seed, channels=who.channels, resume=start, backend="interp")
+    assert result.goals is not None  # train() records every dialogue's goal flag (None only in old checkpoints)
     return Run(result.rewards, result.turns, result.goals, result.seconds)
 
 
 # ------------------------------------------------------------------ analysis
 def summarise(runs: dict[tuple[str, int], Run], contenders: list[Contender], seeds: list[int]) -> dict:
     """Per contender: each measure's mean and 95% CI over seeds; per pair: the paired differences."""
-    results, per_seed = {}, {}
+    results: dict[str, dict[str, Any]] = {}  # per contender: each measure's interval, and its seeds' rows
+    per_seed: dict[str, list[dict[str, float]]] = {}
     for c in contenders:
         rows = [runs[(c.label, s)].means() for s in seeds]
         per_seed[c.label] = rows

@@ -13,9 +13,9 @@ import math
 import multiprocessing as mp
 import os
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -30,7 +30,7 @@ BETWEEN, WITHIN = ("last", "last"), ("last", "first")  # which windows a differe
 def default_conditions(game: CompiledGame) -> tuple[str, ...]:
     """Joint beliefs, then each channel alone (the arm game's joint, speech, gesture)."""
     names = tuple(ch.name for ch in game.model.channels)
-    return ("joint",) + names if len(names) > 1 else ("joint",)
+    return ("joint", *names) if len(names) > 1 else ("joint",)
 
 
 @dataclass(frozen=True)
@@ -80,7 +80,7 @@ class RunData(tuple):
     game: CompiledGame | None = None
 
     @classmethod
-    def of(cls, outcome: Outcome, game: CompiledGame) -> "RunData":
+    def of(cls, outcome: Outcome, game: CompiledGame) -> RunData:
         d = cls((outcome.rewards, outcome.turns, outcome.seconds))
         d.usage, d.game = outcome.usage, game
         return d
@@ -101,6 +101,7 @@ def train_task(game: CompiledGame, settings: Settings, condition: str, seed: int
         import traceback
 
         return Outcome(error=f"{type(e).__name__}: {e}", traceback=traceback.format_exc())
+    assert result.trace is not None  # train() and the kernel always hand back the run's trace
     return Outcome(result.rewards, result.turns, result.seconds, usage=reduce_trace(game, result.trace))
 
 
@@ -157,7 +158,7 @@ def _preload_plotting() -> None:
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot  # noqa: F401
+    import matplotlib.pyplot
 
 
 def run_local(game: CompiledGame | list[CompiledGame], items: list[Item], jobs: int = 1, workdir: Path | None = None,
@@ -300,7 +301,7 @@ def run(game: CompiledGame, settings: Settings, seeds: list[int], conditions: tu
     """Train every (condition, seed). Returns the finished tasks' (rewards, turns, seconds) in task
     order and the failed ones as {"condition", "seed", "error"}, also in task order."""
     tasks = [Task(c, s) for c in conditions for s in seeds]
-    items = [(settings, t.condition, t.seed) for t in tasks]
+    items: list[Item] = [(settings, t.condition, t.seed) for t in tasks]
     # later conditions (single channels) make longer dialogues: start them first to pack the pool
     order = sorted(range(len(tasks)), key=lambda i: -conditions.index(tasks[i].condition))
 
@@ -402,7 +403,8 @@ def analyse(raw: dict, window: int, dialogues: int, seeds: list[int], conditions
         per[c] = {
             "first_mean": fm, "first_ci95": [flo, fhi], "last_mean": lm, "last_ci95": [llo, lhi],
             "mean_turns": float(turns.mean()),
-            "seeds": [{"seed": s, "first_mean": float(f), "last_mean": float(l)} for s, f, l in zip(done, firsts, lasts)],
+            "seeds": [{"seed": s, "first_mean": float(first), "last_mean": float(last)}
+                      for s, first, last in zip(done, firsts, lasts)],
         }
     diffs: dict[str, dict] = {}
 
@@ -426,7 +428,8 @@ def analyse(raw: dict, window: int, dialogues: int, seeds: list[int], conditions
         paired("joint", "joint", WITHIN)
     for ref in references or ():
         for f in ref["figures"]:
-            name = paired(*f["conditions"], tuple(f["windows"]))
+            a, b = f["conditions"]
+            name = paired(a, b, tuple(f["windows"]))
             if name is not None:
                 diffs[name]["references"].append({"name": ref["name"], "source": ref["source"],
                                                   "figure": f["figure"], "note": f["note"]})
@@ -442,7 +445,8 @@ def results_csv(results: dict) -> bytes:
     wr = csv.writer(buf, lineterminator="\n")
     wr.writerow(["condition", "seed", "first_mean", "last_mean"])
     failed = {(f["condition"], f["seed"]) for f in results.get("failures", ())}
-    conditions = results.get("condition_list") or list(results["conditions"]) + [f["condition"] for f in results.get("failures", ())]
+    conditions = (results.get("condition_list")
+                  or [*results["conditions"], *(f["condition"] for f in results.get("failures", ()))])
     for c in dict.fromkeys(conditions):
         info = {s["seed"]: s for s in results["conditions"].get(c, {}).get("seeds", ())}
         for seed in results["seed_list"]:
@@ -525,9 +529,10 @@ def table_text(results: dict) -> str:
     if not results.get("complete", True):
         failed = results["failures"]
         lines.append(f"INCOMPLETE: {len(failed)} run{'s' if len(failed) != 1 else ''} failed "
-                     f"({', '.join(sorted({f['condition'] for f in failed}))}); the means are over the seeds that finished")
+                     f"({', '.join(sorted({f['condition'] for f in failed}))}); "
+                     "the means are over the seeds that finished")
     if results["differences"]:
-        lines += [""] + difference_lines(results)
+        lines += ["", *difference_lines(results)]
     return "\n".join(lines)
 
 

@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Iterator
+from collections.abc import Iterator
 
 import numpy as np
 
 from rdsl.compiler.game import CompiledGame
+from rdsl.diagnostics import visible
 from rdsl.runtime.agent import QAgent
 from rdsl.runtime.env import DialogueEnv
-from rdsl.diagnostics import visible
 from rdsl.runtime.train import streams
 from rdsl.semantics.templates import render, template_names
 
@@ -23,13 +23,15 @@ def utterance(env: DialogueEnv, side: str, index: int) -> str:
     names = template_names(act.template)
     if not names:
         return act.template
+    ctx = env.ctx
+    assert ctx is not None  # a dialogue's acts are rendered after env.reset(), which makes its context
     values = {k: v for k, v in m.consts if k in names}
-    values.update((k, v) for k, v in env.ctx.vars.items() if k in names)
+    values.update((k, v) for k, v in ctx.vars.items() if k in names)
     for p in m.predicates:
         if p.name in names:
-            vals = [m.fields[i].domain.value(env.ctx.fields[i]) for i in p.fields]
+            vals = [m.fields[i].domain.value(ctx.fields[i]) for i in p.fields]
             values[p.name] = vals[0] if len(vals) == 1 else tuple(vals)
-    for name, tracker in env.ctx.beliefs.items():
+    for name, tracker in ctx.beliefs.items():
         if name in names:
             values[name] = " ".join(map(str, tracker.estimate()))
     for param, arg in zip(act.params, act.args):
@@ -61,9 +63,11 @@ def dialogue_rows(game: CompiledGame, agent: QAgent | None, seed: int, channels:
         rec = env.history[-1]
         yield {"agent": "Robot", "form": m.forms[form].name, "state": rec.state, "act": m.system_acts[act].label,
                "utterance": text, "reward": reward}
-        heard = [[] for _ in rec.said]
+        heard: list[list[str]] = [[] for _ in rec.said]
         for r in rec.recognitions:
-            heard[r.position].append(f"{m.channels[r.channel].name}: {m.user_acts[r.heard].label} ({r.confidence:.2f})")
+            heard[r.position].append(f"{m.channels[r.channel].name}: {m.user_acts[r.heard].label} "
+                                     f"({r.confidence:.2f})")
+        assert env.ctx is not None  # made by env.reset() above
         beliefs = {name: _belief_text(t) for name, t in env.ctx.beliefs.items()}
         yield {"agent": "User", "acts": [m.user_acts[u].label for u in rec.said],
                "utterances": [utterance(env, "user", u) for u in rec.said], "heard": heard,
@@ -104,7 +108,9 @@ def _belief_text(tracker) -> str:
         if post is None:
             continue
         best = int(np.argmax(post))
-        parts.append(f"{tracker.spec.nodes[[n.name for n in tracker.spec.nodes].index(tracker.spec.estimate)].states[best]} {post[best]:.2f}")
+        nodes = tracker.spec.nodes
+        estimate = nodes[[n.name for n in nodes].index(tracker.spec.estimate)]
+        parts.append(f"{estimate.states[best]} {post[best]:.2f}")
     if not parts:
         return "(no evidence)"
     return ", ".join(parts) + f"; b = {tracker.score():.3f}"

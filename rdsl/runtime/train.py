@@ -3,14 +3,14 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 import time
 from array import array
-import dataclasses
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -72,7 +72,7 @@ def streams(seed: int) -> tuple[Draws, Draws]:
 
 
 def train(game: CompiledGame, settings: Settings, seed: int = 0, channels: str = "joint",
-          progress: Callable[[int], None] | None = None, resume: "Checkpoint | None" = None,
+          progress: Callable[[int], None] | None = None, resume: Checkpoint | None = None,
           should_stop: Callable[[], bool] | None = None, backend: str = "compiled") -> TrainResult:
     """Train for `settings.dialogues` dialogues, or from a checkpoint on; `should_stop` is asked
     between dialogues (between chunks of them on the compiled backend), and a stopped run returns
@@ -200,7 +200,8 @@ def save_policy(path: Path, game: CompiledGame, result: TrainResult) -> None:
     states, table = result.agent.table(game)
     meta = {
         "format": POLICY_FORMAT, "version": POLICY_VERSION, "game": game.name, "source_hash": game.source_hash,
-        "structure_hash": game.structure_hash, "settings": asdict(result.settings), "seed": result.seed, "channels": result.channels,
+        "structure_hash": game.structure_hash, "settings": asdict(result.settings), "seed": result.seed,
+        "channels": result.channels,
         "system_acts": list(game.system_acts), "relational_states": game.relational_states,
     }
     data = _npz_bytes(states=states, q=table, meta=np.array(json.dumps(meta, sort_keys=True)))
@@ -254,7 +255,8 @@ def _member_limits(game: CompiledGame, meta: dict) -> dict[str, int]:
     largest legal one holds: the .npy header included)."""
     header = 4096
     n_states, n_acts = game.relational_states, game.mask.shape[1]
-    settings = meta.get("settings") if isinstance(meta.get("settings"), dict) else {}
+    given = meta.get("settings")
+    settings = given if isinstance(given, dict) else {}
     dialogues = settings.get("dialogues", 0)
     max_turns = settings.get("max_turns", 0)
     dialogues = dialogues if isinstance(dialogues, int) and 0 <= dialogues <= MAX_DIALOGUES else 0
@@ -386,7 +388,7 @@ def last_window_acts(trace: Trace, n_forms: int, n_acts: int, dialogues: int, wi
 
 def visits(trace: Trace, n_forms: int, n_acts: int) -> dict[str, np.ndarray]:
     """Robot turns per form, distinct states per form, and the histogram of turns per state (log2 bins)."""
-    states, index, counts = np.unique(trace.states, return_index=True, return_counts=True)
+    _, index, counts = np.unique(trace.states, return_index=True, return_counts=True)
     forms = trace.codes[index] // n_acts  # a state id is in one form
     form_visits = np.bincount(forms, weights=counts, minlength=n_forms).astype(np.int64)
     form_states = np.bincount(forms, minlength=n_forms).astype(np.int64)
@@ -483,6 +485,7 @@ class Checkpoint:
 
 def save_checkpoint(path: Path, game: CompiledGame, result: TrainResult, window: int | None = None) -> None:
     states, table = result.agent.table(game)
+    assert result.streams is not None  # train() and the kernel always say where their streams stand
     env_rng, agent_rng = result.streams
     meta = {
         "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "game": game.name,
