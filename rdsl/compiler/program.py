@@ -70,6 +70,15 @@ PERFECT = Distribution("Fixed", (1.0,))
 
 
 @dataclass(frozen=True)
+class Confidence:
+    """`confidence R right, W wrong when COND`: the channel's distributions while COND holds."""
+
+    when: Node
+    right: Distribution
+    wrong: Distribution
+
+
+@dataclass(frozen=True)
 class Channel:
     name: str
     error: float
@@ -77,6 +86,26 @@ class Channel:
     wrong: Distribution  # the confidence of a wrong one
     carries: tuple[int, ...]  # user act indices
     confusions: tuple[tuple[int, ...], ...]  # per user act: what it may be misheard as (empty when not carried)
+    # a rate that is an expression is read at each recognition; the number beside it is then 0 and unused
+    error_expr: Node | None = None
+    miss: float = 0.0  # the probability that an act said is not heard at all
+    miss_expr: Node | None = None
+    false_alarm: float = 0.0  # per user turn, the probability that a spurious act is heard
+    false_alarm_expr: Node | None = None
+    false_alarms: tuple[int, ...] = ()  # what a false alarm may be, drawn uniformly
+    rows: tuple[tuple[tuple[int, float], ...], ...] = ()  # per user act: its confusion row, empty for none
+    confidences: tuple[Confidence, ...] = ()  # tried in order before `right`/`wrong`
+
+    def plain(self, act: int) -> bool:
+        """Whether recognising `act` is what it was before misses, confusion rows and state-dependent
+        rates: a constant error, never a miss, one pair of confidence distributions."""
+        return self.error_expr is None and self.miss == 0 and self.miss_expr is None and not self.confidences \
+            and not (self.rows and self.rows[act])
+
+    @property
+    def alarms(self) -> bool:
+        """Whether the channel may hear a spurious act."""
+        return bool(self.false_alarms) and (self.false_alarm > 0 or self.false_alarm_expr is not None)
 
 
 @dataclass(frozen=True)
@@ -187,7 +216,13 @@ def _channel(model: M.Model, ch: M.ChannelSpec) -> Channel:
     for u in ch.carries:
         same = tuple(v for v in ch.carries if v != u and acts[v].name == acts[u].name)
         confusions[u] = same or tuple(v for v in ch.carries if v != u)
-    return Channel(ch.name, ch.error, Distribution(*ch.right), Distribution(*ch.wrong), ch.carries, tuple(confusions))
+    rows: list[tuple[tuple[int, float], ...]] = [() for _ in acts]
+    for u, row in ch.confusions:
+        rows[u] = row
+    return Channel(ch.name, ch.error, Distribution(*ch.right), Distribution(*ch.wrong), ch.carries, tuple(confusions),
+                   ch.error_expr, ch.miss, ch.miss_expr, ch.false_alarm, ch.false_alarm_expr, ch.false_alarms,
+                   tuple(rows) if ch.confusions else (),
+                   tuple(Confidence(w, Distribution(*r), Distribution(*x)) for w, r, x in ch.confidences))
 
 
 def _form_index(model: M.Model, space: StateSpace) -> FormIndex:

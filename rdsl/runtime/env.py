@@ -30,10 +30,13 @@ from rdsl.runtime.interpreter import Interpreter
 from rdsl.semantics.work import WorkLimitError, dialogue_problem
 
 
+FALSE_ALARM = -2  # a Recognition's `said` when the channel heard an act nobody said
+
+
 @dataclass(frozen=True)
 class Recognition:
     channel: int
-    said: int  # the user act performed (-1 when unknown: a live recogniser's report)
+    said: int  # the user act performed (-1 when unknown: a live recogniser's report; FALSE_ALARM for none)
     heard: int  # the user act recognised
     confidence: float
     position: int  # index of the act within the user's turn
@@ -101,6 +104,7 @@ class DialogueEnv:
                          for b, net in zip(game.program.beliefs, run.networks)}
         self._trackers = list(self.trackers.values())
         self.plans = run.plans(self.channels, noise, [t.routes for t in self._trackers])
+        self.alarms = run.alarms(self.channels, noise, [t.routes for t in self._trackers])
         self._mask_rows = run.mask_rows
         self.rng = Draws(np.random.default_rng(0))
         self._plans_for: Draws | None = None
@@ -274,68 +278,154 @@ class DialogueEnv:
         return repeat(params[0]).__next__
 
     def _bind_draws(self) -> None:
-        """The channel plans with their confidence samplers bound to the current stream."""
-        self._plans = [[(ci, error, options, len(options), self._sampler(right), self._sampler(wrong), beliefs)
-                        for ci, error, options, right, wrong, beliefs in row] for row in self.plans]
+        """The channel plans and false alarms with their confidence samplers bound to the current stream
+        (in this order: the kernel's Layout lists the Beta streams in it too)."""
+        sampler = self._sampler
+        self._plans = [[(ci, error, options, len(options), sampler(right), sampler(wrong), beliefs,
+                         more if more is None else (*more[:4], [(when, sampler(c.right), sampler(c.wrong))
+                                                                for when, c in more[4]]))
+                        for ci, error, options, right, wrong, beliefs, more in row] for row in self.plans]
+        self._alarms = [(ci, rate, rate_fn, acts, len(acts), sampler(wrong), beliefs,
+                         [(when, sampler(c.wrong)) for when, c in confidences])
+                        for ci, rate, rate_fn, acts, wrong, beliefs, confidences in self.alarms]
         self._plans_for = self.rng
 
-    def _perceive(self, said: list[int], rec: TurnRecord | None) -> list[int]:
+    def _recognise(self, u: int, error: float, options: list, n_options: int, right, wrong, more) -> tuple | None:
+        """One recognition of act u that is not plain: None when the channel misses it, else (heard, confidence).
+        The draws, in order: the miss (only when its probability is above 0); the error, one uniform for a
+        confusion row (walked in order) or for `error` (then one more for the act misheard as); the confidence
+        from the first `confidence … when` that holds, else from the plain pair."""
+        ctx, random = self.ctx, self.rng.random
+        miss, miss_fn, error_fn, row, confidences = more
+        if miss_fn is not None:
+            miss = miss_fn(ctx)
+        if miss > 0 and random() < miss:
+            return None
+        if error_fn is not None:
+            error = error_fn(ctx)
+        heard = u
+        if row:
+            r, acc = random(), 0.0
+            for target, p in row:
+                acc += p
+                if r < acc:
+                    heard = target
+                    break
+        elif random() < error and n_options:
+            heard = options[self.rng.integers(n_options)]
+        for when, r_sampler, w_sampler in confidences:
+            if when(ctx):
+                right, wrong = r_sampler, w_sampler
+                break
+        return heard, (wrong() if heard != u else right())
+
+    def _alarm(self, alarm: tuple) -> tuple[int, float] | None:
+        """A channel's false alarm in this turn, or None: one uniform (only when its rate is above 0), then the
+        act (one more uniform) and a wrong recognition's confidence."""
         ctx = self.ctx
-        if not said:
-            silence = self.run.program.user.silence
-            perceived = [silence] if silence is not None else []
-            self._confidences = [1.0] * len(perceived)
-            if rec is not None:
-                rec.perceived = perceived
-            return perceived
-        trackers, start_fns = self._trackers, self.run.belief_starts
-        starts: list[int] | None = None  # evaluated once, and only if a recognition concerns a belief
-        counters: list[list[int]] | None = None
-        pending: list[dict] | None = None  # per belief: node -> [(slot, value, confidence, against)], in order of use
-        clauses: list | None = None
+        _, rate, rate_fn, acts, n_acts, wrong, _, confidences = alarm
+        if rate_fn is not None:
+            rate = rate_fn(ctx)
+        if not (rate > 0 and self.rng.random() < rate):
+            return None
+        heard = acts[self.rng.integers(n_acts)]
+        for when, w_sampler in confidences:
+            if when(ctx):
+                wrong = w_sampler
+                break
+        return heard, wrong()
+
+    def _perceive(self, said: list[int], rec: TurnRecord | None) -> list[int]:
+        """Each said act through every channel that carries it, then each channel's false alarm: the beliefs'
+        evidence, and the acts perceived (per said act heard at all, its recognition of highest confidence;
+        then each false alarm), or the silence act when nothing is."""
+        alarms = self._alarms
+        if not said and not alarms:
+            return self._silence(rec)
+        ev: list | None = None  # the turn's evidence, from its first recognition that a belief observes
         perceived, confidences = [], []
         random, integers, plans = self.rng.random, self.rng.integers, self._plans
         for pos, u in enumerate(said):
-            best, best_conf = u, -1.0
-            for ci, error, options, n_options, right, wrong, beliefs in plans[u]:
-                if random() < error and n_options:
+            best, best_conf, heard_any = u, -1.0, not plans[u]
+            for ci, error, options, n_options, right, wrong, beliefs, more in plans[u]:
+                if more is not None:
+                    got = self._recognise(u, error, options, n_options, right, wrong, more)
+                    if got is None:  # missed: no recognition, no evidence
+                        continue
+                    heard, conf = got
+                elif random() < error and n_options:
                     heard, conf = options[integers(n_options)], wrong()
                 else:
                     heard, conf = u, right()
+                heard_any = True
                 if rec is not None:
                     rec.recognitions.append(Recognition(ci, u, heard, conf, pos))
-                for b, routes in beliefs:
-                    target = routes.get(heard)
-                    if target is None:
-                        continue
-                    if starts is None:
-                        starts = [int(f(ctx)) if f is not None else 0 for f in start_fns]
-                        counters = [[0] * len(self.run.program.channels) for _ in trackers]
-                        pending = [{} for _ in trackers]
-                        clauses = self._clauses()
-                    value, against = _routed(target, clauses[b]) if clauses is not None else (target[1], False)
-                    if value is None:  # `observe … when`: no evidence, and no slot taken
-                        continue
-                    row = counters[b]
-                    slot = starts[b] + row[ci]
-                    row[ci] += 1
-                    if 0 <= slot < trackers[b].slots:
-                        group = pending[b].get(target[0])
-                        if group is None:
-                            group = pending[b][target[0]] = []
-                        group.append((slot, value, conf, against))
+                if beliefs:
+                    ev = self._evidence(ev, ci, heard, conf, beliefs)
                 if conf > best_conf:
                     best, best_conf = heard, conf
-            perceived.append(best)
-            confidences.append(best_conf if best_conf >= 0 else 1.0)
-        self._confidences = confidences
-        if pending is not None:
-            for tracker, groups in zip(trackers, pending):
+            if heard_any:  # an act every carrying channel missed is not perceived
+                perceived.append(best)
+                confidences.append(best_conf if best_conf >= 0 else 1.0)
+        position = len(said)  # each false alarm at a position of its own, after the said acts
+        for alarm in alarms:
+            got = self._alarm(alarm)
+            if got is None:
+                continue
+            ci, (heard, conf), beliefs = alarm[0], got, alarm[6]
+            if rec is not None:
+                rec.recognitions.append(Recognition(ci, FALSE_ALARM, heard, conf, position))
+            position += 1
+            if beliefs:
+                ev = self._evidence(ev, ci, heard, conf, beliefs)
+            perceived.append(heard)
+            confidences.append(conf)
+        if ev is not None:
+            for tracker, groups in zip(self._trackers, ev[2]):
                 if groups:
                     tracker.enter_groups(groups)
+        if not perceived:
+            return self._silence(rec)
+        self._confidences = confidences
         if rec is not None:
             rec.perceived = perceived
         return perceived
+
+    def _silence(self, rec: TurnRecord | None) -> list[int]:
+        """Nothing perceived: the game's silence act, if it has one."""
+        silence = self.run.program.user.silence
+        perceived = [silence] if silence is not None else []
+        self._confidences = [1.0] * len(perceived)
+        if rec is not None:
+            rec.perceived = perceived
+        return perceived
+
+    def _evidence(self, ev: list | None, ci: int, heard: int, conf: float, beliefs: list) -> list | None:
+        """A recognition on channel ci as evidence for the beliefs that observe it; ev is the turn's evidence
+        so far, [starts, counters, pending, clauses], made at its first routed recognition (the beliefs'
+        starts and the observations' clauses are read then)."""
+        trackers = self._trackers
+        for b, routes in beliefs:
+            target = routes.get(heard)
+            if target is None:
+                continue
+            if ev is None:
+                ev = [[int(f(self.ctx)) if f is not None else 0 for f in self.run.belief_starts],
+                      [[0] * len(self.run.program.channels) for _ in trackers], [{} for _ in trackers],
+                      self._clauses()]
+            starts, counters, pending, clauses = ev
+            value, against = _routed(target, clauses[b]) if clauses is not None else (target[1], False)
+            if value is None:  # `observe … when`: no evidence, and no slot taken
+                continue
+            row = counters[b]
+            slot = starts[b] + row[ci]
+            row[ci] += 1
+            if 0 <= slot < trackers[b].slots:
+                group = pending[b].get(target[0])
+                if group is None:
+                    group = pending[b][target[0]] = []
+                group.append((slot, value, conf, against))
+        return ev
 
     def _perceive_heard(self, heard: Sequence[Recognition], rec: TurnRecord | None) -> list[int]:
         """What live recognisers reported, entered as the simulated channels' recognitions are: each

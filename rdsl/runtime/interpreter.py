@@ -16,7 +16,7 @@ from typing import Any
 from rdsl.compiler.game import CompiledGame
 from rdsl.compiler.networks import CompiledNetwork, belief_network
 from rdsl.compiler.program import PERFECT, Handler, Program, reads_user_variables
-from rdsl.runtime.evaluate import Compiler, _constant, located
+from rdsl.runtime.evaluate import Compiler, GameRuntimeError, _constant, located, magnitude
 from rdsl.semantics.domains import RangeDomain
 from rdsl.semantics.ir import FieldValue
 
@@ -72,6 +72,7 @@ class Interpreter:
         for ci, ch in enumerate(p.channels):
             for u in ch.carries:
                 self.carriers[u].append(ci)
+        self.channel_rates = [self._rates(ch) for ch in p.channels]
         self.mask_rows = game.mask.tolist()  # indexed once per turn: lists beat numpy there
         self._index_forms()
         self._plans: dict[tuple[frozenset[int], bool], list] = {}
@@ -114,9 +115,30 @@ class Interpreter:
         return table
 
     # ------------------------------------------------------------ channels
+    def _rate(self, node, what: str, channel: str):
+        """A channel's rate that is an expression: its closure, which refuses a value outside [0, 1]."""
+        if node is None:
+            return None
+        f = self._compiler.expr(node)
+
+        def rate(ctx):
+            v = f(ctx)
+            if v.__class__ in (int, float) and 0.0 <= v <= 1.0:
+                return v
+            raise rate_error(what, channel, v)
+        return located(rate, node.span, None)
+
+    def _rates(self, ch) -> tuple:
+        """A channel's expressions: (miss, error, false alarm) closures or None, and [(when, Confidence)]."""
+        return (self._rate(ch.miss_expr, "miss rate", ch.name), self._rate(ch.error_expr, "error rate", ch.name),
+                self._rate(ch.false_alarm_expr, "false alarm rate", ch.name),
+                [(self._expr(c.when), c) for c in ch.confidences])
+
     def plans(self, channels: frozenset[int], noise: bool, routes: list[dict]) -> list:
         """Per user act, what each channel that carries it does: (channel, error, confusions, right, wrong,
-        beliefs), where beliefs pairs each belief the recognition may concern with its routes."""
+        beliefs, more), where beliefs pairs each belief the recognition may concern with its routes, and more
+        is None for a plain recognition (`Channel.plain`), else (miss, miss closure, error closure, the act's
+        confusion row, [(guard, Confidence)])."""
         key = (channels, noise)
         hit = self._plans.get(key)
         if hit is not None:
@@ -127,12 +149,29 @@ class Interpreter:
             for ci in carriers:
                 ch = self.program.channels[ci]
                 right, wrong, error = (ch.right, ch.wrong, ch.error) if noise else (PERFECT, PERFECT, 0.0)
-                options = list(ch.confusions[u]) if error > 0 else []
-                heard = {u, *options}
+                more = None
+                if noise and not ch.plain(u):
+                    miss_fn, error_fn, _, confidences = self.channel_rates[ci]
+                    more = (ch.miss, miss_fn, error_fn, ch.rows[u] if ch.rows else (), confidences)
+                errs = error > 0 or (more is not None and more[2] is not None)
+                options = list(ch.confusions[u]) if errs else []
+                heard = {u, *options, *(t for t, _ in (more[3] if more is not None else ()))}
                 beliefs = [(b, r[ci]) for b, r in enumerate(routes) if ci in r and heard & r[ci].keys()]
-                row.append((ci, error, options, right, wrong, beliefs))
+                row.append((ci, error, options, right, wrong, beliefs, more))
             out.append(row)
         self._plans[key] = out
+        return out
+
+    def alarms(self, channels: frozenset[int], noise: bool, routes: list[dict]) -> list:
+        """The channels that may hear a spurious act, in order: (channel, rate, rate closure, acts, wrong,
+        beliefs, [(guard, Confidence)]); none without noise."""
+        out = []
+        for ci, ch in enumerate(self.program.channels):
+            if not (noise and ch.alarms):
+                continue
+            beliefs = [(b, r[ci]) for b, r in enumerate(routes) if ci in r and set(ch.false_alarms) & r[ci].keys()]
+            _, _, rate_fn, confidences = self.channel_rates[ci]
+            out.append((ci, ch.false_alarm, rate_fn, list(ch.false_alarms), ch.wrong, beliefs, confidences))
         return out
 
     # ------------------------------------------------------------ forms
@@ -164,3 +203,10 @@ class _ByIndex:
 
     def __getitem__(self, value) -> int:
         return self.states[self.domain.index(value)]
+
+
+def rate_error(what: str, channel: str, v) -> GameRuntimeError:
+    """A channel's rate outside [0, 1] at run time (or not a number)."""
+    if v.__class__ not in (int, float):
+        return GameRuntimeError(f"the {what} of channel '{channel}' is {v!r}, not a number")
+    return GameRuntimeError(f"the {what} {magnitude(v)} of channel '{channel}' must lie in [0, 1]")

@@ -101,6 +101,16 @@ class ChannelSpec:
     right: tuple[str, tuple[float, ...]]
     wrong: tuple[str, tuple[float, ...]]
     carries: tuple[int, ...]  # user act indices
+    # closer to a real recogniser (docs/language.md, section 12); each rate is a number, or an expression
+    # over the game's state read at each recognition (then the number is 0 and unused)
+    error_expr: IR | None = None
+    miss: float = 0.0  # an act said is not heard at all on this channel
+    miss_expr: IR | None = None
+    false_alarm: float = 0.0  # per user turn, a spurious act is heard
+    false_alarm_expr: IR | None = None
+    false_alarms: tuple[int, ...] = ()  # the user acts a false alarm may be (sorted)
+    confusions: tuple[tuple[int, tuple[tuple[int, float], ...]], ...] = ()  # per act with a row: ((heard as, p), …)
+    confidences: tuple[tuple[IR, tuple[str, tuple[float, ...]], tuple[str, tuple[float, ...]]], ...] = ()  # when, r, w
 
 
 @dataclass(frozen=True)

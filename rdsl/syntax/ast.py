@@ -463,15 +463,60 @@ class Distribution:
     span: Span = _span()
 
 
+# a channel's rate: a number as written (a --set parameter), or an expression over the game's state
+Rate = Union[int, float, Expr]
+
+
+@dataclass(frozen=True)
+class Confidence:
+    """`confidence R right, W wrong when COND`: the distributions while COND holds."""
+
+    right: Distribution
+    wrong: Distribution
+    when: Expr | None  # None only on the way to the channel's plain `right`/`wrong`
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class FalseAlarm:
+    """`false alarm RATE [PATTERNS]`: per user turn, a spurious act the patterns match (default: what it carries)."""
+
+    rate: Rate
+    acts: tuple[ActPattern, ...]
+    span: Span = _span()
+    rate_span: Span = _span()
+
+
+@dataclass(frozen=True)
+class ConfusionTarget:
+    act: ActPattern
+    probability: float
+    span: Span = _span()  # the probability's literal
+
+
+@dataclass(frozen=True)
+class Confusion:
+    """`confuse PATTERN as ACT p, …`: a row of the channel's confusion matrix."""
+
+    act: ActPattern
+    targets: tuple[ConfusionTarget, ...]
+    span: Span = _span()
+
+
 @dataclass(frozen=True)
 class ChannelDecl:
     name: str
-    error: float | None
+    error: Rate | None
     right: Distribution | None
     wrong: Distribution | None
     carries: tuple[ActPattern, ...]
     span: Span = _span()
     error_span: Span = _span()
+    miss: Rate | None = None
+    miss_span: Span = _span()
+    false_alarm: FalseAlarm | None = None
+    confusions: tuple[Confusion, ...] = ()
+    confidences: tuple[Confidence, ...] = ()  # the ones with `when`, in order: the first that holds is used
 
 
 # -------------------------------------------------------------- beliefs

@@ -649,6 +649,13 @@ class _Formatter:
                 cur = hang + it
         self.line(level, cur + suffix)
 
+    def rate(self, prefix: str, r: A.Rate) -> None:
+        """A channel's `error` or `miss`: a number as written, or an expression."""
+        if isinstance(r, (int, float)):
+            self.line(1, prefix + signed(r))
+        else:
+            self.valued(1, prefix, r)
+
     def valued(self, level: int, prefix: str, value: A.Expr) -> None:
         """prefix + value; a long `if … then … else if …` breaks before each else, under its `if`."""
         one = prefix + expr(value)
@@ -802,16 +809,28 @@ class _Formatter:
         self.line(0, "}")
 
     def channel(self, c: A.ChannelDecl) -> None:
-        if c.error is None and c.right is None and not c.carries and not self.pending_inside(c.span):
+        empty = c.error is None and c.miss is None and c.false_alarm is None and not c.confusions
+        if empty and c.right is None and not c.confidences and not c.carries and not self.pending_inside(c.span):
             self.line(0, f"channel {c.name} {{ }}")
             return
         self.line(0, f"channel {c.name} {{")
         parts: list = []
-        if c.error is not None:
-            parts.append((c.error_span, lambda: self.line(1, f"error {signed(c.error)}")))
-        if c.right is not None:
-            parts.append((c.right.span, lambda: self.line(
-                1, f"confidence {distribution(c.right)} right, {distribution(c.wrong)} wrong")))
+        for word, rate, span in (("error", c.error, c.error_span), ("miss", c.miss, c.miss_span)):
+            if rate is not None:
+                parts.append((span, lambda word=word, rate=rate: self.rate(f"{word} ", rate)))
+        if c.false_alarm is not None:
+            fa = c.false_alarm
+            parts.append((fa.span, lambda: self.fill(1, "false alarm ", [_rate(fa.rate) + (
+                " " + pattern(fa.acts[0]) if fa.acts else "")] + [pattern(p) for p in fa.acts[1:]])))
+        for row in c.confusions:
+            parts.append((row.span, lambda row=row: self.fill(1, f"confuse {pattern(row.act)} as ", [
+                f"{pattern(t.act)} {coerced(t.probability)}" for t in row.targets])))
+        confidences = ([A.Confidence(c.right, c.wrong, None, c.right.span)] if c.right is not None else []) \
+            + list(c.confidences)
+        for conf in confidences:
+            when = f" when {expr(conf.when)}" if conf.when is not None else ""
+            parts.append((conf.span, lambda conf=conf, when=when: self.line(
+                1, f"confidence {distribution(conf.right)} right, {distribution(conf.wrong)} wrong{when}")))
         if c.carries:
             parts.append((c.carries[0].span, lambda: self.fill(1, "carries ", [pattern(p) for p in c.carries])))
         self.parts(parts)
@@ -923,6 +942,10 @@ def _in_source_order(entries: list[tuple[str, tuple[int, int] | None]]) -> list:
     if any(start is None for _, start in entries):
         return entries
     return sorted(entries, key=lambda e: e[1])
+
+
+def _rate(r: A.Rate) -> str:
+    return signed(r) if isinstance(r, (int, float)) else expr(r)
 
 
 def distribution(d: A.Distribution) -> str:

@@ -714,23 +714,56 @@ class _ToAst(Transformer):
 
     # -- channels
     def channel_decl(self, meta, c):
-        error = right = wrong = None
-        error_span = A.NOWHERE
+        lines: dict = {"error": (None, A.NOWHERE), "miss": (None, A.NOWHERE), "alarm": (None, None),
+                       "confidence": ((None, None), None)}
         carries: tuple = ()
+        confusions: list = []
+        confidences: list = []
         for kind, value, span in c[1:]:
-            if kind == "error":
-                error, error_span = value, span
-            elif kind == "confidence":
-                right, wrong = value
-            else:
+            if kind == "carries":
                 carries = carries + tuple(value)
-        return A.ChannelDecl(str(c[0]), error, right, wrong, carries, self._s(meta), error_span)
+            elif kind == "confuse":
+                confusions.append(value)
+            elif kind == "confidence" and value.when is not None:
+                confidences.append(value)
+            elif kind == "confidence":
+                lines[kind] = ((value.right, value.wrong), span)
+            else:  # the last of a kind stands, as it always has
+                lines[kind] = (value, span)
+        (error, error_span), (miss, miss_span) = lines["error"], lines["miss"]
+        (right, wrong), _ = lines["confidence"]
+        return A.ChannelDecl(str(c[0]), error, right, wrong, carries, self._s(meta), error_span, miss, miss_span,
+                             lines["alarm"][0], tuple(confusions), tuple(confidences))
+
+    @staticmethod
+    def _rate(e):
+        """A rate as written: a number (negative too) stays a number, a --set parameter; anything else an expression."""
+        if isinstance(e, A.Num):
+            return e.value
+        if isinstance(e, A.Unary) and e.op == "-" and isinstance(e.operand, A.Num):
+            return -e.operand.value
+        return e
 
     def channel_error(self, meta, c):
-        return ("error", c[0], self._s(meta))
+        return ("error", self._rate(c[0]), self._s(meta))
+
+    def channel_miss(self, meta, c):
+        return ("miss", self._rate(c[0]), self._s(meta))
+
+    def channel_false_alarm(self, meta, c):
+        acts = tuple(c[1]) if len(c) > 1 else ()
+        span = self._s(meta)
+        return ("alarm", A.FalseAlarm(self._rate(c[0]), acts, span, getattr(c[0], "span", span)), span)
+
+    def channel_confuse(self, meta, c):
+        return ("confuse", A.Confusion(c[0], tuple(c[1:]), self._s(meta)), self._s(meta))
+
+    def confusion_target(self, meta, c):
+        return A.ConfusionTarget(c[0], float(c[1]), self._s(meta))
 
     def channel_confidence(self, meta, c):
-        return ("confidence", (c[0], c[1]), self._s(meta))
+        when = c[2] if len(c) > 2 else None
+        return ("confidence", A.Confidence(c[0], c[1], when, self._s(meta)), self._s(meta))
 
     def channel_carries(self, meta, c):
         return ("carries", c[0], self._s(meta))

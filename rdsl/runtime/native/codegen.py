@@ -36,7 +36,10 @@ NUMS = ("bool", "int", "float", "num")
 # only in them (a --set cell, a fitted game) share one compiled kernel. Per channel plan: the error, and
 # the right (r) and wrong (w) confidence's kind, parameters and Beta stream; sim_p holds the user model's
 # coherence and the literal weights of its chooses (`Generator.sim_values`).
-SIM_FIELDS = ("pl_err", "plr_k", "plr_a", "plr_b", "plr_j", "plw_k", "plw_a", "plw_b", "plw_j", "sim_p")
+# Then each plan's constant miss rate, the confusion rows' probabilities, each channel's constant false alarm
+# rate, and the confidence pairs (kind, a, b, Beta stream) of `pair_ids`, as [pair, 0 right | 1 wrong].
+SIM_FIELDS = ("pl_err", "plr_k", "plr_a", "plr_b", "plr_j", "plw_k", "plw_a", "plw_b", "plw_j", "pl_miss", "pl_cf",
+              "fa_p", "cp_k", "cp_a", "cp_b", "cp_j", "sim_p")
 SAID_CAPACITY = 1 << 16  # user acts in one turn
 E_FIELDS = ("fl, xv, qv, ql, bev, bhas, bfresh, btop, btopv, best, bestn, bscore, bok, "
             "rng, ub, us, bb, bs, bp, " + ", ".join(SIM_FIELDS) + ", said, sn, scratch, err, errv, where")
@@ -54,6 +57,17 @@ CONTRADICTION = ("the evidence in slot {0} of belief {1} has probability {2}: re
 # the interpreter's message (rdsl.runtime.evaluate.arithmetic_error), its number shown by `magnitude`
 PROBABILITY = "the probability {0} of branch {branch} of this 'choose' must lie in [0, 1]"  # evaluate.probability_error
 ARITHMETIC = "the arithmetic gave {0}: a number at run time must be finite and within ±2**53 (about 9.007e15)"
+RATE = "the {what} {{0}} of channel '{channel}' must lie in [0, 1]"  # interpreter.rate_error
+
+
+def pair_ids(program) -> tuple[list[int], list[list[int]]]:
+    """Each channel's plain confidence pair, and its `confidence … when` pairs, as rows of one table."""
+    plain, conditional, n = [], [], 0
+    for ch in program.channels:
+        plain.append(n)
+        conditional.append(list(range(n + 1, n + 1 + len(ch.confidences))))
+        n += 1 + len(ch.confidences)
+    return plain, conditional
 
 class Unsupported(Exception):
     """A construct the compiled backend does not run (the interpreter does)."""
@@ -1076,7 +1090,67 @@ class Generator:
             lambda: self.emit(0, f"perceive_k = {self.integers(0, 'n_options', ENV_STREAM)}"))
         out["CONFIDENCE_UNIFORM"] = self.part(
             lambda: self.emit(0, f"confidence_u = {self.uniform(0, ENV_STREAM)}"))
+        out.update(self.channel_parts())
         return out
+
+    # ------------------------------------------------------------ channels closer to real recognisers
+    def channel_parts(self) -> dict[str, list[str]]:
+        """The markers of a recognition that is not plain and of a false alarm: the channels' rates that are
+        expressions (`miss_p`, `err_p`, `fa`) and the confidence pair whose `when` holds (`pair`), each by
+        channel, read where DialogueEnv._recognise and _alarm read them; and their draws."""
+        chans = self.p.channels
+        _, conditional = pair_ids(self.p)
+
+        def by_channel(make):
+            def emit():
+                first = True
+                for ci, ch in enumerate(chans):
+                    lines = self.part(lambda ch=ch, ci=ci: make(ch, ci))
+                    if lines == ["pass"]:
+                        continue
+                    self.emit(0, f"{'if' if first else 'elif'} ci == {ci}:")
+                    self.lines.extend("    " + x for x in lines)
+                    first = False
+            return self.part(emit)
+
+        def rate(node, what, ch, target):
+            if node is not None:
+                self.rate(node, what, ch.name, target)
+
+        def pair(ch, ci):
+            depth = 0
+            for c, pid in zip(ch.confidences, conditional[ci]):
+                self.emit(depth, f"if {self.when(c.when, {}, depth)}:")
+                self.emit(depth + 1, f"pair = {pid}")
+                self.emit(depth, "else:")
+                depth += 1
+            if ch.confidences:
+                self.emit(depth, "pass")
+
+        return {
+            "CHANNEL_MISS": by_channel(lambda ch, ci: rate(ch.miss_expr, "miss rate", ch, "miss_p")),
+            "CHANNEL_ERROR": by_channel(lambda ch, ci: rate(ch.error_expr, "error rate", ch, "err_p")),
+            "CHANNEL_PAIR": by_channel(pair),
+            "ALARM_RATE": by_channel(lambda ch, ci: rate(ch.false_alarm_expr, "false alarm rate", ch, "fa")),
+            "ALARM_PAIR": by_channel(pair),
+            "MISS_UNIFORM": self.part(lambda: self.emit(0, f"miss_u = {self.uniform(0, ENV_STREAM)}")),
+            "ALARM_UNIFORM": self.part(lambda: self.emit(0, f"alarm_u = {self.uniform(0, ENV_STREAM)}")),
+            "ALARM_INTEGERS": self.part(lambda: self.emit(0, f"alarm_k = {self.integers(0, 'n_fa', ENV_STREAM)}")),
+        }
+
+    def rate(self, node, what: str, channel: str, target: str) -> None:
+        """`target = node`, refused outside [0, 1] with the interpreter's message (interpreter.rate_error)."""
+        self.place(0, node.span)
+        self.reads_belief = False
+        code, t = self.expr(node, {}, 0)
+        if t not in NUMS or t == "bool":
+            raise Unsupported(f"a channel's {what} that is a {t}")
+        v = self.fresh("r")
+        self.emit(0, f"{v} = {code}")
+        self.check_beliefs(0)
+        self.emit(0, f"if not (0.0 <= {v} <= 1.0):")
+        self.fail(1, RATE.format(what=what, channel=channel), [(v, "magnitude")])
+        self.emit(0, f"{target} = {v}")
 
 
 def fill(template: str, parts: dict[str, list[str]]) -> str:

@@ -80,26 +80,28 @@ class Layout:
         starts, ch, err, opt_start, opt = [0], [], [], [0], []
         cols: dict[str, list] = {k: [] for k in ("RK", "RA", "RB", "RJ", "WK", "WA", "WB", "WJ")}
         self.betas: list[tuple[float, float]] = []  # in the order DialogueEnv._bind_draws creates the streams
+        miss, dyn, cf_start, cf_act, cf_p = [], [], [0], [], []
         for row in env.plans:
-            for ci, error, options, right, wrong, _ in row:
+            for ci, error, options, right, wrong, _, more in row:
                 ch.append(ci)
                 err.append(error)
                 opt.extend(options)
                 opt_start.append(len(opt))
                 for side, dist in (("R", right), ("W", wrong)):
-                    kind, params = dist.kind, dist.params
-                    j = 0
-                    if kind == "Beta":
-                        key = (float(params[0]), float(params[1]))
-                        if key not in self.betas:
-                            self.betas.append(key)
-                        j = self.betas.index(key)
-                    a = float(params[0])
-                    b = float(params[1]) if len(params) > 1 else 0.0
-                    cols[side + "K"].append({"Fixed": 0, "Beta": 1, "Uniform": 2}[kind])
+                    kind, a, b, j = self._distribution(dist)
+                    cols[side + "K"].append(kind)
                     cols[side + "A"].append(a)
                     cols[side + "B"].append(b)
                     cols[side + "J"].append(j)
+                dyn.append(more is not None)
+                miss.append(more[0] if more is not None else 0.0)
+                for target, p in (more[3] if more is not None else ()):
+                    cf_act.append(target)
+                    cf_p.append(p)
+                cf_start.append(len(cf_act))
+                for _, c in (more[4] if more is not None else ()):  # DialogueEnv._bind_draws's order
+                    self._distribution(c.right)
+                    self._distribution(c.wrong)
             starts.append(len(ch))
         t = self.tables
         t["PL_START"] = np.array(starts, dtype=np.int64)
@@ -112,11 +114,63 @@ class Layout:
         for k in ("PL_CH", "PL_ERR", *("PL_" + c for c in cols)):
             if len(t[k]) == 0:
                 t[k] = np.zeros(1, dtype=t[k].dtype)
-        self.beta_params = np.array(self.betas or [(1.0, 1.0)], dtype=np.float64)
         # the simulator's numbers go in the frame, not the code: they leave the kernel's key (codegen.SIM_FIELDS)
         self.sim = {name.lower(): t.pop(name) for name in ("PL_ERR", "PL_RK", "PL_RA", "PL_RB", "PL_RJ",
                                                            "PL_WK", "PL_WA", "PL_WB", "PL_WJ")}
         self.sim = {("pl_err" if k == "pl_err" else "pl" + k[3] + "_" + k[4]): v for k, v in self.sim.items()}
+        t.update(PL_DYN=np.array(dyn or [False], dtype=np.bool_), PL_CF_START=np.array(cf_start, dtype=np.int64),
+                 PL_CF_ACT=np.array(cf_act or [0], dtype=np.int64))
+        self.sim.update(pl_miss=np.array(miss or [0.0], dtype=np.float64), pl_cf=np.array(cf_p or [0.0]))
+        self._alarms(env)  # after every plan: DialogueEnv._bind_draws binds the alarms' samplers last
+        self._pairs()
+        self.beta_params = np.array(self.betas or [(1.0, 1.0)], dtype=np.float64)
+
+    def _distribution(self, dist) -> tuple[int, float, float, int]:
+        """A confidence distribution as the kernel reads it: (kind, a, b, its Beta stream), registering a
+        Beta stream the first time it is met (in DialogueEnv._bind_draws's order, so in the same order)."""
+        kind, params = dist.kind, dist.params
+        j = 0
+        if kind == "Beta":
+            key = (float(params[0]), float(params[1]))
+            if key not in self.betas:
+                self.betas.append(key)
+            j = self.betas.index(key)
+        return {"Fixed": 0, "Beta": 1, "Uniform": 2}[kind], float(params[0]), \
+            float(params[1]) if len(params) > 1 else 0.0, j
+
+    def _alarms(self, env: DialogueEnv) -> None:
+        """Per channel: whether it may hear a spurious act, its constant rate and the acts it may be."""
+        n = len(self.game.program.channels)
+        on, rate, start, acts = np.zeros(max(n, 1), dtype=np.bool_), np.zeros(max(n, 1)), [0] * (n + 1), []
+        by_channel = {a[0]: a for a in env.alarms}
+        for ci in range(n):
+            alarm = by_channel.get(ci)
+            if alarm is not None:
+                on[ci], rate[ci] = True, alarm[1]
+                acts.extend(alarm[3])
+                self._distribution(alarm[4])
+                for _, c in alarm[6]:
+                    self._distribution(c.wrong)
+            start[ci + 1] = len(acts)
+        self.tables.update(CH_ALARM=on, FA_START=np.array(start, dtype=np.int64),
+                           FA_ACT=np.array(acts or [0], dtype=np.int64))
+        self.sim["fa_p"] = rate
+        self.scalars["HAS_ALARMS"] = int(bool(env.alarms))
+
+    def _pairs(self) -> None:
+        """Every channel's confidence pairs (codegen.pair_ids): its plain pair, then its `confidence … when`
+        ones, as [pair, 0 right | 1 wrong]. A Beta that nothing draws (a channel that hears nothing) is Fixed."""
+        rows = []
+        for ch in self.game.program.channels:
+            rows.append((ch.right, ch.wrong))
+            rows.extend((c.right, c.wrong) for c in ch.confidences)
+        k, a, b, j = (np.zeros((max(len(rows), 1), 2), dtype=dt) for dt in (np.int64, np.float64, np.float64, np.int64))
+        for i, pair in enumerate(rows):
+            for side, dist in enumerate(pair):
+                used = dist.kind != "Beta" or (float(dist.params[0]), float(dist.params[1])) in self.betas
+                k[i, side], a[i, side], b[i, side], j[i, side] = self._distribution(dist) if used else (0, 1.0, 0.0, 0)
+        self.sim.update(cp_k=k, cp_a=a, cp_b=b, cp_j=j)
+        self.tables["CH_PAIR"] = np.array(codegen.pair_ids(self.game.program)[0] or [0], dtype=np.int64)
 
     def _beliefs(self, env: DialogueEnv) -> None:
         trackers = env._trackers

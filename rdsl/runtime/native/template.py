@@ -21,8 +21,8 @@ def run(ep0, ep1, E, route_node, route_value, max_turns, alpha0, alpha_decay, al
     may not hold another dialogue, and returns -(next dialogue) - 1 when asked to stop."""
     #@UNPACK
     loc = np.zeros(3, dtype=np.int64)
-    perceived = np.empty(len(said), dtype=np.int64)
-    confs = np.empty(len(said))
+    perceived = np.empty(len(said) + N_CHANNELS, dtype=np.int64)
+    confs = np.empty(len(said) + N_CHANNELS)
     starts = np.zeros(max(N_BELIEFS, 1), dtype=np.int64)
     counters = np.zeros((max(N_BELIEFS, 1), max(N_CHANNELS, 1)), dtype=np.int64)
     pend = np.empty((len(said), 5), dtype=np.int64)
@@ -95,31 +95,83 @@ def run(ep0, ep1, E, route_node, route_value, max_turns, alpha0, alpha_decay, al
             #@SYSTEM
             #@RESPOND
             n_said = sn[0]
-            # DialogueEnv._perceive: each act through every channel that carries it
+            # DialogueEnv._perceive: each act through every channel that carries it, then each channel's false
+            # alarm (positions n_said.. : channel pos - n_said); an act every carrying channel missed is not perceived
             n_perceived = 0
-            if n_said == 0:
-                if SILENCE >= 0:
-                    perceived[0] = SILENCE
-                    confs[0] = 1.0
-                    n_perceived = 1
-            else:
+            if n_said > 0 or HAS_ALARMS:
                 started = False
                 n_pend = 0
-                for pos in range(n_said):
-                    said_u = said[pos]
+                for pos in range(n_said + (N_CHANNELS if HAS_ALARMS else 0)):
+                    if pos < n_said:
+                        said_u = said[pos]
+                        k0 = PL_START[said_u]
+                        k1 = PL_START[said_u + 1]
+                        heard_any = k0 == k1  # no channel carries it: perceived exactly
+                    else:
+                        said_u = -2
+                        k0 = pos - n_said
+                        k1 = k0 + 1 if CH_ALARM[k0] else k0
+                        heard_any = False
                     top = said_u
                     top_conf = -1.0
-                    for k in range(PL_START[said_u], PL_START[said_u + 1]):
-                        ci = PL_CH[k]
-                        n_options = PL_OPT_START[k + 1] - PL_OPT_START[k]
-                        #@PERCEIVE_UNIFORM
-                        if perceive_u < pl_err[k] and n_options:
-                            #@PERCEIVE_INTEGERS
-                            heard = PL_OPT[PL_OPT_START[k] + perceive_k]
-                            kind, ca, cb, cj = plw_k[k], plw_a[k], plw_b[k], plw_j[k]
-                        else:
+                    for k in range(k0, k1):
+                        pair = -1
+                        if pos < n_said:
+                            ci = PL_CH[k]
+                            n_options = PL_OPT_START[k + 1] - PL_OPT_START[k]
+                            err_p = pl_err[k]
+                            if PL_DYN[k]:  # DialogueEnv._recognise
+                                miss_p = pl_miss[k]
+                                #@CHANNEL_MISS
+                                if miss_p > 0.0:
+                                    #@MISS_UNIFORM
+                                    if miss_u < miss_p:
+                                        continue
+                            #@PERCEIVE_UNIFORM
+                            wrong = False
                             heard = said_u
-                            kind, ca, cb, cj = plr_k[k], plr_a[k], plr_b[k], plr_j[k]
+                            if PL_CF_START[k + 1] > PL_CF_START[k]:  # a confusion row, walked in order
+                                acc_cf = 0.0
+                                for j in range(PL_CF_START[k], PL_CF_START[k + 1]):
+                                    acc_cf += pl_cf[j]
+                                    if perceive_u < acc_cf:
+                                        heard = PL_CF_ACT[j]
+                                        wrong = True
+                                        break
+                            else:
+                                if PL_DYN[k]:
+                                    #@CHANNEL_ERROR
+                                    pass
+                                if perceive_u < err_p and n_options:
+                                    #@PERCEIVE_INTEGERS
+                                    heard = PL_OPT[PL_OPT_START[k] + perceive_k]
+                                    wrong = True
+                            if PL_DYN[k]:
+                                #@CHANNEL_PAIR
+                                pass
+                            if pair >= 0:
+                                side = 1 if wrong else 0
+                                kind, ca, cb, cj = cp_k[pair, side], cp_a[pair, side], cp_b[pair, side], cp_j[pair, side]
+                            elif wrong:
+                                kind, ca, cb, cj = plw_k[k], plw_a[k], plw_b[k], plw_j[k]
+                            else:
+                                kind, ca, cb, cj = plr_k[k], plr_a[k], plr_b[k], plr_j[k]
+                        else:  # DialogueEnv._alarm
+                            ci = k
+                            fa = fa_p[ci]
+                            #@ALARM_RATE
+                            if not fa > 0.0:
+                                continue
+                            #@ALARM_UNIFORM
+                            if not alarm_u < fa:
+                                continue
+                            n_fa = FA_START[ci + 1] - FA_START[ci]
+                            #@ALARM_INTEGERS
+                            heard = FA_ACT[FA_START[ci] + alarm_k]
+                            pair = CH_PAIR[ci]
+                            #@ALARM_PAIR
+                            kind, ca, cb, cj = cp_k[pair, 1], cp_a[pair, 1], cp_b[pair, 1], cp_j[pair, 1]
+                        heard_any = True
                         # the confidence: fixed, Beta (its own stream) or Uniform (the uniform stream)
                         if kind == 1:
                             if bs[cj, 0] >= bs[cj, 1]:
@@ -164,11 +216,16 @@ def run(ep0, ep1, E, route_node, route_value, max_turns, alpha0, alpha_decay, al
                         if c > top_conf:
                             top = heard
                             top_conf = c
-                    perceived[pos] = top
-                    confs[pos] = top_conf if top_conf >= 0 else 1.0
-                n_perceived = n_said
+                    if heard_any:
+                        perceived[n_perceived] = top
+                        confs[n_perceived] = top_conf if top_conf >= 0 else 1.0
+                        n_perceived += 1
                 if n_pend:
                     enter_pending(pend, pconf, pdone, n_pend, bev, bhas, bfresh, bok, NODE_K, NODE_ROWS, NODE_LIFT, K)
+            if n_perceived == 0 and SILENCE >= 0:
+                perceived[0] = SILENCE
+                confs[0] = 1.0
+                n_perceived = 1
             for i in range(n_perceived):
                 u = perceived[i]
                 conf = confs[i]
