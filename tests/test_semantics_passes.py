@@ -11,10 +11,10 @@ from pathlib import Path
 import pytest
 from test_layers import imports
 
-from rdsl.semantics import symbols as S
 from rdsl.semantics.check import check_program
 from rdsl.semantics.declarations import declare
 from rdsl.semantics.report import Report
+from rdsl.source import NOWHERE
 from rdsl.syntax.parser import load_program
 
 SEMANTICS = Path(__file__).resolve().parent.parent / "rdsl" / "semantics"
@@ -128,12 +128,11 @@ def test_the_symbol_table_is_frozen():
 def test_every_diagnostic_of_the_checker_has_a_code():
     report = Report()
     with pytest.raises(TypeError):
-        report.error(S_SPAN, "a message")  # type: ignore[call-arg]
-    report.error(S_SPAN, "a message", code="limit")
-    assert [str(d.code) for d in report.diagnostics] == ["limit"]
-
-
-S_SPAN = S.NOWHERE
+        report.error(NOWHERE, "a message")  # type: ignore[call-arg]
+    with pytest.raises(TypeError):
+        report.warning(NOWHERE, "a message", None, "limit")  # type: ignore[misc]
+    report.error(NOWHERE, "a message", code="limit")
+    assert [str(d.code) for d in report.diagnostics] == ["limit"] and report.has_errors
 
 
 def test_check_program_runs_the_passes():

@@ -103,7 +103,7 @@ class _Belief:
         if to_element is None:
             return None
         chains = self._chains()
-        if not self.ok:
+        if not self.ok or b.estimate is None:  # _estimate reported a missing estimate
             return None
         return BeliefSpec(b.name, dom.element, slots, None, tuple(nodes[n] for n in self.decls), tuple(observes),
                           b.estimate, to_element, tuple(chains))
@@ -300,7 +300,7 @@ def _cpt_table(report: Report, cpt: A.CptTable, node: str, k: int, parents: Pare
         report.error(cpt.span, f"node '{node}' has no parents: give its distribution as [p1, p2, …]",
                      code="cpt-shape")
         return None
-    columns: dict[tuple[str, ...], tuple[float, ...]] = {}
+    columns: dict[tuple[Any, ...], tuple[float, ...]] = {}
     for row in cpt.rows:
         if not _cpt_row(report, row, node, k, parents, columns):
             return None
@@ -309,13 +309,13 @@ def _cpt_table(report: Report, cpt: A.CptTable, node: str, k: int, parents: Pare
     missing = [combo for combo in combos if combo not in columns]
     if missing:
         more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
-        report.error(cpt.span, f"the table of '{node}' has no row for {', '.join(missing[0])}{more}", code="cpt-shape")
+        report.error(cpt.span, f"the table of '{node}' has no row for {_listed(missing[0])}{more}", code="cpt-shape")
         return None
     return tuple(tuple(columns[combo][r] for combo in combos) for r in range(k))
 
 
 def _cpt_row(report: Report, row: A.CptRow, node: str, k: int, parents: Parents,
-             columns: dict[tuple[str, ...], tuple[float, ...]]) -> bool:
+             columns: dict[tuple[Any, ...], tuple[float, ...]]) -> bool:
     """Whether a row of a table is right (reported if not)."""
     if len(row.parents) != len(parents):
         report.error(row.span, f"a row of '{node}' names {len(row.parents)} parent value(s); '{node}' has "
@@ -323,13 +323,17 @@ def _cpt_row(report: Report, row: A.CptRow, node: str, k: int, parents: Parents,
         return False
     for value, (pname, pstates) in zip(row.parents, parents):
         if value not in pstates:
-            report.error(row.span, f"'{value}' is not a state of parent '{pname}'", suggest(value, pstates),
+            report.error(row.span, f"'{value}' is not a state of parent '{pname}'", suggest(str(value), pstates),
                          code="unknown-value")
             return False
     if row.parents in columns:
-        report.error(row.span, f"a second row for {', '.join(row.parents)}", code="duplicate")
+        report.error(row.span, f"a second row for {_listed(row.parents)}", code="duplicate")
         return False
-    return _probabilities(report, row.span, row.values, k, node, f"the row for {', '.join(row.parents)}")
+    return _probabilities(report, row.span, row.values, k, node, f"the row for {_listed(row.parents)}")
+
+
+def _listed(values: tuple[Any, ...]) -> str:
+    return ", ".join(str(v) for v in values)
 
 
 _CPTS: dict[type, Any] = {A.CptUniform: _cpt_uniform, A.CptVector: _cpt_vector, A.CptCall: _cpt_call,

@@ -40,8 +40,8 @@ def check_program(program: Program) -> tuple[Model, list[Diagnostic]]:
     try:
         model = _check(program, report)
     except RecursionError:
-        raise RdslError(report.diagnostics + [Diagnostic("error", "the file nests too deeply to check",
-                                                         Span(program.path, 1, 1, 1, 2), code="limit")]) from None
+        deep = Diagnostic("error", "the file nests too deeply to check", Span(program.path, 1, 1, 1, 2), code="limit")
+        raise RdslError([*report.diagnostics, deep]) from None
     _work_limits(program, report, model)
     return model, report.diagnostics
 
@@ -51,13 +51,13 @@ def _check(program: Program, report: Report) -> Model:
     name, title = _game(program, report)
     symbols = declare(program, report)
     forms = check_forms(symbols, report)
+    scope = Scope(symbols)  # the expression checker reports only what it is given to check
+    stmts = StmtChecker(symbols, report, scope, {f.name for f in forms})
     goal, goal_span = check_goal(symbols, report, forms)
     allowed = check_allow(symbols, report, forms)
     channels = check_channels(symbols, report)
     declared = check_beliefs(symbols, report, channels)
-    scope = Scope(symbols)
     check_hidden_values(symbols, report, scope)
-    stmts = StmtChecker(symbols, report, scope, {f.name for f in forms})
     beliefs = lower_belief_expressions(report, stmts, declared)
     rules = check_rules(symbols, report, stmts)
     check_robot_side(symbols, report, rules, beliefs)

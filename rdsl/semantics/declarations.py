@@ -67,7 +67,7 @@ def declare_domains(report: Report, decls_in_order: list[A.DomainDecl]) -> Domai
         if name in failed:
             return None
         if name in resolving:
-            cycle = " -> ".join(resolving[resolving.index(name):] + [name])
+            cycle = " -> ".join([*resolving[resolving.index(name):], name])
             report.error(decls[name].span, f"domain '{name}' is defined in terms of itself: {cycle}", code="cycle")
             failed.update(resolving[resolving.index(name):])
             return None

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 from rdsl.errors import RdslUserError
 
@@ -83,7 +83,7 @@ class RangeDomain:
 
     @property
     def size(self) -> int:
-        return int(round((self.high - self.low) / self.step)) + 1
+        return int(round((self.high - self.low) / self.step)) + 1  # noqa: RUF046 (numpy numbers may come in)
 
     @property
     def _digits(self) -> int:
@@ -101,7 +101,7 @@ class RangeDomain:
             raise DomainError(f"{value!r} is not a number of {self.name}")
         try:
             k = (value - self.low) / self.step
-            i = int(round(k))
+            i = int(round(k))  # noqa: RUF046 (numpy numbers may come in)
         except (OverflowError, ValueError):  # beyond a float, or not a number (nan)
             raise DomainError(f"{value!r} is not a value of {self.name} ({self.describe()})") from None
         if abs(k - i) > 1e-9 or not 0 <= i < self.size:
@@ -110,7 +110,7 @@ class RangeDomain:
 
     def snap(self, value: float) -> int:
         """The index of the nearest value, clamped: how a continuous quantity enters the state."""
-        i = int(round((value - self.low) / self.step))
+        i = int(round((value - self.low) / self.step))  # noqa: RUF046 (numpy numbers may come in)
         return min(max(i, 0), self.size - 1)
 
     contains = _contains_by_index
@@ -153,7 +153,8 @@ class SeqDomain:
             raise DomainError(f"{value!r} is not a sequence of {self.name}")
         n = len(value)
         if not self.min_length <= n <= self.max_length:
-            raise DomainError(f"a sequence of length {n} is outside {self.name} (length {self.min_length}..{self.max_length})")
+            raise DomainError(f"a sequence of length {n} is outside {self.name} "
+                              f"(length {self.min_length}..{self.max_length})")
         k = self.element.size
         code = 0
         if isinstance(self.element, EnumDomain):
@@ -205,7 +206,8 @@ def domain_from_json(d: dict) -> Domain:
         return EnumDomain(d["name"], tuple(d["values"]))
     if d["kind"] == "range":
         return RangeDomain(d["name"], d["low"], d["high"], d["step"])
-    return SeqDomain(d["name"], domain_from_json(d["element"]), d["min_length"], d["max_length"])
+    element = cast(EnumDomain | RangeDomain, domain_from_json(d["element"]))  # the checker refuses a sequence of them
+    return SeqDomain(d["name"], element, d["min_length"], d["max_length"])
 
 
 def iter_values(domain: Domain) -> Iterator[Any]:

@@ -6,7 +6,7 @@ Every node carries the span of the text it came from, so the runtime can point a
 from __future__ import annotations
 
 import math
-from collections.abc import Collection, Mapping
+from collections.abc import Callable, Collection, Mapping
 from typing import Any
 
 from rdsl.diagnostics import suggest
@@ -106,7 +106,8 @@ class StmtChecker:
         if isinstance(ir, I.Var):
             return self.sym.variables[ir.name].domain
         if isinstance(ir, I.TableEntry):
-            return self.sym.tables[ir.table].domain
+            table = self.sym.tables[ir.table]
+            return table.domain if table is not None else None
         return None
 
     def expect(self, ir: I.Node, dom: D.Domain | None, span: A.Span, what: str) -> None:
@@ -119,10 +120,13 @@ class StmtChecker:
         elif isinstance(ir, I.Sym) and isinstance(dom, D.EnumDomain) and not dom.contains(ir.name):
             hint = suggest(ir.name, dom.values) or f"the values are {', '.join(dom.values)}"
             self.report.error(span, f"'{ir.name}' is not a value of {what}", hint, code="unknown-value")
-        elif isinstance(ir, I.Const) and not isinstance(ir.value, str) and not dom.contains(_tuple(ir.value)) and not isinstance(dom, D.RangeDomain):
+        elif (isinstance(ir, I.Const) and not isinstance(ir.value, str) and not dom.contains(_tuple(ir.value))
+              and not isinstance(dom, D.RangeDomain)):
             self.report.error(span, f"{ir.value!r} is outside the domain of {what}", code="out-of-domain")
-        elif isinstance(ir, I.Const) and isinstance(dom, D.RangeDomain) and isinstance(ir.value, (int, float)) and not dom.low <= ir.value <= dom.high:
-            self.report.error(span, f"{ir.value!r} is outside the domain of {what} ({dom.describe()})", code="out-of-domain")
+        elif (isinstance(ir, I.Const) and isinstance(dom, D.RangeDomain) and isinstance(ir.value, (int, float))
+              and not dom.low <= ir.value <= dom.high):
+            self.report.error(span, f"{ir.value!r} is outside the domain of {what} ({dom.describe()})",
+                              code="out-of-domain")
         else:
             got, want = self.kind(ir), _DOMAIN_KIND[type(dom)]
             if got is not None and got != want:
@@ -161,111 +165,120 @@ class StmtChecker:
         return None
 
     def expr(self, e: A.Expr, local: set[str]) -> I.Node:
-        sym, at = self.sym, e.span
-        if isinstance(e, (A.Num, A.Str)):
-            return I.Const(e.value, span=at)
-        if isinstance(e, A.Name):
-            n = e.id
-            if n in local:
-                return I.Local(n, span=at)
-            if n in sym.consts:
-                return I.Const(sym.consts[n], span=at)
-            if n in sym.variables:
-                return I.Var(n, span=at)
-            if n in sym.tables:
-                t = sym.tables[n]
-                if t is None:  # already reported
-                    return INVALID
-                self.report.error(e.span, f"'{n}' is a table: read one entry, as in {n}[{t.key.values[0]}]", code="table")
-                return INVALID
-            if n in sym.belief_names:
-                return I.BeliefEstimate(n, span=at)
-            if n in sym.predicates:
-                fields = sym.predicates[n].fields
-                return I.FieldValue(fields[0], span=at) if fields else INVALID  # no fields: its domain was reported
-            if n in self.scope.symbols:
-                return I.Sym(n, span=at)
-            if n in self.forms:
-                self.report.error(e.span, f"'{n}' is a form; expressions read predicates and variables", code="unknown-name")
-                return INVALID
-            hint = suggest(n, self.scope.names() + sorted(local))
-            if "-" in n and hint is None:
-                hint = "write spaces around '-' to subtract"
-            self.report.error(e.span, f"unknown name '{n}'", hint, code="unknown-name")
+        """An expression checked and lowered; `local` are the names bound where it stands."""
+        return _EXPRESSIONS[type(e)](self, e, local)
+
+    def _e_literal(self, e: A.Num | A.Str, local: set[str]) -> I.Node:
+        return I.Const(e.value, span=e.span)
+
+    def _e_name(self, e: A.Name, local: set[str]) -> I.Node:
+        sym, n, at = self.sym, e.id, e.span
+        if n in local:
+            return I.Local(n, span=at)
+        if n in sym.consts:
+            return I.Const(sym.consts[n], span=at)
+        if n in sym.variables:
+            return I.Var(n, span=at)
+        if n in sym.tables:
+            t = sym.tables[n]
+            if t is not None:  # None: already reported
+                self.report.error(at, f"'{n}' is a table: read one entry, as in {n}[{t.key.values[0]}]", code="table")
             return INVALID
-        if isinstance(e, A.Attr):
-            if isinstance(e.obj, A.Name) and e.obj.id in sym.predicates and e.obj.id not in local:
-                pred = sym.predicates[e.obj.id]
-                for fi in pred.fields:
-                    if sym.fields[fi].name == e.name:
-                        return I.FieldValue(fi, span=at)
-                names = [sym.fields[fi].name for fi in pred.fields]
-                self.report.error(e.span, f"predicate '{pred.name}' has no field '{e.name}'", suggest(e.name, names), code="unknown-field")
-                return INVALID
-            self.report.error(e.span, "only a predicate has fields ('Predicate.field')", code="unknown-field")
+        if n in sym.belief_names:
+            return I.BeliefEstimate(n, span=at)
+        if n in sym.predicates:
+            fields = sym.predicates[n].fields
+            return I.FieldValue(fields[0], span=at) if fields else INVALID  # no fields: its domain was reported
+        if n in self.scope.symbols:
+            return I.Sym(n, span=at)
+        if n in self.forms:
+            self.report.error(at, f"'{n}' is a form; expressions read predicates and variables", code="unknown-name")
             return INVALID
-        if isinstance(e, A.Call):
-            return self._call(e, local)
-        if isinstance(e, A.ListExpr):
-            return I.ListOf(tuple(self.expr(x, local) for x in e.items), span=at)
-        if isinstance(e, A.TupleExpr):
-            return I.TupleOf(tuple(self.expr(x, local) for x in e.items), span=at)
-        if isinstance(e, A.Index):
-            if isinstance(e.obj, A.Name) and e.obj.id in sym.tables and e.obj.id not in local:
-                table = sym.tables[e.obj.id]
-                return self._lookup(table, e.index, local, at) if table is not None else INVALID
-            obj, index = self.expr(e.obj, local), self.expr(e.index, local)
-            if not self.typed("indexing", [(obj, "seq", e.obj.span), (index, "num", e.index.span)]):
+        hint = suggest(n, self.scope.names() + sorted(local))
+        if "-" in n and hint is None:
+            hint = "write spaces around '-' to subtract"
+        self.report.error(at, f"unknown name '{n}'", hint, code="unknown-name")
+        return INVALID
+
+    def _e_attr(self, e: A.Attr, local: set[str]) -> I.Node:
+        sym = self.sym
+        if isinstance(e.obj, A.Name) and e.obj.id in sym.predicates and e.obj.id not in local:
+            pred = sym.predicates[e.obj.id]
+            for fi in pred.fields:
+                if sym.fields[fi].name == e.name:
+                    return I.FieldValue(fi, span=e.span)
+            names = [sym.fields[fi].name for fi in pred.fields]
+            self.report.error(e.span, f"predicate '{pred.name}' has no field '{e.name}'", suggest(e.name, names),
+                              code="unknown-field")
+            return INVALID
+        self.report.error(e.span, "only a predicate has fields ('Predicate.field')", code="unknown-field")
+        return INVALID
+
+    def _e_list(self, e: A.ListExpr, local: set[str]) -> I.Node:
+        return I.ListOf(tuple(self.expr(x, local) for x in e.items), span=e.span)
+
+    def _e_tuple(self, e: A.TupleExpr, local: set[str]) -> I.Node:
+        return I.TupleOf(tuple(self.expr(x, local) for x in e.items), span=e.span)
+
+    def _e_index(self, e: A.Index, local: set[str]) -> I.Node:
+        if isinstance(e.obj, A.Name) and e.obj.id in self.sym.tables and e.obj.id not in local:
+            table = self.sym.tables[e.obj.id]
+            return self._lookup(table, e.index, local, e.span) if table is not None else INVALID
+        obj, index = self.expr(e.obj, local), self.expr(e.index, local)
+        if not self.typed("indexing", [(obj, "seq", e.obj.span), (index, "num", e.index.span)]):
+            return INVALID
+        return I.Index(obj, index, span=e.span)
+
+    def _e_slice(self, e: A.Slice, local: set[str]) -> I.Node:
+        lo = self.expr(e.low, local) if e.low is not None else None
+        hi = self.expr(e.high, local) if e.high is not None else None
+        obj = self.expr(e.obj, local)
+        bounds = [(b, n) for b, n in ((lo, e.low), (hi, e.high)) if b is not None and n is not None]
+        if not self.typed("a slice", [(obj, "seq", e.obj.span)] + [(b, "num", n.span) for b, n in bounds]):
+            return INVALID
+        for b, n in bounds:
+            if isinstance(b, I.Const) and isinstance(b.value, float) and not b.value.is_integer():
+                self.report.error(n.span, f"a slice's bound is a whole number, not {b.value}", code="type")
                 return INVALID
-            return I.Index(obj, index, span=at)
-        if isinstance(e, A.Slice):
-            lo = self.expr(e.low, local) if e.low is not None else None
-            hi = self.expr(e.high, local) if e.high is not None else None
-            obj = self.expr(e.obj, local)
-            if not self.typed("a slice", [(obj, "seq", e.obj.span)] + [
-                    (b, "num", n.span) for b, n in ((lo, e.low), (hi, e.high)) if b is not None]):
+        return I.Slice(obj, lo, hi, span=e.span)
+
+    def _e_unary(self, e: A.Unary, local: set[str]) -> I.Node:
+        inner = self.expr(e.operand, local)
+        if (e.op == "-" and isinstance(inner, I.Const) and isinstance(inner.value, (int, float))
+                and not isinstance(inner.value, bool)):
+            return I.Const(-inner.value, span=e.span)  # a negative literal is a constant, so it is checked like one
+        if e.op == "-" and not self.typed("'-'", [(inner, "num", e.operand.span)]):
+            return INVALID
+        return I.Not(inner, span=e.span) if e.op == "not" else I.Neg(inner, span=e.span)
+
+    def _e_binary(self, e: A.Binary, local: set[str]) -> I.Node:
+        if e.op in ("in", "not in"):
+            return self._membership(e, local)
+        if e.op not in ("==", "!="):
+            left, right = self.expr(e.left, local), self.expr(e.right, local)
+            if not self._operands(e, left, right):
                 return INVALID
-            for b, n in ((lo, e.low), (hi, e.high)):
-                if isinstance(b, I.Const) and isinstance(b.value, float) and not b.value.is_integer():
-                    self.report.error(n.span, f"a slice's bound is a whole number, not {b.value}", code="type")
-                    return INVALID
-            return I.Slice(obj, lo, hi, span=at)
-        if isinstance(e, A.Unary):
-            inner = self.expr(e.operand, local)
-            if (e.op == "-" and isinstance(inner, I.Const) and isinstance(inner.value, (int, float))
-                    and not isinstance(inner.value, bool)):
-                return I.Const(-inner.value, span=at)  # a negative literal is a constant, so it is checked like one
-            if e.op == "-" and not self.typed("'-'", [(inner, "num", e.operand.span)]):
-                return INVALID
-            return I.Not(inner, span=at) if e.op == "not" else I.Neg(inner, span=at)
-        if isinstance(e, A.Binary):
-            if e.op in ("in", "not in"):
-                return self._membership(e, local)
-            if e.op in ("==", "!=") and isinstance(e.left, A.Name) and not self._known(e.left.id, local):
-                right = self.expr(e.right, local)  # 'maybe == Asked'
-                left = self._value(e.left, local, self.domain_of(right), self._what(right))
-            elif e.op in ("==", "!="):
-                left = self.expr(e.left, local)
-                if left == INVALID and isinstance(e.right, A.Name) and not self._known(e.right.id, local):
-                    return INVALID  # `Broken == value`: the value's domain is the one already reported
-                right = self._value(e.right, local, self.domain_of(left), self._what(left))
-            else:
-                left, right = self.expr(e.left, local), self.expr(e.right, local)
-            if e.op in ("==", "!="):
-                self.expect(right, self.domain_of(left), e.right.span, self._what(left))
-                self.expect(left, self.domain_of(right), e.left.span, self._what(right))
-            elif not self._operands(e, left, right):
-                return INVALID
-            return I.Binary(e.op, left, right, span=at)
-        if isinstance(e, A.IfExpr):
-            cond, then, orelse = self.expr(e.cond, local), self.expr(e.then, local), self.expr(e.orelse, local)
-            a, b = (self.kind(x) if x != INVALID else None for x in (then, orelse))
-            if a is not None and b is not None and a != b and {a, b} != {"num", "bool"}:
-                self.report.error(at, f"the two branches of 'if … then … else' give {KIND_WORDS[a]} and {KIND_WORDS[b]}: "
-                            "a value has one kind", code="type")
-                return INVALID
-            return I.Cond(cond, then, orelse, span=at)
-        raise AssertionError(e)
+            return I.Binary(e.op, left, right, span=e.span)
+        if isinstance(e.left, A.Name) and not self._known(e.left.id, local):
+            right = self.expr(e.right, local)  # 'maybe == Asked'
+            left = self._value(e.left, local, self.domain_of(right), self._what(right))
+        else:
+            left = self.expr(e.left, local)
+            if left == INVALID and isinstance(e.right, A.Name) and not self._known(e.right.id, local):
+                return INVALID  # `Broken == value`: the value's domain is the one already reported
+            right = self._value(e.right, local, self.domain_of(left), self._what(left))
+        self.expect(right, self.domain_of(left), e.right.span, self._what(left))
+        self.expect(left, self.domain_of(right), e.left.span, self._what(right))
+        return I.Binary(e.op, left, right, span=e.span)
+
+    def _e_if(self, e: A.IfExpr, local: set[str]) -> I.Node:
+        cond, then, orelse = self.expr(e.cond, local), self.expr(e.then, local), self.expr(e.orelse, local)
+        a, b = (self.kind(x) if x != INVALID else None for x in (then, orelse))
+        if a is not None and b is not None and a != b and {a, b} != {"num", "bool"}:
+            self.report.error(e.span, f"the two branches of 'if … then … else' give {KIND_WORDS[a]} and "
+                              f"{KIND_WORDS[b]}: a value has one kind", code="type")
+            return INVALID
+        return I.Cond(cond, then, orelse, span=e.span)
 
     def _lookup(self, table, key: A.Expr, local: set[str], at: A.Span) -> I.Node:
         """`t[k]`: k is checked like a value of the table's key enumeration; the IR carries the
@@ -323,8 +336,8 @@ class StmtChecker:
 
     def _known(self, n: str, local: set[str]) -> bool:
         sym = self.sym
-        return (n in local or n in sym.consts or n in sym.tables or n in sym.variables or n in sym.belief_names or n in sym.predicates
-                or n in self.scope.symbols or n in self.forms)
+        return (n in local or n in sym.consts or n in sym.tables or n in sym.variables or n in sym.belief_names
+                or n in sym.predicates or n in self.scope.symbols or n in self.forms)
 
     def _what(self, ir: I.Node) -> str:
         if isinstance(ir, I.FieldValue):
@@ -338,7 +351,9 @@ class StmtChecker:
     def _call(self, e: A.Call, local: set[str]) -> I.Node:
         sym = self.sym
         if e.func not in FUNCTIONS:
-            self.report.error(e.span, f"unknown function '{e.func}'", suggest(e.func, list(FUNCTIONS)) or f"the functions are {', '.join(FUNCTIONS)}", code="unknown-function")
+            self.report.error(e.span, f"unknown function '{e.func}'",
+                              suggest(e.func, list(FUNCTIONS)) or f"the functions are {', '.join(FUNCTIONS)}",
+                              code="unknown-function")
             return INVALID
         lo, hi = FUNCTIONS[e.func]
         if not lo <= len(e.args) <= hi:
@@ -348,7 +363,8 @@ class StmtChecker:
         if e.func == "draw":
             arg = e.args[0]
             if not isinstance(arg, A.Name) or arg.id not in sym.domains:
-                self.report.error(arg.span, "draw() takes the name of a domain", suggest(getattr(arg, "id", ""), list(sym.domains)), code="unknown-domain")
+                self.report.error(arg.span, "draw() takes the name of a domain",
+                                  suggest(getattr(arg, "id", ""), list(sym.domains)), code="unknown-domain")
                 return INVALID
             return I.Draw(arg.id, span=e.span)
         if e.func == "confidence":
@@ -356,7 +372,8 @@ class StmtChecker:
         if e.func == "belief":
             arg = e.args[0]
             if not isinstance(arg, A.Name) or arg.id not in sym.belief_names:
-                self.report.error(arg.span, "belief() takes the name of a belief", suggest(getattr(arg, "id", ""), sym.belief_names), code="unknown-name")
+                self.report.error(arg.span, "belief() takes the name of a belief",
+                                  suggest(getattr(arg, "id", ""), sym.belief_names), code="unknown-name")
                 return INVALID
             return I.BeliefScore(arg.id, span=e.span)
         args = tuple(self.expr(a, local) for a in e.args)
@@ -381,7 +398,7 @@ class StmtChecker:
     def _operands(self, e: A.Binary, left: I.Node, right: I.Node) -> bool:
         """The typing rule of an operator other than ==, != and the membership tests."""
         a, b = (self.kind(x) if x != INVALID else None for x in (left, right))
-        if e.op in ("and", "or") or None in (a, b):
+        if e.op in ("and", "or") or a is None or b is None:
             return True
         if e.op in ("<", "<=", ">", ">="):
             ok = (a == b and a in ("num", "sym")) or {a, b} <= {"num", "bool"}
@@ -414,8 +431,8 @@ class StmtChecker:
         if s.name in local:
             self.report.error(s.span, f"'{s.name}' is already a local name here; a 'let' needs a new one", code="let")
         elif s.name in sym.variables or s.name in sym.predicates or s.name in sym.consts or s.name in sym.belief_names:
-            self.report.error(s.span, f"'let {s.name}' would hide the {self._declared(s.name)} '{s.name}'; choose another name",
-                    code="let")
+            self.report.error(s.span, f"'let {s.name}' would hide the {self._declared(s.name)} '{s.name}'; choose "
+                              "another name", code="let")
         value = self.expr(s.value, local)
         return I.Let(s.name, value, self.block(rest, local | {s.name}, side), span=s.span)
 
@@ -425,129 +442,158 @@ class StmtChecker:
                 else "constant" if name in sym.consts else "belief")
 
     def stmt(self, s: A.Stmt, local: set[str], side: str) -> I.Node | None:
-        sym = self.sym
-        if isinstance(s, A.Assign):
-            return self._assign(s, local)
-        if isinstance(s, A.If):
-            return I.IfStmt(self.expr(s.cond, local), self.block(s.then, local, side), self.block(s.orelse, local, side),
-                            span=s.span)
-        if isinstance(s, A.Choose):
-            choices, total, constant, bad = [], 0.0, True, False
-            for ch in s.choices:
-                p = self.expr(ch.probability, local)
-                if not self.typed("a 'choose' weight", [(p, "num", ch.probability.span)]):
+        """A statement checked and lowered (None after an error that leaves nothing to run); `side` says
+        where it stands: "rule", "user", "user-start" or "user-notice"."""
+        return _STATEMENTS[type(s)](self, s, local, side)
+
+    def _s_assign(self, s: A.Assign, local: set[str], side: str) -> I.Node | None:
+        return self._assign(s, local)
+
+    def _s_if(self, s: A.If, local: set[str], side: str) -> I.Node | None:
+        return I.IfStmt(self.expr(s.cond, local), self.block(s.then, local, side), self.block(s.orelse, local, side),
+                        span=s.span)
+
+    def _s_choose(self, s: A.Choose, local: set[str], side: str) -> I.Node | None:
+        choices, total, constant, bad = [], 0.0, True, False
+        for ch in s.choices:
+            p = self.expr(ch.probability, local)
+            if not self.typed("a 'choose' weight", [(p, "num", ch.probability.span)]):
+                bad = True
+            elif isinstance(p, I.Const) and isinstance(p.value, (int, float)):
+                if not 0.0 <= p.value <= 1.0:
+                    self.report.error(ch.probability.span, f"the probability {p.value} must lie in [0, 1]",
+                                      code="probability")
                     bad = True
-                elif isinstance(p, I.Const) and isinstance(p.value, (int, float)):
-                    if not 0.0 <= p.value <= 1.0:
-                        self.report.error(ch.probability.span, f"the probability {p.value} must lie in [0, 1]", code="probability")
-                        bad = True
-                    total += p.value
-                else:
-                    constant = False
-                choices.append(I.Choice(p, self.block(ch.body, local, side), span=ch.span))
-            if constant and not bad and abs(total - 1.0) > 1e-9:
-                self.report.error(s.span, f"the probabilities of 'choose' sum to {total:g}, not 1", code="probability")
-            return I.Choose(tuple(choices), span=s.span)
-        if isinstance(s, A.Maybe):  # a choose of two branches, the second taking what is left
-            p = self.expr(s.probability, local)
-            if not self.typed("a 'maybe' probability", [(p, "num", s.probability.span)]):
-                return None
-            if isinstance(p, I.Const) and not 0.0 <= p.value <= 1.0:
-                self.report.error(s.probability.span, f"the probability {p.value} must lie in [0, 1]", code="probability")
-            rest = I.Const(0.0, span=s.probability.span)  # the last branch runs when the draw passes the others
-            return I.Choose((I.Choice(p, self.block(s.then, local, side), span=s.span),
-                             I.Choice(rest, self.block(s.orelse, local, side), span=s.span)), span=s.span)
-        if isinstance(s, A.For):
-            iterable = self.expr(s.iterable, local)
-            if not self.typed("'for'", [(iterable, "seq", s.iterable.span)]):
-                return None
-            return I.For(s.var, iterable, self.block(s.body, local | {s.var}, side), span=s.span)
-        if isinstance(s, A.Say):
-            if side == "user-start":
-                self.report.error(s.span, "the user speaks only in response to a system act: 'say' belongs in 'respond' or 'otherwise'", code="say")
-                return None
-            if side == "user-notice":
-                self.report.error(s.span, "'on system' in the user model notes what the user saw, whatever it answers; "
-                        "'say' belongs in 'respond' or 'otherwise'", code="say")
-                return None
-            if side != "user":
-                self.report.error(s.span, "'say' belongs in the user model's responses", code="say")
-                return None
-            acts = [a for a in sym.acts["user"] if a.name == s.act]
-            if not acts:
-                names = sorted({a.name for a in sym.acts["user"]})
-                self.report.error(s.span, f"unknown user act '{s.act}'", suggest(s.act, names), code="unknown-act")
-                return None
-            if not any(len(a.args) == len(s.args) for a in acts):
-                self.report.error(s.span, f"user act '{s.act}' takes {len(acts[0].args)} argument(s), not {len(s.args)}", code="arity")
-                return None
-            args = tuple(self.expr(a, local) for a in s.args)
-            for arg, node in zip(args, s.args):
-                if isinstance(arg, I.Sym) and not any(a.args and arg.name in a.args for a in acts):
-                    labels = [a.label for a in acts]
-                    self.report.error(node.span, f"no user act '{s.act}({arg.name})'", suggest(f"{s.act}({arg.name})", labels), code="unknown-act")
-            return I.Say(s.act, args, span=s.span)
-        if isinstance(s, A.Reset):
-            if s.belief not in sym.belief_names:
-                self.report.error(s.span, f"unknown belief '{s.belief}'", suggest(s.belief, sym.belief_names), code="unknown-name")
-                return None
-            return I.Reset(s.belief, span=s.span)
-        raise AssertionError(s)
+                total += p.value
+            else:
+                constant = False
+            choices.append(I.Choice(p, self.block(ch.body, local, side), span=ch.span))
+        if constant and not bad and abs(total - 1.0) > 1e-9:
+            self.report.error(s.span, f"the probabilities of 'choose' sum to {total:g}, not 1", code="probability")
+        return I.Choose(tuple(choices), span=s.span)
+
+    def _s_maybe(self, s: A.Maybe, local: set[str], side: str) -> I.Node | None:
+        """A choose of two branches, the second taking what is left."""
+        p = self.expr(s.probability, local)
+        if not self.typed("a 'maybe' probability", [(p, "num", s.probability.span)]):
+            return None
+        if isinstance(p, I.Const) and not 0.0 <= p.value <= 1.0:
+            self.report.error(s.probability.span, f"the probability {p.value} must lie in [0, 1]", code="probability")
+        rest = I.Const(0.0, span=s.probability.span)  # the last branch runs when the draw passes the others
+        return I.Choose((I.Choice(p, self.block(s.then, local, side), span=s.span),
+                         I.Choice(rest, self.block(s.orelse, local, side), span=s.span)), span=s.span)
+
+    def _s_for(self, s: A.For, local: set[str], side: str) -> I.Node | None:
+        iterable = self.expr(s.iterable, local)
+        if not self.typed("'for'", [(iterable, "seq", s.iterable.span)]):
+            return None
+        return I.For(s.var, iterable, self.block(s.body, local | {s.var}, side), span=s.span)
+
+    def _s_say(self, s: A.Say, local: set[str], side: str) -> I.Node | None:
+        if side != "user":
+            self.report.error(s.span, _SAY_ELSEWHERE.get(side, "'say' belongs in the user model's responses"),
+                              code="say")
+            return None
+        user = self.sym.acts["user"]
+        acts = [a for a in user if a.name == s.act]
+        if not acts:
+            names = sorted({a.name for a in user})
+            self.report.error(s.span, f"unknown user act '{s.act}'", suggest(s.act, names), code="unknown-act")
+            return None
+        if not any(len(a.args) == len(s.args) for a in acts):
+            self.report.error(s.span, f"user act '{s.act}' takes {len(acts[0].args)} argument(s), not {len(s.args)}",
+                              code="arity")
+            return None
+        args = tuple(self.expr(a, local) for a in s.args)
+        for arg, node in zip(args, s.args):
+            if isinstance(arg, I.Sym) and not any(a.args and arg.name in a.args for a in acts):
+                labels = [a.label for a in acts]
+                self.report.error(node.span, f"no user act '{s.act}({arg.name})'",
+                                  suggest(f"{s.act}({arg.name})", labels), code="unknown-act")
+        return I.Say(s.act, args, span=s.span)
+
+    def _s_reset(self, s: A.Reset, local: set[str], side: str) -> I.Node | None:
+        if s.belief not in self.sym.belief_names:
+            self.report.error(s.span, f"unknown belief '{s.belief}'", suggest(s.belief, self.sym.belief_names),
+                              code="unknown-name")
+            return None
+        return I.Reset(s.belief, span=s.span)
 
     def _assign(self, s: A.Assign, local: set[str]) -> I.Node | None:
         sym = self.sym
-        dom, what = None, ""
-        if s.target in sym.predicates and s.target not in local and not sym.predicates[s.target].fields:
+        predicate = s.target in sym.predicates and s.target not in local
+        if predicate and not sym.predicates[s.target].fields:
             return None  # its domains were already reported: its values cannot be told apart from typos
-        if s.target in sym.variables and s.field is None:
-            dom, what = sym.variables[s.target].domain, f"'{s.target}'"
-        elif s.target in sym.predicates and s.target not in local:
-            fis = [fi for fi in sym.predicates[s.target].fields if s.field is None or sym.fields[fi].name == s.field]
-            if fis:
-                dom, what = sym.fields[fis[0]].domain, f"'{sym.fields[fis[0]].label}'"
-        if isinstance(s.value, A.TupleExpr) and s.target in sym.predicates and s.field is None and s.target not in local:
-            fields = sym.predicates[s.target].fields
-            value: I.Node = I.TupleOf(tuple(
-                self._value(x, local, sym.fields[fields[k]].domain, f"'{sym.fields[fields[k]].label}'") if k < len(fields) else self.expr(x, local)
-                for k, x in enumerate(s.value.items)), span=s.value.span)
-        else:
-            value = self._value(s.value, local, dom, what)
+        value = self._assigned(s, local, predicate)
         if s.target in sym.variables and s.field is None:
             var = sym.variables[s.target]
             self.expect(value, var.domain, s.value.span, f"'{var.name}'")
             return I.AssignVar(s.target, value, span=s.span)
         if s.target in sym.predicates:
-            pred = sym.predicates[s.target]
-            if s.field is not None:
-                fis = [fi for fi in pred.fields if sym.fields[fi].name == s.field]
-                if not fis:
-                    names = [sym.fields[fi].name for fi in pred.fields]
-                    self.report.error(s.span, f"predicate '{pred.name}' has no field '{s.field}'", suggest(s.field, names), code="unknown-field")
-                    return None
-                self.expect(value, sym.fields[fis[0]].domain, s.value.span, f"'{sym.fields[fis[0]].label}'")
-                return I.AssignFields((fis[0],), value, span=s.span)
-            if isinstance(value, I.TupleOf):
-                items = value.items
-                if len(items) > len(pred.fields):
-                    self.report.error(s.value.span, f"'{pred.name}' has {len(pred.fields)} field(s), not {len(items)}", code="arity")
-                    return None
-                for item, fi, node in zip(items, pred.fields, s.value.items):
-                    self.expect(item, sym.fields[fi].domain, node.span, f"'{sym.fields[fi].label}'")
-                return I.AssignFields(tuple(pred.fields[: len(items)]), value, span=s.span)
-            fi = pred.fields[0]
-            self.expect(value, sym.fields[fi].domain, s.value.span, f"'{sym.fields[fi].label}'")
-            return I.AssignFields((fi,), value, span=s.span)
+            return self._assign_fields(s, value)
         if s.target in sym.consts or s.target in sym.tables:
-            self.report.error(s.span, f"'{s.target}' is a {'constant' if s.target in sym.consts else 'table'} and cannot be assigned",
-                    code="assign")
+            self.report.error(s.span, f"'{s.target}' is a {'constant' if s.target in sym.consts else 'table'} and "
+                              "cannot be assigned", code="assign")
         elif s.target in sym.belief_names:
-            self.report.error(s.span, f"'{s.target}' is a belief: it changes only with observations ('reset {s.target}' clears it)", code="assign")
+            self.report.error(s.span, f"'{s.target}' is a belief: it changes only with observations "
+                              f"('reset {s.target}' clears it)", code="assign")
         elif s.target in local:
             self.report.error(s.span, f"'{s.target}' is bound by the pattern and cannot be assigned", code="assign")
         else:
             hint = suggest(s.target, list(sym.variables) + list(sym.predicates))
-            self.report.error(s.span, f"unknown variable or predicate '{s.target}'", hint or "declare it with 'var NAME: DOMAIN = VALUE'", code="unknown-name")
+            self.report.error(s.span, f"unknown variable or predicate '{s.target}'",
+                              hint or "declare it with 'var NAME: DOMAIN = VALUE'", code="unknown-name")
         return None
+
+    def _assigned(self, s: A.Assign, local: set[str], predicate: bool) -> I.Node:
+        """The value of an assignment, each bare name read as a value of the domain it is assigned to."""
+        sym = self.sym
+        dom, what = None, ""
+        if s.target in sym.variables and s.field is None:
+            dom, what = sym.variables[s.target].domain, f"'{s.target}'"
+        elif predicate:
+            fis = [fi for fi in sym.predicates[s.target].fields if s.field is None or sym.fields[fi].name == s.field]
+            if fis:
+                dom, what = sym.fields[fis[0]].domain, f"'{sym.fields[fis[0]].label}'"
+        if isinstance(s.value, A.TupleExpr) and predicate and s.field is None:
+            fields = [sym.fields[fi] for fi in sym.predicates[s.target].fields]
+            return I.TupleOf(tuple(
+                self._value(x, local, fields[k].domain, f"'{fields[k].label}'") if k < len(fields)
+                else self.expr(x, local) for k, x in enumerate(s.value.items)), span=s.value.span)
+        return self._value(s.value, local, dom, what)
+
+    def _assign_fields(self, s: A.Assign, value: I.Node) -> I.Node | None:
+        """`P := v`, `P.f := v` or `P := (v, w, …)`."""
+        sym = self.sym
+        pred = sym.predicates[s.target]
+        if s.field is not None:
+            fis = [fi for fi in pred.fields if sym.fields[fi].name == s.field]
+            if not fis:
+                names = [sym.fields[fi].name for fi in pred.fields]
+                self.report.error(s.span, f"predicate '{pred.name}' has no field '{s.field}'", suggest(s.field, names),
+                                  code="unknown-field")
+                return None
+            self.expect(value, sym.fields[fis[0]].domain, s.value.span, f"'{sym.fields[fis[0]].label}'")
+            return I.AssignFields((fis[0],), value, span=s.span)
+        if isinstance(value, I.TupleOf) and isinstance(s.value, A.TupleExpr):
+            items = value.items
+            if len(items) > len(pred.fields):
+                self.report.error(s.value.span, f"'{pred.name}' has {len(pred.fields)} field(s), not {len(items)}",
+                                  code="arity")
+                return None
+            for item, fi, node in zip(items, pred.fields, s.value.items):
+                self.expect(item, sym.fields[fi].domain, node.span, f"'{sym.fields[fi].label}'")
+            return I.AssignFields(tuple(pred.fields[: len(items)]), value, span=s.span)
+        fi = pred.fields[0]
+        self.expect(value, sym.fields[fi].domain, s.value.span, f"'{sym.fields[fi].label}'")
+        return I.AssignFields((fi,), value, span=s.span)
+
+
+_SAY_ELSEWHERE = {
+    "user-start": "the user speaks only in response to a system act: 'say' belongs in 'respond' or 'otherwise'",
+    "user-notice": "'on system' in the user model notes what the user saw, whatever it answers; "
+                   "'say' belongs in 'respond' or 'otherwise'",
+}
 
 
 MAX_CONST_BITS = 4096  # an integer constant's size: far beyond any count a game needs
@@ -587,3 +633,16 @@ def show_value(v: Any) -> str:
 
 def _tuple(v: Any) -> Any:
     return tuple(v) if isinstance(v, list) else v
+
+
+_EXPRESSIONS: dict[type, Callable[..., I.Node]] = {
+    A.Num: StmtChecker._e_literal, A.Str: StmtChecker._e_literal, A.Name: StmtChecker._e_name,
+    A.Attr: StmtChecker._e_attr, A.Call: StmtChecker._call, A.ListExpr: StmtChecker._e_list,
+    A.TupleExpr: StmtChecker._e_tuple, A.Index: StmtChecker._e_index, A.Slice: StmtChecker._e_slice,
+    A.Unary: StmtChecker._e_unary, A.Binary: StmtChecker._e_binary, A.IfExpr: StmtChecker._e_if,
+}
+_STATEMENTS: dict[type, Callable[..., I.Node | None]] = {
+    A.Assign: StmtChecker._s_assign, A.If: StmtChecker._s_if, A.Choose: StmtChecker._s_choose,
+    A.Maybe: StmtChecker._s_maybe, A.For: StmtChecker._s_for, A.Say: StmtChecker._s_say,
+    A.Reset: StmtChecker._s_reset,
+}

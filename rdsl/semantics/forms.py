@@ -57,7 +57,7 @@ class _Lowering:
         if name in self.done:
             return self.done[name]
         if name in self.stack:
-            cycle = " -> ".join(self.stack[self.stack.index(name):] + [name])
+            cycle = " -> ".join([*self.stack[self.stack.index(name):], name])
             self.report.error(span, f"cyclic form reference: {cycle}", code="cycle")
             self.done[name] = None
             return None
@@ -118,7 +118,8 @@ def _literal(symbols: Symbols, report: Report, lit: A.Literal) -> Lowered | None
         if not fld.domain.contains(value):
             where = f"'{pred.name}'" if pred.single else f"field '{fld.name}' of '{pred.name}'"
             cands = list(fld.domain.values) if isinstance(fld.domain, D.EnumDomain) else []
-            hint = suggest(str(value), cands) or (f"the values are {', '.join(cands)}" if 0 < len(cands) <= 12 else None)
+            listed = f"the values are {', '.join(cands)}" if 0 < len(cands) <= 12 else None
+            hint = suggest(str(value), cands) or listed
             if not pred.single:
                 hint = hint or f"write '{fld.name}' to bind the field, '_' to leave it free"
             report.error(arg.span, f"{show_value(value)} is not a value of {where}", hint, code="unknown-value")

@@ -241,7 +241,8 @@ Block = tuple[Node, ...]
 
 NODE_TYPES: tuple[type, ...] = (
     Const, Sym, Var, Local, FieldValue, BeliefEstimate, BeliefScore, Draw, Confidence, Call, Binary, Not, Neg,
-    Cond, Index, Slice, ListOf, TupleOf, TableEntry, AssignVar, AssignFields, IfStmt, Choice, Choose, Let, For, Say, Reset,
+    Cond, Index, Slice, ListOf, TupleOf, TableEntry, AssignVar, AssignFields, IfStmt, Choice, Choose, Let, For, Say,
+    Reset,
 )
 
 

@@ -97,7 +97,7 @@ class _References:
 
     def condition(self, c: A.RefCondition) -> str | None:
         """The canonical name of a condition the game can have, or None after an error."""
-        known = (JOINT,) + self.channels
+        known = (JOINT, *self.channels)
         if not c.written_as_set:
             name = c.channels[0]
             if name == JOINT or name in self.channels:

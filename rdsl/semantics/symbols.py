@@ -16,10 +16,10 @@ from rdsl.diagnostics import suggest
 from rdsl.semantics import domains as D
 from rdsl.semantics.model import Act, Field, Predicate, Table, Variable
 from rdsl.semantics.report import Report
-from rdsl.source import NOWHERE, Span
+from rdsl.source import Span
 from rdsl.syntax import ast as A
 
-__all__ = ["NOWHERE", "Domains", "Symbols", "frozen", "lower_domain", "unique"]
+__all__ = ["Domains", "Symbols", "frozen", "lower_domain", "unique"]
 
 T = TypeVar("T")
 K = TypeVar("K")

@@ -70,8 +70,8 @@ def _entry(report: Report, consts: Mapping[str, Any], t: A.TableDecl, e: A.Table
         return None
     v = tuple(v) if isinstance(v, list) else v
     if not dom.contains(v):
-        hint: str | None = f"the values are {', '.join(dom.values)}" if isinstance(dom, D.EnumDomain) else None
-        report.error(e.value.span, f"{show_value(v)} is outside the domain of the table '{t.name}'", hint,
+        values = f"the values are {', '.join(dom.values)}" if isinstance(dom, D.EnumDomain) else None
+        report.error(e.value.span, f"{show_value(v)} is outside the domain of the table '{t.name}'", values,
                      code="out-of-domain")
         return None
     return v

@@ -67,7 +67,7 @@ def check_template(text: str, names: Iterable[str]) -> list[tuple[str, str | Non
         what = f"'.{attr}'" if attr else "indexing"
         problems.append((f"the utterance template reaches into a value ({what}); templates may only name values",
                          "write {{ name }} with a constant, variable, predicate or act parameter"))
-    for node in tree.find_all((nodes.Call, nodes.Filter, nodes.Test)):
+    for _ in tree.find_all((nodes.Call, nodes.Filter, nodes.Test)):
         problems.append(("the utterance template calls a function or filter; templates may only name values", None))
         break
     # Only text and {{ name }}: a tag ({% for %}, {% include %}, {% set %}, …) or an operator would

@@ -112,7 +112,7 @@ class _Counter:
             rules = responses.get(a, ())
             bodies = [self.block(r.body, _binds(r)) for r in rules]
             said = [self.says(r.body, _binds(r)) for r in rules]
-            cost = max(cost, self.rules(notices.get(a, ())) + len(rules) + max(bodies + [otherwise]))
+            cost = max(cost, self.rules(notices.get(a, ())) + len(rules) + max([*bodies, otherwise]))
             says = max(says, *said, otherwise_says)
         return cost, says
 
