@@ -100,7 +100,9 @@ def belief_layout(game: CompiledGame) -> list[str]:
 class DialogueGymEnv(gymnasium.Env):
     """One simulated dialogue of a compiled game per episode (see the module's docstring)."""
 
-    metadata = {"render_modes": ["ansi"], "render_fps": 4}
+    # a plain class attribute, as gymnasium.Env declares it (a ClassVar would clash with the base's declaration)
+    metadata = {"render_modes": ["ansi"], "render_fps": 4}  # noqa: RUF012
+    action_space: spaces.Discrete  # one action per system act (the base declares any Space)
 
     def __init__(self, game: str | os.PathLike | CompiledGame, channels: str | None = "joint",
                  max_turns: int | None = None, unbind: tuple[str, ...] | list[str] = (),
@@ -241,7 +243,8 @@ class DialogueGymEnv(gymnasium.Env):
 
     # ------------------------------------------------------------ internals
     def _observation(self) -> dict[str, Any]:
-        core, obs = self.core, {}
+        core = self.core
+        obs: dict[str, Any] = {}
         for k in self.observe:
             if k == "state":
                 obs[k] = np.int64(core.state)
@@ -250,7 +253,9 @@ class DialogueGymEnv(gymnasium.Env):
             elif k == "form":
                 obs[k] = np.int64(core.form)
             else:
-                obs[k] = np.clip(np.asarray(core.ctx.fields, dtype=np.float64) / self._sizes, 0.0, 1.0).astype(np.float32)
+                assert core.ctx is not None  # an observation is of a dialogue that reset() began
+                fields = np.asarray(core.ctx.fields, dtype=np.float64)
+                obs[k] = np.clip(fields / self._sizes, 0.0, 1.0).astype(np.float32)
         return obs
 
     def _info(self) -> dict[str, Any]:

@@ -20,13 +20,15 @@ compiled tables.
 
 from __future__ import annotations
 
+import contextlib
 import difflib
 import json
 import re
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, TextIO
+from typing import TextIO
 
 import numpy as np
 
@@ -70,7 +72,7 @@ class Matcher:
     names: list[str]
 
     @classmethod
-    def build(cls, labels: list[str], names: list[str], args: list[tuple], utterances: list[str]) -> "Matcher":
+    def build(cls, labels: list[str], names: list[str], args: list[tuple], utterances: list[str]) -> Matcher:
         keys: dict[str, set[int]] = {}
         strong: dict[str, set[int]] = {}
         phrases: dict[str, str] = {}
@@ -137,7 +139,8 @@ class Matcher:
                 for t in tokens:
                     n = int(t)
                     if not 1 <= n <= len(self.labels):
-                        raise InputError(f"no act number {n}: the acts are 1 to {len(self.labels)}; type ? for the list")
+                        raise InputError(f"no act number {n}: the acts are 1 to {len(self.labels)}; "
+                                         "type ? for the list")
                     out.append(n - 1)
             else:
                 out.append(self.act(part))
@@ -233,14 +236,16 @@ class Player:
     # ------------------------------------------------------------ the trace
     def trace(self) -> dict:
         env, m, space = self.env, self.m, self.game.space
-        fields = env.ctx.fields
+        ctx = env.ctx
+        assert ctx is not None  # the trace is of a turn, after play() reset the environment
+        fields = ctx.fields
         from rdsl.runtime.env import _short
 
         form = env.form
         bound = {m.fields[f].label: _short(m.fields[f].domain.value(fields[f])) for f in m.forms[form].bound}
         holding = [i for i in space.order if env.run.holds(i, fields)]
         beliefs = {}
-        for name, tracker in env.ctx.beliefs.items():
+        for name, tracker in ctx.beliefs.items():
             spec = tracker.spec
             states = next(n.states for n in spec.nodes if n.name == spec.estimate)
             slots = [(k + 1, states[int(np.argmax(p))], float(np.max(p))) for k, p in enumerate(tracker.posteriors())
@@ -283,13 +288,16 @@ class Player:
             self.say(f"  · Q: {'  '.join(parts)}")
         self.say(f"  · why {t['form']}: the most specific form that holds (coverage {_num(cov[t['form']])})")
         shadowed = [f"{n} (coverage {_num(cov[n])})" for n in t["holding"][1:]]
-        self.say(f"  · shadowed: {', '.join(shadowed) + ' (they hold too, but are less specific)' if shadowed else 'none (no other form holds)'}")
+        held = (', '.join(shadowed) + ' (they hold too, but are less specific)' if shadowed
+                else 'none (no other form holds)')
+        self.say(f"  · shadowed: {held}")
 
     # ------------------------------------------------------------ the game
     def play(self) -> int:
         env, m = self.env, self.m
         env.reset(self.env_rng)
-        policy = f"the policy {self.args.policy}" if self.agent is not None else f"a random robot (seed {self.args.seed})"
+        policy = (f"the policy {self.args.policy}" if self.agent is not None
+                  else f"a random robot (seed {self.args.seed})")
         self.say(f"{m.title}: you are the user, against {policy}; "
                  f"{'noisy channels' if self.args.noise else 'exact perception'}.")
         self.menu()
@@ -398,6 +406,16 @@ def load_policy_or_say(path: str | None, game):
         raise _NoPolicy from None
 
 
+def _read_to_stderr(prompt: str) -> str:
+    """input() for --json: the prompt goes with the menus, to stderr."""
+    sys.stderr.write(prompt)
+    sys.stderr.flush()
+    line = sys.stdin.readline()
+    if not line:
+        raise EOFError
+    return line.rstrip("\n")
+
+
 def run(args) -> int:
     from rdsl.runtime.agent import Settings
     from rdsl.runtime.env import parse_channels
@@ -417,20 +435,10 @@ def run(args) -> int:
     if args.seed is None:
         seed = Settings.game_seed(game)
         args.seed = seed if seed is not None else 0
-    read = input
     if sys.stdin.isatty():
-        try:
+        with contextlib.suppress(ImportError):
             import readline  # noqa: F401  (line editing and history for input())
-        except ImportError:
-            pass
-    if args.json:
-        def read(prompt: str) -> str:  # the prompt goes with the menus, to stderr
-            sys.stderr.write(prompt)
-            sys.stderr.flush()
-            line = sys.stdin.readline()
-            if not line:
-                raise EOFError
-            return line.rstrip("\n")
+    read: Callable[[str], str] = _read_to_stderr if args.json else input
     try:
         return Player(game, agent, args, read=read).play()
     except KeyboardInterrupt:  # before the game started

@@ -1,10 +1,10 @@
 """`rdsl report DIR`: one self-contained HTML page of a run's tables and pictures.
 
 DIR is the `--out` folder of `rdsl sweep` (results.json in the rdsl-sweep format), of `rdsl evaluate`
-(evaluation.json, robustness.png), of `rdsl experiment` (results.json, learning_curves.png and, from runs that recorded it, policy_usage.npz) or
-of `rdsl train` (summary.json, curve.csv, policy_usage.npz). Each kind of folder is one page function
-registered with `@kind` (its name, how to recognise its folder, what it holds); `kind_of` tries them
-in the order they are registered. The pictures are embedded as base64 data URIs and the page loads
+(evaluation.json, robustness.png), of `rdsl experiment` (results.json, learning_curves.png and, from runs
+that recorded it, policy_usage.npz) or of `rdsl train` (summary.json, curve.csv, policy_usage.npz). Each kind
+of folder is one page function registered with `@kind` (its name, how to recognise its folder, what it holds);
+`kind_of` tries them in the order they are registered. The pictures are embedded as base64 data URIs and the page loads
 nothing else, so it can be mailed or archived as one file. The same folder always gives the same bytes.
 """
 
@@ -14,9 +14,10 @@ import base64
 import csv
 import json
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Any
 
 import numpy as np
 
@@ -26,7 +27,8 @@ from rdsl.faces import pictures
 EXIT_OK, EXIT_ERROR = 0, 1
 USAGE_FILE = "policy_usage.npz"
 # the labels of the differences of a results.json written before differences named their conditions
-DIFFERENCES = {"joint_minus_speech": "joint − speech, last window", "joint_minus_gesture": "joint − gesture, last window",
+DIFFERENCES = {"joint_minus_speech": "joint − speech, last window",
+               "joint_minus_gesture": "joint − gesture, last window",
                "joint_last_minus_first": "joint, last − first window"}
 
 
@@ -126,8 +128,9 @@ def _usage(folder: Path) -> dict | None:
         return None
     try:
         with np.load(path, allow_pickle=False) as z:
-            out = {k: np.array(z[k]) for k in ("acts", "form_visits", "form_states", "state_visits_hist", "mask")}
-            out["meta"] = json.loads(str(z["meta"]))
+            out: dict[str, Any] = {k: np.array(z[k])
+                                   for k in ("acts", "form_visits", "form_states", "state_visits_hist", "mask")}
+            out["meta"] = json.loads(str(z["meta"]))  # a dict beside the arrays
     except Exception as e:
         raise ReportError(f"{path}: not a readable usage file ({type(e).__name__}: {e})") from None
     if out["meta"].get("format") != "rdsl-usage":
@@ -231,7 +234,8 @@ def _usage_parts(page: Page, usage: dict | None, groups: dict[str, list[int]], w
         span = f"dialogues {first + 1:,}–{meta['dialogues']:,}"
         page.pictures.append(Picture(
             f"Learned policy{label}",
-            pictures.policy_heatmap(counts, usage["mask"], forms, acts, f"Share of each act in each form, {span}{label}"),
+            pictures.policy_heatmap(counts, usage["mask"], forms, acts,
+                                    f"Share of each act in each form, {span}{label}"),
             f"The share (%) of the robot's turns in each form that took each act, over the last window ({span}, "
             f"exploration included{', ' + what if what else ''}). Grey: the form does not allow the act, or the "
             "window never reached the form."))
@@ -289,7 +293,8 @@ def _sweep_page(doc: dict, S) -> Page:
     page = Page("sweep", f"Sweep: {doc.get('game', 'a game')}",
                 f"{dialogues} training dialogues × {int(doc['seeds'])} seeds per cell and condition; windows of "
                 f"{w:,}; {len(cells)} cell{'s' if len(cells) != 1 else ''}: {shape}"
-                + (f" ({', '.join(fixed)})" if fixed else "") + "; mean [95% confidence interval of the mean over seeds]")
+                + (f" ({', '.join(fixed)})" if fixed else "")
+                + "; mean [95% confidence interval of the mean over seeds]")
     if not doc["complete"]:
         page.notes.append(f"Incomplete: {int(doc['finished'])} of {int(doc['tasks'])} runs finished"
                           + (" (interrupted)" if doc.get("interrupted") else "")
@@ -325,8 +330,8 @@ def _sweep_page(doc: dict, S) -> Page:
             return _ci(d["mean"], d["ci95"], signed=True) + (" ✱" if d["excludes_zero"] else "")
 
         def ahead(by: dict) -> str:
-            ds = [by.get(c) for c in others]
-            if any(d is None or d["mean"] is None for d in ds):
+            ds = [d for d in (by.get(c) for c in others) if d is not None and d["mean"] is not None]
+            if len(ds) < len(others):
                 return "—"
             return "yes" if all(d["excludes_zero"] and d["mean"] > 0 for d in ds) else "no"
 
@@ -345,7 +350,8 @@ def _sweep_page(doc: dict, S) -> Page:
     else:
         means = S.means_png(doc)
         if means is None:
-            page.notes.append("No heatmap of the means: more than two axes of the grid vary; the tables have every cell.")
+            page.notes.append("No heatmap of the means: more than two axes of the grid vary; "
+                              "the tables have every cell.")
         else:
             page.pictures.append(Picture(
                 "Last-window mean reward", means,
@@ -416,16 +422,19 @@ def evaluation_page(folder: Path) -> Page:
             where = ", ".join(f"{k} = {v}" for k, v in cell["values"].items())
             rows = [[label, beliefs[label], _mean_ci(r["reward"]), _mean_ci(r["goal_rate"], 3), _mean_ci(r["turns"])]
                     for label, r in ((lab, cell["results"][lab]) for lab in labels)]
-            pairs = [f"{a} - {b}" for i, a in enumerate(labels) for b in labels[i + 1:]]  # the order given, not the file's
+            # the order given, not the file's
+            pairs = [f"{a} - {b}" for i, a in enumerate(labels) for b in labels[i + 1:]]
             rows += [[name, "paired", _mean_ci(d["reward"], 1, True), _mean_ci(d["goal_rate"], 3, True),
                       _mean_ci(d["turns"], 1, True)] for name, d in ((p, cell["differences"][p]) for p in pairs)]
             page.tables.append({"title": f"Policies{': ' + where if where else ''}", "numeric": [2, 3, 4],
                                 "head": ["policy", "beliefs", "mean reward", "goal rate", "robot turns"], "rows": rows})
         if varied:
             page.tables.append({
-                "title": "Mean reward by " + ", ".join(varied), "numeric": list(range(len(varied), len(varied) + len(labels))),
+                "title": "Mean reward by " + ", ".join(varied),
+                "numeric": list(range(len(varied), len(varied) + len(labels))),
                 "head": varied + labels,
-                "rows": [[cell["values"][n] for n in varied] + [_mean_ci(cell["results"][lab]["reward"]) for lab in labels]
+                "rows": [[cell["values"][n] for n in varied]
+                         + [_mean_ci(cell["results"][lab]["reward"]) for lab in labels]
                          for cell in cells]})
         page.details.append({"title": "The policies", "head": ["label", "file", "beliefs", "trained"], "numeric": [],
                              "rows": [[c["label"], c["policy"] or "(uniformly random among the allowed acts)",
@@ -509,7 +518,8 @@ def train_page(folder: Path) -> Page:
             "rows": [["dialogues", f"{n:,}"], ["seed", str(doc["seed"])], ["beliefs from", str(doc["channels"])],
                      ["window", f"{w:,}"], [f"mean reward, first {w:,}", f"{doc['first_mean']:.2f}"],
                      [f"mean reward, last {w:,}", f"{doc['last_mean']:.2f}"],
-                     ["robot turns per dialogue", f"{doc['mean_turns']:.1f}"], ["robot turns in all", f"{doc['turns']:,}"],
+                     ["robot turns per dialogue", f"{doc['mean_turns']:.1f}"],
+                     ["robot turns in all", f"{doc['turns']:,}"],
                      ["states with values", f"{doc['learned_states']:,}"]]})
         if isinstance(doc.get("settings"), dict):
             page.details.append(_settings_table(doc["settings"]))
@@ -568,5 +578,6 @@ def run(args) -> int:
     if args.json:
         print(json.dumps({"report": str(path), "images": len(page.pictures)}, indent=2))
     else:
-        print(f"wrote {path} ({page.kind}: {len(page.tables) + len(page.details)} tables, {len(page.pictures)} pictures)")
+        print(f"wrote {path} ({page.kind}: {len(page.tables) + len(page.details)} tables, "
+              f"{len(page.pictures)} pictures)")
     return EXIT_OK

@@ -111,8 +111,8 @@ def create_app(registry: Registry, token: str | None = None, console: bool = Tru
     from fastapi import FastAPI, Request, WebSocket
     from fastapi.exceptions import RequestValidationError
     from fastapi.responses import HTMLResponse, JSONResponse, PlainTextResponse, Response
-    from starlette.exceptions import HTTPException as StarletteHTTPException
     from pydantic import BaseModel, ConfigDict, Field
+    from starlette.exceptions import HTTPException as StarletteHTTPException
 
     class HeardIn(BaseModel):
         model_config = ConfigDict(extra="forbid")
@@ -128,8 +128,9 @@ def create_app(registry: Registry, token: str | None = None, console: bool = Tru
         act: str | None = Field(default=None, description="the act the robot performed (default: the proposed one)")
         said: list[str] | None = Field(default=None, description="what the user did, when a person knows it")
         simulate: bool = Field(default=False, description="the game's channels hear `said`, as in simulation")
-        turn: int | None = Field(default=None, description="the number this turn will have (the step's turn + 1): "
-                                 "sent again after a lost answer, it is answered with the step it took, not taken twice")
+        turn: int | None = Field(default=None,
+                                 description="the number this turn will have (the step's turn + 1): sent again after "
+                                             "a lost answer, it is answered with the step it took, not taken twice")
 
     class SessionIn(BaseModel):
         model_config = ConfigDict(extra="forbid")
@@ -157,7 +158,8 @@ def create_app(registry: Registry, token: str | None = None, console: bool = Tru
         if first.get("type") == "json_invalid":
             return JSONResponse({"error": "the body is not valid JSON"}, status_code=422)
         where = ".".join(str(x) for x in first.get("loc", ()) if x != "body")
-        return JSONResponse({"error": f"{where}: {first.get('msg', 'invalid')}" if where else first.get("msg", "invalid"),
+        msg = first.get("msg", "invalid")
+        return JSONResponse({"error": f"{where}: {msg}" if where else msg,
                              "details": json.loads(json.dumps(e.errors(), default=str))}, status_code=422)
 
     def reply(content: dict, status: int = 200):
@@ -200,7 +202,7 @@ def create_app(registry: Registry, token: str | None = None, console: bool = Tru
         try:
             body = SessionIn.model_validate_json(data) if data.strip() else SessionIn()
         except ValueError as e:
-            errors = getattr(e, "errors", lambda: [])()
+            errors: list[dict[str, Any]] = getattr(e, "errors", lambda: [])()  # pydantic's ValidationError
             first = errors[0] if errors else {}
             if first.get("type") == "json_invalid":
                 raise ApiError(422, "the body is not valid JSON") from None
@@ -258,10 +260,12 @@ def create_app(registry: Registry, token: str | None = None, console: bool = Tru
             message = await ws.receive()
             if message["type"] == "websocket.disconnect":
                 return
-            data = message.get("bytes") if message.get("text") is None else message["text"].encode("utf-8")
+            text = message.get("text")
+            out: dict[str, Any]
             try:
-                if message.get("text") is None:
+                if text is None:
                     raise ApiError(415, "a turn is a JSON text message, not binary")
+                data = text.encode("utf-8")
                 if len(data) > BODY_LIMIT:
                     raise ApiError(413, f"the message is over {BODY_LIMIT} bytes")
                 live = registry.get(name)
@@ -423,8 +427,8 @@ def run(args) -> int:
               "the robot (give --token T, or keep the default --host 127.0.0.1)", file=sys.stderr)
         return EXIT_USAGE
     try:
-        import uvicorn  # noqa: F401
         import fastapi  # noqa: F401
+        import uvicorn  # noqa: F401
     except ImportError as e:
         print(f"rdsl serve needs FastAPI and uvicorn ({e.name} is missing): pip install 'rdsl[serve]'", file=sys.stderr)
         return EXIT_ERROR
