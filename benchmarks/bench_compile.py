@@ -15,8 +15,6 @@ time, beside the ratio of forms.
 from __future__ import annotations
 
 import os
-import resource
-import subprocess
 import sys
 import time
 from pathlib import Path

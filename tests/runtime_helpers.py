@@ -12,7 +12,7 @@ GAMES = Path(__file__).resolve().parent / "games"
 ARM = ROOT / "games" / "arm_imitation.rdl"
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def game(name: str):
     """A compiled game: a file in tests/games (without .rdl) or 'arm' for the paper's game."""
     path = ARM if name == "arm" else GAMES / f"{name}.rdl"

@@ -11,6 +11,7 @@ import pytest
 
 from rdsl.runtime.beliefs import BeliefTracker
 from rdsl.runtime.env import DialogueEnv
+
 from runtime_helpers import field, form, game, likelihood, star_posterior, sys_act, user_act
 
 TOL = 1e-9
@@ -449,6 +450,7 @@ def test_contradictory_evidence_on_a_chained_belief_is_a_game_runtime_error():
     reports the belief, instead of the network's own ValueError."""
     from rdsl.runtime.env import DialogueEnv
     from rdsl.runtime.evaluate import GameRuntimeError
+
     from runtime_helpers import GAMES, game_from_text
 
     text = (GAMES / "chained.rdl").read_text(encoding="utf-8").replace(

@@ -30,7 +30,7 @@ import re
 import subprocess
 import sys
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import pytest
@@ -46,7 +46,7 @@ class Block:
     info: str
     body: str
     line: int  # 1-based line of the opening fence
-    output: "Block | None" = None
+    output: Block | None = None
 
 
 def blocks(path: Path) -> list[Block]:
@@ -99,7 +99,7 @@ def matches(expected: str, actual: str) -> bool:
     exp, act = _clean(expected), _clean(actual)
     pats = [None if e.strip() == "..." else _line_pattern(e) for e in exp]
 
-    @lru_cache(maxsize=None)
+    @cache
     def fit(i: int, j: int) -> bool:
         if i == len(pats):
             return j == len(act)

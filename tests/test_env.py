@@ -10,7 +10,19 @@ import pytest
 
 from rdsl.runtime.env import DialogueEnv, parse_channels
 from rdsl.runtime.evaluate import GameRuntimeError
-from runtime_helpers import GAMES, field, form, game, game_from_text, likelihood, star_posterior, sys_act, user_act, value_index
+
+from runtime_helpers import (
+    GAMES,
+    field,
+    form,
+    game,
+    game_from_text,
+    likelihood,
+    star_posterior,
+    sys_act,
+    user_act,
+    value_index,
+)
 
 
 def confirm_state(g, colour: str, asked: int) -> int:

@@ -90,6 +90,7 @@ def test_experiment_matches_single_training_runs(runs):
     """Each (condition, seed) of the experiment is exactly `train` with that seed and channels."""
     from rdsl.runtime.agent import Settings
     from rdsl.runtime.train import train
+
     from runtime_helpers import game
 
     g = game("arm")

@@ -18,6 +18,7 @@ import pytest
 from rdsl.compiler.compile import compile_file
 from rdsl.runtime.agent import Settings
 from rdsl.runtime.train import evaluate, train
+
 from runtime_helpers import ROOT
 
 QUIZ = ROOT / "games" / "quiz.rdl"

@@ -17,12 +17,12 @@ from pathlib import Path
 import pytest
 
 pytest.importorskip("pygls")
-from lsprotocol import types as T  # noqa: E402
-from pygls.exceptions import JsonRpcException  # noqa: E402
-from pygls.lsp.client import LanguageClient  # noqa: E402
-from pygls.uris import from_fs_path  # noqa: E402
+from lsprotocol import types as T
+from pygls.exceptions import JsonRpcException
+from pygls.lsp.client import LanguageClient
+from pygls.uris import from_fs_path
 
-from rdsl.cli import main as rdsl  # noqa: E402
+from rdsl.cli import main as rdsl
 
 ROOT = Path(__file__).resolve().parent.parent
 GAMES = ROOT / "games"

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from rdsl.runtime.env import DialogueEnv, Recognition
+
 from runtime_helpers import game, sys_act, user_act
 
 SPEECH = 0

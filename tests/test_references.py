@@ -20,6 +20,7 @@ from rdsl.faces import report as R
 from rdsl.runtime import experiment as X
 from rdsl.syntax.format import format_text
 from rdsl.syntax.parser import parse_text
+
 from runtime_helpers import ARM, ROOT
 
 GAME = '''game three

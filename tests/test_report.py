@@ -221,6 +221,7 @@ def test_a_resumed_run_writes_the_same_usage(tmp_path):
     """The trace travels in the checkpoint, so an interrupted and resumed run writes the same policy_usage.npz."""
     from rdsl.runtime import train as T
     from rdsl.runtime.agent import Settings
+
     from runtime_helpers import game
 
     g = game("arm")

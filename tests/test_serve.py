@@ -13,11 +13,11 @@ import pytest
 pytest.importorskip("fastapi")
 pytest.importorskip("uvicorn")
 
-from rdsl.runtime import dialogue_log as L  # noqa: E402
-from rdsl.runtime.session import Session  # noqa: E402
+from rdsl.runtime import dialogue_log as L
+from rdsl.runtime.session import Session
 
-from runtime_helpers import ARM, game  # noqa: E402
-from serve_helpers import ROOT, TIMEOUT, Child, Server, wizard  # noqa: E402
+from runtime_helpers import ARM, game
+from serve_helpers import ROOT, TIMEOUT, Child, Server, wizard
 
 
 @pytest.fixture
@@ -138,7 +138,7 @@ def test_a_token_guards_every_request(tmp_path):
         assert s.request("GET", "/api/game", headers={"Authorization": "Bearer wrong"})[0] == 401
         assert s.request("GET", "/api/game", headers={"Authorization": "Bearer s3cret"})[0] == 200
         assert s.request("GET", "/?token=s3cret")[0] == 200
-        from websockets.exceptions import InvalidStatus, ConnectionClosed
+        from websockets.exceptions import ConnectionClosed, InvalidStatus
         from websockets.sync.client import connect
 
         s.request("POST", "/api/sessions", {}, headers={"Authorization": "Bearer s3cret"})

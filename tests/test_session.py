@@ -18,6 +18,7 @@ from rdsl.runtime.train import train
 from runtime_helpers import ARM, GAMES, game, sys_act, user_act
 from serve_helpers import Child, wizard
 
+
 def test_a_wizard_plays_the_arm_game_to_its_goal_with_a_child_it_hears():
     session, child, rng = Session(ARM), Child(random.Random(0)), random.Random(1)
     step = session.start()
@@ -172,4 +173,4 @@ def test_sessions_are_independent_and_seeded():
 def test_the_package_exports_the_session_lazily():
     assert rdsl.Session is Session and rdsl.SessionError is SessionError
     with pytest.raises(AttributeError):
-        rdsl.Nope  # noqa: B018
+        rdsl.Nope

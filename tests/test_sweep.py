@@ -74,6 +74,7 @@ def test_each_task_is_exactly_train_with_its_settings(local):
 
     from rdsl.runtime.agent import Settings
     from rdsl.runtime.train import train
+
     from runtime_helpers import game
 
     g = game("one_eye")
@@ -248,6 +249,7 @@ def test_speech_error_variants_differ_and_each_is_training_its_game(tmp_path):
     from rdsl.compiler.compile import compile_with
     from rdsl.runtime.agent import Settings
     from rdsl.runtime.train import train
+
     from runtime_helpers import ARM
 
     p = rdsl("sweep", ARM, "--set", "channel.speech.error=0.0,0.5", "--seeds", "1", "--conditions", "speech",

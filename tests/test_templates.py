@@ -10,9 +10,9 @@ from pathlib import Path
 
 import pytest
 from jinja2 import TemplateSyntaxError, UndefinedError
+from test_hostile_files import limited  # a child process under an address-space limit
 
 from rdsl.semantics import templates as T
-from test_hostile_files import limited  # a child process under an address-space limit
 
 ROOT = Path(__file__).resolve().parent.parent
 PIECES = ["hello", " ", "{{ x }}", "{{y}}", "{{\tx\n}}", "{", "}", "}}", "{ {", "\n", "é✓", "\\", "'", '"', "{{ x", "x }}"]

@@ -4,9 +4,9 @@ arm game, determinism, and the `rdsl train` / `rdsl simulate` commands."""
 from __future__ import annotations
 
 import json
-from pathlib import Path
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,6 +15,7 @@ from rdsl.runtime import train as T
 from rdsl.runtime.agent import QAgent, Settings
 from rdsl.runtime.draws import Draws
 from rdsl.runtime.env import DialogueEnv
+
 from runtime_helpers import ARM, GAMES, ROOT, form, game, sys_act
 
 

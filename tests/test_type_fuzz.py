@@ -5,7 +5,6 @@ never a raw Python exception. Derandomised (hypothesis, a fixed number of exampl
 
 from __future__ import annotations
 
-
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st

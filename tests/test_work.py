@@ -13,6 +13,7 @@ import pytest
 
 from rdsl.runtime.env import DialogueEnv
 from rdsl.semantics.work import DIALOGUE_LIMIT, TURN_LIMIT, WorkLimitError
+
 from runtime_helpers import ARM, game, game_from_text
 
 # Every statement's share written out, so a change in the counting shows here.

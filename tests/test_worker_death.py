@@ -13,6 +13,7 @@ import pytest
 
 from rdsl.runtime.agent import Settings
 from rdsl.runtime.experiment import WORKER_DIED, run_local
+
 from runtime_helpers import game
 
 pytestmark = pytest.mark.skipif(not hasattr(signal, "SIGKILL"), reason="needs SIGKILL (POSIX)")
