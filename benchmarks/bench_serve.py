@@ -26,7 +26,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tests"))
 
-from serve_helpers import ARM_PATH, Child, Server, wizard
+from serve_helpers import ARM_PATH, Child, Server, wizard  # noqa: E402
 
 
 def client(url: str, dialogues: int, seed: int, latencies: list, ends: dict, stop_at: float,

@@ -12,10 +12,10 @@ import pytest
 pytest.importorskip("fastapi")
 webdriver = pytest.importorskip("selenium.webdriver")
 
-from rdsl.runtime import dialogue_log as L
+from rdsl.runtime import dialogue_log as L  # noqa: E402
 
-from runtime_helpers import ARM, game
-from serve_helpers import MOVES, Server, wizard
+from runtime_helpers import ARM, game  # noqa: E402
+from serve_helpers import MOVES, Server, wizard  # noqa: E402
 
 
 def executable(*names: str) -> str | None:

@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 
 gymnasium = pytest.importorskip("gymnasium", reason="gymnasium is not installed (it is a dependency of rdsl)")
-from gymnasium.utils.env_checker import check_env
+from gymnasium.utils.env_checker import check_env  # noqa: E402
 
-import rdsl.envs  # noqa: F401
-from rdsl.compiler.compile import compile_file
-from rdsl.envs import ENV_ID, DialogueGymEnv, belief_layout
-from rdsl.runtime.env import DialogueEnv
+import rdsl.envs  # noqa: E402,F401
+from rdsl.compiler.compile import compile_file  # noqa: E402
+from rdsl.envs import ENV_ID, DialogueGymEnv, belief_layout  # noqa: E402
+from rdsl.runtime.env import DialogueEnv  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 GAME_FILES = sorted((ROOT / "games").glob("*.rdl"))

@@ -269,7 +269,10 @@ def test_turns_the_games_channels_heard_leave_the_channels_alone(few, tmp_path):
     a = F.fit(game, program, F.log_paths([str(few)]), jobs=1)
     b = F.fit(game, program, F.log_paths([str(marked)]), jobs=1)
     ea, eb = {e.name: e for e in a.estimates}, {e.name: e for e in b.estimates}
-    count = lambda es: sum(es[f"channel.{c}.confidence.{s}"].n for c in ("speech", "gesture") for s in ("right", "wrong"))
+
+    def count(es):
+        return sum(es[f"channel.{c}.confidence.{s}"].n for c in ("speech", "gesture") for s in ("right", "wrong"))
+
     assert left_out > 0 and count(eb) == count(ea) - left_out
     assert eb["user.coherence"].n == ea["user.coherence"].n and eb["user.coherence"].value == ea["user.coherence"].value
     assert any("simulated" in note for note in b.notes)

@@ -182,7 +182,7 @@ def matcher():
 
 def test_words_numbers_and_prefixes(matcher):
     g = game("arm")
-    u = lambda label: user_act(g, label)
+    u = lambda label: user_act(g, label)  # noqa: E731
     assert matcher.line("move RightArmUp, move LeftArmUp, your turn") == [u("Move(RightArmUp)"), u("Move(LeftArmUp)"),
                                                                            u("Provide(YourTurn)")]
     assert matcher.line("YES") == [u("Confirm(ContinuePlaying)")]

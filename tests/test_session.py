@@ -173,4 +173,4 @@ def test_sessions_are_independent_and_seeded():
 def test_the_package_exports_the_session_lazily():
     assert rdsl.Session is Session and rdsl.SessionError is SessionError
     with pytest.raises(AttributeError):
-        rdsl.Nope
+        rdsl.Nope  # noqa: B018
