@@ -71,6 +71,7 @@ class DiagnosticCode(enum.StrEnum):
     CPT_SUM = "cpt-sum"
     NETWORK = "network"
     NETWORK_CYCLE = "network-cycle"
+    CHANNEL = "channel"
     CHANNEL_ERROR_UNUSED = "channel-error-unused"
     # forms and the state space
     UNSATISFIABLE = "unsatisfiable"

@@ -33,7 +33,7 @@ _TYPES = {cls.__name__: cls for cls in (
     M.Field, M.Predicate, M.Act, M.Form, M.Variable, M.Rule, M.UserSpec, M.ChannelSpec,
     M.ObserveSpec, M.NodeDef, M.BeliefSpec, M.RewardSpec, M.Model, M.Reference, M.ReferenceFigure,
     D.EnumDomain, D.RangeDomain, D.SeqDomain, Span, *I.NODE_TYPES,
-    P.Program, P.Handler, P.Rules, P.User, P.Distribution, P.Confidence, P.Channel, P.Becomes, P.ActReward, P.Reward,
+    P.Program, P.Handler, P.Rules, P.User, P.Distribution, P.ConfidenceWhen, P.Channel, P.Becomes, P.ActReward, P.Reward,
     P.FormIndex, P.Setting,
 )}
 

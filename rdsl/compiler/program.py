@@ -70,7 +70,7 @@ PERFECT = Distribution("Fixed", (1.0,))
 
 
 @dataclass(frozen=True)
-class Confidence:
+class ConfidenceWhen:
     """`confidence R right, W wrong when COND`: the channel's distributions while COND holds."""
 
     when: Node
@@ -94,7 +94,7 @@ class Channel:
     false_alarm_expr: Node | None = None
     false_alarms: tuple[int, ...] = ()  # what a false alarm may be, drawn uniformly
     rows: tuple[tuple[tuple[int, float], ...], ...] = ()  # per user act: its confusion row, empty for none
-    confidences: tuple[Confidence, ...] = ()  # tried in order before `right`/`wrong`
+    confidences: tuple[ConfidenceWhen, ...] = ()  # tried in order before `right`/`wrong`
 
     def plain(self, act: int) -> bool:
         """Whether recognising `act` is what it was before misses, confusion rows and state-dependent
@@ -222,7 +222,7 @@ def _channel(model: M.Model, ch: M.ChannelSpec) -> Channel:
     return Channel(ch.name, ch.error, Distribution(*ch.right), Distribution(*ch.wrong), ch.carries, tuple(confusions),
                    ch.error_expr, ch.miss, ch.miss_expr, ch.false_alarm, ch.false_alarm_expr, ch.false_alarms,
                    tuple(rows) if ch.confusions else (),
-                   tuple(Confidence(w, Distribution(*r), Distribution(*x)) for w, r, x in ch.confidences))
+                   tuple(ConfidenceWhen(w, Distribution(*r), Distribution(*x)) for w, r, x in ch.confidences))
 
 
 def _form_index(model: M.Model, space: StateSpace) -> FormIndex:

@@ -55,7 +55,7 @@ def _check(program: Program, report: Report) -> Model:
     stmts = StmtChecker(symbols, report, scope, {f.name for f in forms})
     goal, goal_span = check_goal(symbols, report, forms)
     allowed = check_allow(symbols, report, forms)
-    channels = check_channels(symbols, report)
+    channels = check_channels(symbols, report, stmts)
     declared = check_beliefs(symbols, report, channels)
     check_hidden_values(symbols, report, scope)
     beliefs = lower_belief_expressions(report, stmts, declared)

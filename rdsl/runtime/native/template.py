@@ -150,8 +150,8 @@ def run(ep0, ep1, E, route_node, route_value, max_turns, alpha0, alpha_decay, al
                                 #@CHANNEL_PAIR
                                 pass
                             if pair >= 0:
-                                side = 1 if wrong else 0
-                                kind, ca, cb, cj = cp_k[pair, side], cp_a[pair, side], cp_b[pair, side], cp_j[pair, side]
+                                sd = 1 if wrong else 0
+                                kind, ca, cb, cj = cp_k[pair, sd], cp_a[pair, sd], cp_b[pair, sd], cp_j[pair, sd]
                             elif wrong:
                                 kind, ca, cb, cj = plw_k[k], plw_a[k], plw_b[k], plw_j[k]
                             else:
