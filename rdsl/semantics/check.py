@@ -25,7 +25,6 @@ from rdsl.semantics.references import check_references
 from rdsl.semantics.report import Report
 from rdsl.semantics.reward import check_reward
 from rdsl.semantics.rules import check_robot_side, check_rules, check_user
-from rdsl.semantics.symbols import Symbols
 from rdsl.source import Span
 from rdsl.syntax import ast as A
 from rdsl.syntax.parser import Program
@@ -107,8 +106,3 @@ def _work_limits(program: Program, report: Report, model: Model) -> None:
                          "Ctrl-C and SIGTERM wait for the dialogue they arrive in to end", code="limit")
     report.raise_errors()
 
-
-def symbols_of(program: Program) -> tuple[Symbols, list[Diagnostic]]:
-    """The symbol table of a program and what its declarations gave (for tools that need no model)."""
-    report = Report()
-    return declare(program, report), report.diagnostics
