@@ -38,8 +38,6 @@ _TERMINAL_WORDS = {
     "MULOP": "'*', '/' or '%'",
     "CPT_NUMBER": "a number of a range (a row's key)",
     "CPT_PROBABILITY": "a probability",
-    "CPT_NUMBER": "a number of a range (a row's key)",
-    "CPT_PROBABILITY": "a probability",
     "$END": "the end of the file",
 }
 
@@ -839,12 +837,6 @@ class _ToAst(Transformer):
                        end_line=tok.end_line, end_column=tok.end_column)
         self._int(digits)  # the digit limit of every number literal
         return float(tok) if "." in tok else int(tok)
-
-    def cpt_probability(self, meta, c):
-        tok = c[-1]
-        self._int(Token("INT", str(tok).replace(".", ""), line=tok.line, column=tok.column,
-                        end_line=tok.end_line, end_column=tok.end_column))  # the digit limit of every number
-        return -float(tok) if len(c) == 2 else float(tok)
 
     def cpt_probability(self, meta, c):
         tok = c[-1]
