@@ -33,7 +33,8 @@ def test_the_formatter_keeps_them_in_place():
 
 
 def test_a_node_domain_written_in_place_is_checked_as_a_named_one():
-    bad = INLINE.replace("node True: {none, red, green, blue}", "node True: 0 .. 3")
+    bad = INLINE.replace("node True: {none, red, green, blue}", "node True: Colour[2]")
     with pytest.raises(RdslError) as e:
         compile_file(GAME, text=bad)
-    assert any("a network node takes an enumeration; 'True' is not one" in d.message for d in e.value.diagnostics)
+    assert any("a network node takes an enumeration or a range; 'True' is not one" in d.message
+               for d in e.value.diagnostics)

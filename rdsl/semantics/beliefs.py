@@ -28,6 +28,9 @@ MAX_SLOTS = 64
 TOLERANCE = 1e-6
 
 
+NodeDomain = D.EnumDomain | D.RangeDomain  # a network node's states: names, or the numbers of a range
+
+
 @dataclass(frozen=True)
 class ObserveClause:
     """An observation whose `when` and `against` wait for the expression checker."""
@@ -35,7 +38,7 @@ class ObserveClause:
     belief: str
     index: int  # among the belief's observations
     decl: A.Observe
-    states: tuple[str, ...]  # the observed node's
+    states: NodeDomain  # the observed node's: an enumeration's names or a range's numbers
     bound: frozenset[str]  # the pattern's variables
 
 
@@ -79,7 +82,7 @@ class _Belief:
                  clauses: list[ObserveClause]):
         self.sym, self.report, self.channels, self.b, self.clauses = symbols, report, channels, b, clauses
         self.decls: dict[str, A.BeliefNode] = {}
-        self.states: dict[str, tuple[str, ...]] = {}
+        self.states: dict[str, NodeDomain] = {}
         self.ok = True
 
     def error(self, span: Span, message: str, hint: str | None = None, *, code: str) -> None:
@@ -109,14 +112,16 @@ class _Belief:
                           b.estimate, to_element, tuple(chains))
 
     def _domain(self) -> D.SeqDomain | None:
-        """The belief's domain: a sequence over an enumeration."""
+        """The belief's domain: a sequence over an enumeration or a range."""
         b = self.b
         dom = self.sym.domains.lower(self.report, b.domain, _written(b.domain, b.name))
         if dom is None:
             return None
-        if not isinstance(dom, D.SeqDomain) or not isinstance(dom.element, D.EnumDomain):
-            self.error(b.domain.span, f"a belief estimates a sequence over an enumeration; "
-                       f"'{_written(b.domain, b.name)}' is not one", code="belief")
+        if not isinstance(dom, D.SeqDomain):
+            one = isinstance(dom, (D.EnumDomain, D.RangeDomain)) and isinstance(b.domain, A.DomainRef)
+            hint = f"for one value, a sequence of at most one: '{_written(b.domain, b.name)}[..1]' with 'slots 1'"
+            self.error(b.domain.span, "a belief estimates a sequence over an enumeration or a range; "
+                       f"'{_written(b.domain, b.name)}' is not one", hint if one else None, code="belief")
             return None
         return dom
 
@@ -146,11 +151,14 @@ class _Belief:
             nd = self.sym.domains.lower(self.report, n.domain, _written(n.domain, f"{b.name}.{n.name}"))
             if nd is None:
                 self.ok = False
-            elif not isinstance(nd, D.EnumDomain):
-                self.error(n.domain.span, f"a network node takes an enumeration; '{_written(n.domain, n.name)}' "
-                           "is not one", code="belief")
+            elif not isinstance(nd, (D.EnumDomain, D.RangeDomain)):
+                self.error(n.domain.span, "a network node takes an enumeration or a range; "
+                           f"'{_written(n.domain, n.name)}' is not one", code="belief")
+            elif nd.size > D.MAX_ENUM_VALUES:
+                self.error(n.domain.span, f"node '{n.name}' has {nd.size:,} states; a network node takes at most "
+                           f"{D.MAX_ENUM_VALUES:,}", code="limit")
             else:
-                self.states[n.name] = nd.values
+                self.states[n.name] = nd
         for n in self.decls.values():
             for p in n.parents:
                 if p not in self.decls:
@@ -165,7 +173,7 @@ class _Belief:
             if cpt is None:
                 self.ok = False
                 continue
-            nodes[n.name] = NodeDef(n.name, self.states[n.name], n.parents, cpt)
+            nodes[n.name] = NodeDef(n.name, tuple(D.iter_values(self.states[n.name])), n.parents, cpt)
         return nodes
 
     def _observes(self) -> list[ObserveSpec]:
@@ -215,12 +223,13 @@ class _Belief:
                 self.error(o.pattern.span, "an observation pattern binds exactly one variable: the observed value",
                            code="belief")
                 return None
-            v = env[0][1]
-            if v not in self.states.get(o.node, ()):
-                self.error(o.pattern.span, f"the act '{self.sym.acts['user'][i].label}' observes '{v}', which is "
-                           f"not a state of node '{o.node}'", code="unknown-value")
+            v, states = env[0][1], self.states.get(o.node)
+            if states is None or not states.contains(v):
+                where = f" ({_states(states)})" if states is not None else ""
+                self.error(o.pattern.span, f"the act '{self.sym.acts['user'][i].label}' observes {_value(v)}, which "
+                           f"is not a state of node '{o.node}'{where}", code="unknown-value")
                 return None
-            values.append(self.states[o.node].index(v))
+            values.append(states.index(v))
         return values
 
     def _estimate(self, dom: D.SeqDomain) -> tuple[int, ...] | None:
@@ -233,9 +242,9 @@ class _Belief:
             self.error(b.estimate_span, f"unknown node '{b.estimate}'", suggest(b.estimate, list(self.decls)),
                        code="unknown-node")
             return None
-        element = dom.element
-        assert isinstance(element, D.EnumDomain)  # _domain made sure
-        to_element = tuple(element.values.index(s) if s in element.values else -1 for s in self.states[b.estimate])
+        element = dom.element  # names or numbers: a state is kept when it is one of its values
+        states = D.iter_values(self.states[b.estimate])
+        to_element = tuple(element.index(s) if element.contains(s) else -1 for s in states)
         if all(i < 0 for i in to_element):
             self.error(b.estimate_span, f"no state of '{b.estimate}' is a value of '{element.name}'", code="belief")
         return to_element
@@ -254,86 +263,151 @@ class _Belief:
 
 
 Cpt = tuple[tuple[float, ...], ...]  # rows: one per state of the node; columns: parent combinations
-Parents = list[tuple[str, tuple[str, ...]]]  # each parent node and its states
+Parents = list[tuple[str, NodeDomain]]  # each parent node and its states
 
 
-def lower_cpt(report: Report, cpt: A.Cpt, node: str, states: tuple[str, ...], parents: Parents) -> Cpt | None:
+def lower_cpt(report: Report, cpt: A.Cpt, node: str, states: NodeDomain, parents: Parents) -> Cpt | None:
     """Rows: one per state of the node; columns: parent combinations, last parent fastest."""
-    return _CPTS[type(cpt)](report, cpt, node, len(states), parents)
+    return _CPTS[type(cpt)](report, cpt, node, states, parents)
 
 
-def _cpt_uniform(report: Report, cpt: A.CptUniform, node: str, k: int, parents: Parents) -> Cpt | None:
-    combos = list(product(*(s for _, s in parents)))
+def _cpt_uniform(report: Report, cpt: A.CptUniform, node: str, states: NodeDomain, parents: Parents) -> Cpt | None:
+    k = states.size
+    combos = list(product(*(range(d.size) for _, d in parents)))
     return tuple(tuple(1.0 / k for _ in combos) for _ in range(k))
 
 
-def _cpt_vector(report: Report, cpt: A.CptVector, node: str, k: int, parents: Parents) -> Cpt | None:
+def _cpt_vector(report: Report, cpt: A.CptVector, node: str, states: NodeDomain, parents: Parents) -> Cpt | None:
     if parents:
         report.error(cpt.span, f"node '{node}' has parents: give one row per parent value ({{ value: p1 p2 … }})",
                      code="cpt-shape")
         return None
-    if not _probabilities(report, cpt.span, cpt.values, k, node, "the distribution"):
+    if not _probabilities(report, cpt.span, cpt.values, states.size, node, "the distribution"):
         return None
     return tuple((v,) for v in cpt.values)
 
 
-def _cpt_call(report: Report, cpt: A.CptCall, node: str, k: int, parents: Parents) -> Cpt | None:
-    if cpt.func != "confusion":
-        report.error(cpt.span, f"unknown table '{cpt.func}'", suggest(cpt.func, ["confusion"]) or "use confusion(p)",
+def _confusion(k: int, p: float) -> list[list[float]]:
+    """p on the parent's value, 1 − p spread evenly over the other states; [child][parent]."""
+    off = (1.0 - p) / (k - 1) if k > 1 else 0.0
+    return [[p if r == col else off for col in range(k)] for r in range(k)]
+
+
+def _near(k: int, p: float) -> list[list[float]]:
+    """p on the parent's value, (1 − p)/2 on each neighbour, one step down and one up (at either end, 1 − p on
+    the one neighbour); [child][parent]."""
+    if k == 1:
+        return [[1.0]]
+    rows = [[0.0] * k for _ in range(k)]
+    for col in range(k):
+        rows[col][col] = p
+        neighbours = [j for j in (col - 1, col + 1) if 0 <= j < k]
+        for j in neighbours:
+            rows[j][col] += (1.0 - p) / len(neighbours)
+    return rows
+
+
+# the tables written as a call, each of one parent whose value it keeps with probability p
+CPT_CALLS = {"confusion": _confusion, "near": _near}
+
+
+def _cpt_call(report: Report, cpt: A.CptCall, node: str, states: NodeDomain, parents: Parents) -> Cpt | None:
+    make = CPT_CALLS.get(cpt.func)
+    if make is None:
+        report.error(cpt.span, f"unknown table '{cpt.func}'", suggest(cpt.func, list(CPT_CALLS)) or
+                     "use confusion(p) or near(p)", code="cpt-shape")
+        return None
+    k = states.size
+    if len(parents) != 1 or parents[0][1].size != k:
+        report.error(cpt.span, f"{cpt.func}(p) needs one parent with the same number of states as '{node}'",
                      code="cpt-shape")
         return None
-    if len(parents) != 1 or len(parents[0][1]) != k:
-        report.error(cpt.span, f"confusion(p) needs one parent with the same number of states as '{node}'",
-                     code="cpt-shape")
+    pname, pstates = parents[0]
+    numbers = isinstance(states, D.RangeDomain) and isinstance(pstates, D.RangeDomain)
+    if numbers and list(D.iter_values(states)) != list(D.iter_values(pstates)):
+        report.error(cpt.span, f"{cpt.func}(p) keeps the parent's value: '{node}' ({_states(states)}) and its "
+                     f"parent '{pname}' ({_states(pstates)}) need the same numbers", code="cpt-shape")
         return None
     p = cpt.arg
     if not 0.0 <= p <= 1.0:
         report.error(cpt.span, f"the probability {p} must lie in [0, 1]", code="probability")
         return None
-    off = (1.0 - p) / (k - 1) if k > 1 else 0.0
-    return tuple(tuple(p if r == col else off for col in range(k)) for r in range(k))
+    return tuple(tuple(row) for row in make(k, p))
 
 
-def _cpt_table(report: Report, cpt: A.CptTable, node: str, k: int, parents: Parents) -> Cpt | None:
-    """A table: one row per parent combination."""
+def _cpt_table(report: Report, cpt: A.CptTable, node: str, states: NodeDomain, parents: Parents) -> Cpt | None:
+    """A table: one row per parent combination, keyed by the parents' names or numbers."""
     if not parents:
         report.error(cpt.span, f"node '{node}' has no parents: give its distribution as [p1, p2, …]",
                      code="cpt-shape")
         return None
-    columns: dict[tuple[Any, ...], tuple[float, ...]] = {}
+    columns: dict[tuple[int, ...], tuple[float, ...]] = {}
     for row in cpt.rows:
-        if not _cpt_row(report, row, node, k, parents, columns):
+        key = _cpt_row(report, row, node, states.size, parents, columns)
+        if key is None:
             return None
-        columns[row.parents] = row.values
-    combos = list(product(*(s for _, s in parents)))
+        columns[key] = row.values
+    combos = list(product(*(range(d.size) for _, d in parents)))
     missing = [combo for combo in combos if combo not in columns]
     if missing:
         more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
-        report.error(cpt.span, f"the table of '{node}' has no row for {_listed(missing[0])}{more}", code="cpt-shape")
+        report.error(cpt.span, f"the table of '{node}' has no row for {_combo(missing[0], parents)}{more}",
+                     code="cpt-shape")
         return None
-    return tuple(tuple(columns[combo][r] for combo in combos) for r in range(k))
+    return tuple(tuple(columns[combo][r] for combo in combos) for r in range(states.size))
 
 
 def _cpt_row(report: Report, row: A.CptRow, node: str, k: int, parents: Parents,
-             columns: dict[tuple[Any, ...], tuple[float, ...]]) -> bool:
-    """Whether a row of a table is right (reported if not)."""
+             columns: dict[tuple[int, ...], tuple[float, ...]]) -> tuple[int, ...] | None:
+    """A row's key, the index of each parent's value, when the row is right (reported if not)."""
     if len(row.parents) != len(parents):
         report.error(row.span, f"a row of '{node}' names {len(row.parents)} parent value(s); '{node}' has "
                      f"{len(parents)} parent(s)", code="cpt-shape")
-        return False
+        return None
+    key = []
     for value, (pname, pstates) in zip(row.parents, parents):
-        if value not in pstates:
-            report.error(row.span, f"'{value}' is not a state of parent '{pname}'", suggest(str(value), pstates),
-                         code="unknown-value")
-            return False
-    if row.parents in columns:
-        report.error(row.span, f"a second row for {_listed(row.parents)}", code="duplicate")
-        return False
-    return _probabilities(report, row.span, row.values, k, node, f"the row for {_listed(row.parents)}")
+        if not pstates.contains(value):
+            _not_a_parent_state(report, row.span, value, pname, pstates)
+            return None
+        key.append(pstates.index(value))
+    if tuple(key) in columns:  # `4` and `4.0` are one row
+        report.error(row.span, f"a second row for {_combo(tuple(key), parents)}", code="duplicate")
+        return None
+    if not _probabilities(report, row.span, row.values, k, node, f"the row for {_combo(tuple(key), parents)}"):
+        return None
+    return tuple(key)
 
 
-def _listed(values: tuple[Any, ...]) -> str:
-    return ", ".join(str(v) for v in values)
+def _not_a_parent_state(report: Report, span: Span, value: str | float, pname: str, pstates: NodeDomain) -> None:
+    if isinstance(value, str) and isinstance(pstates, D.EnumDomain):
+        report.error(span, f"'{value}' is not a state of parent '{pname}'", suggest(value, list(pstates.values)),
+                     code="unknown-value")
+        return
+    kind = "numbers" if isinstance(pstates, D.RangeDomain) else "names"
+    report.error(span, f"{_value(value)} is not a state of parent '{pname}': its states are the {kind} "
+                 f"{_states(pstates)}", code="unknown-value")
+
+
+def _value(v: str | float) -> str:
+    """A state as a message quotes it: a name in quotes, a number as written."""
+    if isinstance(v, str):
+        return f"'{v}'"
+    from rdsl.syntax.format import signed
+
+    return signed(v)
+
+
+def _combo(key: tuple[int, ...], parents: Parents) -> str:
+    """The parents' values of a row's key, as a row names them."""
+    return ", ".join(str(v) if isinstance(v, str) else _value(v) for v in (d.value(i) for i, (_, d) in
+                                                                              zip(key, parents)))
+
+
+def _states(d: NodeDomain) -> str:
+    """A node's states for a message: a range's bounds (and step), or its first names."""
+    if isinstance(d, D.RangeDomain):
+        return f"{_value(d.low)} .. {_value(d.high)}" + (f" step {_value(d.step)}" if d.step != 1 else "")
+    return ", ".join(d.values[:6]) + (", …" if d.size > 6 else "")
 
 
 _CPTS: dict[type, Any] = {A.CptUniform: _cpt_uniform, A.CptVector: _cpt_vector, A.CptCall: _cpt_call,
@@ -416,16 +490,17 @@ def _against(report: Report, stmts: StmtChecker, clause: ObserveClause, e: A.Exp
     dom = stmts.domain_of(against) if isinstance(against, (I.Var, I.FieldValue)) else None
     if against == I.INVALID:
         return spec
-    if not isinstance(dom, D.EnumDomain):
-        report.error(e.span, "'against' takes a variable or predicate field over an enumeration, whose value the "
-                     f"recognition speaks against; '{_text(e)}' is not one", code="belief")
+    if not isinstance(dom, (D.EnumDomain, D.RangeDomain)):
+        report.error(e.span, "'against' takes a variable or predicate field over an enumeration or a range, whose "
+                     f"value the recognition speaks against; '{_text(e)}' is not one", code="belief")
         return spec
-    missing = [v for v in dom.values if v not in clause.states]
+    values, states = list(D.iter_values(dom)), clause.states
+    missing = [v for v in values if not states.contains(v)]
     if missing:
-        report.error(e.span, f"'{_text(e)}' can be '{missing[0]}', which is not a state of node '{clause.decl.node}'",
-                     code="unknown-value")
+        report.error(e.span, f"'{_text(e)}' can be {_value(missing[0])}, which is not a state of node "
+                     f"'{clause.decl.node}' ({_states(states)})", code="unknown-value")
         return spec
-    return replace(spec, against=against, against_states=tuple(clause.states.index(v) for v in dom.values))
+    return replace(spec, against=against, against_states=tuple(states.index(v) for v in values))
 
 
 def _text(e: A.Expr) -> str:
