@@ -498,3 +498,22 @@ reward {
     assert "    on system Go() -1\n    // the cost of a turn\n    turn -1\n" in out
     assert parse_text(out).items == parse_text(src).items
     assert fmt(out) == out
+
+
+def test_cpt_rows_keyed_by_numbers_round_trip():
+    """A row's key is a name or a number of a range (negative, decimal, beside a name); near(p) is a call."""
+    text = ("belief b: N[..1] {\n"
+            "    node X: N = uniform\n"
+            "    node Y: N given X = near(0.7)\n"
+            "    node Z: {lo, hi} given X, M = {\n"
+            "        -1,  lo: 1 0\n"
+            "        0.5 ,hi: 0.25 0.75\n"
+            "        2,hi  :0 1\n"
+            "    }\n"
+            "}\n")
+    out = fmt(text)
+    assert "        -1, lo:  1 0\n        0.5, hi: 0.25 0.75\n        2, hi:   0 1\n" in out
+    assert "near(0.7)" in out and fmt(out) == out
+    rows = parse_text(out, "<test>").items[0].nodes[2].cpt.rows
+    assert [r.parents for r in rows] == [(-1, "lo"), (0.5, "hi"), (2, "hi")]
+    assert [type(k) for k in rows[0].parents] == [int, str]
