@@ -296,14 +296,16 @@ def bench_growth(quick: bool) -> None:
             path = variant(length, Path(d))
             experiment(path, "compiled", None, "--dialogues", "10", "--seeds", "1", "--window", "10")  # compile
             wall, turns, _ = experiment(path, "compiled")
-            print(f"   sequences up to {length}: {wall:6.1f} s, {turns:>12,} turns, {wall / turns * 1e6:.3f} µs per turn")
+            print(f"   sequences up to {length}: {wall:6.1f} s, {turns:>12,} turns, "
+                  f"{wall / turns * 1e6:.3f} µs per turn")
     print("   linear growth shows as a flat cost per turn: the turn's work grows with the sequence, not with the run")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="fewer repeats, no 100,000-dialogue runs")
-    ap.add_argument("--skip-interp-experiment", action="store_true", help="skip the interpreter's 1.5-minute experiment")
+    ap.add_argument("--skip-interp-experiment", action="store_true",
+                    help="skip the interpreter's 1.5-minute experiment")
     args = ap.parse_args()
     print(load())
     bench_train(10_000)

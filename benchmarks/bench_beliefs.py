@@ -121,7 +121,8 @@ def main() -> None:
     ]
     rows = [(label, bench(spec, q, args.repeat, args.seed)) for label, spec, q in cases]
 
-    header = ("network", "evidence", "pgmpy VE fresh µs", "pgmpy VE reused µs", "rdsl µs", "speed-up", "einsum steps", "compile µs")
+    header = ("network", "evidence", "pgmpy VE fresh µs", "pgmpy VE reused µs", "rdsl µs", "speed-up", "einsum steps",
+              "compile µs")
     table = [
         (
             label,
@@ -139,7 +140,7 @@ def main() -> None:
         from rich.console import Console
         from rich.table import Table
 
-        t = Table(title="Posterior of one Move node per belief update (best of %d; agree to 1e-9)" % args.repeat)
+        t = Table(title=f"Posterior of one Move node per belief update (best of {args.repeat:d}; agree to 1e-9)")
         for h in header:
             t.add_column(h, justify="left" if h == "network" else "right")
         for row in table:
@@ -188,7 +189,8 @@ def tracker_vs_pgmpy(repeat: int, seed: int) -> None:
             for s_, ch, act, conf in obs:
                 if s_ == slot:
                     node, value = routes[ch][act]
-                    vev.append(TabularCPD(node, 5, virtual_evidence(5, value, conf).reshape(-1, 1), state_names={node: states}))
+                    vev.append(TabularCPD(node, 5, virtual_evidence(5, value, conf).reshape(-1, 1),
+                                          state_names={node: states}))
             out.append(ve.query(["Move"], virtual_evidence=vev, show_progress=False).values)
         return out
 

@@ -102,7 +102,8 @@ def main() -> None:
             checkpoint = (folder / f"run-{backend}" / "checkpoint.npz").exists()
             print(f"{backend:9} one dialogue at the limits: {turns} turns, up to {statements:,} statements, "
                   f"{seconds:.2f} s")
-            print(f"{'':9} SIGTERM took effect in {wait:.2f} s (exit {code}, checkpoint {'written' if checkpoint else 'MISSING'})"
+            print(f"{'':9} SIGTERM took effect in {wait:.2f} s "
+                  f"(exit {code}, checkpoint {'written' if checkpoint else 'MISSING'})"
                   f"; ratio to one dialogue {wait / seconds:.2f}")
 
 

@@ -115,10 +115,12 @@ def main() -> int:
             wall, lat, ends = run_load(server.url, sessions, dialogues, limit=120.0)
             cpu_server, cpu_clients = server_cpu(server) - cpu_server, time.process_time() - cpu_clients
             all_ends.update(ends)
-            print(f"{sessions:>4} concurrent sessions: {len(lat):,} turns in {wall:.1f} s = {len(lat) / wall:,.0f} turns/s; "
+            print(f"{sessions:>4} concurrent sessions: {len(lat):,} turns in {wall:.1f} s = "
+                  f"{len(lat) / wall:,.0f} turns/s; "
                   f"latency p50 {1000 * percentile(lat, 0.5):.2f} ms, p99 {1000 * percentile(lat, 0.99):.2f} ms"
                   + ("   (targets at 10: >= 1,000 turns/s, p99 <= 10 ms)" if sessions == 10 else ""))
-            print(f"      CPU per turn: server {1e6 * cpu_server / len(lat):,.0f} µs, clients {1e6 * cpu_clients / len(lat):,.0f} µs "
+            print(f"      CPU per turn: server {1e6 * cpu_server / len(lat):,.0f} µs, "
+                  f"clients {1e6 * cpu_clients / len(lat):,.0f} µs "
                   f"(both on these {os.cpu_count()} cores)")
         # Saturated, a closed loop of N clients waits N / throughput on average (Little's law): at 10
         # sessions and 1,000 turns/s that is 10 ms, so p99 <= 10 ms cannot hold there. The latency a
@@ -135,7 +137,8 @@ def main() -> int:
         session = Session.resume(log_dir / f"{name}.jsonl", game)
         bad += session.current().state != state
         session.close()
-    print(f"replayed {len(all_ends)} session logs: {len(all_ends) - bad} reach the states their clients saw, {bad} do not")
+    print(f"replayed {len(all_ends)} session logs: {len(all_ends) - bad} reach the states their clients saw, "
+          f"{bad} do not")
     return 1 if bad else 0
 
 

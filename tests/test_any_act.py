@@ -50,7 +50,8 @@ def test_rules_responses_and_rewards_with_underscore_at_run_time():
 
 def test_a_response_after_one_that_answers_everything_is_reported():
     text = FIXTURE.read_text(encoding="utf-8").replace(
-        "    respond Stop() { say No() }\n", "").replace("    }\n}\n\nchannel", "    }\n    respond Stop() { say No() }\n}\n\nchannel")
+        "    respond Stop() { say No() }\n", "").replace(
+        "    }\n}\n\nchannel", "    }\n    respond Stop() { say No() }\n}\n\nchannel")
     g, warnings, _ = compile_file(FIXTURE, text=text)
     assert any("this response never runs" in w.message for w in warnings)
     assert not any("never runs" in w.message for w in compile_file(FIXTURE)[1])

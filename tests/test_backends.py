@@ -176,7 +176,8 @@ def test_no_form_holds_says_the_state_on_both_backends(tmp_path):
 
 def test_contradictory_evidence_names_the_slot_on_both_backends(tmp_path):
     text = (ROOT / "tests" / "games" / "wide.rdl").read_text().replace("error 0.3", "error 0").replace(
-        "Beta(5, 2) right, Beta(2, 5) wrong", "Fixed(1) right, Fixed(1) wrong").replace("confusion(0.8)", "confusion(1.0)")
+        "Beta(5, 2) right, Beta(2, 5) wrong", "Fixed(1) right, Fixed(1) wrong").replace(
+        "confusion(0.8)", "confusion(1.0)")
     path = tmp_path / "contradiction.rdl"
     path.write_text(text)
     messages = _messages(_game(path))

@@ -158,7 +158,8 @@ def test_arm_estimate_and_score_follow_the_posteriors():
     best = [int(np.argmax(p)) for p in posts]
     expected = tuple(states[b] for b in best if states[b] != "Nothing")
     assert tracker.estimate() == expected
-    assert tracker.score() == pytest.approx(math.prod(float(p[b]) for p, b in zip(posts, best) if states[b] != "Nothing"), abs=1e-12)
+    assert tracker.score() == pytest.approx(
+        math.prod(float(p[b]) for p, b in zip(posts, best) if states[b] != "Nothing"), abs=1e-12)
 
 
 def test_star_shortcut_equals_the_general_network_path():
@@ -408,7 +409,8 @@ def test_contradictory_evidence_is_a_game_runtime_error_that_names_the_slot():
     # the wide game with certain recognition: confusion(1.0) and confidence 1, so two
     # different answers in slot 1 rule out every state
     text = (GAMES / "wide.rdl").read_text(encoding="utf-8").replace("error 0.3", "error 0").replace(
-        "Beta(5, 2) right, Beta(2, 5) wrong", "Fixed(1) right, Fixed(1) wrong").replace("confusion(0.8)", "confusion(1.0)")
+        "Beta(5, 2) right, Beta(2, 5) wrong", "Fixed(1) right, Fixed(1) wrong").replace(
+        "confusion(0.8)", "confusion(1.0)")
     g = game_from_text("contradiction", text)
     env = DialogueEnv(g)
     env.reset(0)
@@ -454,8 +456,10 @@ def test_contradictory_evidence_on_a_chained_belief_is_a_game_runtime_error():
     from runtime_helpers import GAMES, game_from_text
 
     text = (GAMES / "chained.rdl").read_text(encoding="utf-8").replace(
-        "        say Say(red)\n        say Say(blue)\n        say Say(green)\n", "        say Say(draw(Colour))\n").replace(
-        "    error 0.2\n    confidence Beta(5, 2) right, Beta(2, 5) wrong", "    error 0\n    confidence Fixed(1) right, Fixed(1) wrong").replace(
+        "        say Say(red)\n        say Say(blue)\n        say Say(green)\n",
+        "        say Say(draw(Colour))\n").replace(
+        "    error 0.2\n    confidence Beta(5, 2) right, Beta(2, 5) wrong",
+        "    error 0\n    confidence Fixed(1) right, Fixed(1) wrong").replace(
         "confusion(0.8)", "confusion(1.0)")
     g = game_from_text("chained", text)
     env = DialogueEnv(g, channels="voice")

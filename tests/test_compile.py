@@ -74,7 +74,8 @@ def test_arm_act_labels_match_table_1(arm):
     for label in ("Silence()", "Confirm(ContinuePlaying)", "Move(LeftArmDown)", "Provide(YourTurn)"):
         assert label in arm.user_acts, label
     # `Move(m: Movement)` expands to one act per movement, on both sides
-    assert [a for a in arm.system_acts if a.startswith("Move(")] == [f"Move({m})" for m in MOVEMENTS] + ["Move(NodYes)", "Move(NodNo)"]
+    assert [a for a in arm.system_acts if a.startswith("Move(")] == [f"Move({m})" for m in MOVEMENTS] + [
+        "Move(NodYes)", "Move(NodNo)"]
     assert [a for a in arm.user_acts if a.startswith("Move(")] == [f"Move({m})" for m in MOVEMENTS]
     assert "Silence()" not in arm.system_acts and "Express(Failure)" not in arm.user_acts
 
@@ -266,7 +267,8 @@ def test_save_load_round_trip(path, tmp_path):
     loaded = CompiledGame.load(tmp_path)
     assert loaded == game
     assert loaded.form_names == game.form_names and loaded.system_acts == game.system_acts
-    assert (loaded.relational_states, loaded.propositional_states) == (game.relational_states, game.propositional_states)
+    assert loaded.relational_states == game.relational_states
+    assert loaded.propositional_states == game.propositional_states
     assert loaded.mask.dtype == np.bool_ and np.array_equal(loaded.mask, game.mask)
     with np.load(tmp_path / "game.npz", allow_pickle=False) as z:
         for key in z.files:
@@ -455,7 +457,8 @@ def test_cli_compile_out_dir_writes_files_and_report(arm, tmp_path):
     assert forms["l13"][0] == "218,450"
     assert set(forms["l18"][1].split(", ")) == {f"Move({m})" for m in MOVEMENTS}
     for node in ("Move", "Speech", "Gesture"):
-        assert re.search(rf"^\| `{node}` \| Nothing, LeftArmUp, LeftArmDown, RightArmUp, RightArmDown \|", report, re.M), node
+        row = rf"^\| `{node}` \| Nothing, LeftArmUp, LeftArmDown, RightArmUp, RightArmDown \|"
+        assert re.search(row, report, re.M), node
     assert "`heard`" in report
     assert "873,823" in report and "40,264,704,000" in report
 
@@ -500,8 +503,9 @@ def test_l10_is_covered_by_l11_to_l13(arm):
     rng = np.random.default_rng(1)
     sizes = [f.domain.size for f in arm.model.fields]
     base = assignment(arm, Gestures__status="filled", Turn="user", PlayGame="ready", GameInstructions="provided")
-    free = [i for i, f in enumerate(arm.model.fields) if f.label in ("Gestures.sequence", "Gestures.score", "LastGesture",
-                                                                    "MatchedSequence", "NewGesture", "TimeOut")]
+    free = [i for i, f in enumerate(arm.model.fields)
+            if f.label in ("Gestures.sequence", "Gestures.score", "LastGesture", "MatchedSequence", "NewGesture",
+                           "TimeOut")]
     for _ in range(200):
         a = list(base)
         for i in free:
@@ -573,7 +577,8 @@ def test_no_pickle_eval_or_exec_in_the_sources():
             # `pickle` may appear only to say there is none, or as allow_pickle=False
             for m in re.finditer(r"pickle", line):
                 context = line[max(0, m.start() - 12):m.end() + 6]
-                if not re.search(r"allow_pickle=False|no pickle|is a pickle|not a pickle|nothing a user receives is a pickle", line):
+                if not re.search(r"allow_pickle=False|no pickle|is a pickle|not a pickle"
+                                 r"|nothing a user receives is a pickle", line):
                     hits.append(f"{path.relative_to(ROOT)}:{n}: {context}")
     assert not hits, "\n".join(hits)
 

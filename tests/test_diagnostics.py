@@ -59,7 +59,8 @@ def run(path: Path, **kw) -> list[Diagnostic]:
 
 
 def show(diags: list[Diagnostic]) -> str:
-    return "\n".join(f"  {d.span.file}:{d.span.line}:{d.span.column}: {d.severity}: {d.message}" for d in diags) or "  (none)"
+    return ("\n".join(f"  {d.span.file}:{d.span.line}:{d.span.column}: {d.severity}: {d.message}" for d in diags)
+            or "  (none)")
 
 
 def test_there_are_enough_fixtures():

@@ -26,7 +26,8 @@ from runtime_helpers import (
 
 
 def confirm_state(g, colour: str, asked: int) -> int:
-    return g.space.encode(form(g, "confirm"), [value_index(g, "Answer.colour", colour), value_index(g, "Answer.asked", asked)])
+    return g.space.encode(form(g, "confirm"),
+                          [value_index(g, "Answer.colour", colour), value_index(g, "Answer.asked", asked)])
 
 
 # --------------------------------------------------------------------------- det: every transition predictable
@@ -60,7 +61,8 @@ def test_deterministic_dialogue_every_transition_field_and_reward():
     assert [g.system_acts[a] for a in env.allowed()] == ["Retry()", "Confirm()"]
     rec = env.history[-1]
     assert rec.said == [say_green] and rec.perceived == [say_green]
-    assert [(r.channel, r.said, r.heard, r.confidence, r.position) for r in rec.recognitions] == [(0, say_green, say_green, 0.9, 0)]
+    assert [(r.channel, r.said, r.heard, r.confidence, r.position) for r in rec.recognitions] == [
+        (0, say_green, say_green, 0.9, 0)]
     assert rec.reward == -1.0 and rec.act == sys_act(g, "Ask()") and rec.form == form(g, "ask")
 
     # Retry: turn reward -1 and act reward -2; the user says nothing, so silence is perceived
@@ -384,7 +386,8 @@ def test_channel_subsets_change_beliefs_not_perception():
         env.reset(99)
         for label in plan:
             env.step(sys_act(g, label))
-        runs[spec_name] = ([(r.said, r.recognitions, r.perceived) for r in env.history], env.trackers["heard"].posteriors())
+        runs[spec_name] = ([(r.said, r.recognitions, r.perceived) for r in env.history],
+                           env.trackers["heard"].posteriors())
     # the same perception whatever the beliefs use
     assert runs["joint"][0] == runs["voice"][0] == runs["hand"][0]
     history = runs["joint"][0]

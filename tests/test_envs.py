@@ -90,7 +90,8 @@ def test_the_first_episode_is_the_core_envs_for_the_same_seed():
         act = int(rng.choice(np.flatnonzero(info["action_mask"])))
         obs, reward, terminated, truncated, info = env.step(act)
         state, core_reward, done = core.step(act)
-        assert (int(obs["state"]), reward, terminated or truncated, truncated) == (state, core_reward, done, core.truncated)
+        assert (int(obs["state"]), reward, terminated or truncated, truncated) == (
+            state, core_reward, done, core.truncated)
         if done:
             break
 

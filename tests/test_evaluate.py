@@ -95,7 +95,8 @@ def test_goal_rate_counts_dialogues_that_reached_the_goal(policies, capsys):
     # in 2 it can: instructions, silence (a time-out), "maybe another time"; a rate's interval stays in [0, 1]
     doc = evaluate_json(capsys, ARM, "--random", "--dialogues", 30, "--seeds", 2, "--max-turns", 2)
     res = doc["cells"][0]["results"]["random"]
-    assert 0.0 < res["goal_rate"]["mean"] < 1.0 and 0.0 <= res["goal_rate"]["ci95"][0] <= res["goal_rate"]["ci95"][1] <= 1.0
+    assert 0.0 < res["goal_rate"]["mean"] < 1.0
+    assert 0.0 <= res["goal_rate"]["ci95"][0] <= res["goal_rate"]["ci95"][1] <= 1.0
     # the quiz's random policy reaches its goal in most dialogues of 20 turns
     doc = evaluate_json(capsys, QUIZ, "--random", "--dialogues", 100, "--seeds", 2)
     assert doc["cells"][0]["results"]["random"]["goal_rate"]["mean"] > 0.5
@@ -178,7 +179,8 @@ def test_a_value_that_makes_the_game_wrong_names_the_line(capsys):
 def test_a_policy_of_another_game_is_refused_with_its_file(policies, capsys):
     code, err = usage_error(capsys, QUIZ, "--policy", policies["joint"])
     assert code == 1 and str(policies["joint"]) in err and "another game" in err
-    code, err = usage_error(capsys, ARM, "--policy", "x=" + str(policies["joint"]), "--policy", f"x={policies['gesture']}")
+    code, err = usage_error(capsys, ARM, "--policy", "x=" + str(policies["joint"]),
+                            "--policy", f"x={policies['gesture']}")
     assert code == 2 and "labelled 'x'" in err
 
 

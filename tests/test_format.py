@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import difflib
+import itertools
 import random
 import subprocess
 import sys
@@ -113,7 +114,7 @@ def _vary(seed: int) -> str:
     """The arm game with random whitespace (and spellings of ∧ ∨) between its tokens; comments stay put."""
     rng = random.Random(seed)
     out = [ARM_TEXT[: ARM_TOKENS[0].start_pos]]
-    for a, b in zip(ARM_TOKENS, ARM_TOKENS[1:]):
+    for a, b in itertools.pairwise(ARM_TOKENS):
         word = str(a)
         out.append(rng.choice(_SWAPS[word]) if word in _SWAPS and a.type in ("AND", "OR") else word)
         gap = ARM_TEXT[a.end_pos: b.start_pos]
@@ -149,7 +150,8 @@ _leaf = st.one_of(
 def _compound(children):
     two = st.tuples(children, children)
     return st.one_of(
-        st.tuples(st.sampled_from(["or", "and", "==", "!=", "<", "<=", ">", ">=", "in", "not in", "+", "-", "*", "/", "%"]),
+        st.tuples(st.sampled_from(["or", "and", "==", "!=", "<", "<=", ">", ">=", "in", "not in",
+                                   "+", "-", "*", "/", "%"]),
                   children, children).map(lambda t: A.Binary(*t)),
         st.tuples(st.sampled_from(["not", "-"]), children).map(lambda t: A.Unary(*t)),
         st.tuples(children, children, children).map(lambda t: A.IfExpr(*t)),

@@ -112,7 +112,8 @@ def mutant(draw, base: list[str] | None = None) -> str:
             lines[i] = line[:a] + line[a + draw(st.integers(1, 8)):]
         elif op == "insert chars":
             a = draw(st.integers(0, len(line)))
-            lines[i] = line[:a] + draw(st.text(alphabet=st.sampled_from(GAME), min_size=1, max_size=4) | st.text(min_size=1, max_size=2)) + line[a:]
+            chars = st.text(alphabet=st.sampled_from(GAME), min_size=1, max_size=4) | st.text(min_size=1, max_size=2)
+            lines[i] = line[:a] + draw(chars) + line[a:]
         else:
             spans = [m.span() for m in TOKEN.finditer(line)]
             if not spans:
@@ -152,7 +153,8 @@ def _with(old: str, new: str) -> str:
 PATHOLOGICAL = {
     "form nested 5000 deep": _with("l01 := GameInstructions(unprovided)",
                                    "l01 := " + "(" * 5000 + "GameInstructions(unprovided)" + ")" * 5000),
-    "form nested 5000 deep, unclosed": _with("l01 := GameInstructions(unprovided)", "l01 := " + "(" * 5000 + "GameInstructions(unprovided)"),
+    "form nested 5000 deep, unclosed": _with("l01 := GameInstructions(unprovided)",
+                                             "l01 := " + "(" * 5000 + "GameInstructions(unprovided)"),
     "number in a form": GAME + "\nx := ((((1))))\n",
     "expression nested 5000 deep": GAME + "\non turn { points := " + "(" * 5000 + "1" + ")" * 5000 + " }\n",
     "5000 minus signs": GAME + "\non turn { points := " + "-" * 5000 + "1 }\n",
@@ -172,8 +174,10 @@ PATHOLOGICAL = {
     "a 99-digit sequence length": GAME + "\ndomain Huge = Movement[..1" + "0" * 98 + "]\n",
     "a 99-digit coherence": _with("coherence 0.9", "coherence 1" + "0" * 98 + ".0"),
     "a 99-digit initial value": GAME + "\nvar huge: Points = 1" + "0" * 98 + "\n",
-    "a 99-digit constant product": GAME + "\nconst a = 1" + "0" * 98 + ".0 * 1" + "0" * 98 + ".0 * 1" + "0" * 98 + ".0 * 1" + "0" * 98 + ".0\n",
-    "an overflowing constant": GAME + "\nconst a = 1" + "0" * 98 + " * 1" + "0" * 98 + "\nconst b = a * a * a * a / 3.0\n",
+    "a 99-digit constant product": GAME + "\nconst a = 1" + "0" * 98 + ".0 * 1" + "0" * 98 + ".0 * 1" + "0" * 98
+                                   + ".0 * 1" + "0" * 98 + ".0\n",
+    "an overflowing constant": GAME + "\nconst a = 1" + "0" * 98 + " * 1" + "0" * 98
+                               + "\nconst b = a * a * a * a / 3.0\n",
     "constant plus zero": GAME + "\nconst zero = 0\nconst one = 1 + zero\n",
     "division by zero": GAME + "\nconst z = 1 / 0\n",
     "a tiny step": GAME + "\ndomain Fine = 0 .. 1 step 0." + "0" * 98 + "1\n",

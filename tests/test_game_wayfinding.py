@@ -98,11 +98,15 @@ PER_ACT_ITEMS = """\
     on system Request(Time) if Destination.status == filled and heard_place != goal_place then wrong else 0
     on system Request(Mode) if Time.status == filled and heard_hour != goal_hour then wrong else 0
     on system Provide(Route) if Mode.status == filled and heard_access != goal_access then wrong else 0
-    on user Confirm(Yes) if (Destination.status == confirming or Destination.status == implied) and heard_place != goal_place then wrong else 0
-    on user Confirm(Yes) if (Time.status == confirming or Time.status == implied) and heard_hour != goal_hour then wrong else 0
+    on user Confirm(Yes) if (Destination.status == confirming or Destination.status == implied)
+        and heard_place != goal_place then wrong else 0
+    on user Confirm(Yes) if (Time.status == confirming or Time.status == implied) and heard_hour != goal_hour
+        then wrong else 0
     on user Confirm(Yes) if Mode.status == confirming and heard_access != goal_access then wrong else 0
-    on user InformTime(_) | InformMode(_) | Silence() if Destination.status == implied and heard_place != goal_place then wrong else 0
-    on user InformDestination(_) | InformMode(_) | Silence() if Time.status == implied and heard_hour != goal_hour then wrong else 0
+    on user InformTime(_) | InformMode(_) | Silence() if Destination.status == implied and heard_place != goal_place
+        then wrong else 0
+    on user InformDestination(_) | InformMode(_) | Silence() if Time.status == implied and heard_hour != goal_hour
+        then wrong else 0
 """
 
 

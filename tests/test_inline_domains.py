@@ -15,7 +15,8 @@ from rdsl.syntax.format import format_text
 
 GAME = Path(__file__).parent / "games" / "one_eye.rdl"
 NAMED = GAME.read_text()
-INLINE = NAMED.replace("    node True: Obs = [0.1, 0.5, 0.3, 0.1]", "    node True: {none, red, green, blue} = [0.1, 0.5, 0.3, 0.1]") \
+INLINE = NAMED.replace("    node True: Obs = [0.1, 0.5, 0.3, 0.1]",
+                      "    node True: {none, red, green, blue} = [0.1, 0.5, 0.3, 0.1]") \
               .replace("belief heard: Colours {", "belief heard: Colour[..2] {")
 
 

@@ -43,10 +43,12 @@ def uninterrupted(tmp_path_factory):
         r = subprocess.run(rdsl("train", GAME, *args(backend), "--out", out, "--json"), capture_output=True, text=True)
         assert r.returncode == 0, r.stderr
         before = os.times()
-        r = subprocess.run(rdsl("train", GAME, "--dialogues", "1", "--backend", backend), capture_output=True, text=True)
+        r = subprocess.run(rdsl("train", GAME, "--dialogues", "1", "--backend", backend), capture_output=True,
+                           text=True)
         assert r.returncode == 0, r.stderr
         after = os.times()
-        runs[backend] = out, (after.children_user - before.children_user) + (after.children_system - before.children_system)
+        runs[backend] = out, ((after.children_user - before.children_user)
+                              + (after.children_system - before.children_system))
     return runs
 
 
@@ -86,7 +88,8 @@ def test_resume_refuses_another_games_checkpoint(tmp_path, uninterrupted):
     from rdsl.runtime.train import save_checkpoint, train
 
     game, _, _ = compile_file(ROOT / "games" / "quiz.rdl")
-    stopped = train(game, Settings.from_game(game, dialogues=50), seed=0, should_stop=iter([False] * 5 + [True]).__next__)
+    stopped = train(game, Settings.from_game(game, dialogues=50), seed=0,
+                    should_stop=iter([False] * 5 + [True]).__next__)
     save_checkpoint(tmp_path / "checkpoint.npz", game, stopped)
     r = subprocess.run(rdsl("train", GAME, "--resume", tmp_path), capture_output=True, text=True)
     assert r.returncode == 1

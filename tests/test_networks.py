@@ -190,7 +190,8 @@ def test_posterior_against_brute_force_joint():
 
 def test_factors_and_topological_order():
     spec = NetworkSpec("t", (
-        NodeSpec("C", ("c0", "c1"), ("A", "B"), np.array([[0.1, 0.2, 0.3, 0.4, 0.5, 0.6], [0.9, 0.8, 0.7, 0.6, 0.5, 0.4]])),
+        NodeSpec("C", ("c0", "c1"), ("A", "B"),
+                 np.array([[0.1, 0.2, 0.3, 0.4, 0.5, 0.6], [0.9, 0.8, 0.7, 0.6, 0.5, 0.4]])),
         NodeSpec("B", ("b0", "b1", "b2"), ("A",), np.array([[0.2, 0.5], [0.3, 0.25], [0.5, 0.25]])),
         NodeSpec("A", ("a0", "a1"), (), np.array([[0.6], [0.4]])),
     ))

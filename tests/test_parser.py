@@ -271,7 +271,8 @@ def test_formula_semantics_match_boolean_logic():
 # ------------------------------------------------------------------ acts
 def test_act_asts():
     mod = module("acts.rdl")
-    acts = {(a.side, a.name, len(a.params), type(a.params[0]).__name__ if a.params else None): a for a in items(mod, A.ActDecl)}
+    acts = {(a.side, a.name, len(a.params), type(a.params[0]).__name__ if a.params else None): a
+            for a in items(mod, A.ActDecl)}
     place = acts[("system", "Place", 2, "ParamTyped")]
     assert place.params == (A.ParamTyped("c", A.DomainRef("Colour")), A.ParamTyped("s", A.DomainRef("Size")))
     assert place.template == "A {{ s }} {{ c }} one."
@@ -311,7 +312,8 @@ def test_allow_patterns_select_acts():
             for i, name in enumerate(game.form_names)}
     # `Show(_: Colour)` is the three colours, not Show(Nothing); `Place(red, _)` both sizes
     assert rows["t1"] == {"Greet()", "Show(red)", "Show(green)", "Show(blue)", "Place(red, small)", "Place(red, large)"}
-    assert rows["t2"] == {"Show(Nothing)", "Place(red, large)", "Place(green, large)", "Place(blue, large)", "Wait(forever)"}
+    assert rows["t2"] == {"Show(Nothing)", "Place(red, large)", "Place(green, large)", "Place(blue, large)",
+                          "Wait(forever)"}
 
 
 def test_allow_for_several_forms():
@@ -485,7 +487,8 @@ def test_reward_and_learning():
     (r,) = items(mod, A.RewardDecl)
     assert r.turn == A.Unary("-", A.Num(1))
     assert r.goal == A.Binary("+", A.Num(10), A.Name("score"))
-    assert [(a.side, [p.name for p in a.patterns]) for a in r.acts] == [("system", ["Back"]), ("system", ["Next", "Back"])]
+    assert [(a.side, [p.name for p in a.patterns]) for a in r.acts] == [("system", ["Back"]),
+                                                                        ("system", ["Next", "Back"])]
     assert r.acts[0].value == A.Unary("-", A.Num(2))
     (learning,) = items(mod, A.LearningDecl)
     eps = next(s for s in learning.settings if s.name == "epsilon")

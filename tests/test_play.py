@@ -159,7 +159,8 @@ def test_noise_passes_the_acts_through_the_channels():
     p = spawn("--noise", "--seed", "2", "--json", timeout=20)
     p.expect('"robot": "Provide\\(GameInstructions\\)"')
     p.sendline("yes")
-    p.expect(r'"said": \["Confirm\(ContinuePlaying\)"\], "perceived": \[[^]]*\], "recognitions": \[\{"channel": "speech"')
+    p.expect(r'"said": \["Confirm\(ContinuePlaying\)"\], "perceived": \[[^]]*\], '
+             r'"recognitions": \[\{"channel": "speech"')
     p.expect("you> ")
     p.sendeof()
     p.expect('"end": "eof"')

@@ -151,7 +151,8 @@ def test_usage_counts_the_last_window_and_every_turn(runs):
     with np.load(e / "policy_usage.npz", allow_pickle=False) as z:
         assert z["acts"].shape == (6, *g.mask.shape)
         runs_meta = json.loads(str(z["meta"]))["runs"]
-    assert [(r["condition"], r["seed"]) for r in runs_meta] == [(c, s) for c in ("joint", "speech", "gesture") for s in (0, 1)]
+    assert [(r["condition"], r["seed"]) for r in runs_meta] == [(c, s) for c in ("joint", "speech", "gesture")
+                                                                for s in (0, 1)]
 
 
 def test_the_same_folder_gives_the_same_page(runs, tmp_path):
@@ -281,7 +282,8 @@ def test_the_sweep_report_has_every_cell_per_condition(sweep_run):
     assert cells[i - 2: i + 3] == ["channel.speech.error", "channel.gesture.error", "beliefs from joint",
                                    "beliefs from speech", "beliefs from gesture"]
     table = cells[i + 3: i + 3 + 4 * 5]  # four cells, in grid order: speech error, then gesture error
-    by = {(r["set"]["channel.speech.error"], r["set"]["channel.gesture.error"], r["condition"]): r for r in doc["results"]}
+    by = {(r["set"]["channel.speech.error"], r["set"]["channel.gesture.error"], r["condition"]): r
+          for r in doc["results"]}
     for k, (s, g) in enumerate((("0.0", "0.1"), ("0.0", "0.4"), ("0.5", "0.1"), ("0.5", "0.4"))):
         row = table[5 * k: 5 * k + 5]
         assert row[:2] == [s, g]
@@ -301,7 +303,8 @@ def test_the_sweep_report_pairs_joint_with_each_channel_by_seed(sweep_run):
     last = {}
     for line in (d / "runs.jsonl").read_text().splitlines():
         x = json.loads(line)
-        last[(x["set"]["channel.speech.error"], x["set"]["channel.gesture.error"], x["condition"], x["seed"])] = x["last_mean"]
+        key = (x["set"]["channel.speech.error"], x["set"]["channel.gesture.error"], x["condition"], x["seed"])
+        last[key] = x["last_mean"]
     i = cells.index("joint ahead of every other")
     assert cells[i - 2: i] == ["joint − speech", "joint − gesture"]
     rows = [cells[i + 1 + 5 * k: i + 6 + 5 * k] for k in range(4)]
@@ -334,7 +337,8 @@ def test_the_sweep_heatmaps_are_the_sweeps_own(sweep_run):
              for x in doc["differences"] if x["versus"] == "gesture"}
     got = S.heatmap_grid(doc, lambda key: diffs[key]["mean"])
     (rname, rvals), (cname, cvals), panels = got
-    assert (rname, rvals, cname, cvals) == ("channel.speech.error", ["0.0", "0.5"], "channel.gesture.error", ["0.1", "0.4"])
+    assert (rname, rvals, cname, cvals) == ("channel.speech.error", ["0.0", "0.5"],
+                                            "channel.gesture.error", ["0.1", "0.4"])
     assert panels == [("", [[diffs[(s, g)]["mean"] for g in cvals] for s in rvals])]
 
 
@@ -424,7 +428,8 @@ def test_the_sweep_report_loads_in_headless_chromium(sweep_run, tmp_path):
     dom = browser(exe, tmp_path / "profile", "--virtual-time-budget=10000", "--dump-dom",
                   (d / "report.html").resolve().as_uri())
     assert dom.returncode == 0, dom.stderr[-2000:]
-    assert f'data-images-total="{doc["images"]}"' in dom.stdout and f'data-images-loaded="{doc["images"]}"' in dom.stdout
+    assert f'data-images-total="{doc["images"]}"' in dom.stdout
+    assert f'data-images-loaded="{doc["images"]}"' in dom.stdout
 
 
 @pytest.fixture(scope="module")

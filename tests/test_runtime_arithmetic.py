@@ -1,6 +1,7 @@
-"""Run-time arithmetic (issue 15, items 3 and 4): a weight that is not a constant is checked when drawn; `%` by zero, results beyond ±2**53, infinities and NaNs are
-GameRuntimeErrors at the statement that computed them, the same on both backends, never raw Python
-exceptions; `%` runs on the compiled backend as in the interpreter."""
+"""Run-time arithmetic (issue 15, items 3 and 4): a weight that is not a constant is checked when drawn;
+`%` by zero, results beyond ±2**53, infinities and NaNs are GameRuntimeErrors at the statement that computed
+them, the same on both backends, never raw Python exceptions; `%` runs on the compiled backend as in the
+interpreter."""
 
 from __future__ import annotations
 

@@ -70,7 +70,8 @@ def bad(server, name, body=None, raw=None):
     ({"heard": [{"channel": "speech", "act": "Move(Jump)", "confidence": 0.5}]}, None, 400, "unknown user act"),
     ({"heard": [{"channel": "gesture", "act": "Provide(YourTurn)", "confidence": 0.5}]}, None, 400,
      "does not carry"),
-    ({"heard": [{"channel": "speech", "act": "Provide(YourTurn)", "confidence": 2}]}, None, 400, "not a number in [0, 1]"),
+    ({"heard": [{"channel": "speech", "act": "Provide(YourTurn)", "confidence": 2}]}, None, 400,
+     "not a number in [0, 1]"),
     (None, b'{"heard": [{"channel": "speech", "act": "Provide(YourTurn)", "confidence": NaN}]}', 400,
      "the confidence nan"),
     ({"act": "Move(NodYes)"}, None, 400, "is not allowed in form l01"),
@@ -227,7 +228,8 @@ def test_simulated_dialogues_are_logged_in_the_same_format(tmp_path):
 
 # ---------------------------------------------------------------- what a review found (session 4)
 @pytest.mark.parametrize("heard, said, message", [
-    ([{"channel": "speech", "act": "Move", "args": 5, "confidence": 0.5}], None, "args is a list of the act's arguments"),
+    ([{"channel": "speech", "act": "Move", "args": 5, "confidence": 0.5}], None,
+     "args is a list of the act's arguments"),
     ([{"channel": "speech", "act": "Move", "args": True, "confidence": 0.5}], None, "args is a list"),
     ([{"channel": "speech", "act": "Move", "args": "LeftArmUp", "confidence": 0.5}], None, "args is a list"),
     ([{"channel": "speech", "act": "Move", "args": [["LeftArmUp"]], "confidence": 0.5}], None, "args is a list"),

@@ -237,7 +237,8 @@ def test_a_set_cell_is_exactly_train_on_its_variant(variants):
 
     doc = json.loads(variants[("compiled", 2)][1].stdout)
     row = doc["results"][6]  # alpha 0.5, hand error 0.7, joint
-    assert (row["combination"], row["set"], row["condition"]) == ({"alpha": 0.5}, {"channel.hand.error": "0.7"}, "joint")
+    assert (row["combination"], row["set"], row["condition"]) == ({"alpha": 0.5}, {"channel.hand.error": "0.7"},
+                                                                  "joint")
     g = compile_with(GAME, [("channel.hand.error", "0.7")])[0]
     r = train(g, replace(Settings.from_game(g, dialogues=100), alpha=0.5), seed=1, channels="joint", backend="interp")
     assert (row["seeds"][1]["first_mean"], row["seeds"][1]["last_mean"]) == r.window_means(20)
@@ -281,7 +282,8 @@ def test_ray_backend_gives_byte_identical_results(variants, tmp_path):
 
 @pytest.mark.parametrize("flags, message", [
     (["--set", "channel.hnad.error=0.1"],
-     "--set channel.hnad.error=0.1: the game has no number named 'channel.hnad.error'; did you mean 'channel.hand.error'?"),
+     "--set channel.hnad.error=0.1: the game has no number named 'channel.hnad.error'; "
+     "did you mean 'channel.hand.error'?"),
     (["--set", "channel.hand.error=0.1,x"], "--set channel.hand.error=0.1,x: 'x' is not a number"),
     (["--set", "channel.hand.error=0.1,0.10"], "--set channel.hand.error=0.1,0.10: the value 0.10 is given twice"),
     (["--set", "channel.hand.error=0.1,"], "--set channel.hand.error=0.1,: an empty value"),

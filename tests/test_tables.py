@@ -73,7 +73,8 @@ def test_a_key_field_over_another_enumeration_reads_by_value():
     """A field whose domain lists some of the keys, in another order, cannot index the table by
     its value index: the general lookup reads by value."""
     text = FIXTURE.read_text(encoding="utf-8").replace(
-        "predicate Question = Quiz", "domain Some = {Spider, Capital}\npredicate Question = Quiz\npredicate Pick = Some").replace(
+        "predicate Question = Quiz",
+        "domain Some = {Spider, Capital}\npredicate Question = Quiz\npredicate Pick = Some").replace(
         "    count := options[Question]", "    count := options[Pick]\n    Pick := Capital")
     g, _, _ = compile_file(FIXTURE, text=text)
     env = DialogueEnv(g, noise=False)
@@ -90,7 +91,8 @@ def test_a_key_field_over_another_enumeration_reads_by_value():
 
 def test_an_entry_named_like_a_variable_is_the_value_when_the_domain_has_it():
     """Entries are constants, as `const` values are: `B` is Option's B, though a variable is named B."""
-    text = FIXTURE.read_text(encoding="utf-8").replace("var rounds: 0 .. 3 = 0", "var rounds: 0 .. 3 = 0\nvar B: Option = A")
+    text = FIXTURE.read_text(encoding="utf-8").replace("var rounds: 0 .. 3 = 0",
+                                                       "var rounds: 0 .. 3 = 0\nvar B: Option = A")
     g, warnings, _ = compile_file(FIXTURE, text=text)
     key = next(i for i in parse_text(text).items if isinstance(i, A.TableDecl) and i.name == "key")
     assert [e.value.id for e in key.entries] == ["A", "B", "C"]

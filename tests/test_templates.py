@@ -15,7 +15,8 @@ from test_hostile_files import limited  # a child process under an address-space
 from rdsl.semantics import templates as T
 
 ROOT = Path(__file__).resolve().parent.parent
-PIECES = ["hello", " ", "{{ x }}", "{{y}}", "{{\tx\n}}", "{", "}", "}}", "{ {", "\n", "é✓", "\\", "'", '"', "{{ x", "x }}"]
+PIECES = ["hello", " ", "{{ x }}", "{{y}}", "{{\tx\n}}", "{", "}", "}}", "{ {", "\n", "é✓", "\\", "'", '"', "{{ x",
+          "x }}"]
 
 
 def jinja(text: str, values: dict) -> str:
@@ -46,7 +47,8 @@ def test_the_one_pass_reader_renders_as_jinja2_does():
 
 def test_names_come_out_the_same_either_way():
     assert T.template_names("a {{ x }} b {{y}}") == {"x", "y"}
-    assert T.check_template("{{ x }} and {{ z }}", ["x"]) == [("the utterance template uses the undefined name 'z'", None)]
+    assert T.check_template("{{ x }} and {{ z }}", ["x"]) == [
+        ("the utterance template uses the undefined name 'z'", None)]
     assert T.check_template("{{ x.y }}", ["x"])[0][0].startswith("the utterance template reaches into a value")
 
 
@@ -54,7 +56,8 @@ def test_a_2_mb_legal_template_checks_and_renders_within_bounds(tmp_path):
     path = tmp_path / "big.rdl"
     body = "{{ x }} " * 250_000  # 2,000,000 characters, 250,000 names
     path.write_text('game big\npredicate Done = {no, yes}\nstart := Done(no)\nfinished := Done(yes)\ngoal finished\n'
-                    f'const x = 3\nsystem Finish() "{body}"\nallow start: Finish()\non system Finish() {{ Done := yes }}\n')
+                    f'const x = 3\nsystem Finish() "{body}"\nallow start: Finish()\n'
+                    'on system Finish() { Done := yes }\n')
     for command in ("check", "simulate"):
         r = subprocess.run([sys.executable, "-m", "rdsl.cli", command, str(path)], capture_output=True, text=True,
                            timeout=120, preexec_fn=limited(1024**3), cwd=ROOT)
