@@ -26,6 +26,9 @@ numbers a --set may name (each game lists its own: rdsl compile FILE --json, "pa
   channel.NAME.error                 a channel's error rate, e.g. channel.speech.error=0.4
   channel.NAME.confidence.right      its confidence when right, e.g. channel.gesture.confidence.right=Beta(3,2)
   channel.NAME.confidence.wrong      its confidence when wrong
+  channel.NAME.miss                  its miss rate; channel.NAME.false_alarm, its false alarm rate
+  channel.NAME.confuse.N.K           target K of its N-th confuse row
+  channel.NAME.confidence.N.right    its N-th 'confidence ... when' (.wrong too)
   user.coherence                     the simulated user's coherence
   user.choose.N.K                    branch K of the user model's N-th choose
   NAME or const.NAME                 a constant

@@ -4,13 +4,18 @@ One analysis pass over the syntax tree (`parameters`) names every number a resea
 change without touching the game's structure, with the span of its literal in its file:
 
     channel.NAME.error               a channel's error rate
+    channel.NAME.miss                its miss rate
+    channel.NAME.false_alarm         its false alarm rate
+    channel.NAME.confuse.N.K         target K of its N-th `confuse` row, as written
     channel.NAME.confidence.right    the confidence distribution of its right recognitions
     channel.NAME.confidence.wrong    ... and of its wrong ones
+    channel.NAME.confidence.N.right  ... and of its N-th `confidence … when` (.wrong too)
     user.coherence                   the simulated user's coherence
     user.choose.N.K                  branch K of the N-th `choose` of the user model, as written
     const.NAME (or NAME)             a constant
 
-The first four kinds are the simulator's numbers: they change what the simulated user and its
+A rate written as an expression (`error if Room == noisy then 0.3 else 0.1`) is named, not set or
+fitted. The channel and user numbers are the simulator's numbers: they change what the simulated user and its
 channels do, never a state, an act or a rule of the robot. The structure hash (`structure_hash`)
 is the game's text with those literals left out, so a policy or a log of the same game with other
 simulator numbers is recognised as of the same game. A constant is part of the structure.
@@ -31,7 +36,7 @@ from typing import Iterable, Iterator
 from rdsl.errors import RdslUserError
 from rdsl.syntax import ast as A
 
-SIMULATOR = ("error", "confidence", "coherence", "choose")
+SIMULATOR = ("error", "miss", "false_alarm", "confuse", "confidence", "coherence", "choose")
 
 
 @dataclass(frozen=True)
@@ -72,14 +77,7 @@ def parameters(items: Iterable[A.Item], sources: dict[str, str]) -> tuple[Parame
 def _params(items: tuple[A.Item, ...], sources: dict[str, str]) -> Iterator[Parameter]:
     for item in items:
         if isinstance(item, A.ChannelDecl):
-            base = f"channel.{item.name}"
-            if item.error is not None:
-                yield Parameter(f"{base}.error", "probability", *_after_keyword(item.error_span, sources),
-                                f"the error rate of channel '{item.name}'")
-            for side, dist in (("right", item.right), ("wrong", item.wrong)):
-                if dist is not None:
-                    yield Parameter(f"{base}.confidence.{side}", "distribution", _text(dist.span, sources), dist.span,
-                                    f"the confidence of channel '{item.name}' when it is {side}")
+            yield from _channel_params(item, sources)
         elif isinstance(item, A.UserModel):
             if item.coherence is not None:
                 yield Parameter("user.coherence", "probability", *_after_keyword(item.coherence_span, sources),
@@ -95,6 +93,45 @@ def _params(items: tuple[A.Item, ...], sources: dict[str, str]) -> Iterator[Para
             literal = isinstance(v, A.Num) or (isinstance(v, A.Unary) and isinstance(v.operand, A.Num))
             yield Parameter(f"const.{item.name}", "constant", _text(v.span, sources), v.span,
                             f"the constant '{item.name}'", literal)
+
+
+def _channel_params(item: A.ChannelDecl, sources: dict[str, str]) -> Iterator[Parameter]:
+    base, name = f"channel.{item.name}", item.name
+    fa = item.false_alarm
+    for key, rate, span, what in (("error", item.error, item.error_span, "error rate"),
+                                  ("miss", item.miss, item.miss_span, "miss rate"),
+                                  ("false_alarm", None if fa is None else fa.rate, fa and fa.rate_span,
+                                   "false alarm rate")):
+        if rate is None or span is None:
+            continue
+        if isinstance(rate, (int, float)):
+            text, at = _after_keyword(span, sources) if key != "false_alarm" else (_text(span, sources), span)
+            yield Parameter(f"{base}.{key}", "probability", text, at, f"the {what} of channel '{name}'")
+        else:
+            yield Parameter(f"{base}.{key}", "probability", _text(rate.span, sources), rate.span,
+                            f"the {what} of channel '{name}' (an expression)", False)
+    for n, row in enumerate(item.confusions, 1):
+        for k, t in enumerate(row.targets, 1):
+            text, at = _after(t.act.span, t.span, sources)
+            yield Parameter(f"{base}.confuse.{n}.{k}", "probability", text, at,
+                            f"the probability that channel '{name}' hears {_text(row.act.span, sources)} as "
+                            f"{_text(t.act.span, sources)}")
+    for side, dist in (("right", item.right), ("wrong", item.wrong)):
+        if dist is not None:
+            yield Parameter(f"{base}.confidence.{side}", "distribution", _text(dist.span, sources), dist.span,
+                            f"the confidence of channel '{name}' when it is {side}")
+    for n, c in enumerate(item.confidences, 1):
+        for side, dist in (("right", c.right), ("wrong", c.wrong)):
+            yield Parameter(f"{base}.confidence.{n}.{side}", "distribution", _text(dist.span, sources), dist.span,
+                            f"the confidence of channel '{name}' when it is {side} and its 'when' {n} holds")
+
+
+def _after(first: A.Span, whole: A.Span, sources: dict[str, str]) -> tuple[str, A.Span]:
+    """The literal that follows `first` within `whole` (a confusion target's probability), and its span."""
+    tail = A.Span(whole.file, first.end_line, first.end_column, whole.end_line, whole.end_column)
+    text = _text(tail, sources)
+    skip = len(text) - len(text.lstrip())
+    return text[skip:], A.Span(whole.file, first.end_line, first.end_column + skip, whole.end_line, whole.end_column)
 
 
 def _chooses(user: A.UserModel) -> Iterator[A.Choose]:

@@ -49,7 +49,7 @@ def summary(game: CompiledGame, program=None) -> dict:
         "goal": m.forms[m.goal].name if m.goal is not None else None,
         "system_acts": list(game.system_acts),
         "user_acts": list(game.user_acts),
-        "channels": [{"name": c.name, "error": c.error, "carries": len(c.carries)} for c in m.channels],
+        "channels": [_channel(c) for c in m.channels],
         "networks": networks,
         "relational_states": space.n_states,
         "propositional_states": space.propositional,
@@ -76,7 +76,7 @@ def summary_text(info: dict) -> str:
         f"  logical forms       {c['forms']} ({'goal ' + info['goal'] if info['goal'] else 'no goal'}; {c['shadowed_forms']} never current)",
         f"  system acts         {c['system_acts']}",
         f"  user acts           {c['user_acts']}",
-        f"  channels            {', '.join(ch['name'] for ch in info['channels']) or 'none'}",
+        f"  channels            {', '.join(_channel_text(ch) for ch in info['channels']) or 'none'}",
         f"  belief networks     {', '.join(n['belief'] + ' ×' + str(n['slots']) for n in info['networks']) or 'none'}",
         f"  relational states   {info['relational_states']:,}",
         f"  propositional states {info['propositional_states']:,}",
@@ -116,3 +116,29 @@ def _work(game) -> dict:
     w, max_turns = game.work, game.program.max_turns
     return {**w.to_json(), "max_turns": max_turns, "dialogue": w.dialogue(max_turns),
             "max_turns_within_limit": w.max_turns_within(), "limits": {"turn": TURN_LIMIT, "dialogue": DIALOGUE_LIMIT}}
+
+
+def _channel(c) -> dict:
+    """A channel in the summary: its rates (None for one that depends on the state, listed in
+    `state_dependent`), how many acts it carries, and its confusion rows and false alarm acts."""
+    rates = {"error": (c.error, c.error_expr), "miss": (c.miss, c.miss_expr),
+             "false_alarm": (c.false_alarm, c.false_alarm_expr)}
+    out: dict = {"name": c.name, **{k: None if e is not None else v for k, (v, e) in rates.items()},
+                 "carries": len(c.carries)}
+    out["state_dependent"] = [k for k, (_, e) in rates.items() if e is not None] + \
+        (["confidence"] if c.confidences else [])
+    out["confusion_rows"] = len(c.confusions)
+    out["false_alarm_acts"] = len(c.false_alarms)
+    return out
+
+
+def _channel_text(ch: dict) -> str:
+    """`speech`, or `speech (misses, false alarms, 2 confusion rows; error, miss depend on the state)`."""
+    parts = [word for key, word in (("miss", "misses"), ("false_alarm", "false alarms"))
+             if ch[key] is None or ch[key] > 0]
+    if ch["confusion_rows"]:
+        parts.append(f"{ch['confusion_rows']} confusion row{'s' if ch['confusion_rows'] != 1 else ''}")
+    text = ", ".join(parts)
+    if ch["state_dependent"]:
+        text += ("; " if text else "") + f"{', '.join(ch['state_dependent']).replace('_', ' ')} depend on the state"
+    return f"{ch['name']} ({text})" if text else ch["name"]

@@ -351,21 +351,32 @@ class Player:
         self.total += reward
         rec = env.history[-1]
         if self.args.noise or self.args.trace:
-            heard: list[list[str]] = [[] for _ in rec.perceived]
-            for r in rec.recognitions:  # a channel's recognition; its act only where it is not what was said
-                wrong = f" {m.user_acts[r.heard].label}" if r.heard != r.said else ""
-                heard[r.position].append(f"{m.channels[r.channel].name}{wrong} {r.confidence:.2f}")
+            heard = [[f"{m.channels[r.channel].name}{f' {m.user_acts[r.heard].label}' if r.heard != r.said else ''}"
+                      f" {r.confidence:.2f}" for r in group]  # a recognition's act only where it is not what was said
+                     for group in _by_perceived(env, rec)]
             parts = [m.user_acts[u].label + (f" ({', '.join(h)})" if h else "") for u, h in zip(rec.perceived, heard)]
             self.say(f"  robot perceived: {', '.join(parts) if parts else 'nothing'}")
         if self.json:
             self.emit({"turn": env.turns, "said": [m.user_acts[u].label for u in rec.said],
                        "perceived": [m.user_acts[u].label for u in rec.perceived],
-                       "recognitions": [{"channel": m.channels[r.channel].name, "said": m.user_acts[r.said].label,
+                       "recognitions": [{"channel": m.channels[r.channel].name,
+                                         "said": m.user_acts[r.said].label if r.said >= 0 else None,
                                          "heard": m.user_acts[r.heard].label, "confidence": r.confidence}
                                         for r in rec.recognitions],
                        "reward": reward, "done": env.done})
         if self.args.trace:
             self.show_trace()
+
+
+def _by_perceived(env, rec) -> list[list]:
+    """The recognitions behind each perceived act: a said act's (none for one no channel carries; a said act
+    every channel missed is not perceived), then each false alarm's; none for the silence act."""
+    at: dict[int, list] = {}
+    for r in rec.recognitions:
+        at.setdefault(r.position, []).append(r)
+    groups = [at.get(p, []) for p, u in enumerate(rec.said) if p in at or not env.run.carriers[u]]
+    groups += [at[p] for p in sorted(at) if p >= len(rec.said)]
+    return groups + [[] for _ in range(len(rec.perceived) - len(groups))]
 
 
 def _num(c: int) -> str:

@@ -15,7 +15,8 @@ Then one record per turn, in order:
 
 `said` is what the user did, where it is known: always in simulation, in a live session
 only when a person annotates it. `heard` is every recognition with its channel and
-confidence. A log replays: the game, seed and channels of its first record and the acts
+confidence; a simulated channel's false alarm (docs/language.md, section 12), which nobody
+said, is at a position after the said acts and has `"false_alarm": true`. A log replays: the game, seed and channels of its first record and the acts
 and recognitions of its turns give the same states again (`Session.resume`)."""
 
 from __future__ import annotations
@@ -29,9 +30,10 @@ from typing import Any, Iterator
 
 from rdsl.compiler.game import CompiledGame
 from rdsl.errors import RdslUserError
-from rdsl.runtime.env import DialogueEnv, TurnRecord
+from rdsl.runtime.env import FALSE_ALARM, DialogueEnv, TurnRecord
 
 FORMAT = "rdsl-log"
+_FALSE_ALARM = {FALSE_ALARM: {"false_alarm": True}}  # the mark of a recognition nobody said
 VERSION = 1
 
 
@@ -53,7 +55,8 @@ def turn_record(env: DialogueEnv, rec: TurnRecord, utterance: str, said: list[st
         "record": "turn", "turn": env.turns, "state": rec.state, "form": m.forms[rec.form].name,
         "act": m.system_acts[rec.act].label, "utterance": utterance, "said": said,
         "heard": [{"channel": m.channels[r.channel].name, "act": m.user_acts[r.heard].label,
-                   "confidence": r.confidence, "position": r.position} for r in rec.recognitions],
+                   "confidence": r.confidence, "position": r.position, **_FALSE_ALARM.get(r.said, {})}
+                  for r in rec.recognitions],
         "perceived": [m.user_acts[u].label for u in rec.perceived],
         "reward": None if math.isnan(rec.reward) else rec.reward,
         "next_state": env.state, "next_form": m.forms[env.form].name, "done": env.done, "truncated": env.truncated,

@@ -432,7 +432,7 @@ class DialogueEnv:
         channel's k-th recognition that a belief observes fills its next slot, and at each position of
         the user's turn the act recognised with the highest confidence is perceived."""
         if not heard:
-            return self._perceive([], rec)
+            return self._silence(rec)  # live: nothing to simulate, no false alarm either
         ctx, trackers, start_fns = self.ctx, self._trackers, self.run.belief_starts
         starts: list[int] | None = None
         counters: list[list[int]] = []

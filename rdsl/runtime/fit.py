@@ -6,6 +6,11 @@ with a 95% interval and the number of observations behind it (docs/fit.md):
 - each channel's error rate (`channel.NAME.error`): every recognition of an act the user is known to
   have performed, on a channel that may mishear that act as another (rdsl.compiler.program, Channel
   `confusions`), is right or wrong; Clopper-Pearson interval;
+- a channel's miss rate and false alarm rate (`channel.NAME.miss`, `.false_alarm`), where it declares them:
+  a said act it carries with no recognition by it at its position is missed; a recognition at a position
+  after the said acts is a false alarm (per channel and turn); Clopper-Pearson. Rates written as
+  expressions, confusion rows and `confidence … when` are not fitted (nor, beside `confidence … when`,
+  the channel's plain pair), each named with the reason;
 - each channel's confidence distributions for right and wrong recognitions
   (`channel.NAME.confidence.right`, `.wrong`): Beta by maximum likelihood with Wald intervals from
   the Fisher information (on the log scale of the shapes), Uniform by its minimum and maximum with
@@ -828,6 +833,8 @@ class Tally:
     turns: int = 0
     annotated: int = 0  # turns whose `said` is known
     errors: list = field(default_factory=list)  # per channel: [trials, wrong]
+    misses: list = field(default_factory=list)  # per channel: [said acts it carries, not heard at all]
+    alarms: list = field(default_factory=list)  # per channel: [annotated turns, turns it heard an act nobody said]
     right: list = field(default_factory=list)  # per channel: the confidences of its right recognitions
     wrong: list = field(default_factory=list)  # ... and of its wrong ones
     unaligned: int = 0  # recognitions at a position the annotation has no act for, or of an act not carried
@@ -845,14 +852,15 @@ class Tally:
 
     @classmethod
     def of(cls, n_channels: int) -> "Tally":
-        return cls(errors=[[0, 0] for _ in range(n_channels)], right=[[] for _ in range(n_channels)],
+        return cls(errors=[[0, 0] for _ in range(n_channels)], misses=[[0, 0] for _ in range(n_channels)],
+                   alarms=[[0, 0] for _ in range(n_channels)], right=[[] for _ in range(n_channels)],
                    wrong=[[] for _ in range(n_channels)])
 
     def merge(self, other: "Tally") -> None:
         for name in ("logs", "turns", "annotated", "unaligned", "user_turns", "user_dialogues", "simulated", "drawn",
                      "echoed"):
             setattr(self, name, getattr(self, name) + getattr(other, name))
-        for mine, theirs in zip(self.errors, other.errors):
+        for mine, theirs in zip(self.errors + self.misses + self.alarms, other.errors + other.misses + other.alarms):
             mine[0] += theirs[0]
             mine[1] += theirs[1]
         for mine, theirs in zip(self.right + self.wrong, other.right + other.wrong):
@@ -878,7 +886,9 @@ class _Scanner:
         self.user_index = {a.label: i for i, a in enumerate(m.user_acts)}
         self.system_index = {a.label: i for i, a in enumerate(m.system_acts)}
         chans = game.program.channels
-        self.may_err = [[bool(ch.confusions[u]) for u in range(len(m.user_acts))] for ch in chans]
+        # `error` is what an act without a confusion row may be misheard by
+        self.may_err = [[bool(ch.confusions[u]) and not (ch.rows and ch.rows[u]) for u in range(len(m.user_acts))]
+                        for ch in chans]
         self.carries = [set(ch.carries) for ch in chans]
         self.names = [ch.name for ch in chans]
         self.envs: dict = {}
@@ -934,6 +944,7 @@ class _Scanner:
         channels, carries, may_err, right, wrong, errors = (self.channel_index, self.carries, self.may_err,
                                                             t.right, t.wrong, t.errors)
         n_said = len(said) if said is not None else 0
+        heard_at: set[tuple[int, int]] = set()  # (channel, position) of every recognition
         if said is not None and r.get("simulated"):  # the game's own channels heard it: nothing to learn of them
             t.echoed += 1
             n_said = 0
@@ -950,6 +961,7 @@ class _Scanner:
             if not ok:
                 raise L.LogError(f"{path}:{n}: {self._bad(h)}")
             recs.append(_Heard(ci, -1, u, conf, pos))
+            heard_at.add((ci, pos))
             if pos >= n_said:
                 if said_for_channels is not None:
                     t.unaligned += 1
@@ -967,7 +979,22 @@ class _Scanner:
                 e = errors[ci]
                 e[0] += 1
                 e[1] += truth != u
+        if said_for_channels is not None:
+            self._misses_and_alarms(said_for_channels, heard_at, t)
         return act, said, recs, r.get("state"), r.get("next_state"), bool(r.get("simulated"))
+
+    def _misses_and_alarms(self, said: tuple[int, ...], heard_at: set[tuple[int, int]], t: Tally) -> None:
+        """An annotated turn: each said act a channel carries is heard by it at its position or missed; a
+        recognition at a position after the said acts is a false alarm (at most one per channel and turn)."""
+        for ci, carried in enumerate(self.carries):
+            miss = t.misses[ci]
+            for pos, truth in enumerate(said):
+                if truth in carried:
+                    miss[0] += 1
+                    miss[1] += (ci, pos) not in heard_at
+            alarm = t.alarms[ci]
+            alarm[0] += 1
+            alarm[1] += any(c == ci and pos >= len(said) for c, pos in heard_at)
 
     def _bad(self, h) -> str:
         """What is wrong with a recognition that did not pass."""
@@ -1587,19 +1614,29 @@ def fit(game: CompiledGame, program, paths: list[Path], jobs: int | None = None)
 
     # ---------------------------------------------------------------- channels
     for ci, ch in enumerate(game.program.channels):
-        name = f"channel.{ch.name}.error"
-        p, text = declared(name, "0")
-        n, k = tally.errors[ci]
-        if n == 0:
-            unfitted.append(Unfitted(name, text, p, f"no annotated recognition by '{ch.name}' of an act it may "
-                                     "mishear as another"))
-        else:
-            estimates.append(Estimate(name, "probability", k / n, clopper_pearson(k, n), n, "Clopper-Pearson", p,
-                                      text, None if p is not None else f"not written: channel '{ch.name}' gives no "
-                                      "error (add one to have it written)"))
+        rates = [("error", "0", tally.errors[ci], f"no annotated recognition by '{ch.name}' of an act it may "
+                  "mishear as another")]
+        rates += [(key, "0", counts, why) for key, counts, why in (
+            ("miss", tally.misses[ci], f"no annotated act that '{ch.name}' carries"),
+            ("false_alarm", tally.alarms[ci], "no annotated turn")) if f"channel.{ch.name}.{key}" in by_name]
+        for key, default, (n, k), why in rates:  # a miss or false alarm rate only where the channel declares it
+            name = f"channel.{ch.name}.{key}"
+            p, text = declared(name, default)
+            if p is not None and not p.literal:
+                unfitted.append(Unfitted(name, text, p, "written as an expression: it depends on the state"))
+            elif n == 0:
+                unfitted.append(Unfitted(name, text, p, why))
+            else:
+                estimates.append(Estimate(name, "probability", k / n, clopper_pearson(k, n), n, "Clopper-Pearson", p,
+                                          text, None if p is not None else f"not written: channel '{ch.name}' gives "
+                                          f"no {key.replace('_', ' ')} (add one to have it written)"))
         for side, dist, xs in (("right", ch.right, tally.right[ci]), ("wrong", ch.wrong, tally.wrong[ci])):
             name = f"channel.{ch.name}.confidence.{side}"
             p, text = declared(name, "Fixed(1)")
+            if ch.confidences:  # which pair a recognition drew from depends on the state the log does not keep
+                unfitted.append(Unfitted(name, text, p, f"channel '{ch.name}' has 'confidence … when': its "
+                                         "recognitions' confidences come from more than one distribution"))
+                continue
             est, why = _confidence(name, dist.kind, np.array(xs, dtype=float), side, ch.name, p, text)
             if est is not None:
                 estimates.append(est)
@@ -1638,6 +1675,11 @@ def fit(game: CompiledGame, program, paths: list[Path], jobs: int | None = None)
                                      "simulator's numbers"))
         elif not q.literal:
             unfitted.append(Unfitted(q.name, q.text, q, "written as an expression"))
+        elif q.name.startswith("channel.") and ".confuse." in q.name:
+            unfitted.append(Unfitted(q.name, q.text, q, "rdsl fit does not estimate confusion rows"))
+        elif q.name.startswith("channel.") and ".confidence." in q.name:
+            unfitted.append(Unfitted(q.name, q.text, q, "a 'confidence … when' distribution: which recognitions "
+                                     "drew from it depends on the state, which the log does not keep"))
         elif number in user.unfitted_chooses:
             unfitted.append(Unfitted(q.name, q.text, q, user.unfitted_chooses[number]))
         else:

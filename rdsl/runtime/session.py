@@ -60,7 +60,8 @@ class Recognition:
     def from_json(cls, doc: Any) -> "Recognition":
         if not isinstance(doc, dict):
             raise SessionError(f"a recognition is an object with channel, act and confidence, not {doc!r:.60}")
-        unknown = set(doc) - {"channel", "act", "confidence", "args", "position"}
+        # "false_alarm": a log's mark on what a simulated channel heard that nobody said; a recognition all the same
+        unknown = set(doc) - {"channel", "act", "confidence", "args", "position", "false_alarm"}
         if unknown:
             raise SessionError(f"a recognition has no field {sorted(unknown)[0]!r}")
         missing = [k for k in ("channel", "act", "confidence") if k not in doc]

@@ -9,7 +9,7 @@ import numpy as np
 from rdsl.compiler.game import CompiledGame
 from rdsl.diagnostics import visible
 from rdsl.runtime.agent import QAgent
-from rdsl.runtime.env import DialogueEnv
+from rdsl.runtime.env import FALSE_ALARM, DialogueEnv
 from rdsl.runtime.train import streams
 from rdsl.semantics.templates import render, template_names
 
@@ -64,13 +64,14 @@ def dialogue_rows(game: CompiledGame, agent: QAgent | None, seed: int, channels:
         yield {"agent": "Robot", "form": m.forms[form].name, "state": rec.state, "act": m.system_acts[act].label,
                "utterance": text, "reward": reward}
         heard: list[list[str]] = [[] for _ in rec.said]
+        alarms = []  # what a channel heard that nobody said
         for r in rec.recognitions:
-            heard[r.position].append(f"{m.channels[r.channel].name}: {m.user_acts[r.heard].label} "
-                                     f"({r.confidence:.2f})")
+            text = f"{m.channels[r.channel].name}: {m.user_acts[r.heard].label} ({r.confidence:.2f})"
+            (alarms if r.said == FALSE_ALARM else heard[r.position]).append(text)
         assert env.ctx is not None  # made by env.reset() above
         beliefs = {name: _belief_text(t) for name, t in env.ctx.beliefs.items()}
         yield {"agent": "User", "acts": [m.user_acts[u].label for u in rec.said],
-               "utterances": [utterance(env, "user", u) for u in rec.said], "heard": heard,
+               "utterances": [utterance(env, "user", u) for u in rec.said], "heard": heard, "false_alarms": alarms,
                "perceived": [m.user_acts[u].label for u in rec.perceived], "beliefs": beliefs}
     yield {"agent": "End", "turns": env.turns, "truncated": env.truncated,
            "reward": float(sum(r.reward for r in env.history))}
@@ -136,8 +137,10 @@ def _format_rows(rows: Iterator[dict], form_width: int = 5) -> Iterator[str]:
                 yield f"User   {pad}{act:28} {text}"
                 if heard:
                     yield f"{'':8}{pad}heard: {'; '.join(heard)}"
+            if r.get("false_alarms"):
+                yield f"{'':8}{pad}heard, not said: {'; '.join(r['false_alarms'])}"
             for name, text in r["beliefs"].items():
-                if any(r["heard"]) and text != "(no evidence)":
+                if (any(r["heard"]) or r.get("false_alarms")) and text != "(no evidence)":
                     yield f"{'':8}{pad}belief {name}: {text}"
         else:
             cut = " (cut at the turn limit)" if r["truncated"] else ""

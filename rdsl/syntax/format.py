@@ -820,7 +820,7 @@ class _Formatter:
                 parts.append((span, lambda word=word, rate=rate: self.rate(f"{word} ", rate)))
         if c.false_alarm is not None:
             fa = c.false_alarm
-            parts.append((fa.span, lambda: self.fill(1, "false alarm ", [_rate(fa.rate) + (
+            parts.append((fa.span, lambda: self.fill(1, "false alarm ", [rate_text(fa.rate) + (
                 " " + pattern(fa.acts[0]) if fa.acts else "")] + [pattern(p) for p in fa.acts[1:]])))
         for row in c.confusions:
             parts.append((row.span, lambda row=row: self.fill(1, f"confuse {pattern(row.act)} as ", [
@@ -944,7 +944,8 @@ def _in_source_order(entries: list[tuple[str, tuple[int, int] | None]]) -> list:
     return sorted(entries, key=lambda e: e[1])
 
 
-def _rate(r: A.Rate) -> str:
+def rate_text(r: A.Rate) -> str:
+    """A channel's rate as written: a number, or an expression."""
     return signed(r) if isinstance(r, (int, float)) else expr(r)
 
 

@@ -225,9 +225,19 @@ def _hover_channel(a: Analysis, key: tuple) -> str | None:
     if not decls:
         return None
     c = decls[0]
-    lines = [f"- error: {c.error if c.error is not None else 0}", f"- carries: {F.patterns(c.carries) or 'nothing'}"]
+    lines = [f"- error: {F.rate_text(c.error) if c.error is not None else 0}"]
+    if c.miss is not None:
+        lines.append(f"- miss: {F.rate_text(c.miss)}")
+    if c.false_alarm is not None:
+        acts = F.patterns(c.false_alarm.acts) or "what it carries"
+        lines.append(f"- false alarm: {F.rate_text(c.false_alarm.rate)} per user turn, of {acts}")
+    lines += [f"- confuse {F.pattern(r.act)} as " + ", ".join(f"{F.pattern(t.act)} {F.coerced(t.probability)}"
+                                                          for t in r.targets) for r in c.confusions]
     if c.right is not None:
-        lines.insert(1, f"- confidence: {F.distribution(c.right)} right, {F.distribution(c.wrong)} wrong")
+        lines.append(f"- confidence: {F.distribution(c.right)} right, {F.distribution(c.wrong)} wrong")
+    lines += [f"- confidence: {F.distribution(k.right)} right, {F.distribution(k.wrong)} wrong when {F.expr(k.when)}"
+              for k in c.confidences if k.when is not None]
+    lines.append(f"- carries: {F.patterns(c.carries) or 'nothing'}")
     return f"**channel** `{c.name}`\n\n" + "\n".join(lines)
 
 

@@ -482,6 +482,14 @@ def _channel(w: _Walker, c: A.ChannelDecl) -> None:
     w.declare(("channel", c.name), c, c.span, owner=c)
     for p in c.carries:
         w.pattern(p, "user")
+    alarm = c.false_alarm
+    rates = (c.error, c.miss, alarm.rate if alarm is not None else None, *(k.when for k in c.confidences))
+    for e in rates:  # a rate written as a number is no expression
+        if e is not None and not isinstance(e, (int, float)):
+            w.expr(e, frozenset(), None)
+    for p in (*(alarm.acts if alarm is not None else ()), *(x for r in c.confusions for x in (r.act, *(
+            t.act for t in r.targets)))):
+        w.pattern(p, "user")
 
 
 def _belief(w: _Walker, b: A.BeliefDecl) -> None:
