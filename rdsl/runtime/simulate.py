@@ -64,7 +64,7 @@ def dialogue_rows(game: CompiledGame, agent: QAgent | None, seed: int, channels:
         yield {"agent": "Robot", "form": m.forms[form].name, "state": rec.state, "act": m.system_acts[act].label,
                "utterance": text, "reward": reward}
         heard: list[list[str]] = [[] for _ in rec.said]
-        alarms = []  # what a channel heard that nobody said
+        alarms: list[str] = []  # what a channel heard that nobody said
         for r in rec.recognitions:
             text = f"{m.channels[r.channel].name}: {m.user_acts[r.heard].label} ({r.confidence:.2f})"
             (alarms if r.said == FALSE_ALARM else heard[r.position]).append(text)
