@@ -48,7 +48,7 @@ from gymnasium import spaces
 
 from rdsl.compiler.game import CompiledGame
 from rdsl.runtime.draws import Draws
-from rdsl.runtime.env import DialogueEnv, TurnRecord
+from rdsl.runtime.env import FALSE_ALARM, DialogueEnv, TurnRecord
 
 ENV_ID = "rdsl/Dialogue-v0"
 OBSERVATION_KEYS = ("state", "belief", "form", "fields")
@@ -232,7 +232,8 @@ class DialogueGymEnv(gymnasium.Env):
             lines.append("  user said: " + (", ".join(g.user_acts[u] for u in rec.said) or "nothing"))
             channels = g.model.channels
             for r in rec.recognitions:
-                mark = "" if r.heard == r.said else f"  (said {g.user_acts[r.said]})"
+                mark = "" if r.heard == r.said else "  (a false alarm: nobody said it)" if r.said == FALSE_ALARM \
+                    else f"  (said {g.user_acts[r.said]})"
                 lines.append(f"  {channels[r.channel].name} heard: {g.user_acts[r.heard]} @ {r.confidence:.2f}{mark}")
             lines.append("  perceived: " + (", ".join(g.user_acts[u] for u in rec.perceived) or "nothing"))
         end = " · goal" if core.done and not core.truncated else " · cut at max_turns" if core.truncated else ""

@@ -256,6 +256,22 @@ def test_hover_tells_a_predicates_domain_a_forms_coverage_and_an_acts_template(l
     assert hover(lsp, uri, spot(text, "// The quiz game", into=5)) is None  # a comment
 
 
+def test_hover_on_a_channel_lists_every_line_and_its_rates_are_references(lsp):
+    text = (ROOT / "tests" / "games" / "noisy_room.rdl").read_text()
+    uri, _ = lsp.open("hover_noisy_room.rdl", text)
+    shown = hover(lsp, uri, spot(text, "channel speech", into=9))
+    for line in ("- error: if Room == noisy then 0.3 else 0.05", "- miss: if mood == impatient then 0.3 else 0.05",
+                 "- false alarm: if Room == noisy then 0.2 else 0.01 per user turn, of Say(_)",
+                 "- confuse Say(red) as Say(orange) 0.25, Say(pink) 0.1",
+                 "- confidence: Beta(2, 2) right, Beta(2, 3) wrong when Room == noisy"):
+        assert line in shown, shown
+    gesture = hover(lsp, uri, spot(text, "channel gesture", into=9))
+    assert "- miss: 0.2" in gesture and "- false alarm: 0.05 per user turn, of what it carries" in gesture
+    found = locations(lsp, "references", uri, spot(text, "var mood", into=5), context=T.ReferenceContext(True))
+    lines = {loc.range.start.line for loc in found}
+    assert spot(text, "miss if mood").line in lines  # the miss rate reads the hidden mood
+
+
 # ---------------------------------------------------------------- definition and references
 def locations(lsp, method, uri: str, position: T.Position, **extra) -> list[T.Location]:
     params = {"definition": T.DefinitionParams, "references": T.ReferenceParams}[method]

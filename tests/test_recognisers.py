@@ -259,3 +259,22 @@ def test_the_summary_shows_the_new_lines():
     text = summary_text(info)
     assert "speech (misses, false alarms, 2 confusion rows; error, miss, false alarm, confidence depend on the " \
            "state), gesture (misses, false alarms)" in text
+
+
+def test_the_backends_game_uses_every_line():
+    """tests/games/noisy_room.rdl, which test_backends trains on both backends to the same bytes, misses,
+    hears false alarms, confuses by its rows and by its state-dependent error: the equality is not vacuous."""
+    from rdsl.runtime.simulate import dialogue_log
+
+    game = compile_file(ROOT / "tests" / "games" / "noisy_room.rdl")[0]
+    seen = {"miss": 0, "alarm": 0, "row": 0, "error": 0}
+    for seed in range(150):
+        for r in list(dialogue_log(game, None, seed))[1:]:
+            at = {(h["channel"], h["position"]) for h in r["heard"]}
+            for pos, said in enumerate(r["said"]):
+                seen["miss"] += ("speech", pos) not in at
+                for h in r["heard"]:
+                    if h["position"] == pos and h["channel"] == "speech" and h["act"] != said:
+                        seen["row" if said in ("Say(red)", "Say(orange)") else "error"] += 1
+            seen["alarm"] += sum(h.get("false_alarm", False) for h in r["heard"])
+    assert all(n >= 10 for n in seen.values()), seen
