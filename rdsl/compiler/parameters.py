@@ -100,9 +100,9 @@ def _channel_params(item: A.ChannelDecl, sources: dict[str, str]) -> Iterator[Pa
     fa = item.false_alarm
     for key, rate, span, what in (("error", item.error, item.error_span, "error rate"),
                                   ("miss", item.miss, item.miss_span, "miss rate"),
-                                  ("false_alarm", None if fa is None else fa.rate, fa and fa.rate_span,
-                                   "false alarm rate")):
-        if rate is None or span is None:
+                                  ("false_alarm", None if fa is None else fa.rate,
+                                   fa.rate_span if fa is not None else A.NOWHERE, "false alarm rate")):
+        if rate is None:
             continue
         if isinstance(rate, (int, float)):
             text, at = _after_keyword(span, sources) if key != "false_alarm" else (_text(span, sources), span)

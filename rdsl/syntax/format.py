@@ -825,8 +825,8 @@ class _Formatter:
         for row in c.confusions:
             parts.append((row.span, lambda row=row: self.fill(1, f"confuse {pattern(row.act)} as ", [
                 f"{pattern(t.act)} {coerced(t.probability)}" for t in row.targets])))
-        confidences = ([A.Confidence(c.right, c.wrong, None, c.right.span)] if c.right is not None else []) \
-            + list(c.confidences)
+        plain = [A.Confidence(c.right, c.wrong, None, c.right.span)] if c.right is not None and c.wrong else []
+        confidences = plain + list(c.confidences)
         for conf in confidences:
             when = f" when {expr(conf.when)}" if conf.when is not None else ""
             parts.append((conf.span, lambda conf=conf, when=when: self.line(
