@@ -52,7 +52,7 @@ _VERBATIM = {(A.Binary, "op"), (A.Unary, "op"), (A.ActDecl, "side"), (A.TriggerA
 # tuples whose folds join them: formula parts, alternative patterns ('|'), lists of acts (',')
 _JOINS = {(A.And, "parts"): "all", (A.Or, "parts"): "any", (A.TriggerAct, "patterns"): "any",
           (A.Respond, "patterns"): "any", (A.RewardAct, "patterns"): "any", (A.AllowDecl, "acts"): "all",
-          (A.ChannelDecl, "carries"): "all"}
+          (A.ChannelDecl, "carries"): "all", (A.FalseAlarm, "acts"): "all"}
 _JOIN_WORDS = {"any": "alternatives ('|')", "all": "a list of acts (',')"}
 _FORMULA = (A.Literal, A.FormRef, A.And, A.Or)
 _DECLARED = (A.DomainDecl, A.PredicateDecl, A.FormDecl, A.ConstDecl, A.TableDecl, A.VarDecl, A.BeliefDecl)
