@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from rdsl.compiler.compile import DEFAULT_STATE_BUDGET, compile_program
+from rdsl.compiler.game import CompiledGame
 from rdsl.diagnostics import Diagnostic, RdslError
 from rdsl.faces.lsp.index import NAME, Index, Occurrence, build
 from rdsl.syntax import ast as A
@@ -32,7 +33,7 @@ class Analysis:
     diagnostics: list[Diagnostic]
     program: Program | None = None  # None when the text (or an import) does not parse
     index: Index | None = None
-    game: object | None = None  # the CompiledGame, when the game compiles
+    game: CompiledGame | None = None  # when the game compiles
     info: dict | None = None  # rdsl.compiler.summary.summary(game): coverage, states, allowed acts
     options: dict = field(default_factory=dict)  # how it was checked: budget, import_path, replaced
 
@@ -85,6 +86,7 @@ def _listed(names: list[str]) -> str:
 
 
 def _decls(a: Analysis, key: tuple) -> list:
+    assert a.index is not None  # a hover is of an occurrence, and only an index holds occurrences
     return [node for node, _ in a.index.declared.get(key, ())]
 
 
@@ -148,7 +150,7 @@ def _hover_act(a: Analysis, key: tuple) -> str | None:
         labels = [x.label for x in acts if x.name == key[2]]
         out.append(f"- {len(labels)} act{'s' if len(labels) != 1 else ''}: {_listed(labels)}")
         if key[1] == "system":
-            forms = [f["name"] for f in a.info["forms"] if any(label in f["allowed"] for label in labels)]
+            forms = [f["name"] for f in (a.info or {}).get("forms", ()) if any(x in f["allowed"] for x in labels)]
             out.append(f"- allowed in: {_listed(forms)}")
         else:
             mine = {i for i, x in enumerate(acts) if x.name == key[2]}
@@ -168,6 +170,7 @@ def _owner_text(node, owner) -> str:
 
 
 def _hover_value(a: Analysis, key: tuple) -> str | None:
+    assert a.index is not None  # as in _decls
     owners = list(dict.fromkeys(_owner_text(n, o) for n, o in a.index.declared.get(key, ())))
     if not owners:
         return None
@@ -328,7 +331,7 @@ def _arguments(index: Index, name: str, k: int, said: bool) -> list[Completion]:
         out = [Completion(v, "value", f"a value of {name}") for v in values]
         if not decls[0].single:
             out.append(Completion(f.name, "field", "binds the field"))
-        return out + [Completion("_", "keyword", "leaves the field free")]
+        return [*out, Completion("_", "keyword", "leaves the field free")]
     acts = [n for side in ("system", "user") for n, _ in index.declared.get(("act", side, name), ())]
     if acts and not said:
         consts = sorted({v for a in acts for p in a.params
@@ -362,11 +365,12 @@ class Symbol:
     detail: str
     span: A.Span  # the whole declaration
     selection: tuple[int, int, int]  # line, column, end column of its name
-    children: list["Symbol"] = field(default_factory=list)
+    children: list[Symbol] = field(default_factory=list)
 
 
 def symbols(a: Analysis) -> list[Symbol]:
     """The outline of the document's own declarations (not its imports'), in order."""
+    assert a.program is not None  # the outline is asked of a document that parses
     out = []
     for item in a.program.items:
         if item.span.file != a.path:
@@ -471,6 +475,7 @@ def rename(a: Analysis, file: str, line: int, column: int, new: str) -> dict[str
     """Every occurrence (declaration and uses) of the symbol at a position, by file, to be replaced by
     `new`; Refused if `new` is not a name, is taken, or the renamed game would not check as this does."""
     occ = target(a, file, line, column)
+    assert a.index is not None  # target() refuses a document with no index
     if not NAME.fullmatch(new) or new == "_":
         raise Refused(f"'{new}' is not a name: letters, digits and '_', not starting with a digit")
     if new in keywords():
@@ -513,6 +518,7 @@ def apply(text: str, edits: list[tuple[int, int, int]], new: str) -> str:
 
 def _verify(a: Analysis, edits: dict, new: str) -> None:
     """The renamed game must parse, and check if this one did: a reference the index missed shows."""
+    assert a.program is not None  # a rename is of a document with an index, so with a program
     texts = {f: apply(t, edits.get(f, ()), new) for f, t in a.program.sources.texts.items()}
     replaced = {**a.options.get("replaced", {}), **{f: t for f, t in texts.items() if f != a.path}}
     after = analyse(a.path, texts[a.path], budget=a.options.get("budget", DEFAULT_STATE_BUDGET),

@@ -7,7 +7,7 @@ import logging
 from lsprotocol import types as T
 
 from rdsl.faces.lsp import analysis as X
-from rdsl.faces.lsp.server import RdslServer, RequestRefused, _located, _Lines, _under_cursor, uri_of
+from rdsl.faces.lsp.server import RdslServer, RequestRefused, _Lines, _located, _under_cursor, uri_of
 
 _COMPLETION_KINDS = {
     "predicate": T.CompletionItemKind.Struct, "field": T.CompletionItemKind.Field, "form": T.CompletionItemKind.Class,
@@ -94,7 +94,7 @@ def _navigation(ls: RdslServer) -> None:
         a = await ls.current(params.text_document.uri)
         state = ls.documents.get(params.text_document.uri)
         known = a if a is not None and a.index is not None else (state.parsed if state else None)
-        if known is None:
+        if known is None or known.index is None:  # (a parsed analysis has an index)
             return T.CompletionList(is_incomplete=False, items=[])
         doc = ls.workspace.get_text_document(params.text_document.uri)
         lines = ls.lines(doc.source)

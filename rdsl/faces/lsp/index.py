@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import bisect
 import re
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 from rdsl.syntax import ast as A
 
@@ -212,7 +214,7 @@ class _Walker:
                 out |= {p.value} if isinstance(p, A.ParamConst) else self.enum_values(p.domain)
         return out
 
-    def resolve(self, name: str, local: frozenset, scope) -> tuple | None:
+    def resolve(self, name: str, local: frozenset, scope) -> tuple:
         """The symbol a bare name in an expression reads, in the checker's order."""
         if name in local:
             return ("local", scope, name)
@@ -246,8 +248,9 @@ class _Walker:
                 self.emit(key, arg.span, arg.name, decl=binds, node=arg)
             elif isinstance(arg, A.PatTyped) and scope is not None:
                 self.emit(("local", scope, arg.name), arg.span, arg.name, decl=True, node=arg)
-            if getattr(arg, "domain", None) is not None:
-                self.domain(arg.domain)
+            domain = getattr(arg, "domain", None)
+            if domain is not None:
+                self.domain(domain)
 
     # -- expressions and statements
     def expr(self, e, local: frozenset, scope) -> None:
@@ -307,7 +310,9 @@ def _attr(w: _Walker, e: A.Attr, local, scope) -> None:
         w.expr(obj, local, scope)
 
 
-_EXPRS = {A.Name: _name, A.Call: _call, A.Attr: _attr, A.Num: lambda *a: None, A.Str: lambda *a: None}
+_Walk = Callable[[_Walker, Any, frozenset, Any], None]  # one kind of node: (walker, node, local names, scope)
+_EXPRS: dict[type, _Walk] = {A.Name: _name, A.Call: _call, A.Attr: _attr,
+                             A.Num: lambda *a: None, A.Str: lambda *a: None}
 
 
 def _assign(w: _Walker, s: A.Assign, local, scope) -> None:
@@ -352,8 +357,8 @@ def _reset(w: _Walker, s: A.Reset, local, scope) -> None:
     w.emit(("belief", s.belief), s.span, s.belief)
 
 
-_STMTS = {A.Assign: _assign, A.If: _if, A.Choose: _choose, A.Maybe: _maybe, A.For: _for, A.Say: _say,
-          A.Reset: _reset}
+_STMTS: dict[type, _Walk] = {
+    A.Assign: _assign, A.If: _if, A.Choose: _choose, A.Maybe: _maybe, A.For: _for, A.Say: _say, A.Reset: _reset}
 
 
 # ---------------------------------------------------------------- items
@@ -388,12 +393,13 @@ def _literal(w: _Walker, lit: A.Literal) -> None:
     w.emit(("predicate", lit.predicate), lit.span, lit.predicate)
     decl = w.predicates.get(lit.predicate)
     fields = decl.fields if decl is not None else ()
+    single = decl.single if decl is not None else False
     for k, arg in enumerate(lit.args):
         if not isinstance(arg, A.ArgName):
             continue
         f = fields[k] if k < len(fields) else None
         if f is not None and arg.name == f.name and arg.name not in w.enum_values(f.domain):
-            if not decl.single:  # a binding: the field's own name
+            if not single:  # a binding: the field's own name
                 w.emit(("field", lit.predicate, f.name), arg.span, arg.name)
         else:
             w.emit(("value", arg.name), arg.span, arg.name)
@@ -551,8 +557,10 @@ def _reference(w: _Walker, r: A.ReferenceDecl) -> None:
     """A reference block's conditions name channels (or `joint`); its figures are expressions."""
     for figure in r.figures:
         for condition in (figure.minuend, figure.subtrahend):
-            after = _start(condition.span) if condition is not None else None
-            for name in (condition.channels if condition is not None else ()):
+            if condition is None:
+                continue
+            after = _start(condition.span)
+            for name in condition.channels:
                 if name == "joint" and not condition.written_as_set:
                     continue
                 tok = w.emit(("channel", name), condition.span, name, after=after)
@@ -560,7 +568,7 @@ def _reference(w: _Walker, r: A.ReferenceDecl) -> None:
         w.expr(figure.figure, frozenset(), None)
 
 
-_ITEMS = {
+_ITEMS: dict[type, Callable[[_Walker, Any], None]] = {
     A.DomainDecl: _domain_decl, A.PredicateDecl: _predicate, A.FormDecl: _form, A.GoalDecl: _goal,
     A.ActDecl: _act, A.AllowDecl: _allow, A.ConstDecl: _const, A.TableDecl: _table, A.VarDecl: _var,
     A.RuleDecl: _rule, A.UserModel: _user, A.ChannelDecl: _channel, A.BeliefDecl: _belief, A.RewardDecl: _reward,

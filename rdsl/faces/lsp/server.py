@@ -175,7 +175,7 @@ class RdslServer(LanguageServer):
                 if not task.cancelled():
                     raise
                 doc = self.workspace.get_text_document(uri)  # a newer edit replaced it: wait for that one
-            except asyncio.TimeoutError:
+            except TimeoutError:  # asyncio's since 3.11
                 break
         state = self.documents.get(uri)
         return state.latest if state is not None else None
@@ -194,7 +194,7 @@ def _safely(path, text, version, budget, import_path, replaced) -> X.Analysis:
     """A check that never takes the server down: an rdsl bug becomes a diagnostic that says so."""
     try:
         return X.analyse(path, text, version, budget=budget, import_path=import_path, replaced=replaced)
-    except Exception as e:  # noqa: BLE001 - reported to the editor, and logged with its traceback
+    except Exception as e:  # any: reported to the editor, and logged with its traceback
         logging.getLogger("rdsl.lsp").exception("checking %s failed", path)
         from rdsl.syntax.ast import Span
 
@@ -212,8 +212,10 @@ async def _under_cursor(ls: RdslServer, params):
     """(analysis, the occurrence under the cursor, the document's lines), or (analysis, None, lines)."""
     uri = params.text_document.uri
     a = await ls.current(uri)
-    lines = ls.lines(a.text) if a is not None else None
-    if a is None or a.index is None:
+    if a is None:
+        return None, None, None
+    lines = ls.lines(a.text)
+    if a.index is None:
         return a, None, lines
     line, column = lines.cursor(params.position)
     return a, a.index.at(a.path, line, column), lines
