@@ -4,7 +4,9 @@ Only states with two or more allowed acts are decisions; their values live in a
 dict (the relational space may have a million states, of which a run visits few).
 A run of forced states in between is one step of a semi-Markov decision: its
 rewards are summed with discounting and the update bootstraps from the next
-decision state, so no value is ever stored for a state without a choice.
+decision state, so no value is ever stored for a state without a choice. A step
+may itself last several primitive steps (an act that invokes a sub-game, HSMQ):
+`observe`'s duration advances the discount by that many.
 """
 
 from __future__ import annotations
@@ -96,8 +98,15 @@ class QAgent:
         return acts[v.index(max(v))] if v is not None else acts[0]  # first best, as argmax
 
     def observe(self, state: int, form: int, act: int, reward: float, next_state: int, next_form: int,
-                done: bool) -> None:
-        """One environment step: start a decision, accumulate a forced step, or close a decision."""
+                done: bool, duration: int = 1) -> None:
+        """One environment step: start a decision, accumulate a forced step, or close a decision.
+
+        `duration` is the number of primitive steps the step took (an act that invokes a sub-game: 1 + the
+        sub-game's turns), and `reward` their reward discounted to the step's start. The step's reward is
+        discounted by γ^k, k the primitive steps since the pending decision, and k advances by `duration`,
+        so that a decision closed after it bootstraps at γ^(k + duration): the semi-Markov update
+        Q(s,a) += α(R + γ^τ max Q(s′,·) − Q(s,a)). With durations 1 it is the one-step update.
+        """
         if self.decides[form]:
             if self._pending is not None:
                 self._close(state, form)  # a new decision starts here
@@ -105,7 +114,7 @@ class QAgent:
             self._acc, self._k = 0.0, 0
         if self._pending is not None:
             self._acc += self.settings.gamma**self._k * reward
-            self._k += 1
+            self._k += duration
         if done and self._pending is not None:
             self._close(None, None)
 
