@@ -7,9 +7,8 @@ equal tree.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Union
 
-from rdsl.source import NOWHERE, Span  # noqa: F401 (below the syntax stage, for diagnostics; re-exported)
+from rdsl.source import NOWHERE, Span  # below the syntax stage, for diagnostics; re-exported
 
 
 def _span() -> Span:
@@ -33,7 +32,7 @@ class RangeDomain:
 
 @dataclass(frozen=True)
 class SeqDomain:
-    element: "DomainExpr"
+    element: DomainExpr
     min_length: int
     max_length: int
     span: Span = _span()
@@ -45,7 +44,7 @@ class DomainRef:
     span: Span = _span()
 
 
-DomainExpr = Union[EnumDomain, RangeDomain, SeqDomain, DomainRef]
+DomainExpr = EnumDomain | RangeDomain | SeqDomain | DomainRef
 
 
 # ------------------------------------------------------------ declarations
@@ -104,7 +103,7 @@ class ArgNumber:
     span: Span = _span()
 
 
-LiteralArg = Union[ArgName, ArgFree, ArgNumber]
+LiteralArg = ArgName | ArgFree | ArgNumber
 
 
 @dataclass(frozen=True)
@@ -122,17 +121,17 @@ class FormRef:
 
 @dataclass(frozen=True)
 class And:
-    parts: tuple["Formula", ...]
+    parts: tuple[Formula, ...]
     span: Span = _span()
 
 
 @dataclass(frozen=True)
 class Or:
-    parts: tuple["Formula", ...]
+    parts: tuple[Formula, ...]
     span: Span = _span()
 
 
-Formula = Union[Literal, FormRef, And, Or]
+Formula = Literal | FormRef | And | Or
 
 
 @dataclass(frozen=True)
@@ -192,7 +191,7 @@ class PatTyped:
     span: Span = _span()
 
 
-PatternArg = Union[PatName, PatAny, PatTyped]
+PatternArg = PatName | PatAny | PatTyped
 
 
 ANY_ACT = "_"  # the name of the pattern `_`: every act of its side
@@ -235,40 +234,40 @@ class Name:
 @dataclass(frozen=True)
 class Call:
     func: str
-    args: tuple["Expr", ...]
+    args: tuple[Expr, ...]
     span: Span = _span()
 
 
 @dataclass(frozen=True)
 class ListExpr:
-    items: tuple["Expr", ...]
+    items: tuple[Expr, ...]
     span: Span = _span()
 
 
 @dataclass(frozen=True)
 class TupleExpr:
-    items: tuple["Expr", ...]
+    items: tuple[Expr, ...]
     span: Span = _span()
 
 
 @dataclass(frozen=True)
 class Index:
-    obj: "Expr"
-    index: "Expr"
+    obj: Expr
+    index: Expr
     span: Span = _span()
 
 
 @dataclass(frozen=True)
 class Slice:
-    obj: "Expr"
-    low: "Expr | None"
-    high: "Expr | None"
+    obj: Expr
+    low: Expr | None
+    high: Expr | None
     span: Span = _span()
 
 
 @dataclass(frozen=True)
 class Attr:
-    obj: "Expr"
+    obj: Expr
     name: str
     span: Span = _span()
 
@@ -276,27 +275,27 @@ class Attr:
 @dataclass(frozen=True)
 class Unary:
     op: str  # "-" | "not"
-    operand: "Expr"
+    operand: Expr
     span: Span = _span()
 
 
 @dataclass(frozen=True)
 class Binary:
     op: str  # + - * / % == != < <= > >= in, not in, and, or
-    left: "Expr"
-    right: "Expr"
+    left: Expr
+    right: Expr
     span: Span = _span()
 
 
 @dataclass(frozen=True)
 class IfExpr:
-    cond: "Expr"
-    then: "Expr"
-    orelse: "Expr"
+    cond: Expr
+    then: Expr
+    orelse: Expr
     span: Span = _span()
 
 
-Expr = Union[Num, Str, Name, Call, ListExpr, TupleExpr, Index, Slice, Attr, Unary, Binary, IfExpr]
+Expr = Num | Str | Name | Call | ListExpr | TupleExpr | Index | Slice | Attr | Unary | Binary | IfExpr
 
 
 @dataclass(frozen=True)
@@ -318,8 +317,8 @@ class TableDecl:
     """`const name: Key -> Domain = {k: v, …}`: a constant value for each value of an enumeration."""
 
     name: str
-    key: "DomainRef"
-    domain: "DomainExpr"
+    key: DomainRef
+    domain: DomainExpr
     entries: tuple[TableEntry, ...]
     span: Span = _span()
 
@@ -344,15 +343,15 @@ class Assign:
 @dataclass(frozen=True)
 class If:
     cond: Expr
-    then: tuple["Stmt", ...]
-    orelse: tuple["Stmt", ...]
+    then: tuple[Stmt, ...]
+    orelse: tuple[Stmt, ...]
     span: Span = _span()
 
 
 @dataclass(frozen=True)
 class Choice:
     probability: Expr
-    body: tuple["Stmt", ...]
+    body: tuple[Stmt, ...]
     span: Span = _span()
 
 
@@ -367,8 +366,8 @@ class Maybe:
     """`maybe P { … } else { … }`: a two-way `choose`, the first block with probability P."""
 
     probability: Expr
-    then: tuple["Stmt", ...]
-    orelse: tuple["Stmt", ...]
+    then: tuple[Stmt, ...]
+    orelse: tuple[Stmt, ...]
     span: Span = _span()
 
 
@@ -385,7 +384,7 @@ class Let:
 class For:
     var: str
     iterable: Expr
-    body: tuple["Stmt", ...]
+    body: tuple[Stmt, ...]
     span: Span = _span()
 
 
@@ -402,7 +401,7 @@ class Reset:
     span: Span = _span()
 
 
-Stmt = Union[Assign, If, Choose, Maybe, Let, For, Say, Reset]
+Stmt = Assign | If | Choose | Maybe | Let | For | Say | Reset
 
 
 @dataclass(frozen=True)
@@ -422,7 +421,7 @@ class TriggerStart:
     span: Span = _span()
 
 
-Trigger = Union[TriggerAct, TriggerTurn, TriggerStart]
+Trigger = TriggerAct | TriggerTurn | TriggerStart
 
 
 @dataclass(frozen=True)
@@ -451,7 +450,7 @@ class UserModel:
     on_start: tuple[Stmt, ...]
     span: Span = _span()
     coherence_span: Span = _span()
-    variables: tuple["VarDecl", ...] = ()  # what only the simulated user knows
+    variables: tuple[VarDecl, ...] = ()  # what only the simulated user knows
     notices: tuple[Respond, ...] = ()  # `on system ...`: what the user notes of a system act, whatever it answers
 
 
@@ -464,7 +463,7 @@ class Distribution:
 
 
 # a channel's rate: a number as written (a --set parameter), or an expression over the game's state
-Rate = Union[int, float, Expr]
+Rate = int | float | Expr
 
 
 @dataclass(frozen=True)
@@ -551,7 +550,7 @@ class CptCall:
     span: Span = _span()
 
 
-Cpt = Union[CptVector, CptTable, CptUniform, CptCall]
+Cpt = CptVector | CptTable | CptUniform | CptCall
 
 
 @dataclass(frozen=True)
@@ -569,8 +568,8 @@ class Observe:
     channel: str
     pattern: ActPattern
     span: Span = _span()
-    against: "Expr | None" = None  # negative evidence: the recognition speaks against this value
-    when: "Expr | None" = None  # a guard: no evidence while it is false
+    against: Expr | None = None  # negative evidence: the recognition speaks against this value
+    when: Expr | None = None  # a guard: no evidence while it is false
 
 
 @dataclass(frozen=True)
@@ -726,11 +725,11 @@ class Fold:
     span: Span = _span()
 
 
-Item = Union[
-    GameDecl, ImportDecl, DomainDecl, PredicateDecl, FormDecl, GoalDecl, ActDecl,
-    AllowDecl, ConstDecl, TableDecl, VarDecl, RuleDecl, UserModel, ChannelDecl, BeliefDecl,
-    RewardDecl, LearningDecl, ReferenceDecl, ListDecl, Template, TemplateIf,
-]
+Item = (
+    GameDecl | ImportDecl | DomainDecl | PredicateDecl | FormDecl | GoalDecl | ActDecl
+    | AllowDecl | ConstDecl | TableDecl | VarDecl | RuleDecl | UserModel | ChannelDecl | BeliefDecl
+    | RewardDecl | LearningDecl | ReferenceDecl | ListDecl | Template | TemplateIf
+)
 
 
 @dataclass(frozen=True)
