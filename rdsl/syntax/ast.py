@@ -7,6 +7,7 @@ equal tree.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Generic, TypeVar
 
 from rdsl.source import NOWHERE, Span  # below the syntax stage, for diagnostics; re-exported
 
@@ -714,15 +715,23 @@ class TemplateIf:
     span: Span = _span()
 
 
+Part = TypeVar("Part")
+
+
 @dataclass(frozen=True)
-class Fold:
+class Fold(Generic[Part]):
     """`all OVER: PART` or `any OVER: PART`: PART once per row, joined by ∧, `and` or `,` (all), or by
     ∨, `or` or `|` (any). PART is a formula, an expression or an act pattern."""
 
     kind: str  # "all" | "any"
     over: Over
-    body: object
+    body: Part
     span: Span = _span()
+
+
+# a formula and an act pattern as written, before rdsl.syntax.expand unrolls their folds
+WrittenFormula = Formula | Fold["WrittenFormula"]
+WrittenPattern = ActPattern | Fold["WrittenPattern"]
 
 
 Item = (

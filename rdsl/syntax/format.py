@@ -39,10 +39,11 @@ import math
 import os
 import stat
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from decimal import Decimal
 from pathlib import Path
-from typing import Callable
+from typing import TypeVar
 
 from rdsl.errors import RdslUserError
 from rdsl.syntax import ast as A
@@ -158,7 +159,7 @@ def over(o: A.Over) -> str:
     return f"{', '.join(o.names)} in {o.list}" + (f" {o.relation} {o.anchor}" if o.relation else "")
 
 
-def formula(f: A.Formula, ctx: str = "top") -> str:
+def formula(f: A.WrittenFormula, ctx: str = "top") -> str:
     if isinstance(f, A.Fold):
         s = f"{f.kind} {over(f.over)}: {formula(f.body, 'and')}"
         return f"({s})" if ctx in ("or", "and") else s
@@ -192,7 +193,7 @@ def pattern_arg(a: A.PatternArg) -> str:
     return f"{a.name}: {a.domain.name}"
 
 
-def pattern(p: A.ActPattern) -> str:
+def pattern(p: A.WrittenPattern) -> str:
     if isinstance(p, A.Fold):
         return f"{p.kind} {over(p.over)}: {pattern(p.body)}"
     if p.name == A.ANY_ACT:
@@ -278,14 +279,16 @@ def _operand(e: A.Expr, at_least: int) -> str:
 
 def simple_stmt(s: A.Stmt) -> str | None:
     """The one-line text of an assignment, `say` or `reset`; None for a statement with blocks."""
+    return _simple(s) if isinstance(s, (A.Assign, A.Say, A.Reset)) else None
+
+
+def _simple(s: A.Assign | A.Say | A.Reset) -> str:
     if isinstance(s, A.Assign):
         target = s.target + (f".{s.field}" if s.field else "")
         return f"{target} := {expr(s.value)}"
     if isinstance(s, A.Say):
         return f"say {s.act}({', '.join(expr(a) for a in s.args)})"
-    if isinstance(s, A.Reset):
-        return f"reset {s.belief}"
-    return None
+    return f"reset {s.belief}"
 
 
 # ------------------------------------------------------------ the printer
@@ -367,7 +370,7 @@ class _Formatter:
                     j += 1
                 codes = [INDENT * x.level + x.text for x in lines[i:j]]
                 col = max(len(c) for c in codes) + 2
-                texts.extend(c.ljust(col) + x.comment for c, x in zip(codes, lines[i:j]))
+                texts.extend(c.ljust(col) + (x.comment or "") for c, x in zip(codes, lines[i:j]))  # each has one
                 i = j
                 continue
             texts.append("" if ln.kind == "blank" else INDENT * ln.level + ln.text)
@@ -378,7 +381,7 @@ class _Formatter:
     def pending_inside(self, span: A.Span | None) -> bool:
         """Whether a comment not yet printed lies strictly inside span."""
         start, end = _start(span), _end(span)
-        if start is None:
+        if start is None or end is None:  # (both or neither)
             return False
         for c in self.comments[self.next:]:
             pos = (c.line, c.column)
@@ -516,7 +519,7 @@ class _Formatter:
     def list_decl(self, it: A.ListDecl) -> None:
         rows = [r[0] if len(r) == 1 else f"({', '.join(r)})" for r in it.rows]
         one = f"list {it.name} = [{', '.join(rows)}]"
-        if self.fits(0, one) and not self.pending_inside(it.span) or not rows:
+        if (self.fits(0, one) and not self.pending_inside(it.span)) or not rows:
             self.line(0, one)
             return
         self.line(0, f"list {it.name} = [")
@@ -696,7 +699,7 @@ class _Formatter:
         if isinstance(s, A.Assign):
             self.valued(level, f"{prefix}{s.target}{'.' + s.field if s.field else ''} := ", s.value)
         elif isinstance(s, (A.Say, A.Reset)):
-            self.line(level, prefix + simple_stmt(s))
+            self.line(level, prefix + _simple(s))
         elif isinstance(s, A.For):
             self.block(level, f"{prefix}for {s.var} in {expr(s.iterable)}", s.body, s.span)
         elif isinstance(s, A.If):
@@ -846,8 +849,8 @@ class _Formatter:
             parts.append((b.start.span, lambda: self.valued(1, "start ", b.start)))
         for n in b.nodes:
             given = f" given {', '.join(n.parents)}" if n.parents else ""
-            parts.append((n.span, lambda n=n, given=given: self.cpt(f"node {n.name}: {domain(n.domain)}{given} = ", n.cpt,
-                                                                  n.span)))
+            head = f"node {n.name}: {domain(n.domain)}{given} = "
+            parts.append((n.span, lambda n=n, head=head: self.cpt(head, n.cpt, n.span)))
         for o in b.observes:
             parts.append((o.span, lambda o=o: self.line(1, _observe(o))))
         if b.estimate is not None:
@@ -936,12 +939,16 @@ def reference_pair(f: A.RefFigure) -> str:
     return f"{side(f.minuend)} - {side(f.subtrahend)}"
 
 
-def _in_source_order(entries: list[tuple[str, tuple[int, int] | None]]) -> list:
+_Entry = TypeVar("_Entry")
+_Placed = list[tuple[_Entry, tuple[int, int] | None]]  # entries and where each starts, if known
+
+
+def _in_source_order(entries: _Placed[_Entry]) -> _Placed[_Entry]:
     """Entries as they were written (so comments between them stay put); as given when
     some have no position (an AST built in code)."""
     if any(start is None for _, start in entries):
         return entries
-    return sorted(entries, key=lambda e: e[1])
+    return sorted(entries, key=lambda e: e[1] or (0, 0))  # (none is None here)
 
 
 def rate_text(r: A.Rate) -> str:

@@ -85,7 +85,7 @@ def _expected_words(expected: set[str]) -> str:
     if not words:
         return ""
     if len(words) > 8:
-        words = words[:8] + ["…"]
+        words = [*words[:8], "…"]
     return ", ".join(words)
 
 
@@ -112,8 +112,10 @@ def _syntax_diagnostic(err: UnexpectedInput, path: str, text: str) -> Diagnostic
         line, column = len(lines), len(lines[-1]) + 1
     span = A.Span(path, line, column, line, column + 1)
     if isinstance(err, UnexpectedCharacters):
-        char = text[err.pos_in_stream] if 0 <= err.pos_in_stream < len(text) else "?"
-        unterminated = char == '"' and not _STRING.match(text, err.pos_in_stream)
+        pos = err.pos_in_stream
+        assert pos is not None  # lark's UnexpectedCharacters always sets it (only its base class types it Optional)
+        char = text[pos] if 0 <= pos < len(text) else "?"
+        unterminated = char == '"' and not _STRING.match(text, pos)
         msg = "unterminated string" if unterminated else f"unexpected character {char!r}"
         exp = _expected_words(set(err.allowed or ()))
         if unterminated:
@@ -210,26 +212,30 @@ def parse_text_with_comments(text: str, path: str = "<string>") -> tuple[A.Modul
     return module, comments
 
 
+def _limit(path: str, message: str) -> RdslError:
+    return RdslError([Diagnostic("error", message, A.Span(path, 1, 1, 1, 2), code="limit")])
+
+
 def _parse(text: str, path: str, lark: Lark) -> A.Module:
     if len(text.encode("utf-8", errors="replace")) > MAX_FILE_BYTES:
-        raise RdslError([Diagnostic("error", f"the file is larger than the limit of {MAX_FILE_BYTES // (1024 * 1024)} MiB",
-                                    A.Span(path, 1, 1, 1, 2), code="limit")])
+        raise _limit(path, f"the file is larger than the limit of {MAX_FILE_BYTES // (1024 * 1024)} MiB")
+    too_deep = "the file nests too deeply to parse"
     try:
         tree = lark.parse(text)
     except UnexpectedInput as e:
         raise RdslError([_syntax_diagnostic(e, path, text)]) from None
     except RecursionError:
-        raise RdslError([Diagnostic("error", "the file nests too deeply to parse", A.Span(path, 1, 1, 1, 2), code="limit")]) from None
+        raise _limit(path, too_deep) from None
     try:
         items = _ToAst(path).transform(tree)
     except VisitError as e:
         if isinstance(e.orig_exc, RdslError):
             raise e.orig_exc from None
         if isinstance(e.orig_exc, RecursionError):  # lark wraps it when it happens inside a rule
-            raise RdslError([Diagnostic("error", "the file nests too deeply to parse", A.Span(path, 1, 1, 1, 2), code="limit")]) from None
+            raise _limit(path, too_deep) from None
         raise
     except RecursionError:
-        raise RdslError([Diagnostic("error", "the file nests too deeply to parse", A.Span(path, 1, 1, 1, 2), code="limit")]) from None
+        raise _limit(path, too_deep) from None
     return A.Module(path, tuple(items))
 
 
@@ -292,12 +298,13 @@ def load_program(path: str | Path, text: str | None = None, import_path: tuple[s
     def visit(file: Path, display: str, stack: tuple[Path, ...], given: str | None, at: A.Span | None) -> None:
         real = file.resolve()
         if real in stack:
-            chain = " -> ".join(p.name for p in stack + (real,))
+            chain = " -> ".join(p.name for p in (*stack, real))
             raise RdslError([Diagnostic("error", f"import cycle: {chain}", at or A.NOWHERE, code="import-cycle")])
         if real in done:
             return
         if len(done) >= MAX_IMPORTS:
-            raise RdslError([Diagnostic("error", f"more than {MAX_IMPORTS} imported files", at or A.NOWHERE, code="limit")])
+            raise RdslError([Diagnostic("error", f"more than {MAX_IMPORTS} imported files", at or A.NOWHERE,
+                                        code="limit")])
         if given is None and replaced and display in replaced:
             given = replaced[display]
         if given is None:
@@ -309,12 +316,15 @@ def load_program(path: str | Path, text: str | None = None, import_path: tuple[s
                 if at is None:
                     raise RdslError([Diagnostic("error", f"cannot read {display}: {e}", A.Span(display, 0, 0, 0, 0),
                                                 code="io")]) from None
-                raise RdslError([Diagnostic("error", f"cannot import {display!r}: {e}", at, code="import-refused")]) from None
+                raise RdslError([Diagnostic("error", f"cannot import {display!r}: {e}", at,
+                                            code="import-refused")]) from None
             except OSError as e:
                 reason = e.strerror or str(e)
                 if at is None:
-                    raise RdslError([Diagnostic("error", f"cannot read {display}: {reason}", A.Span(display, 0, 0, 0, 0), code="io")]) from None
-                raise RdslError([Diagnostic("error", f"cannot import {display!r}: {reason}", at, code="import-missing")]) from None
+                    raise RdslError([Diagnostic("error", f"cannot read {display}: {reason}",
+                                                A.Span(display, 0, 0, 0, 0), code="io")]) from None
+                raise RdslError([Diagnostic("error", f"cannot import {display!r}: {reason}", at,
+                                            code="import-missing")]) from None
             text_ = decode_source(data, display)
         else:
             text_ = given
@@ -326,7 +336,7 @@ def load_program(path: str | Path, text: str | None = None, import_path: tuple[s
                     raise RdslError([Diagnostic("error", "an import path cannot hold a NUL character", item.span,
                                                 code="import-refused")])
                 target = real.parent / item.path
-                visit(target, _display(target.resolve(), item.path, display), stack + (real,), None, item.span)
+                visit(target, _display(target.resolve(), item.path, display), (*stack, real), None, item.span)
         done.add(real)
         items.extend(i for i in module.items if not isinstance(i, A.ImportDecl))
 
@@ -358,6 +368,7 @@ def _span(path: str, meta) -> A.Span:
 
 
 def _tok_span(path: str, tok: Token) -> A.Span:
+    assert tok.line is not None and tok.column is not None  # lark types them Optional; its lexer always sets them
     return A.Span(path, tok.line, tok.column, tok.end_line or tok.line, tok.end_column or tok.column + len(tok))
 
 
@@ -802,7 +813,7 @@ class _ToAst(Transformer):
         return ("node", A.BeliefNode(str(name), domain, parents, rest[-1], self._s(meta)), self._s(meta))
 
     def belief_observe(self, meta, c):
-        extra = dict(x for x in c[3:] if isinstance(x, tuple))
+        extra: dict[str, A.Expr] = dict(x for x in c[3:] if isinstance(x, tuple))  # ("against" | "when", expr)
         return ("observe", A.Observe(str(c[0]), str(c[1]), c[2], self._s(meta), against=extra.get("against"),
                                      when=extra.get("when")), self._s(meta))
 
