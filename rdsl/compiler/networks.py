@@ -27,7 +27,7 @@ evidence).  Its scale does not matter.  Hard evidence ``X = x`` is the one-hot v
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -36,16 +36,16 @@ import numpy as np
 from rdsl.errors import RdslUserError
 
 __all__ = [
+    "CompiledNetwork",
     "NetworkError",
-    "NodeSpec",
     "NetworkSpec",
+    "NodeSpec",
+    "chain",
     "check_network",
+    "confusion_cpt",
     "to_pgmpy",
     "validate_with_pgmpy",
-    "CompiledNetwork",
-    "confusion_cpt",
     "virtual_evidence",
-    "chain",
 ]
 
 #: Tolerance on a CPT column's sum.
@@ -225,7 +225,7 @@ def chain(
             cpt: Any = node.cpt
             if i >= 1 and node.name in link:
                 prev = link[node.name]
-                parents = (slot(prev, i - 1),) + parents
+                parents = (slot(prev, i - 1), *parents)
                 cpt = np.asarray(transition[node.name], dtype=np.float64)
                 cols = by_name[prev].cardinality * math.prod(
                     by_name[p].cardinality if p in by_name else 1 for p in node.parents
@@ -269,7 +269,7 @@ def _find_cycles(graph: Mapping[str, list[str]], order: Iterable[str]) -> list[l
     for root in order:
         if colour[root] != white:
             continue
-        stack: list[tuple[str, Iterable[str]]] = [(root, iter(graph[root]))]
+        stack: list[tuple[str, Iterator[str]]] = [(root, iter(graph[root]))]
         path = [root]
         colour[root] = grey
         while stack:
@@ -285,7 +285,7 @@ def _find_cycles(graph: Mapping[str, list[str]], order: Iterable[str]) -> list[l
                 key = tuple(cyc[k:] + cyc[:k])
                 if key not in seen:
                     seen.add(key)
-                    cycles.append(list(key) + [key[0]])
+                    cycles.append([*key, key[0]])
             elif colour[nxt] == white:
                 colour[nxt] = grey
                 path.append(nxt)
@@ -360,7 +360,7 @@ def check_network(spec: NetworkSpec) -> list[str]:
         if cpt.size == 0:
             continue
 
-        def column_label(j: int) -> str:
+        def column_label(j: int, node: NodeSpec = node, pcards: list[int] = pcards) -> str:  # this iteration's
             if not node.parents:
                 return "its prior"
             idx = np.unravel_index(j, pcards)
@@ -507,7 +507,7 @@ class CompiledNetwork:
         self.factors = factors
         self.index = {nm: k for k, nm in enumerate(names)}
         nodes = {node.name: node for node in spec.nodes}
-        self.states: dict[str, tuple[str, ...]] = {nm: nodes[nm].states for nm in names}
+        self.states: dict[str, tuple[str | int | float, ...]] = {nm: nodes[nm].states for nm in names}
         self.parents: dict[str, tuple[str, ...]] = {nm: nodes[nm].parents for nm in names}
         self.cards: dict[str, int] = {nm: len(nodes[nm].states) for nm in names}
         self._plans: dict[tuple[tuple[str, ...], frozenset[str]], _Plan] = {}
@@ -679,7 +679,8 @@ class CompiledNetwork:
                 consts = [(_contract(consts, cout), cout)]
             if not dyns:
                 return consts[0][0], out
-            letters = {v: _LETTERS[i] for i, v in enumerate(sorted(all_vars(dyns + consts), key=self.index.__getitem__))}
+            ordered = sorted(all_vars(dyns + consts), key=self.index.__getitem__)
+            letters = {v: _LETTERS[i] for i, v in enumerate(ordered)}
             subs = ",".join("".join(letters[v] for v in vs) for _, vs in dyns + consts)
             subs += "->" + "".join(letters[v] for v in out)
             steps.append((subs, tuple(r for r, _ in dyns), tuple(np.ascontiguousarray(r) for r, _ in consts)))
@@ -708,7 +709,7 @@ class CompiledNetwork:
             for i, e in enumerate(composites):
                 rest = [t for c in composites[i + 1 :] for t in c.terms]
                 fused = step_cost(terms + e.terms + rest, out)
-                separate = step_cost(e.terms, e.out) + step_cost(terms + [(0, e.out)] + rest, out)
+                separate = step_cost(e.terms, e.out) + step_cost([*terms, (0, e.out), *rest], out)
                 if e.is_const() or fused <= separate:
                     terms += e.terms
                 else:

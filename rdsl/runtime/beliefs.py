@@ -12,13 +12,13 @@ from __future__ import annotations
 import math
 from functools import partial, reduce
 from operator import add, mul
+from typing import cast
 
 import numpy as np
 
 from rdsl.compiler.networks import CompiledNetwork, NetworkError, belief_network, belief_template
 from rdsl.runtime.evaluate import GameRuntimeError
 from rdsl.semantics.model import BeliefSpec
-
 
 # A slot's product of messages is scaled back up by an exact power of two once its largest value
 # falls below TINY: posteriors normalise, so nothing changes but that it never underflows (runs
@@ -105,8 +105,8 @@ class BeliefTracker:
             by_node.setdefault(route[0], []).append((slot, route[1], conf, False))
         used = 0
         for node, obs in by_node.items():
-            slots, values, conf, against = zip(*obs)
-            self.enter(node, slots, values, conf, against)
+            slots, values, confs, against = zip(*obs)
+            self.enter(node, slots, values, confs, against)
             used += len(obs)
         return used
 
@@ -169,7 +169,8 @@ class BeliefTracker:
             cur = ev[slot]
             if rows is not None:
                 d = c - o
-                ev[slot] = [o + d * x for x in rows[v]] if cur is None else [a * (o + d * x) for a, x in zip(cur, rows[v])]
+                row = rows[v]
+                ev[slot] = [o + d * x for x in row] if cur is None else [a * (o + d * x) for a, x in zip(cur, row)]
             else:
                 msg = [o] * k
                 msg[v] = c
@@ -190,7 +191,7 @@ class BeliefTracker:
         if self._cache is not None:
             return self._posts
         q = self.spec.estimate
-        observed = self.has.any(axis=1)
+        observed = cast(np.ndarray, self.has.any(axis=1))  # an array (numpy's stubs say bool or array)
         if self.chained:
             evidence = {f"{n}[{i}]": self.evidence[n][i] for i in range(self.slots) for j, n in enumerate(self.nodes)
                         if self.has[i, j]}
@@ -271,6 +272,7 @@ class BeliefTracker:
         """(estimate, score), computed when evidence has changed since the last call."""
         if self._cache is None:
             self._summarise_star() if self.star is not None else self.posteriors()
+        assert self._cache is not None  # each of the two sets it
         return self._cache
 
 
