@@ -193,7 +193,7 @@ def test_text_output_names_every_policy_and_difference(policies, capsys):
     assert "joint - random" in out and "mean reward by channel.gesture.error" in out
 
 
-@pytest.mark.parametrize("name", ["arm_imitation", "quiz", "wayfinding"])
+@pytest.mark.parametrize("name", ["arm_imitation", "quiz", "wayfinding", "simon_says"])
 def test_every_shipped_game_evaluates_with_each_of_its_simulator_numbers_set(name, capsys):
     path = ROOT / "games" / f"{name}.rdl"
     assert main(["compile", str(path), "--json"]) == 0
