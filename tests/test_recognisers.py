@@ -242,6 +242,8 @@ def test_fit_estimates_a_declared_miss_and_false_alarm_rate(tmp_path, capsys):
     for name, truth in (("channel.gesture.miss", 0.2), ("channel.gesture.false_alarm", 0.05)):
         e = fitted[name]
         assert abs(e["value"] - truth) <= 5 * math.sqrt(truth * (1 - truth) / e["n"]), (name, e)
+    # a false alarm is explained by the channel's declared rate: not a recognition the annotation cannot place
+    assert not [note for note in doc["notes"] if "has no act for" in note], doc["notes"]
     why = {u["name"]: u["why"] for u in doc["not_fitted"]}
     assert "written as an expression" in why["channel.speech.miss"]
     assert "confusion rows" in why["channel.speech.confuse.1.1"]

@@ -890,6 +890,8 @@ class _Scanner:
         self.may_err = [[bool(ch.confusions[u]) and not (ch.rows and ch.rows[u]) for u in range(len(m.user_acts))]
                         for ch in chans]
         self.carries = [set(ch.carries) for ch in chans]
+        # what a recognition after the said acts may be: a false alarm of a channel that declares one
+        self.alarm_acts = [set(ch.false_alarms) if ch.alarms else set() for ch in chans]
         self.names = [ch.name for ch in chans]
         self.envs: dict = {}
 
@@ -963,8 +965,8 @@ class _Scanner:
             recs.append(_Heard(ci, -1, u, conf, pos))
             heard_at.add((ci, pos))
             if pos >= n_said:
-                if said_for_channels is not None:
-                    t.unaligned += 1
+                if said_for_channels is not None and u not in self.alarm_acts[ci]:
+                    t.unaligned += 1  # heard after the said acts, and no false alarm of this channel
                 continue
             truth = said[pos]
             carried = carries[ci]
