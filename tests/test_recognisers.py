@@ -280,3 +280,10 @@ def test_the_backends_game_uses_every_line():
                         seen["row" if said in ("Say(red)", "Say(orange)") else "error"] += 1
             seen["alarm"] += sum(h.get("false_alarm", False) for h in r["heard"])
     assert all(n >= 10 for n in seen.values()), seen
+
+
+def test_the_summary_says_depends_of_one_rate():
+    from rdsl.compiler.summary import summary, summary_text
+
+    text = summary_text(summary(compile_file(ROOT / "games" / "simon_says.rdl")[0]))
+    assert "gesture (misses; error depends on the state)" in text

@@ -140,5 +140,6 @@ def _channel_text(ch: dict) -> str:
         parts.append(f"{ch['confusion_rows']} confusion row{'s' if ch['confusion_rows'] != 1 else ''}")
     text = ", ".join(parts)
     if ch["state_dependent"]:
-        text += ("; " if text else "") + f"{', '.join(ch['state_dependent']).replace('_', ' ')} depend on the state"
+        verb = "depends" if len(ch["state_dependent"]) == 1 else "depend"
+        text += ("; " if text else "") + f"{', '.join(ch['state_dependent']).replace('_', ' ')} {verb} on the state"
     return f"{ch['name']} ({text})" if text else ch["name"]
