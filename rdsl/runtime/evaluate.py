@@ -17,6 +17,7 @@ from rdsl.compiler.program import Program
 from rdsl.errors import RdslUserError
 from rdsl.semantics import domains as D
 from rdsl.semantics import ir as I
+from rdsl.source import Span
 
 
 class GameRuntimeError(RuntimeError, RdslUserError):
@@ -226,7 +227,7 @@ class Compiler:
         self.var_domains = {v.name: v.domain for v in program.variables}
         self.domains = {d.name: d for d in program.domains}
         self.user_act_index = {(a.name, a.args): i for i, a in enumerate(program.user_acts)}
-        self.rule = None  # the span of the rule whose statements are being built (for run-time errors)
+        self.rule: Span | None = None  # the span of the rule whose statements are being built (for run-time errors)
 
     # ------------------------------------------------------------ expressions
     def expr(self, node: I.Node) -> Fn:

@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from rdsl.semantics.domains import Domain, EnumDomain
+from rdsl.semantics.domains import Domain, EnumDomain, RangeDomain
 from rdsl.semantics.ir import Node
 from rdsl.syntax.ast import NOWHERE, Span
 
@@ -135,7 +135,7 @@ class NodeDef:
 @dataclass(frozen=True)
 class BeliefSpec:
     name: str
-    element: Domain
+    element: EnumDomain | RangeDomain  # a belief estimates a sequence over an enumeration or a range
     slots: int
     start: IR | None
     nodes: tuple[NodeDef, ...]
