@@ -287,3 +287,18 @@ def test_the_summary_says_depends_of_one_rate():
 
     text = summary_text(summary(compile_file(ROOT / "games" / "simon_says.rdl")[0]))
     assert "gesture (misses; error depends on the state)" in text
+
+
+def test_simulate_names_the_channel_that_missed_an_act(tmp_path):
+    from rdsl.runtime.simulate import dialogue_rows, format_rows
+
+    for miss, expect in (("1", True), ("0", False)):
+        game = _game(tmp_path, miss=miss, alarm="0")
+        rows = list(dialogue_rows(game, None, seed=0))
+        users = [r for r in rows if r["agent"] == "User" and r["acts"]]
+        assert users
+        for r in users:
+            assert r["missed"] == [["speech"] if expect else [] for _ in r["acts"]]
+            assert r["heard"] == [[] for _ in r["acts"]] if expect else all(r["heard"])
+        text = "\n".join(format_rows(iter(rows)))
+        assert ("heard: missed by speech" in text) == expect

@@ -68,10 +68,12 @@ def dialogue_rows(game: CompiledGame, agent: QAgent | None, seed: int, channels:
         for r in rec.recognitions:
             text = f"{m.channels[r.channel].name}: {m.user_acts[r.heard].label} ({r.confidence:.2f})"
             (alarms if r.said == FALSE_ALARM else heard[r.position]).append(text)
+        missed = _missed(env, rec)
         assert env.ctx is not None  # made by env.reset() above
         beliefs = {name: _belief_text(t) for name, t in env.ctx.beliefs.items()}
         yield {"agent": "User", "acts": [m.user_acts[u].label for u in rec.said],
-               "utterances": [utterance(env, "user", u) for u in rec.said], "heard": heard, "false_alarms": alarms,
+               "utterances": [utterance(env, "user", u) for u in rec.said], "heard": heard, "missed": missed,
+               "false_alarms": alarms,
                "perceived": [m.user_acts[u].label for u in rec.perceived], "beliefs": beliefs}
     yield {"agent": "End", "turns": env.turns, "truncated": env.truncated,
            "reward": float(sum(r.reward for r in env.history))}
@@ -124,6 +126,14 @@ def format_rows(rows: Iterator[dict], form_width: int = 5) -> Iterator[str]:
         yield visible(line)
 
 
+def _missed(env, rec) -> list[list[str]]:
+    """Per said act, the channels that carry it and heard nothing of it (a `miss`, docs/language.md §12)."""
+    channels = env.game.program.channels
+    at = {(r.channel, r.position) for r in rec.recognitions if r.said != FALSE_ALARM}
+    return [[ch.name for ci, ch in enumerate(channels) if u in ch.carries and (ci, pos) not in at]
+            for pos, u in enumerate(rec.said)]
+
+
 def _format_rows(rows: Iterator[dict], form_width: int = 5) -> Iterator[str]:
     w = max(5, form_width)
     pad = " " * (w + 10)
@@ -133,10 +143,12 @@ def _format_rows(rows: Iterator[dict], form_width: int = 5) -> Iterator[str]:
         elif r["agent"] == "User":
             if not r["acts"]:
                 yield f"User   {pad}(nothing)"
-            for act, text, heard in zip(r["acts"], r["utterances"], r["heard"]):
+            missed = r.get("missed") or [[] for _ in r["acts"]]
+            for act, text, heard, lost in zip(r["acts"], r["utterances"], r["heard"], missed):
                 yield f"User   {pad}{act:28} {text}"
-                if heard:
-                    yield f"{'':8}{pad}heard: {'; '.join(heard)}"
+                if heard or lost:
+                    by = [f"missed by {', '.join(lost)}"] if lost else []
+                    yield f"{'':8}{pad}heard: {'; '.join(heard + by)}"
             if r.get("false_alarms"):
                 yield f"{'':8}{pad}heard, not said: {'; '.join(r['false_alarms'])}"
             for name, text in r["beliefs"].items():
