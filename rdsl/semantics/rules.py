@@ -119,18 +119,32 @@ def check_robot_side(symbols: Symbols, report: Report, rules: tuple[Rule, ...],
     private = {name for name, v in symbols.variables.items() if v.owner == "user"}
     if not private:
         return
-    roots: list[tuple[str, Any]] = [(f"an 'on {r.trigger}' rule", (r.when, r.body)) for r in rules]
-    roots += [(f"the start of belief '{b.name}'", b.start) for b in beliefs if b.start is not None]
-    for where, root in roots:
+    hint = "the robot's side reads what it can know; a user-model rule or the reward may read it"
+    roots: list[tuple[str, Any, str]] = [(f"an 'on {r.trigger}' rule", (r.when, r.body), hint) for r in rules]
+    roots += [(f"the start of belief '{b.name}'", b.start, hint) for b in beliefs if b.start is not None]
+    roots += _observations(beliefs)
+    for where, root, reads in roots:
         for node in I.walk(root):
             if isinstance(node, I.Var) and node.name in private:
-                report.error(node.span, f"{where} reads '{node.name}', which only the simulated user knows",
-                             "the robot's side reads what it can know; a user-model rule or the reward may read it",
+                report.error(node.span, f"{where} reads '{node.name}', which only the simulated user knows", reads,
                              code="user-only")
             elif isinstance(node, I.AssignVar) and node.name in private:
                 report.error(node.span, f"{where} changes '{node.name}', which only the simulated user knows",
                              "move the update into the user model: 'on system ACT { ... }' inside 'user model'",
                              code="user-only")
+
+
+def _observations(beliefs: tuple[BeliefSpec, ...]) -> list[tuple[str, Any, str]]:
+    """Each observation's `when` and `against`: the robot's, as its belief is (a channel's rates are the
+    simulator's and may read what only the user knows)."""
+    hint = ("a belief is the robot's and reads what it can know; a channel's rates ('error', 'miss', 'false alarm', "
+            "'confidence … when') are the simulator's and may read it")
+    roots: list[tuple[str, Any, str]] = []
+    for b in beliefs:
+        for o in b.observes:
+            roots += [(f"an observation's guard in belief '{b.name}'", o.when, hint),
+                      (f"an observation's 'against' in belief '{b.name}'", o.against, hint)]
+    return roots
 
 
 def common_locals(binds: list[Binding]) -> set[str]:
