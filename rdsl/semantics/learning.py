@@ -20,6 +20,7 @@ Setting = tuple[float, float | None, float | None]  # value, decay, minimum
 def check_learning(symbols: Symbols, report: Report) -> tuple[tuple[str, Setting], ...]:
     """Every setting, in the order first given (a duplicate is reported, and the last value kept)."""
     out: dict[str, Setting] = {}
+    first: dict[str, A.Span] = {}
     for decl in symbols.of(A.LearningDecl):
         for s in decl.settings:
             if s.name not in LEARNING_SETTINGS:
@@ -28,7 +29,9 @@ def check_learning(symbols: Symbols, report: Report) -> tuple[tuple[str, Setting
                 continue
             _setting(report, s)
             if s.name in out:
-                report.error(s.span, f"duplicate learning setting '{s.name}'", code="duplicate")
+                report.error(s.span, f"duplicate learning setting '{s.name}'",
+                             f"the first is at {first[s.name]}: keep one", code="duplicate")
+            first.setdefault(s.name, s.span)
             out[s.name] = (s.value, s.decay, s.minimum)
     return tuple(out.items())
 

@@ -680,6 +680,7 @@ class _ToAst(Transformer):
         coherence = silence = otherwise = None
         coherence_span = A.NOWHERE
         responses, on_start, variables, notices = [], (), [], []
+        _once(c, _USER_ONCE, "the user model")
         for kind, value, span in c:
             if kind == "coherence":
                 coherence, coherence_span = value, span
@@ -728,6 +729,8 @@ class _ToAst(Transformer):
         carries: tuple = ()
         confusions: list = []
         confidences: list = []
+        _once([x for x in c[1:] if not (x[0] == "confidence" and x[1].when is not None)], _CHANNEL_ONCE,
+              f"channel '{c[0]}'")
         for kind, value, span in c[1:]:
             if kind == "carries":
                 carries = carries + tuple(value)
@@ -737,7 +740,7 @@ class _ToAst(Transformer):
                 confidences.append(value)
             elif kind == "confidence":
                 lines[kind] = ((value.right, value.wrong), span)
-            else:  # the last of a kind stands, as it always has
+            else:  # each of the others is given once (_once)
                 lines[kind] = (value, span)
         (error, error_span), (miss, miss_span) = lines["error"], lines["miss"]
         (right, wrong), _ = lines["confidence"]
@@ -785,6 +788,7 @@ class _ToAst(Transformer):
         slots = start = estimate = None
         estimate_span = A.NOWHERE
         nodes, observes, chains = [], [], []
+        _once(c[2:], _BELIEF_ONCE, f"belief '{c[0]}'")
         for kind, value, span in c[2:]:
             if kind == "slots":
                 slots = value
@@ -865,6 +869,7 @@ class _ToAst(Transformer):
     def reward_decl(self, meta, c):
         turn = goal = None
         acts, becomes = [], []
+        _once([(kind, value, value.span) for kind, value in c if kind in _REWARD_ONCE], _REWARD_ONCE, "the reward")
         for kind, value in c:
             if kind == "turn":
                 turn = value
@@ -1024,6 +1029,25 @@ _USER_KINDS = {"respond": "'respond'", "notice": "'on system'"}
 _REWARD_KINDS = {"becomes": "'becomes'", "act": "'on'"}
 _ITEM_WORDS = {"coherence": "'coherence'", "silence": "'silence'", "otherwise": "'otherwise'", "start": "'on start'",
                "var": "'var'", "turn": "'turn'", "goal": "'goal'"}
+
+
+# the lines a block takes once, each as its message names it: a second one is an error, not the later one standing
+_USER_ONCE = {"coherence": "'coherence' line", "silence": "'silence' line", "otherwise": "'otherwise' block",
+              "start": "'on start' block"}
+_CHANNEL_ONCE = {"error": "'error' line", "miss": "'miss' line", "alarm": "'false alarm' line",
+                 "confidence": "'confidence' line without 'when'"}
+_BELIEF_ONCE = {"slots": "'slots' line", "start": "'start' line", "estimate": "'estimate' line"}
+_REWARD_ONCE = {"turn": "'turn' line", "goal": "'goal' line"}
+
+
+def _once(items, kinds: dict[str, str], where: str) -> None:
+    """A second line of a kind the block takes once, among its (kind, value, span) items, is an error."""
+    first: dict[str, A.Span] = {}
+    for kind, _, span in items:
+        if kind in kinds and kind in first:
+            raise RdslError([Diagnostic("error", f"a second {kinds[kind]} in {where}", span,
+                                        f"the first is at {first[kind]}: keep one", code="duplicate")])
+        first.setdefault(kind, span)
 
 
 def _is_block(x) -> bool:
