@@ -51,6 +51,26 @@ def test_a_no_lowers_its_value_however_many_values_there_are(g):
     assert p[0] < p[1] == p[2]
 
 
+@pytest.mark.parametrize("c, expected", [
+    (0.8, [0.9 * 0.2, 0.05 * 0.8, 0.05 * 0.8]),  # above 0.5: lowers red
+    (0.5, [0.9, 0.05, 0.05]),  # 0.5 on every state: no change
+    (0.3, [0.9 * 0.7, 0.05 * 0.3, 0.05 * 0.3]),  # below 0.5: raises red
+])
+def test_a_no_lowers_its_value_only_above_one_half(g, c, expected):
+    """Evidence 1 − c on X and c on each other state multiplies X's odds by (1 − c)/c (docs/language.md §13)."""
+    env = DialogueEnv(g, "joint", live=True)
+    env.reset(0)
+    env.step(sys_act(g, "Ask()"), heard=heard(g, "Say(red)", 0.9))
+    before = posterior(env)[0]
+    env.step(sys_act(g, "Check()"), heard=heard(g, "No()", c))
+    p = posterior(env)
+    np.testing.assert_allclose(p, np.array(expected) / sum(expected))
+    if c == 0.5:
+        assert np.isclose(p[0], before)
+    else:
+        assert (p[0] < before) == (c > 0.5)
+
+
 def test_a_guard_stops_stray_evidence(g):
     env = DialogueEnv(g, "joint", live=True)
     env.reset(0)
