@@ -161,22 +161,25 @@ def declare_variables(report: Report, seen: dict[str, Span], domains: Domains, c
 
 def _variable(report: Report, domains: Domains, consts: Mapping[str, Any], v: A.VarDecl,
               owner: str) -> Variable | None:
+    """The variable; after an error in its initial value, still declared (its domain's first value standing in,
+    the error stopping the check) so that its uses are checked and not each reported unknown."""
     dom = domains.lower(report, v.domain, v.name if not isinstance(v.domain, A.DomainRef) else v.domain.name)
     if dom is None:
         return None
-    if v.init is None:  # `var x: D` starts at D's first value, as a predicate field does
-        return Variable(v.name, dom, dom.value(0), owner)
+    first = Variable(v.name, dom, dom.value(0), owner)  # `var x: D` starts at D's first value, as a field does
+    if v.init is None:
+        return first
     try:
         init = eval_const(v.init, consts)
     except ValueError as e:
         report.error(v.init.span, str(e), code="const")
-        return None
+        return first
     if isinstance(init, list):
         init = tuple(init)
     if not dom.contains(init):
         report.error(v.init.span, f"the initial value {show_value(init)} is outside the domain of '{v.name}'",
                      code="out-of-domain")
-        return None
+        return first
     return Variable(v.name, dom, init, owner)
 
 
