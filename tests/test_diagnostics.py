@@ -185,6 +185,15 @@ def cli(*args: str) -> subprocess.CompletedProcess:
                           text=True, encoding="utf-8", timeout=120)
 
 
+def test_hints_point_where_they_should():
+    """A target that matches several acts is told of others than the row's own act (which would be 'confused
+    with itself'); a line given twice is told where the first is."""
+    (d,) = [d for d in run(BAD / "channel_confusion_target_many.rdl") if d.is_error]
+    assert d.hint == "write each act with its own probability, such as Utter(bye) 0.1, Utter(yo) 0.1"
+    (d,) = [d for d in run(BAD / "channel_miss_twice.rdl") if d.is_error]
+    assert d.code == "duplicate" and d.span.line == 23 and d.hint.endswith("channel_miss_twice.rdl:22:5: keep one")
+
+
 def test_cli_renders_diagnostics(tmp_path: Path):
     cases = [
         # (fixture, the quoted source line, caret column, caret width, hint)

@@ -125,6 +125,15 @@ class _Channel:
                 rows[a], first[a] = targets, row.span
         return tuple(sorted(rows.items()))
 
+    def _one_each(self, found: list[int], acts: list[int], p: float) -> str | None:
+        """The hint for a target that matches several acts: some of them, each with its probability, but neither
+        the row's own act (confused with itself) nor one the channel does not carry."""
+        others = [a for a in found if a not in acts and a in self.carries]
+        if not others:
+            return None
+        return "write each act with its own probability, such as " + ", ".join(
+            f"{self._label(a)} {p:g}" for a in others[:2])
+
     def _targets(self, row: A.Confusion, acts: list[int]) -> tuple[tuple[int, float], ...] | None:
         out: list[tuple[int, float]] = []
         for t in row.targets:
@@ -133,8 +142,7 @@ class _Channel:
                 return None
             if len(found) > 1:
                 self.report.error(t.act.span, f"a confusion target is one act; '{pattern_text(t.act)}' matches "
-                                  f"{len(found)}", f"write each act with its own probability, such as "
-                                  f"{self._label(found[0])} 0.1, {self._label(found[1])} 0.1", code="channel")
+                                  f"{len(found)}", self._one_each(found, acts, t.probability), code="channel")
                 return None
             (heard,) = found
             if heard in acts:
