@@ -230,6 +230,15 @@ def test_numbers_and_strings_round_trip():
         assert parse_text(f"game g {quote(s)}").items[0].title == s
 
 
+def test_numbers_in_act_patterns_round_trip():
+    text = "allow c: Pick(3), Pick(-2.5), Pick(0.25), Pick(4.0)\non user Say(0, -1) | Say(Five, _) { }\n"
+    out = fmt(text)
+    assert parse_text(out) == parse_text(text) and fmt(out) == out
+    assert "Pick(-2.5), Pick(0.25)" in out and "Say(0, -1)" in out
+    (allow, _) = parse_text(out).items
+    assert [type(p.args[0]).__name__ for p in allow.acts] == ["PatNumber"] * 4
+
+
 # ----------------------------------------------------------------- layout
 def test_canonical_layout():
     src = """# head

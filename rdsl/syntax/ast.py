@@ -192,7 +192,15 @@ class PatTyped:
     span: Span = _span()
 
 
-PatternArg = PatName | PatAny | PatTyped
+@dataclass(frozen=True)
+class PatNumber:
+    """A number (`Say(5)`): the acts whose argument there is that value of a range."""
+
+    value: int | float
+    span: Span = _span()
+
+
+PatternArg = PatName | PatAny | PatTyped | PatNumber
 
 
 ANY_ACT = "_"  # the name of the pattern `_`: every act of its side

@@ -190,6 +190,8 @@ def pattern_arg(a: A.PatternArg) -> str:
         return a.name
     if isinstance(a, A.PatAny):
         return "_" if a.domain is None else f"_: {a.domain.name}"
+    if isinstance(a, A.PatNumber):
+        return signed(a.value)
     return f"{a.name}: {a.domain.name}"
 
 

@@ -535,6 +535,9 @@ class _ToAst(Transformer):
     def pat_any_typed(self, meta, c):
         return A.PatAny(c[0], self._s(meta))
 
+    def pat_number(self, meta, c):
+        return A.PatNumber(c[0], self._s(meta))
+
     def act_patterns(self, meta, c):
         return tuple(p for p in c if not isinstance(p, Token))
 

@@ -242,7 +242,9 @@ class _Walker:
             self.emit(("act", side, p.name), p.span, p.name)
         constants = self.act_constants(side, p.name)
         for arg in p.args:
-            if isinstance(arg, A.PatName):
+            if isinstance(arg, A.PatName) and arg.name in self.consts and arg.name not in constants:
+                self.emit(("const", arg.name), arg.span, arg.name, node=arg)  # a const's number (`Say(Five)`)
+            elif isinstance(arg, A.PatName):
                 binds = scope is not None and arg.name not in constants
                 key = ("local", scope, arg.name) if binds else ("value", arg.name)
                 self.emit(key, arg.span, arg.name, decl=binds, node=arg)
