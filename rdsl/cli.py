@@ -104,7 +104,9 @@ def _parser() -> argparse.ArgumentParser:
     _learning_flags(e)
     e.add_argument("--seeds", type=_seeds, default=10, metavar="N",
                    help="seeds 0..N-1 for every condition (default 10)")
-    e.add_argument("--window", type=_window, default=1000, metavar="W")
+    e.add_argument("--window", type=_window, default=1000, metavar="W",
+                   help="dialogues in the first and last windows (default 1000; one over half the dialogues "
+                        "is warned of)")
     e.add_argument("--conditions", default=None, metavar="C,…",
                    help="comma-separated channel conditions (default: joint, then each of the game's channels "
                         "alone when it has more than one)")
@@ -646,6 +648,8 @@ def cmd_experiment(args) -> int:
     seconds = time.perf_counter() - started
     results = X.analyse(raw, args.window, settings.dialogues, seeds, conditions, failures,
                         X.references_for(game, conditions))  # the figures the game's `reference` blocks give
+    for warning in results["warnings"]:  # in results.json too
+        print(f"rdsl: warning: {warning}", file=sys.stderr)
     if caught:
         results["complete"], results["interrupted"] = False, True
     results["game"] = game.name

@@ -42,6 +42,7 @@ def test_json_shape(runs):
     doc = json.loads(p.stdout)
     assert doc == json.loads((d / "results.json").read_text())
     assert (doc["dialogues"], doc["seeds"], doc["window"]) == (200, 2, 50)
+    assert doc["warnings"] == []  # two windows of 50 in 200 dialogues neither overlap nor are cut
     assert set(doc["conditions"]) == {"joint", "speech", "gesture"}
     for c, info in doc["conditions"].items():
         for key in ("first_mean", "last_mean"):
@@ -70,6 +71,34 @@ def test_json_shape(runs):
         f = figures[(*d["conditions"], tuple(d["windows"]))]
         assert ref == {"name": "paper", "source": paper.source, "figure": f.figure, "note": f.note}
     assert sorted(r["figure"] for d in diffs.values() for r in d["references"]) == [9.4, 10.0, 13.0]
+
+
+def test_windows_that_cannot_show_the_change_are_warned_of():
+    """A window as long as the run is cut to it, and 'last − first' is 0 by construction; longer than half
+    the run, the two windows overlap. Both are said (results.json's `warnings`); a window of half is not."""
+    import numpy as np
+
+    from rdsl.runtime import experiment as X
+
+    rewards = np.arange(10.0)
+    raw = {X.Task("joint", s): (rewards + s, np.ones(10)) for s in (0, 1)}
+    cut = X.analyse(raw, 1000, 10, [0, 1], ("joint",))
+    assert cut["window"] == 10 and cut["differences"]["joint_last_minus_first"]["mean"] == 0
+    (warning,) = cut["warnings"]
+    assert "cut to the 10 trained" in warning and "give --window 5 or less" in warning
+    (warning,) = X.analyse(raw, 6, 10, [0, 1], ("joint",))["warnings"]
+    assert "overlap in the 10 trained (they share 2)" in warning
+    half = X.analyse(raw, 5, 10, [0, 1], ("joint",))
+    assert half["warnings"] == [] and half["differences"]["joint_last_minus_first"]["mean"] == 5  # 7 - 2
+
+
+def test_a_cut_window_is_warned_of_on_stderr(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "rdsl.cli", "experiment", str(ROOT / "tests/games/colour_check.rdl"),
+                        "--dialogues", "20", "--seeds", "1", "--conditions", "joint", "--backend", "interp", "--json",
+                        "--out", str(tmp_path)], capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert p.returncode == 0, p.stderr
+    (warning,) = json.loads(p.stdout)["warnings"]
+    assert p.stderr == f"rdsl: warning: {warning}\n" and "window of 1,000 dialogues is cut to the 20" in warning
 
 
 def test_csv_rows(runs):

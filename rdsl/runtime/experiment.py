@@ -352,6 +352,22 @@ def window_means(rewards: np.ndarray, window: int) -> tuple[float, float]:
     return float(rewards[:w].mean()), float(rewards[-w:].mean())
 
 
+def window_warning(window: int, dialogues: int) -> str | None:
+    """Why the first and the last window cannot show the change learning makes, when they cannot: a window as
+    long as the run is cut to it (both windows are then every dialogue: `last − first` is 0 by construction),
+    and two windows longer than half the run overlap (their shared dialogues count in both)."""
+    fits = max(1, dialogues // 2)
+    if window >= dialogues:
+        return (f"the window of {window:,} dialogues is cut to the {dialogues:,} trained: the first and the last "
+                f"window are then the same dialogues, and 'last − first' is 0 by construction; give --window "
+                f"{fits:,} or less")
+    if 2 * window > dialogues:
+        return (f"the first and the last window of {window:,} dialogues overlap in the {dialogues:,} trained "
+                f"(they share {2 * window - dialogues:,}), so 'last − first' understates the change; give "
+                f"--window {fits:,} or less")
+    return None
+
+
 def references_for(game: CompiledGame, conditions: tuple[str, ...]) -> list[dict]:
     """The game's `reference` declarations as `analyse` takes them: each with its name, its source and
     the figures whose two conditions are among these (named as the experiment names them; a figure
@@ -433,8 +449,10 @@ def analyse(raw: dict, window: int, dialogues: int, seeds: list[int], conditions
             if name is not None:
                 diffs[name]["references"].append({"name": ref["name"], "source": ref["source"],
                                                   "figure": f["figure"], "note": f["note"]})
+    warning = window_warning(window, dialogues)
     return {"dialogues": dialogues, "seeds": len(seeds), "seed_list": seeds, "window": w,
-            "conditions": per, "condition_list": list(conditions), "differences": diffs,
+            "warnings": [warning] if warning else [], "conditions": per, "condition_list": list(conditions),
+            "differences": diffs,
             "references": [{"name": r["name"], "source": r["source"]} for r in references or ()],
             "complete": not failures, "failures": failures}
 
