@@ -251,11 +251,18 @@ class _Belief:
 
     def _chains(self) -> list[tuple[str, str, tuple[tuple[float, ...], ...]]]:
         chains = []
+        first: dict[str, Span] = {}  # a node's chain, by the node: a second would replace the first
         for ch in self.b.chains:
             if ch.node not in self.decls or ch.parent not in self.decls:
                 bad = ch.node if ch.node not in self.decls else ch.parent
                 self.error(ch.span, f"unknown node '{bad}'", suggest(bad, list(self.decls)), code="unknown-node")
                 continue
+            if ch.node in first:
+                self.error(ch.span, f"a second chain for node '{ch.node}' in belief '{self.b.name}'",
+                           f"the first is at {first[ch.node]}: a node depends on one node of the slot before",
+                           code="duplicate")
+                continue
+            first[ch.node] = ch.span
             cpt = lower_cpt(self.report, ch.cpt, ch.node, self.states[ch.node], [(ch.parent, self.states[ch.parent])])
             if cpt is not None:
                 chains.append((ch.node, ch.parent, cpt))
