@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from functools import partial
 from itertools import repeat
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -28,7 +28,6 @@ from rdsl.runtime.draws import Draws
 from rdsl.runtime.evaluate import Context, GameRuntimeError
 from rdsl.runtime.interpreter import Interpreter
 from rdsl.semantics.work import WorkLimitError, dialogue_problem
-
 
 FALSE_ALARM = -2  # a Recognition's `said` when the channel heard an act nobody said
 
@@ -71,7 +70,8 @@ def parse_channels(game: CompiledGame, spec: str | None) -> frozenset[int]:
     for part in spec.split(","):
         part = part.strip()
         if part not in names:
-            raise ValueError(f"unknown channel {part!r}; the game's channels are {', '.join(names) or 'none'} (or 'joint')")
+            known = ", ".join(names) or "none"
+            raise ValueError(f"unknown channel {part!r}; the game's channels are {known} (or 'joint')")
         chosen.add(names.index(part))
     return frozenset(chosen)
 
@@ -113,7 +113,7 @@ class DialogueEnv:
         self._held: list[bool] = []  # each `becomes` condition at the end of the last turn
 
     # ------------------------------------------------------------ the API
-    def reset(self, seed: int | np.random.Generator | None = None) -> int:
+    def reset(self, seed: int | np.random.Generator | Draws | None = None) -> int:
         try:
             return self._reset(seed)
         except GameRuntimeError as e:  # the turn it happened in: 0, the start
@@ -243,6 +243,7 @@ class DialogueEnv:
 
     def _fire(self, rules: list, act: int) -> None:
         ctx = self.ctx
+        assert ctx is not None  # made by reset()
         for binds, when, body in rules:
             ctx.locals = binds
             if when is None or when(ctx):
@@ -251,6 +252,7 @@ class DialogueEnv:
 
     def _respond(self, act: int) -> list[int]:
         ctx, rng, run = self.ctx, self.rng, self.run
+        assert ctx is not None  # made by reset()
         if run.notices[act]:
             self._fire(run.notices[act], act)
         ctx.said = []
@@ -483,6 +485,7 @@ class DialogueEnv:
     def _locate(self) -> None:
         """The current form, state id and whether the goal holds; the first two need only the
         constrained fields, so they are cached by those fields' values."""
+        assert self.ctx is not None  # made by reset()
         fields, run = self.ctx.fields, self.run
         key = run.key(fields)
         hit = run.form_cache.get(key)
@@ -501,9 +504,11 @@ class DialogueEnv:
 
     # ------------------------------------------------------------ reading
     def describe_fields(self) -> str:
+        assert self.ctx is not None, "reset() first"
         return describe_fields(self.model, self.ctx.fields)
 
     def variables(self) -> dict[str, Any]:
+        assert self.ctx is not None, "reset() first"
         return dict(self.ctx.vars)
 
 

@@ -11,16 +11,17 @@ from __future__ import annotations
 
 import threading
 import weakref
+from collections.abc import Callable
 from typing import Any
 
 from rdsl.compiler.game import CompiledGame
 from rdsl.compiler.networks import CompiledNetwork, belief_network
 from rdsl.compiler.program import PERFECT, Handler, Program, reads_user_variables
 from rdsl.runtime.evaluate import Compiler, GameRuntimeError, _constant, located, magnitude
-from rdsl.semantics.domains import RangeDomain
+from rdsl.semantics.domains import EnumDomain, RangeDomain
 from rdsl.semantics.ir import FieldValue
 
-_BUILT: dict[int, "Interpreter"] = {}
+_BUILT: dict[int, Interpreter] = {}
 _LOCK = threading.Lock()
 
 
@@ -29,7 +30,7 @@ class Interpreter:
     that route recognitions and find the current form."""
 
     @classmethod
-    def of(cls, game: CompiledGame) -> "Interpreter":
+    def of(cls, game: CompiledGame) -> Interpreter:
         key = id(game)
         with _LOCK:
             built = _BUILT.get(key)
@@ -85,6 +86,7 @@ class Interpreter:
         dom = fields[o.against.field].domain if isinstance(o.against, FieldValue) else variables[o.against.name].domain
         if isinstance(dom, RangeDomain):  # a number: its index in the range, as assignments check it
             return self._expr(o.against), _ByIndex(dom, o.against_states)
+        assert isinstance(dom, EnumDomain), dom  # the checker allows `against` over enumerations and ranges
         return self._expr(o.against), dict(zip(dom.values, o.against_states))
 
     def _expr(self, node, rule=None):
@@ -179,12 +181,13 @@ class Interpreter:
         """The most specific form depends only on the constrained fields: cached by their values."""
         forms = self.program.forms
         self.constrained = forms.constrained
-        pick = (lambda fields: ()) if not self.constrained else None
+        pick: Callable[[Any], Any] = lambda fields: ()  # noqa: E731
         if self.constrained:
             from operator import itemgetter
 
             pick = itemgetter(*self.constrained)
-        self.key = (lambda fields: (pick(fields),)) if len(self.constrained) == 1 else pick
+        # one constrained field: itemgetter gives the value itself, so the key makes it a 1-tuple
+        self.key: Callable[[Any], tuple] = (lambda fields: (pick(fields),)) if len(self.constrained) == 1 else pick
         self.form_terms = [[[(f, frozenset(v)) for f, v in term] for term in terms] for terms in forms.terms]
         self.radix = list(zip(forms.offsets, forms.weights))
         self.form_cache: dict[tuple[int, ...], tuple] = {}  # key -> (form, offset, weights, goal holds)

@@ -24,9 +24,10 @@ which must be allowed where the dialogue stands. A bad input raises `SessionErro
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -34,7 +35,9 @@ from rdsl.compiler.game import CompiledGame
 from rdsl.errors import RdslUserError
 from rdsl.runtime import dialogue_log as L
 from rdsl.runtime.agent import QAgent
-from rdsl.runtime.env import DialogueEnv, Recognition as Heard, parse_channels
+from rdsl.runtime.draws import Draws
+from rdsl.runtime.env import DialogueEnv, parse_channels
+from rdsl.runtime.env import Recognition as Heard
 from rdsl.runtime.simulate import utterance
 from rdsl.runtime.train import load_policy, streams
 
@@ -57,7 +60,7 @@ class Recognition:
     position: int | None = None
 
     @classmethod
-    def from_json(cls, doc: Any) -> "Recognition":
+    def from_json(cls, doc: Any) -> Recognition:
         if not isinstance(doc, dict):
             raise SessionError(f"a recognition is an object with channel, act and confidence, not {doc!r:.60}")
         # "false_alarm": a log's mark on what a simulated channel heard that nobody said; a recognition all the same
@@ -142,7 +145,7 @@ class Session:
         self.system_labels = [a.label for a in m.system_acts]
         self.user_labels = [a.label for a in m.user_acts]
         self._next: int | None = None
-        self._agent_rng = None
+        self._agent_rng: Draws | None = None  # the agent's stream, from start()
         self._started = False
         self.closed = False
         self.records: list[dict] = []
@@ -182,12 +185,14 @@ class Session:
         if self.env.done:
             raise SessionError("the dialogue is over; start() begins a new one")
         performed = self._next if act is None else self._check_act(act)
+        assert performed is not None  # start() proposed an act, and the dialogue is not over
         recognitions = self._check_heard(heard)
         said = self._check_said(said)
         if simulate and (said is None or heard):
             raise SessionError("a simulated turn takes what the user said ('said'), and no recognitions")
         spoken = utterance(self.env, "system", performed)
         if simulate:
+            assert said is not None  # refused above when missing
             _, reward, done = self.env.step(performed, user_acts=[self.user_index[s] for s in said])
         else:
             _, reward, done = self.env.step(performed, heard=recognitions)
@@ -207,7 +212,7 @@ class Session:
 
     @classmethod
     def resume(cls, path: str | Path, game: CompiledGame, policy: QAgent | None = None,
-               policy_id: str | None = None, sync: bool = True) -> "Session":
+               policy_id: str | None = None, sync: bool = True) -> Session:
         """The session a log records, replayed turn by turn to where it stood, its log appended to from
         there. The log must be of this game, and of this policy."""
         path = Path(path)
@@ -275,7 +280,8 @@ class Session:
     def _check_heard(self, heard: Sequence[Recognition | dict]) -> list[Heard]:
         if isinstance(heard, (str, bytes, dict)) or not isinstance(heard, Sequence):
             raise SessionError("what was heard is a list of recognitions (empty for silence)")
-        m, out, counts = self.game.model, [], {}
+        m, out = self.game.model, []
+        counts: dict[int, int] = {}  # per channel: the recognitions so far, the next one's position
         for k, h in enumerate(heard):
             h = Recognition.from_json(h) if isinstance(h, dict) else h
             if not isinstance(h, Recognition):
@@ -329,6 +335,7 @@ class Session:
     # ------------------------------------------------------------ what goes out
     def _propose(self) -> int:
         env = self.env
+        assert self._agent_rng is not None  # made by start()
         if self.agent is not None:
             return int(self.agent.choose(env.state, env.form, self._agent_rng, explore=False))
         acts = env.allowed()
@@ -344,11 +351,13 @@ class Session:
         if self.agent is not None and not env.done:
             values = self.agent.q.get(env.state)
             allowed = self.agent.allowed[env.form]
-            q = {self.system_labels[a]: (float(values[i]) if values is not None else 0.0) for i, a in enumerate(allowed)}
+            q = {self.system_labels[a]: (float(values[i]) if values is not None else 0.0)
+                 for i, a in enumerate(allowed)}
         last = env.history[-1] if env.history else None
         perceived = tuple(self.user_labels[u] for u in last.perceived) if last else ()
         return Step(env.turns, act, env.state, g.form_names[env.form], beliefs(env), q, env.done,
-                    env.done and not env.truncated, env.truncated, reward, perceived, fields(env), tuple(self.allowed()))
+                    env.done and not env.truncated, env.truncated, reward, perceived, fields(env),
+                    tuple(self.allowed()))
 
 
 def beliefs(env: DialogueEnv) -> dict[str, dict]:
@@ -357,7 +366,7 @@ def beliefs(env: DialogueEnv) -> dict[str, dict]:
     out = {}
     for name, tracker in env.trackers.items():
         node = next(n for n in tracker.spec.nodes if n.name == tracker.spec.estimate)
-        slots = []
+        slots: list[dict | None] = []
         for post in tracker.posteriors():
             if post is None:
                 slots.append(None)
@@ -373,6 +382,7 @@ def fields(env: DialogueEnv) -> dict[str, Any]:
     """The predicates' values, by field label (a sequence as a list)."""
     m = env.model
     out = {}
+    assert env.ctx is not None  # a started session's environment
     for f, k in zip(m.fields, env.ctx.fields):
         v = f.domain.value(int(k))
         out[f.label] = list(v) if isinstance(v, tuple) else v
