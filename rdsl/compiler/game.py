@@ -33,8 +33,8 @@ _TYPES = {cls.__name__: cls for cls in (
     M.Field, M.Predicate, M.Act, M.Form, M.Variable, M.Rule, M.UserSpec, M.ChannelSpec,
     M.ObserveSpec, M.NodeDef, M.BeliefSpec, M.RewardSpec, M.Model, M.Reference, M.ReferenceFigure,
     D.EnumDomain, D.RangeDomain, D.SeqDomain, Span, *I.NODE_TYPES,
-    P.Program, P.Handler, P.Rules, P.User, P.Distribution, P.ConfidenceWhen, P.Channel, P.Becomes, P.ActReward, P.Reward,
-    P.FormIndex, P.Setting,
+    P.Program, P.Handler, P.Rules, P.User, P.Distribution, P.ConfidenceWhen, P.Channel, P.Becomes, P.ActReward,
+    P.Reward, P.FormIndex, P.Setting,
 )}
 
 
@@ -130,7 +130,7 @@ class CompiledGame:
         return out
 
     @classmethod
-    def load(cls, directory: str | Path) -> "CompiledGame":
+    def load(cls, directory: str | Path) -> CompiledGame:
         d = Path(directory)
         jpath, npath = d / "game.json", d / "game.npz"
         try:
@@ -142,7 +142,8 @@ class CompiledGame:
         if not isinstance(doc, dict) or doc.get("format") != FORMAT:
             raise GameFileError(f"{jpath}: not an rdsl compiled game")
         if doc.get("version") != FORMAT_VERSION:
-            raise GameFileError(f"{jpath}: format version {doc.get('version')} is not {FORMAT_VERSION}; recompile the game")
+            raise GameFileError(f"{jpath}: format version {doc.get('version')} is not {FORMAT_VERSION}; "
+                                "recompile the game")
         try:
             with np.load(npath, allow_pickle=False) as z:
                 mask = np.array(z["mask"], dtype=bool)
@@ -163,7 +164,7 @@ class CompiledGame:
         game = cls(model, doc["source_hash"], mask, tuple(doc.get("warnings", ())), str(doc.get("structure_hash", "")))
         try:  # the state space and the program, from a model a hand may have edited: any failure is damage
             same = program == game.program
-        except Exception as e:  # noqa: BLE001 - whatever a tampered model makes the lowering do, it is not a bug
+        except Exception as e:
             raise GameFileError(f"{jpath}: damaged model ({type(e).__name__}); recompile the game") from None
         if not same:  # a file edited by hand, or written by another rdsl: never run it half-right
             raise GameFileError(f"{jpath}: the program does not match the model (damaged); recompile the game")
@@ -196,7 +197,7 @@ def to_json(x: Any) -> Any:
 def from_json(x: Any) -> Any:
     if isinstance(x, dict):
         tag = x.get("@")
-        cls = _TYPES.get(tag)
+        cls = _TYPES.get(tag) if isinstance(tag, str) else None
         if cls is None:
             raise ValueError(f"unknown type {tag!r}")
         kwargs = {k: from_json(v) for k, v in x.items() if k != "@"}

@@ -30,8 +30,8 @@ import functools
 import hashlib
 import math
 import re
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
-from typing import Iterable, Iterator
 
 from rdsl.errors import RdslUserError
 from rdsl.syntax import ast as A
@@ -138,7 +138,8 @@ def _chooses(user: A.UserModel) -> Iterator[A.Choose]:
     """The user model's `choose` statements in the order of the text (nested ones after their parent)."""
     bodies: list[tuple] = [r.body for r in user.notices] + [r.body for r in user.responses]
     bodies += [user.otherwise or (), user.on_start]
-    found = {}  # by place: a template's instances share their text, so one `choose` of the text is one
+    # by place: a template's instances share their text, so one `choose` of the text is one
+    found: dict[tuple[str, int, int], A.Choose] = {}
     for body in bodies:
         for c in _walk_chooses(body):
             found.setdefault((c.span.file, c.span.line, c.span.column), c)
@@ -301,7 +302,9 @@ def find(params: tuple[Parameter, ...], name: str) -> Parameter:
 
 def split_values(text: str) -> list[str]:
     """`0.1,0.2` or `Beta(3,2),Beta(4,3)`: the values of a --set, split at commas outside parentheses."""
-    out, depth, cur = [], 0, []
+    out: list[str] = []
+    cur: list[str] = []
+    depth = 0
     for ch in text:
         if ch == "(":
             depth += 1

@@ -15,12 +15,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from rdsl.compiler.statespace import StateSpace
-from rdsl.semantics import model as M
 from rdsl.semantics import ir as I
-from rdsl.semantics.work import DEFAULT_MAX_TURNS
+from rdsl.semantics import model as M
 from rdsl.semantics.ir import Block, Node
+from rdsl.semantics.work import DEFAULT_MAX_TURNS
 from rdsl.syntax.ast import NOWHERE, Span
-
 
 
 @dataclass(frozen=True)
@@ -200,7 +199,8 @@ def reads_user_variables(program: Program) -> bool:
     """Whether the reward reads what only the simulated user knows: then it is unknown in a live dialogue."""
     private = {v.name for v in program.variables if v.owner == "user"}
     r = program.reward
-    roots = [r.turn, r.goal, *(a.value for a in r.acts), *(b.condition for b in r.becomes), *(b.value for b in r.becomes)]
+    roots = [r.turn, r.goal, *(a.value for a in r.acts), *(b.condition for b in r.becomes),
+             *(b.value for b in r.becomes)]
     return any(isinstance(n, I.Var) and n.name in private for root in roots if root is not None for n in I.walk(root))
 
 
@@ -236,7 +236,8 @@ def _form_index(model: M.Model, space: StateSpace) -> FormIndex:
         weights.append(tuple(reversed(row)))
     return FormIndex(
         constrained=tuple(sorted({f for form in model.forms for term in form.terms for f, _ in term})),
-        terms=tuple(tuple(tuple((f, tuple(sorted(v))) for f, v in term) for term in form.terms) for form in model.forms),
+        terms=tuple(tuple(tuple((f, tuple(sorted(v))) for f, v in term) for term in form.terms)
+                    for form in model.forms),
         order=tuple(int(i) for i in space.order),
         offsets=tuple(int(x) for x in space.offsets),
         weights=tuple(weights),

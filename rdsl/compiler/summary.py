@@ -12,7 +12,10 @@ def _domain_text(dom: D.Domain) -> str:
         return "{" + ", ".join(dom.values) + "}"
     if isinstance(dom, D.RangeDomain):
         return dom.describe()
-    lengths = f"{dom.max_length}" if dom.min_length == dom.max_length else f"{dom.min_length}..{dom.max_length}" if dom.min_length else f"..{dom.max_length}"
+    if dom.min_length == dom.max_length:
+        lengths = f"{dom.max_length}"
+    else:
+        lengths = f"{dom.min_length}..{dom.max_length}" if dom.min_length else f"..{dom.max_length}"
     return f"{dom.element.name}[{lengths}]"
 
 
@@ -73,7 +76,8 @@ def summary_text(info: dict) -> str:
     lines = [
         f"game {info['game']}: {visible(info['title'])}",
         f"  predicates          {c['predicates']}",
-        f"  logical forms       {c['forms']} ({'goal ' + info['goal'] if info['goal'] else 'no goal'}; {c['shadowed_forms']} never current)",
+        f"  logical forms       {c['forms']} ({'goal ' + info['goal'] if info['goal'] else 'no goal'}; "
+        f"{c['shadowed_forms']} never current)",
         f"  system acts         {c['system_acts']}",
         f"  user acts           {c['user_acts']}",
         f"  channels            {', '.join(_channel_text(ch) for ch in info['channels']) or 'none'}",

@@ -16,7 +16,8 @@ Then one record per turn, in order:
 `said` is what the user did, where it is known: always in simulation, in a live session
 only when a person annotates it. `heard` is every recognition with its channel and
 confidence; a simulated channel's false alarm (docs/language.md, section 12), which nobody
-said, is at a position after the said acts and has `"false_alarm": true`. A log replays: the game, seed and channels of its first record and the acts
+said, is at a position after the said acts and has `"false_alarm": true`. A log replays: the game, seed
+and channels of its first record and the acts
 and recognitions of its turns give the same states again (`Session.resume`)."""
 
 from __future__ import annotations
@@ -24,9 +25,10 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 from rdsl.compiler.game import CompiledGame
 from rdsl.errors import RdslUserError
@@ -44,8 +46,8 @@ class LogError(RdslUserError):
 def header(game: CompiledGame, *, session: str, seed: int, channels: str, live: bool,
            policy: str | None = None) -> dict:
     return {"record": "dialogue", "format": FORMAT, "version": VERSION, "game": game.name,
-            "source_hash": game.source_hash, "structure_hash": game.structure_hash, "session": session, "seed": seed, "channels": channels,
-            "live": live, "policy": policy}
+            "source_hash": game.source_hash, "structure_hash": game.structure_hash, "session": session, "seed": seed,
+            "channels": channels, "live": live, "policy": policy}
 
 
 def turn_record(env: DialogueEnv, rec: TurnRecord, utterance: str, said: list[str] | None) -> dict:
@@ -72,10 +74,10 @@ class LogWriter:
         self.path = path
         self.sync_each = sync
         path.parent.mkdir(parents=True, exist_ok=True)
-        self._f = open(path, "ab")
+        self._f = open(path, "ab")  # noqa: SIM115  # held for the session's life; close() closes it
 
     @classmethod
-    def create(cls, path: Path, first: dict, sync: bool = True) -> "LogWriter":
+    def create(cls, path: Path, first: dict, sync: bool = True) -> LogWriter:
         """A new log whose first record is `first`: the file appears whole, header and all (written
         aside, fsynced, then linked into place), and never over an existing log."""
         path.parent.mkdir(parents=True, exist_ok=True)
