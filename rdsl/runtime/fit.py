@@ -31,6 +31,7 @@ fitted literals in place (rdsl.compiler.parameters.rewrite): every other charact
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import json
 import math
@@ -38,9 +39,10 @@ import operator
 import os
 import sys
 from collections import namedtuple
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 
@@ -121,16 +123,15 @@ def read(path: Path, game: CompiledGame) -> _Log:
         raw.pop()  # cut short: as read_log, the turn was never answered
     kept = [(n, line) for n, line in enumerate(raw, 1) if line.strip()]
     records = None
-    try:
+    with contextlib.suppress(ValueError):
         records = json.loads(b"[" + b",".join(line for _, line in kept) + b"]")
-    except ValueError:
-        pass
     if (records is None or len(records) != len(kept) or not records or not isinstance(records[0], dict)
             or records[0].get("format") != L.FORMAT or records[0].get("version") != L.VERSION):
         L.read_log(path)  # raises with the line at fault
         raise L.LogError(f"{path}: not an rdsl log")
     head = records[0]
-    turns, lines = [], []
+    turns: list[dict] = []
+    lines: list[int] = []
     for (n, _), r in zip(kept[1:], records[1:]):
         if isinstance(r, dict) and r.get("record") == "turn":
             if r.get("turn") != len(turns) + 1:
@@ -156,10 +157,11 @@ class _Oracle:
     """Draws that follow a script and record the choices made, so every sequence of draws of a
     statement can be tried in turn (a depth-first walk over its choice points)."""
 
-    __slots__ = ("script", "trace", "prob")
+    __slots__ = ("prob", "script", "trace")
 
     def __init__(self, script: list[int]):
-        self.script, self.trace, self.prob = script, [], 1.0
+        self.script, self.prob = script, 1.0
+        self.trace: list[tuple[int, int]] = []  # (the choice made, how many there were) at each choice point
 
     def integers(self, n: int) -> int:
         i = len(self.trace)
@@ -185,9 +187,13 @@ class _Path(Context):
     probability's atoms (one integer), its constant factor, how much of the logged turn it has said,
     and the fitted chooses it ran (a bit mask)."""
 
-    __slots__ = ("exps", "coef", "pos", "touched")
+    __slots__ = ("coef", "exps", "pos", "touched")
+    exps: int
+    coef: float
+    pos: int
+    touched: int
 
-    def fork(self) -> "_Path":
+    def fork(self) -> _Path:
         p = _Path.__new__(_Path)
         p.fields, p.vars, p.locals = self.fields[:], dict(self.vars), dict(self.locals)
         p.beliefs, p.rng, p.conf = self.beliefs, None, self.conf
@@ -220,7 +226,8 @@ class UserPaths:
         robot_nodes = [n for root in robot_roots for n in I.walk(root)]
         variables = {v.name: v for v in p.variables}
         self.hidden_vars = tuple(dict.fromkeys(n.name for n in user_nodes if isinstance(n, I.AssignVar)))
-        self.hidden_fields = tuple(dict.fromkeys(f for n in user_nodes if isinstance(n, I.AssignFields) for f in n.fields))
+        self.hidden_fields = tuple(dict.fromkeys(f for n in user_nodes if isinstance(n, I.AssignFields)
+                                                 for f in n.fields))
         hv, hf = set(self.hidden_vars), set(self.hidden_fields)
         where: dict[str, Any] = {}  # a variable -> the first robot rule that reads or changes it
         for h in robot:
@@ -265,18 +272,19 @@ class UserPaths:
         self.choose_of: dict[tuple, int] = {}  # a choose's place -> its index in `fitted`
         self.unfitted_chooses: dict[int, str] = {}  # choose number -> why its weights are not fitted
         by_name = {q.name: q for q in params}
-        for n, st in enumerate(chooses, 1):
-            branch = [by_name.get(f"user.choose.{n}.{k}") for k in range(1, len(st.choices) + 1)]
-            if any(q is None or not q.literal for q in branch):
-                bad = next((q for q in branch if q is not None and not q.literal), None)
-                self.unfitted_chooses[n] = (f"its choose has a weight written as an expression ({bad.text})"
-                                            if bad is not None else "its choose is not a literal one")
+        for number, st in enumerate(chooses, 1):
+            found = [by_name.get(f"user.choose.{number}.{k}") for k in range(1, len(st.choices) + 1)]
+            branch = [q for q in found if q is not None and q.literal]
+            if len(branch) < len(found):  # a weight that is no parameter, or not a literal one
+                bad = next((q for q in found if q is not None and not q.literal), None)
+                self.unfitted_chooses[number] = (f"its choose has a weight written as an expression ({bad.text})"
+                                                 if bad is not None else "its choose is not a literal one")
                 continue
             if len(branch) < 2:
-                self.unfitted_chooses[n] = "a choose of one branch: its weight is 1"
+                self.unfitted_chooses[number] = "a choose of one branch: its weight is 1"
                 continue
             self.choose_of[(st.span.file, st.span.line, st.span.column)] = len(self.fitted)
-            self.fitted.append({"number": n, "params": branch, "atom": len(self.atoms), "span": st.span})
+            self.fitted.append({"number": number, "params": branch, "atom": len(self.atoms), "span": st.span})
             self.atoms.extend(q.name for q in branch)
         self.unit = [1 << (BITS * a) for a in range(len(self.atoms))]
 
@@ -494,7 +502,7 @@ class UserPaths:
         """The paths after the user's notes of the act (its `on system` rules), which run whatever it answers."""
         paths = [self._path(ctx, hidden)]
         for binds, when, body in self.notices[act]:
-            nxt = []
+            nxt: list[_Path] = []
             for p in paths:
                 p.locals = binds
                 for holds, q in self._split(when, p):
@@ -517,6 +525,7 @@ class UserPaths:
                 q.exps += c_unit
                 q.said = []
                 for r in self._answer(act, [q], 0, None):
+                    assert r.said is not None  # q's, set above (its forks copy it)
                     by_said.setdefault(tuple(r.said), []).append((self.hidden_of(r), r.exps, r.coef, r.touched))
         except _TooLarge:
             return None
@@ -635,7 +644,8 @@ class UserPaths:
                 p.locals = _NO_LOCALS
             return self._block(self.program.user.otherwise, paths, target)
         binds, when, body = rules[i]
-        yes, no = [], []
+        yes: list[_Path] = []
+        no: list[_Path] = []
         for p in paths:
             p.locals = binds
             for holds, q in self._split(when, p):
@@ -776,7 +786,7 @@ class UserPaths:
             nxt = []
             for done, q in combos:
                 for v, r in self._split(a, q):
-                    nxt.append((done + (v,), r))
+                    nxt.append(((*done, v), r))
             combos = nxt
         return combos
 
@@ -788,7 +798,7 @@ class _Replay(DialogueEnv):
     channel carries is perceived exactly in simulation (it has no recognitions): with `said` known,
     such acts are perceived at their positions as the simulator perceived them."""
 
-    hook = None
+    hook: Callable[[Context], None] | None = None
     said: tuple | None = None
 
     def __init__(self, *args, **kwargs):
@@ -803,6 +813,7 @@ class _Replay(DialogueEnv):
 
     def _perceive_heard(self, heard, rec):
         if self.hook is not None:
+            assert self.ctx is not None  # made by reset()
             self.hook(self.ctx)
         said = self.said
         if not said or self.uncarried.isdisjoint(said):
@@ -851,12 +862,12 @@ class Tally:
     echoed: int = 0  # live turns the game's own channels heard ("simulated": true): not the channels' evidence
 
     @classmethod
-    def of(cls, n_channels: int) -> "Tally":
+    def of(cls, n_channels: int) -> Tally:
         return cls(errors=[[0, 0] for _ in range(n_channels)], misses=[[0, 0] for _ in range(n_channels)],
                    alarms=[[0, 0] for _ in range(n_channels)], right=[[] for _ in range(n_channels)],
                    wrong=[[] for _ in range(n_channels)])
 
-    def merge(self, other: "Tally") -> None:
+    def merge(self, other: Tally) -> None:
         for name in ("logs", "turns", "annotated", "unaligned", "user_turns", "user_dialogues", "simulated", "drawn",
                      "echoed"):
             setattr(self, name, getattr(self, name) + getattr(other, name))
@@ -916,12 +927,13 @@ class _Scanner:
             t.simulated += 1
         turns = [self._turn(log.path, n, r, t) for r, n in zip(log.turns, log.lines)]
         t.turns += len(turns)
-        if self.user is None or t.too_large is not None or all(tr[1] is None for tr in turns):
+        user = self.user
+        if user is None or t.too_large is not None or all(tr[1] is None for tr in turns):
             return
-        if self.user.robot_draws is not None and not log.header.get("live", False):
+        if user.robot_draws is not None and not log.header.get("live", False):
             t.drawn += 1  # what the robot's rules drew in simulation, a replay cannot know
             return
-        self._user(log, turns, t)
+        self._user(user, log, turns, t)
 
     def _turn(self, path, n, r, t: Tally):
         """One turn record, checked: (act, said, recognitions, state, next state); the channels' counts."""
@@ -956,11 +968,10 @@ class _Scanner:
         for h in heard:
             try:
                 ci, u, conf, pos = channels[h["channel"]], users[h["act"]], h["confidence"], h.get("position", 0)
-                ok = ((conf.__class__ is float or conf.__class__ is int) and 0.0 <= conf <= 1.0
-                      and pos.__class__ is int and pos >= 0)
             except (KeyError, TypeError, AttributeError):
-                ok = False
-            if not ok:
+                raise L.LogError(f"{path}:{n}: {self._bad(h)}") from None
+            if not ((conf.__class__ is float or conf.__class__ is int) and 0.0 <= conf <= 1.0
+                    and pos.__class__ is int and pos >= 0):
                 raise L.LogError(f"{path}:{n}: {self._bad(h)}")
             recs.append(_Heard(ci, -1, u, conf, pos))
             heard_at.add((ci, pos))
@@ -1025,12 +1036,12 @@ class _Scanner:
             env = self.envs[key] = _Replay(self.game, chans, max_turns=mt, trace=False, live=True)
         return env
 
-    def _user(self, log: _Log, turns: list, t: Tally) -> None:
+    def _user(self, user: UserPaths, log: _Log, turns: list, t: Tally) -> None:
         """The dialogue's likelihood, by a forward pass over the user model's hidden states along the replayed
         robot's side. While the hidden state is known, each turn is one factor of the likelihood, kept as a
         polynomial in the atoms (most turns of most games). Where it is not, the turns until it is known again
         form a segment, kept as layers of transitions between hidden states (a small hidden Markov model)."""
-        user, path, head = self.user, log.path, log.header
+        path, head = log.path, log.header
         seed = head.get("seed", 0)
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             raise L.LogError(f"{path}:1: the seed {seed!r} is not a whole number from 0")
@@ -1104,6 +1115,7 @@ class _Scanner:
             env.hook = None
             env.said = None
             env.reset(streams(seed)[0] if user.robot_random else None)
+            assert env.ctx is not None  # made by reset()
             trans, dest, fkey, touched = user.start(env.ctx)
             if touched:
                 _count_bits(touched, counts)
@@ -1298,7 +1310,8 @@ class Factors:
         self.logcoef = np.log(np.array([c for _, c in terms], dtype=float))
         self.group = np.array(groups, dtype=np.int64)
         self.mult = np.array(mult, dtype=float)
-        self.starts = np.flatnonzero(np.r_[True, self.group[1:] != self.group[:-1]]) if len(groups) else np.array([], int)
+        self.starts = (np.flatnonzero(np.r_[True, self.group[1:] != self.group[:-1]]) if len(groups)
+                       else np.array([], int))
 
     def weights(self, q: np.ndarray) -> tuple[np.ndarray, float]:
         """Each term's share of its factor, and the log-likelihood."""
@@ -1365,8 +1378,8 @@ class Segments:
         self.E = _decode(list(unique), n_atoms)
         self.seg_of: list[np.ndarray] = []  # per depth: each state's segment
         offsets = []
-        for k, per in enumerate(sizes):
-            per = np.array(per, dtype=np.int64)
+        for states_per_segment in sizes:
+            per = np.array(states_per_segment, dtype=np.int64)
             offsets.append(np.r_[0, np.cumsum(per)[:-1]])
             self.seg_of.append(np.repeat(np.arange(len(per)), per))
         self.layers = []
@@ -1386,7 +1399,7 @@ class Segments:
         alphas = [np.ones(len(self.seg_of[0]))]
         scales, weights = [], []
         ll = np.zeros(self.S)
-        for k, (src, dst, eidx, logc, seg) in enumerate(self.layers):
+        for k, (src, dst, eidx, logc, _) in enumerate(self.layers):
             w = np.exp(logc + elog[eidx])
             weights.append(w)
             nxt = np.bincount(dst, alphas[k][src] * w, minlength=len(self.seg_of[k + 1]))
@@ -1656,6 +1669,7 @@ def fit(game: CompiledGame, program, paths: list[Path], jobs: int | None = None)
         why_not = f"the enumeration of the user model's paths stops: {tally.too_large}"
     elif tally.drawn and tally.user_dialogues == 0:
         s = user.robot_draws
+        assert s is not None  # `drawn` counts only logs of a game whose robot draws (_Scanner.one)
         why_not = (f"the robot's own rules draw random numbers during a dialogue (at {s.file}:{s.line}): a "
                    f"replay of the {tally.drawn:,} simulated logs cannot know what they drew (live logs can be "
                    "replayed)")
@@ -1768,8 +1782,8 @@ def _fit_user(user: UserPaths, tally: Tally, declared, estimates: list, unfitted
     lik = Model(tally.polys, tally.segments, len(user.atoms))
     present = lik.used()
     groups = [[0, 1]]
-    specs = [None]
-    for i, spec in enumerate(user.fitted):
+    specs: list[dict] = []  # the fitted chooses of groups[1:]
+    for spec in user.fitted:
         atoms = list(range(spec["atom"], spec["atom"] + len(spec["params"])))
         if present[atoms].any():
             groups.append(atoms)
@@ -1843,7 +1857,7 @@ def _fit_user(user: UserPaths, tally: Tally, declared, estimates: list, unfitted
                                   method if 0 < q[0] < 1 else "EM; profile likelihood (on the boundary)", pc, text_c,
                                   None if pc is not None else "not written: the user model gives no coherence "
                                   "(add 'coherence 1' to have it written)"))
-    for gi, spec in zip(range(1, len(groups)), specs[1:]):
+    for gi, spec in zip(range(1, len(groups)), specs):
         atoms = groups[gi]
         n = tally.choose_turns.get(user.fitted.index(spec), 0)
         if unclear(atoms):
@@ -1949,7 +1963,7 @@ def simplex_texts(values: list[float], digits: int = 4) -> list[str]:
     raw = [max(0.0, v) * scale for v in values]
     total = sum(raw) or 1.0
     raw = [x * scale / total for x in raw]
-    floors = [int(math.floor(x)) for x in raw]
+    floors = [math.floor(x) for x in raw]
     short = scale - sum(floors)
     order = sorted(range(len(raw)), key=lambda i: raw[i] - floors[i], reverse=True)
     for i in order[:short]:
