@@ -14,6 +14,7 @@ back the same random streams (`Draws`), agent (`QAgent`) and trace.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib.util
 import io
@@ -23,8 +24,8 @@ import sys
 import tempfile
 import time
 import warnings
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 from numba.core.errors import NumbaWarning
@@ -58,6 +59,8 @@ class Layout:
     """What the generated module reads, worked out from a `DialogueEnv` of the game (its channel
     plans, belief trackers and form index), so both backends share one reading of the model."""
 
+    sim_p: np.ndarray  # the simulator's numbers (codegen's sim_values), set by `source` once the parts are made
+
     def __init__(self, game: CompiledGame):
         self.game = game
         env = DialogueEnv(game, None, trace=False)
@@ -67,14 +70,17 @@ class Layout:
         self.scalars: dict[str, int] = {}
         for t in env._trackers:
             if t.star is None:
-                raise Unsupported(f"the belief '{t.spec.name}' is not star-shaped (its network runs on the interpreter)")
+                raise Unsupported(f"the belief '{t.spec.name}' is not star-shaped "
+                                  "(its network runs on the interpreter)")
         self._plans(env)
         self._beliefs(env)
         self._forms(env)
         self._agent(game)
         self._variables(m)
-        self.scalars.update(N_SYSTEM=len(m.system_acts), N_CHANNELS=len(m.channels), N_BECOMES=len(game.program.reward.becomes),
-                            SILENCE=-1 if game.program.user.silence is None else game.program.user.silence, N_BELIEFS=len(m.beliefs))
+        silence = game.program.user.silence
+        self.scalars.update(N_SYSTEM=len(m.system_acts), N_CHANNELS=len(m.channels),
+                            N_BECOMES=len(game.program.reward.becomes), SILENCE=-1 if silence is None else silence,
+                            N_BELIEFS=len(m.beliefs))
 
     def _plans(self, env: DialogueEnv) -> None:
         starts, ch, err, opt_start, opt = [0], [], [], [0], []
@@ -108,7 +114,7 @@ class Layout:
         t["PL_CH"] = np.array(ch, dtype=np.int64).reshape(-1)
         t["PL_ERR"] = np.array(err, dtype=np.float64).reshape(-1)
         t["PL_OPT_START"] = np.array(opt_start, dtype=np.int64)
-        t["PL_OPT"] = np.array(opt + [0], dtype=np.int64)
+        t["PL_OPT"] = np.array([*opt, 0], dtype=np.int64)
         for k, v in cols.items():
             t["PL_" + k] = np.array(v, dtype=np.int64 if k[1] in "KJ" else np.float64).reshape(-1)
         for k in ("PL_CH", "PL_ERR", *("PL_" + c for c in cols)):
@@ -265,7 +271,8 @@ class Layout:
             LIT_START=np.array(lit_start, dtype=i64), LIT_FIELD=np.array(lit_field or [0], dtype=i64),
             LIT_OFFSET=np.array(lit_offset or [0], dtype=i64),
             LIT_SETS=np.concatenate(sets) if sets else np.zeros(1, dtype=np.bool_),
-            KEY_FIELDS=np.array(env.run.constrained, dtype=i64).reshape(-1), KEY_STRIDES=np.array(strides, dtype=i64).reshape(-1),
+            KEY_FIELDS=np.array(env.run.constrained, dtype=i64).reshape(-1),
+            KEY_STRIDES=np.array(strides, dtype=i64).reshape(-1),
             FORM_OFFSET=np.array(offsets, dtype=i64), W_START=np.array(w_start, dtype=i64),
             W_FIELD=np.array(w_field or [0], dtype=i64), W_WEIGHT=np.array(w_weight or [0], dtype=i64))
         self.scalars["GOAL"] = -1 if m.goal is None else m.goal
@@ -280,7 +287,8 @@ class Layout:
             for i, x in enumerate(a):
                 pos[f, x] = i
         self.width = max([len(a) for a in allowed] + [1])
-        self.tables.update(AL_START=np.array(starts, dtype=np.int64), AL_N=np.array([len(a) for a in allowed], dtype=np.int64),
+        self.tables.update(AL_START=np.array(starts, dtype=np.int64),
+                           AL_N=np.array([len(a) for a in allowed], dtype=np.int64),
                            AL_ACTS=np.array(acts or [0], dtype=np.int64), POS=pos,
                            DECIDES=np.array([len(a) > 1 for a in allowed], dtype=np.bool_))
 
@@ -302,6 +310,7 @@ class Layout:
 def _package_hash() -> str:
     h = hashlib.sha256()
     for mod in (codegen, support, template, sys.modules[__name__]):
+        assert mod.__file__ is not None  # rdsl's own modules, each loaded from its file
         h.update(Path(mod.__file__).read_bytes())
     import numba
 
@@ -336,13 +345,13 @@ class CacheError(RdslUserError):
     """The kernel cache cannot be written or read: the interpreter runs instead (the message says where)."""
 
 
-def load(game: CompiledGame) -> "Kernel":
+def load(game: CompiledGame) -> Kernel:
     """The game's kernel (built, or found in the cache); `Unsupported` when the game needs the interpreter,
     `CacheError` when the cache folder cannot be used."""
     layout = Layout(game)
     text, tables = source(layout)
     buf = io.BytesIO()
-    np.savez(buf, **tables)
+    np.savez(buf, allow_pickle=False, **tables)  # numbers only (the module loads them with allow_pickle=False)
     key = hashlib.sha256(text.encode() + buf.getvalue() + _package_hash().encode()).hexdigest()[:24]
     module = _LOADED.get(key)
     if module is None:
@@ -373,6 +382,7 @@ def _import(folder: Path, key: str, text: str, tables: bytes):
     if (folder / "kernel.py").read_text() != text:
         raise OSError(f"{folder / 'kernel.py'} is not the kernel it should be")
     spec = importlib.util.spec_from_file_location(f"rdsl_kernel_{key}", folder / "kernel.py")
+    assert spec is not None and spec.loader is not None  # a .py file's location always has both
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module  # numba finds a cached function's module by its name
     spec.loader.exec_module(module)  # our own generated file, from our cache folder
@@ -434,10 +444,9 @@ class Kernel:
     def warm(self) -> float:
         """Compile (or load from the cache) the training loop; the seconds it took."""
         start = time.perf_counter()
-        try:
+        # compiled all the same when the run raises: the run the user asked for meets the error, with its own seed
+        with contextlib.suppress(GameRuntimeError):
             self.train(Settings.from_game(self.game, dialogues=1), 0, "joint")
-        except GameRuntimeError:
-            pass  # compiled all the same: the run the user asked for meets the error, with its own seed
         return time.perf_counter() - start
 
     def train(self, settings: Settings, seed: int = 0, channels: str = "joint",
@@ -464,7 +473,7 @@ class Kernel:
         ep, _, _, _, _, seconds = self._drive(start, settings, channels, table, None, None)
         return start.rewards[:ep], start.turns[:ep], start.goals[:ep], seconds
 
-    def _drive(self, start: "_Start", settings: Settings, channels: str, table, progress, should_stop):
+    def _drive(self, start: _Start, settings: Settings, channels: str, table, progress, should_stop):
         """The kernel's calls for dialogues start.first .. settings.dialogues - 1."""
         check_max_turns(self.game, settings.max_turns)
         lay = self.layout
@@ -636,14 +645,13 @@ def _import_uniform(draws: Draws, block: np.ndarray, state: np.ndarray) -> None:
 
 
 def _import_betas(draws: Draws, betas, blocks: np.ndarray, states: np.ndarray) -> None:
-    from rdsl.runtime.draws import _Stream
+    from rdsl.runtime.draws import _beta_fill, _Stream
 
     rng = draws.rng
     for j, (a, b) in enumerate(betas):
         if states[j, 1] == 0:
             continue
-        draws._beta[(a, b)] = _Stream(lambda a=a, b=b: rng.beta(a, b, BLOCK).tolist(), blocks[j, :states[j, 1]].tolist(),
-                                      int(states[j, 0]))
+        draws._beta[(a, b)] = _Stream(_beta_fill(rng, a, b), blocks[j, :states[j, 1]].tolist(), int(states[j, 0]))
 
 
 def _home(state: int, mask: int) -> int:
@@ -651,7 +659,7 @@ def _home(state: int, mask: int) -> int:
     return (((state * int(support.GOLDEN)) % 2**64) >> 32) & mask
 
 
-def _table_arrays(layout: "Layout", space, states: np.ndarray, q: np.ndarray):
+def _table_arrays(layout: Layout, space, states: np.ndarray, q: np.ndarray):
     """A policy table (`QAgent.table`: state ids, values with NaN where an act is masked) as the kernel's
     hash table, value rows and row count, built without a QAgent: rows in the table's order."""
     n, width = len(states), layout.width
