@@ -30,6 +30,7 @@ import numpy as np
 from rdsl.compiler.game import CompiledGame
 from rdsl.semantics import domains as D
 from rdsl.semantics import ir as I
+from rdsl.source import Span
 
 NUMS = ("bool", "int", "float", "num")
 # The simulator's numbers reach the kernel at run time, in its frame, not in its code: games that differ
@@ -78,7 +79,7 @@ class Seq:
     element: str | None  # a scalar type, or None for the empty sequence
 
 
-def _seq_of(dom: D.Domain) -> str:
+def _seq_of(dom: D.SeqDomain) -> str:
     return _scalar_type(dom.element)
 
 
@@ -172,7 +173,8 @@ class Generator:
         self.tables: dict[str, np.ndarray] = {}
         self.lines: list[str] = []
         self._n = 0
-        self.scalar_vars = {v.name: j for j, v in enumerate(x for x in m.variables if not isinstance(x.domain, D.SeqDomain))}
+        self.scalar_vars = {v.name: j for j, v in
+                            enumerate(x for x in m.variables if not isinstance(x.domain, D.SeqDomain))}
         self.seq_vars = {v.name: j for j, v in enumerate(x for x in m.variables if isinstance(x.domain, D.SeqDomain))}
         self.var_domain = {v.name: v.domain for v in m.variables}
         self.belief_index = {b.name: i for i, b in enumerate(m.beliefs)}
@@ -183,7 +185,7 @@ class Generator:
         # the places run-time errors name, as the interpreter's closures do: (the innermost statement, or the
         # guard, reward or belief start, that runs; the rule it is in); `where[2]` holds the current one
         self.sites: list[tuple[Any, Any]] = []
-        self.rule_at = None
+        self.rule_at: Span | None = None
         self.site_now = -1
 
     @staticmethod
@@ -245,7 +247,7 @@ class Generator:
             raise Unsupported(f"a range of {dom.size} values ({dom.name})")
         return self.table([float(dom.value(i)) for i in range(dom.size)], stem="R")
 
-    def element_values(self, dom: D.Domain) -> str:
+    def element_values(self, dom: D.EnumDomain | D.RangeDomain) -> str:
         if isinstance(dom, D.EnumDomain):
             return self.sym_table(dom)
         return self.range_values(dom)
@@ -481,9 +483,6 @@ class Generator:
         a, ta = self.expr(ir.left, env, d)
         if op in ("and", "or"):
             (b, tb), pre_b = self.capture(lambda: self.expr(ir.right, env, d + 1))
-        else:
-            b, tb = self.expr(ir.right, env, d)
-        if op in ("and", "or"):
             if ta != "bool" or tb != "bool":
                 raise Unsupported(f"'{op}' of a {ta} and a {tb}")
             if not pre_b:
@@ -494,6 +493,7 @@ class Generator:
             self.lines += pre_b
             self.emit(d + 1, f"{v} = {b}")
             return v, "bool"
+        b, tb = self.expr(ir.right, env, d)
         if op in ("in", "not in"):
             if not isinstance(tb, Seq):
                 raise Unsupported(f"'{op}' a {tb}")
@@ -724,9 +724,9 @@ class Generator:
             return
         if isinstance(value, (I.TupleOf, I.ListOf)) and len(value.items) == len(fields):
             parts = []
-            for v, i in zip(value.items, fields):
-                folded = self.constant_index(v, i, env, depth)
-                parts.append((folded, "index") if folded is not None else self.expr(v, env, depth))
+            for item, i in zip(value.items, fields):
+                folded = self.constant_index(item, i, env, depth)
+                parts.append((folded, "index") if folded is not None else self.expr(item, env, depth))
             held = []
             for (code, t), i in zip(parts, fields):
                 if t == "index":  # read now, in order, like the other parts
@@ -830,7 +830,8 @@ class Generator:
 
     def s_say(self, s, env, depth):
         name, args = s.act, [self.expr(a, env, depth) for a in s.args]
-        candidates = [(i, a.args) for i, a in enumerate(self.m.user_acts) if a.name == name and len(a.args) == len(args)]
+        candidates = [(i, a.args) for i, a in enumerate(self.m.user_acts)
+                      if a.name == name and len(a.args) == len(args)]
         if not args:
             if not candidates:
                 return self.fail(depth, f"the user says {name}(), which is not a user act")
@@ -862,14 +863,12 @@ class Generator:
             tests = []
             for (v, t), x in zip(held, values):
                 if (t == "sym") != isinstance(x, str):
-                    tests = None
-                    break
+                    break  # an argument of the other kind: not this act
                 tests.append(f"{v} == {self.scalar(x)}")
-            if tests is None:
-                continue
-            self.emit(depth, f"{'if' if first else 'elif'} {' and '.join(tests)}:")
-            self.emit(depth + 1, f"{k} = {i}")
-            first = False
+            else:
+                self.emit(depth, f"{'if' if first else 'elif'} {' and '.join(tests)}:")
+                self.emit(depth + 1, f"{k} = {i}")
+                first = False
         self.emit(depth, f"if {k} < 0:")
         shown = ", ".join(f"{{{j}}}" for j in range(len(held)))
         self.fail(depth + 1, f"the user says {name}({shown}), which is not a user act",
@@ -939,7 +938,7 @@ class Generator:
             self.emit(depth, f"for {o} in range({self.table(counts, np.int64, 'C')}[{act_var}]):")
             self.place(depth + 1, value.span)
             self.reads_belief = False
-            code, t = self.number(value, depth + 1)
+            code, _ = self.number(value, depth + 1)
             self.emit(depth + 1, f"reward += {code}")
             self.check_beliefs(depth + 1)
 
@@ -971,6 +970,7 @@ class Generator:
                     if isinstance(dom, D.RangeDomain):  # a number: its index in the range
                         index = f"int(round(({x} - {float(dom.low)!r}) / {float(dom.step)!r}))"
                     else:
+                        assert isinstance(dom, D.EnumDomain)  # a scalar variable's (scalar_vars has no sequence)
                         index = f"{self.to_index_table(dom)}[int({x})]"
                 states = self.table(list(o.against_states), np.int64, stem="X")
                 self.emit(0, f"against_v[{b}, {k}] = {states}[{index}]")
@@ -1155,7 +1155,7 @@ class Generator:
 
 def fill(template: str, parts: dict[str, list[str]]) -> str:
     """The template with each `#@NAME` line replaced by its part, indented to the marker."""
-    out = []
+    out: list[str] = []
     for line in template.split("\n"):
         stripped = line.strip()
         if stripped.startswith("#@"):
@@ -1166,6 +1166,6 @@ def fill(template: str, parts: dict[str, list[str]]) -> str:
     return "\n".join(out)
 
 
-def _symbol(node: I.Node) -> Any:
+def _symbol(node: I.Sym | I.Const) -> Any:
     """The value a constant or an enumeration value stands for."""
     return node.name if isinstance(node, I.Sym) else node.value
