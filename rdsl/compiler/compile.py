@@ -31,7 +31,7 @@ def compile_file(path: str | Path, *, budget: int = DEFAULT_STATE_BUDGET, verify
     try:
         game, diags = compile_program(program, budget=budget, verify_networks=verify_networks, unbind=unbind)
     except RdslError as e:
-        e.sources = program.sources  # type: ignore[attr-defined]
+        e.sources = program.sources  # type: ignore[attr-defined]  # so a diagnostic can quote its line
         raise
     return game, diags, program
 

@@ -113,7 +113,7 @@ class CompiledGame:
                 and self.source_hash == other.source_hash and self.warnings == other.warnings
                 and np.array_equal(self.mask, other.mask))
 
-    __hash__ = None  # type: ignore[assignment]
+    __hash__ = None  # type: ignore[assignment]  # unhashable, with its own __eq__ (typeshed: a method)
 
     # -- persistence
     def save(self, directory: str | Path) -> Path:
@@ -164,7 +164,7 @@ class CompiledGame:
         game = cls(model, doc["source_hash"], mask, tuple(doc.get("warnings", ())), str(doc.get("structure_hash", "")))
         try:  # the state space and the program, from a model a hand may have edited: any failure is damage
             same = program == game.program
-        except Exception as e:
+        except Exception as e:  # any: whatever a tampered model makes the lowering do, it is not a bug
             raise GameFileError(f"{jpath}: damaged model ({type(e).__name__}); recompile the game") from None
         if not same:  # a file edited by hand, or written by another rdsl: never run it half-right
             raise GameFileError(f"{jpath}: the program does not match the model (damaged); recompile the game")

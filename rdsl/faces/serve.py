@@ -427,7 +427,7 @@ def run(args) -> int:
               "the robot (give --token T, or keep the default --host 127.0.0.1)", file=sys.stderr)
         return EXIT_USAGE
     try:
-        import fastapi  # noqa: F401
+        import fastapi  # noqa: F401 (only whether they import)
         import uvicorn  # noqa: F401
     except ImportError as e:
         print(f"rdsl serve needs FastAPI and uvicorn ({e.name} is missing): pip install 'rdsl[serve]'", file=sys.stderr)

@@ -206,7 +206,7 @@ def _writer(dom: D.Domain, label: str) -> Callable[[Any], int]:
 
 def _Constant(value: Any) -> Fn:
     """A compiled expression known before it runs: a plain closure (the fastest call) marked foldable."""
-    f = lambda ctx: value  # noqa: E731
+    f = lambda ctx: value  # noqa: E731 (the plain closure the docstring names, given an attribute below)
     f.folded = (value,)  # type: ignore[attr-defined]  # a function attribute, which mypy does not model
     return f
 

@@ -181,7 +181,7 @@ class Interpreter:
         """The most specific form depends only on the constrained fields: cached by their values."""
         forms = self.program.forms
         self.constrained = forms.constrained
-        pick: Callable[[Any], Any] = lambda fields: ()  # noqa: E731
+        pick: Callable[[Any], Any] = _no_fields
         if self.constrained:
             from operator import itemgetter
 
@@ -194,6 +194,11 @@ class Interpreter:
 
     def holds(self, form: int, fields) -> bool:
         return any(all(fields[f] in allowed for f, allowed in term) for term in self.form_terms[form])
+
+
+def _no_fields(fields) -> tuple:
+    """The form cache's key when no field is constrained: one key for every state."""
+    return ()
 
 
 class _ByIndex:

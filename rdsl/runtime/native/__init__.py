@@ -23,7 +23,7 @@ def kernel_for(game):
 
 def _load(game):
     try:
-        import numba  # noqa: F401
+        import numba  # noqa: F401 (only whether it imports)
     except ImportError as e:  # a platform without numba's wheels: the interpreter is complete without it
         return None, f"numba cannot be imported ({e})"
     from rdsl.runtime.native.codegen import Unsupported
