@@ -17,8 +17,9 @@ demo: $(STAMP)
 	$(BIN)/rdsl compile games/arm_imitation.rdl -o out/arm_imitation
 	$(BIN)/rdsl experiment games/arm_imitation.rdl --out out/experiment
 
-# The test suite; pytest exits non-zero when a test fails or none is collected.
-test: $(STAMP)
+# The lint first (`make lint`: a ruff or mypy finding fails it), then the test suite; pytest exits non-zero
+# when a test fails or none is collected.
+test: lint
 	$(BIN)/python -m pytest
 
 # ruff and mypy with pyproject.toml's configuration: rdsl/ at full strength, tests/ benchmarks/ examples/ lighter.
