@@ -351,7 +351,9 @@ def load(game: CompiledGame) -> Kernel:
     layout = Layout(game)
     text, tables = source(layout)
     buf = io.BytesIO()
-    np.savez(buf, allow_pickle=False, **tables)  # numbers only (the module loads them with allow_pickle=False)
+    # numbers only (the module loads them with allow_pickle=False). The keyword is not passed here: numpy
+    # before 2.1 would store it as one more array, and numpy's stubs let **tables reach that bool parameter.
+    np.savez(buf, **tables)  # type: ignore[arg-type]
     key = hashlib.sha256(text.encode() + buf.getvalue() + _package_hash().encode()).hexdigest()[:24]
     module = _LOADED.get(key)
     if module is None:
