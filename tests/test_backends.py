@@ -21,7 +21,8 @@ GAMES = sorted(ROOT.glob("games/*.rdl")) + [ROOT / "docs" / "tutorial" / "colour
     sorted(ROOT.glob("tests/games/*.rdl"))
 # games the compiled backend hands to the interpreter, and why
 INTERPRETED = {"chained.rdl": "is not star-shaped"}
-DIALOGUES = {"arm_imitation.rdl": 300}
+# long_evidence runs every dialogue to its 3,000-turn limit: 30 dialogues are 90,000 turns a condition
+DIALOGUES = {"arm_imitation.rdl": 300, "long_evidence.rdl": 30}
 OUTPUTS = ("policy.npz", "curve.csv", "summary.json", "policy_usage.npz")
 
 
