@@ -17,10 +17,10 @@ demo: $(STAMP)
 	$(BIN)/rdsl compile games/arm_imitation.rdl -o out/arm_imitation
 	$(BIN)/rdsl experiment games/arm_imitation.rdl --out out/experiment
 
-# The lint first (`make lint`: a ruff or mypy finding fails it), then the test suite; pytest exits non-zero
-# when a test fails or none is collected.
+# The lint first (`make lint`: a ruff or mypy finding fails it), then the test suite on every core, a test
+# file per worker (module fixtures stay shared); pytest exits non-zero when a test fails or none is collected.
 test: lint
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n auto --dist loadfile
 
 # ruff and mypy with pyproject.toml's configuration: rdsl/ at full strength, tests/ benchmarks/ examples/ lighter.
 lint: $(STAMP)
