@@ -20,6 +20,7 @@ FIXTURE_FILES = sorted(FIXTURES.glob("*.rdl"))
 # The warnings each fixture is expected to give (by code); every other fixture gives none.
 EXPECTED_WARNINGS = {
     "acts.rdl": ["act-unused", "act-unused"],  # Place(green, small), Place(blue, small)
+    "arm_imitation_v1.rdl": ["shadowed"],  # l10, as in games/arm_imitation.rdl (docs/arm_imitation.md)
     "formulas.rdl": ["shadowed", "shadowed", "shadowed"],  # prec, ascii, words
 }
 
