@@ -163,12 +163,32 @@ class ParamTyped:
 
 
 @dataclass(frozen=True)
+class InvokeArg:
+    """`NAME = EXPR` in an invocation: a value for the invoked game's parameter NAME."""
+
+    name: str
+    value: Expr
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class Invocation:
+    """`invokes G(ARG, …) within N` after a system act: the act runs the sub-game G's dialogue."""
+
+    subgame: str
+    args: tuple[InvokeArg, ...]
+    within: Expr | None  # None: the sub-game's own max_turns
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
 class ActDecl:
     side: str  # "system" | "user"
     name: str
     params: tuple[ParamConst | ParamTyped, ...]
     template: str | None
     span: Span = _span()
+    invokes: Invocation | None = None
 
 
 @dataclass(frozen=True)
@@ -340,6 +360,35 @@ class VarDecl:
     span: Span = _span()
 
 
+@dataclass(frozen=True)
+class ParamDecl:
+    """`param NAME: DOMAIN = DEFAULT`: a read-only variable whose value the invoking game sets."""
+
+    name: str
+    domain: DomainExpr
+    default: Expr | None  # None: the first value of the domain
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class OutcomeDecl:
+    """`outcome NAME: DOMAIN = EXPR`: a value the game reports to its invoker when its dialogue ends."""
+
+    name: str
+    domain: DomainExpr
+    value: Expr
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class SubgameDecl:
+    """`subgame NAME = "PATH"`: a whole game file, one agent, that acts of this game invoke."""
+
+    name: str
+    path: str
+    span: Span = _span()
+
+
 # ------------------------------------------------------------- statements
 @dataclass(frozen=True)
 class Assign:
@@ -461,6 +510,7 @@ class UserModel:
     coherence_span: Span = _span()
     variables: tuple[VarDecl, ...] = ()  # what only the simulated user knows
     notices: tuple[Respond, ...] = ()  # `on system ...`: what the user notes of a system act, whatever it answers
+    params: tuple[ParamDecl, ...] = ()  # the simulator's side of the parameters
 
 
 # ------------------------------------------------------------- channels
@@ -582,6 +632,16 @@ class Observe:
 
 
 @dataclass(frozen=True)
+class ObserveAfter:
+    """`observe NODE after G: EXPR`: evidence for NODE, with confidence 1, when an invocation of G ends."""
+
+    node: str
+    subgame: str
+    value: Expr
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
 class ChainDecl:
     node: str
     parent: str
@@ -601,6 +661,7 @@ class BeliefDecl:
     chains: tuple[ChainDecl, ...]
     span: Span = _span()
     estimate_span: Span = _span()
+    afters: tuple[ObserveAfter, ...] = ()
 
 
 # ------------------------------------------------------- reward, learning
@@ -742,10 +803,29 @@ WrittenFormula = Formula | Fold["WrittenFormula"]
 WrittenPattern = ActPattern | Fold["WrittenPattern"]
 
 
+@dataclass(frozen=True)
+class BaselineLine:
+    """`PATTERN when COND` in a baseline: take a matching allowed act while COND holds."""
+
+    pattern: ActPattern
+    when: Expr | None
+    span: Span = _span()
+
+
+@dataclass(frozen=True)
+class BaselineDecl:
+    """`baseline NAME { LINE … }`: a hand-written policy, the first line that applies."""
+
+    name: str
+    lines: tuple[BaselineLine, ...]
+    span: Span = _span()
+
+
 Item = (
     GameDecl | ImportDecl | DomainDecl | PredicateDecl | FormDecl | GoalDecl | ActDecl
     | AllowDecl | ConstDecl | TableDecl | VarDecl | RuleDecl | UserModel | ChannelDecl | BeliefDecl
     | RewardDecl | LearningDecl | ReferenceDecl | ListDecl | Template | TemplateIf
+    | SubgameDecl | ParamDecl | OutcomeDecl | BaselineDecl
 )
 
 

@@ -48,14 +48,15 @@ _TESTS = ("first", "last")
 # string fields that are text (a splice `{S}` is replaced) or kept as written; every other string is a name
 _TEXT = {(A.Str, "value"), (A.ActDecl, "template"), (A.GameDecl, "title")}
 _VERBATIM = {(A.Binary, "op"), (A.Unary, "op"), (A.ActDecl, "side"), (A.TriggerAct, "side"), (A.RewardAct, "side"),
-             (A.ImportDecl, "path"), (A.Fold, "kind")}
+             (A.ImportDecl, "path"), (A.SubgameDecl, "path"), (A.Fold, "kind")}
 # tuples whose folds join them: formula parts, alternative patterns ('|'), lists of acts (',')
 _JOINS = {(A.And, "parts"): "all", (A.Or, "parts"): "any", (A.TriggerAct, "patterns"): "any",
           (A.Respond, "patterns"): "any", (A.RewardAct, "patterns"): "any", (A.AllowDecl, "acts"): "all",
           (A.ChannelDecl, "carries"): "all", (A.FalseAlarm, "acts"): "all"}
 _JOIN_WORDS = {"any": "alternatives ('|')", "all": "a list of acts (',')"}
 _FORMULA = (A.Literal, A.FormRef, A.And, A.Or)
-_DECLARED = (A.DomainDecl, A.PredicateDecl, A.FormDecl, A.ConstDecl, A.TableDecl, A.VarDecl, A.BeliefDecl)
+_DECLARED = (A.DomainDecl, A.PredicateDecl, A.FormDecl, A.ConstDecl, A.TableDecl, A.VarDecl, A.BeliefDecl,
+             A.ParamDecl, A.OutcomeDecl, A.BaselineDecl)
 
 
 class _Fail(Exception):
@@ -174,8 +175,9 @@ class _Expander:
         self.lists[d.name] = d
 
     def _list_names_free(self, items: list) -> None:
-        declared = {i.name: i for i in items if isinstance(i, _DECLARED)}
+        declared: dict[str, object] = {i.name: i for i in items if isinstance(i, _DECLARED)}
         declared.update((v.name, v) for u in items if isinstance(u, A.UserModel) for v in u.variables)
+        declared.update((p.name, p) for u in items if isinstance(u, A.UserModel) for p in u.params)
         for name, d in self.lists.items():
             if name in declared:
                 kind = type(declared[name]).__name__.removesuffix("Decl").lower()
@@ -254,8 +256,8 @@ class _Expander:
             elif isinstance(x, A.ListDecl):
                 raise _fail(self.span(x.span, env), "a list is declared at the top level: it cannot stand inside "
                                                     "a template", "move the 'list' declaration out of the template")
-            elif isinstance(x, (A.GameDecl, A.ImportDecl)) and env.frames:
-                word = "game" if isinstance(x, A.GameDecl) else "import"
+            elif isinstance(x, (A.GameDecl, A.ImportDecl, A.SubgameDecl)) and env.frames:
+                word = {A.GameDecl: "game", A.ImportDecl: "import", A.SubgameDecl: "subgame"}[type(x)]
                 raise _fail(self.span(x.span, env), f"'{word}' cannot stand inside a template",
                             f"move the '{word}' out of the template")
             else:

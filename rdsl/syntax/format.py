@@ -479,14 +479,21 @@ class _Formatter:
         elif isinstance(it, A.GoalDecl):
             self.line(0, f"goal {it.form}")
         elif isinstance(it, A.ActDecl):
-            sig = act_signature(it)
-            self.line(0, sig if it.template is None else f"{sig.ljust(pad)} {quote(it.template)}")
+            self.act(it, pad)
         elif isinstance(it, A.AllowDecl):
             self.fill(0, f"allow {', '.join(it.forms)}: ", [pattern(p) for p in it.acts])
         elif isinstance(it, A.ConstDecl):
             self.valued(0, f"const {it.name} = ", it.value)
         elif isinstance(it, A.VarDecl):
             self.var(0, it)
+        elif isinstance(it, A.ParamDecl):
+            self.param(0, it)
+        elif isinstance(it, A.OutcomeDecl):
+            self.valued(0, f"outcome {it.name}: {domain(it.domain)} = ", it.value)
+        elif isinstance(it, A.SubgameDecl):
+            self.line(0, f"subgame {it.name} = {quote(it.path)}")
+        elif isinstance(it, A.BaselineDecl):
+            self.baseline(it)
         elif isinstance(it, A.TableDecl):
             self.table(it)
         elif isinstance(it, A.RuleDecl):
@@ -509,6 +516,48 @@ class _Formatter:
             self.template(0, it, lambda x: self.declarations(x, nested=True))
         else:  # pragma: no cover - a new kind of item needs a case here
             raise TypeError(f"cannot format {type(it).__name__}")
+
+    def act(self, it: A.ActDecl, pad: int) -> None:
+        """An act's line; its invocation on the same line when it fits, else on the next one, indented."""
+        sig = act_signature(it)
+        head = sig if it.template is None else f"{sig.ljust(pad)} {quote(it.template)}"
+        inv = it.invokes
+        if inv is None:
+            self.line(0, head)
+            return
+        args = [f"{a.name} = {expr(a.value)}" for a in inv.args]
+        call = f"invokes {inv.subgame}" + (f"({', '.join(args)})" if args else "")
+        within = f" within {expr(inv.within)}" if inv.within is not None else ""
+        if self.fits(0, f"{head} {call}{within}") and not self.pending_inside(it.span):
+            self.line(0, f"{head} {call}{within}")
+            return
+        self.line(0, head)
+        self.flush(_start(inv.span), 1)
+        if args:
+            self.fill(1, f"invokes {inv.subgame}(", args, f"){within}")
+        else:
+            self.line(1, call + within)
+
+    def param(self, level: int, p: A.ParamDecl) -> None:
+        head = f"param {p.name}: {domain(p.domain)}"
+        if p.default is None:
+            self.line(level, head)
+        else:
+            self.valued(level, f"{head} = ", p.default)
+
+    def baseline(self, b: A.BaselineDecl) -> None:
+        if not b.lines and not self.pending_inside(b.span):
+            self.line(0, f"baseline {b.name} {{ }}")
+            return
+        self.line(0, f"baseline {b.name} {{")
+        for ln in b.lines:
+            self.flush(_start(ln.span), 1)
+            if ln.when is None:
+                self.line(1, pattern(ln.pattern))
+            else:
+                self.valued(1, f"{pattern(ln.pattern)} when ", ln.when)
+        self.flush(_end(b.span), 1)
+        self.line(0, "}")
 
     def var(self, level: int, v: A.VarDecl) -> None:
         head = f"var {v.name}: {domain(v.domain)}"
@@ -798,6 +847,8 @@ class _Formatter:
             parts.append((u.coherence_span, lambda: self.line(1, f"coherence {signed(u.coherence)}")))
         if u.silence is not None:
             parts.append((u.silence.span, lambda: self.line(1, f"silence {pattern(u.silence)}")))
+        for prm in u.params:
+            parts.append((prm.span, lambda prm=prm: self.param(1, prm)))
         for v in u.variables:
             parts.append((v.span, lambda v=v: self.var(1, v)))
         if u.on_start:
@@ -855,6 +906,8 @@ class _Formatter:
             parts.append((n.span, lambda n=n, head=head: self.cpt(head, n.cpt, n.span)))
         for o in b.observes:
             parts.append((o.span, lambda o=o: self.line(1, _observe(o))))
+        for af in b.afters:
+            parts.append((af.span, lambda af=af: self.valued(1, f"observe {af.node} after {af.subgame}: ", af.value)))
         if b.estimate is not None:
             parts.append((b.estimate_span, lambda: self.line(1, f"estimate {b.estimate}")))
         for ch in b.chains:

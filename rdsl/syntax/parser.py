@@ -105,6 +105,17 @@ def _in_form_argument(text: str, line: int, column: int) -> bool:
     return head is not None and re.search(r"[A-Za-z_][\w-]*\([^()]*$", before[head.end():]) is not None
 
 
+def _stray_within(text: str, line: int, column: int) -> int | None:
+    """The column of a `within` that the position follows, right after an act's `)` or string with no
+    `invokes` before it (`system A() within 3`), or None."""
+    lines = text.splitlines()
+    if not 1 <= line <= len(lines):
+        return None
+    before = lines[line - 1][:column - 1]
+    m = re.search(r'[)"]\s*(within)\s*$', before)
+    return m.start(1) + 1 if m is not None and "invokes" not in before else None
+
+
 def _syntax_diagnostic(err: UnexpectedInput, path: str, text: str) -> Diagnostic:
     line, column = max(1, err.line), max(1, err.column)
     if isinstance(err, UnexpectedToken) and err.token.type == "$END":
@@ -128,6 +139,11 @@ def _syntax_diagnostic(err: UnexpectedInput, path: str, text: str) -> Diagnostic
             msg = f"unexpected {_token_words(tok)}"
             span = A.Span(path, line, column, line, column + max(1, len(str(tok))))
         exp = _expected_words(set(err.expected or ()))
+        within = _stray_within(text, line, column)
+        if within is not None:
+            return Diagnostic("error", "'within' bounds an invocation: it follows 'invokes GAME(…)'",
+                              A.Span(path, line, within, line, within + 6),
+                              "write 'system Play() invokes quiz within 30'", code="syntax")
         if str(tok) in _COMPARISONS and _in_form_argument(text, line, column):
             return Diagnostic("error", f"a form cannot compare numbers: a form's argument is a value, a bound field "
                                        f"or '_', not '{tok}'", span, FORM_COMPARISON_HINT, code="syntax")
@@ -497,12 +513,23 @@ class _ToAst(Transformer):
         side, name = c[0], c[1]
         params: tuple = ()
         template = None
+        invokes = None
         for x in c[2:]:
             if isinstance(x, Token) and x.type == "STRING":
                 template = _unquote(x)
             elif isinstance(x, list):
                 params = tuple(x)
-        return A.ActDecl(side, str(name), params, template, self._s(meta))
+            elif isinstance(x, A.Invocation):
+                invokes = x
+        return A.ActDecl(side, str(name), params, template, self._s(meta), invokes)
+
+    def invocation(self, meta, c):
+        args = tuple(x for x in c[1:] if isinstance(x, A.InvokeArg))
+        within = next((x for x in c[1:] if not isinstance(x, A.InvokeArg)), None)
+        return A.Invocation(str(c[0]), args, within, self._s(meta))
+
+    def invoke_arg(self, meta, c):
+        return A.InvokeArg(str(c[0]), c[1], self._s(meta))
 
     def act_params(self, meta, c):
         return list(c)
@@ -561,6 +588,26 @@ class _ToAst(Transformer):
 
     def var_decl(self, meta, c):
         return A.VarDecl(str(c[0]), c[1], c[2] if len(c) > 2 else None, self._s(meta))
+
+    def param_decl(self, meta, c):
+        return A.ParamDecl(str(c[0]), c[1], c[2] if len(c) > 2 else None, self._s(meta))
+
+    def outcome_decl(self, meta, c):
+        if len(c) < 3:
+            raise RdslError([Diagnostic("error", f"the outcome '{c[0]}' has no value", self._s(meta),
+                                        f"write 'outcome {c[0]}: DOMAIN = EXPR': the value is evaluated when the "
+                                        "dialogue ends", code="syntax")])
+        return A.OutcomeDecl(str(c[0]), c[1], c[2], self._s(meta))
+
+    # -- sub-games and baselines
+    def subgame_decl(self, meta, c):
+        return A.SubgameDecl(str(c[0]), _unquote(c[1]), self._s(meta))
+
+    def baseline_decl(self, meta, c):
+        return A.BaselineDecl(str(c[0]), tuple(c[1:]), self._s(meta))
+
+    def baseline_line(self, meta, c):
+        return A.BaselineLine(c[0], c[1] if len(c) > 1 else None, self._s(meta))
 
     # -- rules and statements
     def rule_decl(self, meta, c):
@@ -682,7 +729,7 @@ class _ToAst(Transformer):
     def user_decl(self, meta, c):
         coherence = silence = otherwise = None
         coherence_span = A.NOWHERE
-        responses, on_start, variables, notices = [], (), [], []
+        responses, on_start, variables, notices, params = [], (), [], [], []
         _once(c, _USER_ONCE, "the user model")
         for kind, value, span in c:
             if kind == "coherence":
@@ -699,8 +746,10 @@ class _ToAst(Transformer):
                 variables.append(value)
             elif kind == "notice":
                 notices.append(value)
+            elif kind == "param":
+                params.append(value)
         return A.UserModel(coherence, silence, tuple(responses), otherwise, on_start, self._s(meta), coherence_span,
-                           tuple(variables), tuple(notices))
+                           tuple(variables), tuple(notices), tuple(params))
 
     def coherence(self, meta, c):
         return ("coherence", c[0], self._s(meta))
@@ -724,6 +773,9 @@ class _ToAst(Transformer):
 
     def user_var(self, meta, c):
         return ("var", c[0], self._s(meta))
+
+    def user_param(self, meta, c):
+        return ("param", c[0], self._s(meta))
 
     # -- channels
     def channel_decl(self, meta, c):
@@ -790,7 +842,7 @@ class _ToAst(Transformer):
     def belief_decl(self, meta, c):
         slots = start = estimate = None
         estimate_span = A.NOWHERE
-        nodes, observes, chains = [], [], []
+        nodes, observes, chains, afters = [], [], [], []
         _once(c[2:], _BELIEF_ONCE, f"belief '{c[0]}'")
         for kind, value, span in c[2:]:
             if kind == "slots":
@@ -805,8 +857,10 @@ class _ToAst(Transformer):
                 estimate, estimate_span = value, span
             elif kind == "chain":
                 chains.append(value)
+            elif kind == "after":
+                afters.append(value)
         return A.BeliefDecl(str(c[0]), c[1], slots, start, tuple(nodes), tuple(observes), estimate,
-                            tuple(chains), self._s(meta), estimate_span)
+                            tuple(chains), self._s(meta), estimate_span, tuple(afters))
 
     def belief_slots(self, meta, c):
         return ("slots", c[0], self._s(meta))
@@ -823,6 +877,9 @@ class _ToAst(Transformer):
         extra: dict[str, A.Expr] = dict(x for x in c[3:] if isinstance(x, tuple))  # ("against" | "when", expr)
         return ("observe", A.Observe(str(c[0]), str(c[1]), c[2], self._s(meta), against=extra.get("against"),
                                      when=extra.get("when")), self._s(meta))
+
+    def belief_observe_after(self, meta, c):
+        return ("after", A.ObserveAfter(str(c[0]), str(c[1]), c[2], self._s(meta)), self._s(meta))
 
     def observe_against(self, meta, c):
         return ("against", c[0])
@@ -1031,7 +1088,7 @@ class _Relation:
 _USER_KINDS = {"respond": "'respond'", "notice": "'on system'"}
 _REWARD_KINDS = {"becomes": "'becomes'", "act": "'on'"}
 _ITEM_WORDS = {"coherence": "'coherence'", "silence": "'silence'", "otherwise": "'otherwise'", "start": "'on start'",
-               "var": "'var'", "turn": "'turn'", "goal": "'goal'"}
+               "var": "'var'", "param": "'param'", "turn": "'turn'", "goal": "'goal'"}
 
 
 # the lines a block takes once, each as its message names it: a second one is an error, not the later one standing
