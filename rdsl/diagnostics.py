@@ -30,6 +30,7 @@ class DiagnosticCode(enum.StrEnum):
     IMPORT_REFUSED = "import-refused"
     IMPORT_CYCLE = "import-cycle"
     TEMPLATE = "template"
+    SUBGAME_CYCLE = "subgame-cycle"
     # names
     DUPLICATE = "duplicate"
     UNKNOWN_NAME = "unknown-name"
@@ -45,6 +46,9 @@ class DiagnosticCode(enum.StrEnum):
     UNKNOWN_PREDICATE = "unknown-predicate"
     UNKNOWN_SETTING = "unknown-setting"
     UNKNOWN_VALUE = "unknown-value"
+    UNKNOWN_SUBGAME = "unknown-subgame"
+    UNKNOWN_PARAMETER = "unknown-parameter"
+    UNKNOWN_OUTCOME = "unknown-outcome"
     HIDDEN_VALUE = "hidden-value"
     LET = "let"
     CYCLE = "cycle"

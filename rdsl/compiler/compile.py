@@ -3,19 +3,24 @@
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Mapping
 from dataclasses import replace
 from pathlib import Path
+from types import MappingProxyType
 
 import numpy as np
 
 from rdsl.compiler.game import CompiledGame, build_space
+from rdsl.compiler.hierarchy import compile_tree, tree_hash
 from rdsl.compiler.parameters import parameters, structure_hash, without_references
 from rdsl.compiler.program import lower
 from rdsl.compiler.statespace import MAX_AMBIGUOUS, StateSpaceError, StateSpaceTooLarge
 from rdsl.diagnostics import Diagnostic, RdslError
 from rdsl.semantics.check import check_program
+from rdsl.semantics.interface import SubgameInterface
 from rdsl.semantics.model import Model
 from rdsl.syntax.ast import NOWHERE, Span
+from rdsl.syntax.hierarchy import load_tree
 from rdsl.syntax.parser import Program, load_program
 
 DEFAULT_STATE_BUDGET = 10_000_000
@@ -27,18 +32,25 @@ def compile_file(path: str | Path, *, budget: int = DEFAULT_STATE_BUDGET, verify
                  replaced: dict[str, str] | None = None) -> tuple[CompiledGame, list[Diagnostic], Program]:
     """Parse, check and lower a game file. Raises RdslError with every error found. Imports come from
     the game's folder tree and the folders of `import_path` only; `replaced` gives some files' texts."""
-    program = load_program(path, text, import_path, replaced)
+    tree = load_tree(path, text, import_path, replaced)  # a file without `subgame`: load_program's alone
+    program = tree.program
     try:
-        game, diags = compile_program(program, budget=budget, verify_networks=verify_networks, unbind=unbind)
+        if tree.children:
+            game, diags = compile_tree(tree, budget=budget, verify_networks=verify_networks, unbind=unbind)
+        else:
+            game, diags = compile_program(program, budget=budget, verify_networks=verify_networks, unbind=unbind)
     except RdslError as e:
-        e.sources = program.sources  # type: ignore[attr-defined]  # so a diagnostic can quote its line
+        e.sources = tree.sources() if tree.children else program.sources  # type: ignore[attr-defined]  # to quote
         raise
     return game, diags, program
 
 
 def compile_program(program: Program, *, budget: int = DEFAULT_STATE_BUDGET, verify_networks: bool = False,
-                    unbind: tuple[str, ...] = ()) -> tuple[CompiledGame, list[Diagnostic]]:
-    model, diags = check_program(program)
+                    unbind: tuple[str, ...] = (), subgames: Mapping[str, SubgameInterface] = MappingProxyType({}),
+                    children: tuple[CompiledGame, ...] = ()) -> tuple[CompiledGame, list[Diagnostic]]:
+    """One game checked and lowered; a root of a hierarchy with its sub-games' `subgames` interfaces and their
+    compiled `children` (rdsl.compiler.hierarchy.compile_tree), whose hashes its own cover."""
+    model, diags = check_program(program, subgames)
     file_span = Span(program.path, 0, 0, 0, 0)
     if unbind:
         model = unbind_fields(model, unbind, file_span)
@@ -97,8 +109,10 @@ def compile_program(program: Program, *, budget: int = DEFAULT_STATE_BUDGET, ver
     mask.setflags(write=False)
     texts = program.sources.texts
     structure = structure_hash(parameters(program.items, texts), texts, program.items)
-    game = CompiledGame(model, source_hash(program, unbind), mask, tuple(d.to_json() for d in out if not d.is_error),
-                        _with_unbind(structure, unbind))
+    names = [g.name for g in model.subgames]  # a game without sub-games: its own hashes, as they always were
+    own = tree_hash(source_hash(program, unbind), tuple(zip(names, (c.source_hash for c in children))))
+    shape = tree_hash(_with_unbind(structure, unbind), tuple(zip(names, (c.structure_hash for c in children))))
+    game = CompiledGame(model, own, mask, tuple(d.to_json() for d in out if not d.is_error), shape, children)
     object.__setattr__(game, "_space", space)
     object.__setattr__(game, "_program", lower(model, space))
     return game, out

@@ -35,6 +35,7 @@ _TYPES = {cls.__name__: cls for cls in (
     D.EnumDomain, D.RangeDomain, D.SeqDomain, Span, *I.NODE_TYPES,
     P.Program, P.Handler, P.Rules, P.User, P.Distribution, P.ConfidenceWhen, P.Channel, P.Becomes, P.ActReward,
     P.Reward, P.FormIndex, P.Setting,
+    M.AfterSpec, M.SubgameSpec, M.InvocationSpec, M.BaselineSpec, P.Invocation, P.Baseline,
 )}
 
 
@@ -51,6 +52,8 @@ class CompiledGame:
     # the text without the simulator's numbers (rdsl.compiler.parameters): equal for games that differ
     # only in their channels' and user model's numbers; "" in a game file saved before it existed
     structure_hash: str = ""
+    # the sub-games it invokes, each compiled as if alone, in model.subgames order (docs/design/hierarchy.md)
+    children: tuple[CompiledGame, ...] = ()
 
     # -- derived, rebuilt on load (cheap)
     @property
@@ -111,7 +114,7 @@ class CompiledGame:
     def __eq__(self, other: object) -> bool:
         return (isinstance(other, CompiledGame) and self.model == other.model
                 and self.source_hash == other.source_hash and self.warnings == other.warnings
-                and np.array_equal(self.mask, other.mask))
+                and np.array_equal(self.mask, other.mask) and self.children == other.children)
 
     __hash__ = None  # type: ignore[assignment]  # unhashable, with its own __eq__ (typeshed: a method)
 

@@ -155,6 +155,26 @@ class Setting:
 
 
 @dataclass(frozen=True)
+class Invocation:
+    """A system act that invokes a sub-game: `subgame` indexes CompiledGame.children (and Model.subgames);
+    `args` are (parameter name, value in the invoker's context) in written order, evaluated with `binds`
+    (the act's typed parameters); the child's dialogue runs at most `limit` turns."""
+
+    subgame: int
+    args: tuple[tuple[str, Node], ...]
+    binds: tuple[tuple[str, Any], ...]
+    limit: int
+
+
+@dataclass(frozen=True)
+class Baseline:
+    """A hand-written policy: per line, the system acts it matches and its guard (None: always)."""
+
+    name: str
+    lines: tuple[tuple[tuple[int, ...], Node | None], ...]
+
+
+@dataclass(frozen=True)
 class Program:
     fields: tuple[M.Field, ...]
     variables: tuple[M.Variable, ...]
@@ -169,6 +189,8 @@ class Program:
     forms: FormIndex
     learning: tuple[Setting, ...]
     max_turns: int
+    invocations: tuple[Invocation | None, ...] = ()  # per system act; () when no act invokes a sub-game
+    baselines: tuple[Baseline, ...] = ()
 
     def setting(self, name: str, default: float | None = None) -> float | None:
         return next((s.value for s in self.learning if s.name == name), default)
@@ -192,6 +214,9 @@ def lower(model: M.Model, space: StateSpace) -> Program:
         forms=_form_index(model, space),
         learning=learning,
         max_turns=max_turns,
+        invocations=tuple(None if v is None else Invocation(v.subgame, v.args, v.binds, v.limit)
+                          for v in model.invocations),
+        baselines=tuple(Baseline(b.name, b.lines) for b in model.baselines),
     )
 
 

@@ -9,15 +9,19 @@ first.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
+from types import MappingProxyType
 
 from rdsl.diagnostics import Diagnostic, RdslError
 from rdsl.semantics import work
+from rdsl.semantics.baselines import check_baselines
 from rdsl.semantics.beliefs import check_beliefs, lower_belief_expressions
 from rdsl.semantics.channels import DISTRIBUTIONS, check_channels
 from rdsl.semantics.declarations import MAX_ACT_EXPANSION, declare
 from rdsl.semantics.expressions import Scope, StmtChecker
 from rdsl.semantics.forms import MAX_DNF_TERMS, check_allow, check_forms, check_goal
+from rdsl.semantics.interface import SubgameInterface
 from rdsl.semantics.learning import LEARNING_SETTINGS, SCHEDULED_SETTINGS, check_learning
 from rdsl.semantics.model import Model
 from rdsl.semantics.names import check_hidden_values, check_utterances
@@ -25,6 +29,7 @@ from rdsl.semantics.references import check_references
 from rdsl.semantics.report import Report
 from rdsl.semantics.reward import check_reward
 from rdsl.semantics.rules import check_robot_side, check_rules, check_user
+from rdsl.semantics.subgames import check_invocations, lower_afters, subgame_specs
 from rdsl.source import Span
 from rdsl.syntax import ast as A
 from rdsl.syntax.parser import Program
@@ -33,11 +38,13 @@ __all__ = ["DISTRIBUTIONS", "LEARNING_SETTINGS", "MAX_ACT_EXPANSION", "MAX_DNF_T
            "check_program"]
 
 
-def check_program(program: Program) -> tuple[Model, list[Diagnostic]]:
-    """The checked model and the warnings; raises RdslError with every error found."""
+def check_program(program: Program, subgames: Mapping[str, SubgameInterface] = MappingProxyType({})
+                  ) -> tuple[Model, list[Diagnostic]]:
+    """The checked model and the warnings; raises RdslError with every error found. `subgames` are the
+    interfaces of the sub-games the program declares, by name (rdsl.compiler.hierarchy builds them)."""
     report = Report()
     try:
-        model = _check(program, report)
+        model = _check(program, report, subgames)
     except RecursionError:
         deep = Diagnostic("error", "the file nests too deeply to check", Span(program.path, 1, 1, 1, 2), code="limit")
         raise RdslError([*report.diagnostics, deep]) from None
@@ -45,10 +52,10 @@ def check_program(program: Program) -> tuple[Model, list[Diagnostic]]:
     return model, report.diagnostics
 
 
-def _check(program: Program, report: Report) -> Model:
+def _check(program: Program, report: Report, subgames: Mapping[str, SubgameInterface]) -> Model:
     """Every pass, in order; the model they give, unless one of them found an error."""
     name, title = _game(program, report)
-    symbols = declare(program, report)
+    symbols = declare(program, report, subgames)
     forms = check_forms(symbols, report)
     scope = Scope(symbols)  # the expression checker reports only what it is given to check
     stmts = StmtChecker(symbols, report, scope, {f.name for f in forms})
@@ -57,7 +64,7 @@ def _check(program: Program, report: Report) -> Model:
     channels = check_channels(symbols, report, stmts)
     declared = check_beliefs(symbols, report, channels)
     check_hidden_values(symbols, report, scope)
-    beliefs = lower_belief_expressions(report, stmts, declared)
+    beliefs = lower_afters(symbols, report, stmts, lower_belief_expressions(report, stmts, declared))
     rules = check_rules(symbols, report, stmts)
     check_robot_side(symbols, report, rules, beliefs)
     user = check_user(symbols, report, stmts)
@@ -65,6 +72,8 @@ def _check(program: Program, report: Report) -> Model:
     learning = check_learning(symbols, report)
     check_utterances(symbols, report)
     references = check_references(symbols, report, channels)  # published figures, never learned
+    invocations = check_invocations(symbols, report, stmts)
+    baselines = check_baselines(symbols, report, stmts)
     report.raise_errors()
     return Model(
         name=name, title=title, domains=tuple(symbols.domains.values()), fields=symbols.fields,
@@ -73,6 +82,7 @@ def _check(program: Program, report: Report) -> Model:
         consts=tuple(symbols.consts.items()), variables=tuple(symbols.variables.values()), rules=rules,
         user=user, channels=channels, beliefs=beliefs, reward=reward, learning=learning,
         act_spans=symbols.act_spans["system"], goal_span=goal_span, references=references,
+        subgames=subgame_specs(symbols), invocations=invocations, baselines=baselines,
     )
 
 

@@ -10,12 +10,15 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Iterator, Mapping
 from itertools import product
+from types import MappingProxyType
 from typing import Any
 
 from rdsl.semantics import domains as D
 from rdsl.semantics.expressions import eval_const, show_value
+from rdsl.semantics.interface import SubgameInterface
 from rdsl.semantics.model import Act, Field, Predicate, Table, Variable
 from rdsl.semantics.report import Report
+from rdsl.semantics.subgames import declare_subgames
 from rdsl.semantics.symbols import Domains, Symbols, frozen, lower_domain, unique
 from rdsl.semantics.tables import check_table
 from rdsl.source import Span
@@ -30,8 +33,10 @@ def items_of(items: tuple[A.Item, ...], kind: type) -> list[Any]:
     return [i for i in items if isinstance(i, kind)]
 
 
-def declare(program: Program, report: Report) -> Symbols:
-    """Every declaration pass, in order; the symbol table they resolve, frozen."""
+def declare(program: Program, report: Report,
+            interfaces: Mapping[str, SubgameInterface] = MappingProxyType({})) -> Symbols:
+    """Every declaration pass, in order; the symbol table they resolve, frozen. `interfaces` are the
+    sub-games' (by their declarations' names), compiled before the game that invokes them."""
     items = tuple(program.items)
     domains = declare_domains(report, items_of(items, A.DomainDecl))
     fields, predicates = declare_predicates(report, domains, items_of(items, A.PredicateDecl))
@@ -40,10 +45,12 @@ def declare(program: Program, report: Report) -> Symbols:
     variable_names = {v.name for v in items_of(items, A.VarDecl)}
     tables = declare_tables(report, seen, domains, consts, variable_names, items_of(items, A.TableDecl))
     variables = declare_variables(report, seen, domains, consts, predicates, variable_decls(items))
+    subgames, outcomes = declare_subgames(report, seen, predicates, items_of(items, A.SubgameDecl), interfaces)
+    variables.update(outcomes)  # after the game's own: "G.x", per sub-game in order
     acts, spans = declare_acts(report, domains, items_of(items, A.ActDecl))
-    beliefs = belief_names(items_of(items, A.BeliefDecl), (variables, predicates, consts))
+    beliefs = belief_names(items_of(items, A.BeliefDecl), (variables, predicates, consts, subgames))
     return Symbols(items, program.path, domains, tuple(fields), frozen(predicates), frozen(consts), frozen(tables),
-                   frozen(variables), frozen(acts), frozen(spans), beliefs)
+                   frozen(variables), frozen(acts), frozen(spans), beliefs, frozen(subgames))
 
 
 def declare_domains(report: Report, decls_in_order: list[A.DomainDecl]) -> Domains:

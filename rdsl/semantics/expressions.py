@@ -211,7 +211,22 @@ class StmtChecker:
             self.report.error(e.span, f"predicate '{pred.name}' has no field '{e.name}'", suggest(e.name, names),
                               code="unknown-field")
             return INVALID
+        if isinstance(e.obj, A.Name) and e.obj.id in sym.subgames and e.obj.id not in local:
+            return self._outcome(e.obj.id, e)
         self.report.error(e.span, "only a predicate has fields ('Predicate.field')", code="unknown-field")
+        return INVALID
+
+    def _outcome(self, game: str, e: A.Attr) -> I.Node:
+        """`G.x`: an outcome of the sub-game G (declared, or the built-in `turns` and `ended`), a variable of
+        the root set when G's dialogue ends."""
+        label = f"{game}.{e.name}"
+        if label in self.sym.variables:
+            return I.Var(label, span=e.span)
+        names = [name for name, _ in self.sym.subgames[game].outcome_domains()]
+        hint = suggest(e.name, names)
+        listed = f"its outcomes are {', '.join(names)}"
+        self.report.error(e.span, f"the sub-game '{game}' has no outcome '{e.name}'",
+                          f"{hint} ({listed})" if hint else listed, code="unknown-outcome")
         return INVALID
 
     def _e_list(self, e: A.ListExpr, local: set[str]) -> I.Node:

@@ -61,6 +61,7 @@ class Variable:
     domain: Domain
     init: Any
     owner: str = "game"  # "user": declared in the user model, what only the simulated user knows
+    role: str = "var"  # "var" | "param" (set when the game is invoked) | "outcome" (a sub-game's, set when it ends)
 
 
 @dataclass(frozen=True)
@@ -133,6 +134,20 @@ class NodeDef:
 
 
 @dataclass(frozen=True)
+class AfterSpec:
+    """`observe NODE after G: EXPR`: when an invocation of sub-game `subgame` (an index into
+    Model.subgames) ends, EXPR (an enumeration value, read in the root's context) is evidence on NODE with
+    confidence 1; `states[i]` is the NODE state of EXPR's i-th possible value (`values[i]`)."""
+
+    node: str
+    subgame: int
+    value: IR
+    states: tuple[int, ...]
+    values: tuple[str, ...] = ()
+    span: Span = field(default=NOWHERE, compare=False)
+
+
+@dataclass(frozen=True)
 class BeliefSpec:
     name: str
     element: EnumDomain | RangeDomain  # a belief estimates a sequence over an enumeration or a range
@@ -143,6 +158,7 @@ class BeliefSpec:
     estimate: str
     to_element: tuple[int, ...]  # estimate node state -> element value index, -1 when dropped
     chains: tuple[tuple[str, str, tuple[tuple[float, ...], ...]], ...]
+    afters: tuple[AfterSpec, ...] = ()  # `observe NODE after G: EXPR`: evidence when sub-game G's dialogue ends
 
 
 @dataclass(frozen=True)
@@ -202,3 +218,40 @@ class Model:
     act_spans: tuple[Span, ...] = field(default=(), compare=False)  # system acts, for warnings
     goal_span: Span = field(default=NOWHERE, compare=False)
     references: tuple[Reference, ...] = ()  # published results to compare the experiment with
+    subgames: tuple[SubgameSpec, ...] = ()  # the games it invokes (docs/design/hierarchy.md), in declaration order
+    invocations: tuple[InvocationSpec | None, ...] = ()  # per system act; () when no act invokes
+    baselines: tuple[BaselineSpec, ...] = ()  # hand-written policies (`baseline NAME { … }`)
+
+
+@dataclass(frozen=True)
+class SubgameSpec:
+    """`subgame NAME = "FILE"`: a whole game this one invokes, compiled as if alone."""
+
+    name: str
+    path: str  # as the diagnostics name it
+    game: str  # its game's name
+    source_hash: str
+    max_turns: int
+    span: Span = field(default=NOWHERE, compare=False)
+
+
+@dataclass(frozen=True)
+class InvocationSpec:
+    """What a system act invokes: sub-game `subgame` (an index into Model.subgames) with `args`
+    (parameter name, value in the invoker's context, in written order) and at most `limit` turns;
+    `binds` are the act's typed parameters (as a rule's pattern binds them), which the args may read."""
+
+    subgame: int
+    args: tuple[tuple[str, IR], ...]
+    binds: tuple[tuple[str, Any], ...]
+    limit: int
+    span: Span = field(default=NOWHERE, compare=False)
+
+
+@dataclass(frozen=True)
+class BaselineSpec:
+    """`baseline NAME { PATTERN [when COND] … }`: per line, the system acts its pattern matches and its guard."""
+
+    name: str
+    lines: tuple[tuple[tuple[int, ...], IR | None], ...]
+    span: Span = field(default=NOWHERE, compare=False)

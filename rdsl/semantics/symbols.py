@@ -8,12 +8,13 @@ an argument, with the products of the passes before it that it needs (docs/archi
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any, TypeVar
 
 from rdsl.diagnostics import suggest
 from rdsl.semantics import domains as D
+from rdsl.semantics.interface import SubgameInterface
 from rdsl.semantics.model import Act, Field, Predicate, Table, Variable
 from rdsl.semantics.report import Report
 from rdsl.source import Span
@@ -85,6 +86,8 @@ class Symbols:
     acts: Mapping[str, tuple[Act, ...]]  # "system" and "user": every act expanded over its parameters
     act_spans: Mapping[str, tuple[Span, ...]]  # per side, the declaration of each act
     belief_names: tuple[str, ...]  # the beliefs whose names are free, in order
+    # the sub-games declared and loaded, in declaration order (their outcomes are in `variables`, as "G.x")
+    subgames: Mapping[str, SubgameInterface] = field(default_factory=lambda: MappingProxyType({}))
 
     def of(self, kind: type[T]) -> list[T]:
         """The declarations of one kind, in order."""

@@ -1,0 +1,72 @@
+"""Compiling a hierarchy: each sub-game exactly as if alone, then the root against their interfaces.
+
+`compile_tree` compiles the children first (post-order, each with `compile_program`, so every diagnostic
+of a game compiled alone applies at every level, in its own file), builds each one's frozen interface
+(`interface_of`), then checks and compiles the root with them. The root's `children` are the compiled
+children in declaration order (= `model.subgames`), and its hashes cover theirs: editing any file of the
+tree changes the root's source and structure hashes. docs/design/hierarchy.md, sections 2.3 and 4.1.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Mapping
+
+from rdsl.compiler.game import CompiledGame
+from rdsl.diagnostics import Diagnostic, RdslError
+from rdsl.semantics.interface import Param, SubgameInterface
+from rdsl.semantics.reach import goal_problem
+from rdsl.syntax.hierarchy import ProgramTree
+
+
+def compile_tree(tree: ProgramTree, *, budget: int, verify_networks: bool = False,
+                 unbind: tuple[str, ...] = ()) -> tuple[CompiledGame, list[Diagnostic]]:
+    """The compiled root, its `children` compiled below it, and every warning of the tree (the children's
+    first). Raises RdslError with the diagnostics of the first game that has an error."""
+    from rdsl.compiler.compile import compile_program
+
+    diags: list[Diagnostic] = []
+    children: list[CompiledGame] = []
+    interfaces: dict[str, SubgameInterface] = {}
+    for child in tree.children:
+        game, warnings = compile_tree(child, budget=budget, verify_networks=verify_networks)
+        diags += warnings
+        children.append(game)
+        assert child.decl is not None
+        interfaces.setdefault(child.name, interface_of(child.name, child.program.path, game))
+    try:
+        root, warnings = compile_program(tree.program, budget=budget, verify_networks=verify_networks, unbind=unbind,
+                                         subgames=interfaces, children=tuple(children))
+    except RdslError as e:
+        raise RdslError([*diags, *e.diagnostics]) from None
+    return root, [*diags, *warnings]
+
+
+def interface_of(name: str, path: str, game: CompiledGame) -> SubgameInterface:
+    """What the root sees of a sub-game compiled alone: its parameters, outcomes, max_turns, goal and work."""
+    m = game.model
+    params = tuple(Param(v.name, v.domain, v.init, v.owner) for v in m.variables if v.role == "param")
+    outcomes = tuple((o.name, o.domain) for o in getattr(m, "outcomes", ()))
+    return SubgameInterface(
+        name=name, path=path, game=m.name, source_hash=game.source_hash, params=params, outcomes=outcomes,
+        max_turns=game.program.max_turns, goal=m.forms[m.goal].name if m.goal is not None else None,
+        goal_span=m.goal_span, goal_problem=goal_problem(m), work=game.work)
+
+
+def tree_hash(digest: str, children: Mapping[str, str] | tuple[tuple[str, str], ...]) -> str:
+    """A game's own hash extended by its children's (name, hash), in order; the same digest without children."""
+    pairs = tuple(children.items()) if isinstance(children, Mapping) else children
+    if not pairs:
+        return digest
+    h = hashlib.sha256(digest.encode())
+    for name, child in pairs:
+        h.update(f"\0subgame {name}\0{child}".encode())
+    return h.hexdigest()
+
+
+def agents(game: CompiledGame) -> list[tuple[str, CompiledGame]]:
+    """Every game of the hierarchy in pre-order, by its path: ("", root), ("arm", …), ("arm.x", …)."""
+    out: list[tuple[str, CompiledGame]] = [("", game)]
+    for spec, child in zip(game.model.subgames, game.children):
+        out += [(spec.name if not path else f"{spec.name}.{path}", g) for path, g in agents(child)]
+    return out

@@ -1,0 +1,172 @@
+"""Compiling a hierarchy (docs/design/hierarchy.md, sections 2.2, 2.3 and 4.1): the loader, the root's check
+against its sub-games' interfaces, and compile_tree (children compiled exactly as alone, hashes that cover them)."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+from rdsl.compiler.compile import compile_file
+from rdsl.compiler.hierarchy import agents
+from rdsl.diagnostics import RdslError
+from rdsl.semantics import ir as I
+from rdsl.syntax.hierarchy import MAX_DEPTH, load_tree
+
+ROOT = Path(__file__).resolve().parent.parent
+GAMES = ROOT / "tests" / "games"
+PLAIN = ROOT / "tests" / "bad" / "subgames" / "plain.rdl"
+
+# a root over plain.rdl with what L5a lowers: a typed act invoking (its binds), `within`, an outcome read in a
+# rule, `observe … after` and a baseline
+RICH = """game rich
+subgame p = "plain.rdl"
+domain Size = {small, big}
+domain Moods = Went[..1]
+domain Went = {well, quit}
+predicate Phase = {open, played, closed}
+predicate Last = {none, well, quit}
+r_open := Phase(open)
+r_played := Phase(played)
+r_closed := Phase(closed)
+goal r_closed
+system Play(s: Size) invokes p within 4
+system Close()
+allow r_open: Play(_: Size)
+allow r_played: Close()
+on system Play(s: Size) { Phase := played  Last := if p.ended == goal then well else quit }
+on system Close() { Phase := closed }
+belief went: Moods {
+    node W: {none, well, quit} = [0.2, 0.4, 0.4]
+    observe W after p: if p.ended == goal then well else quit
+    estimate W
+}
+reward { turn -1  on system Close() 2 }
+baseline first {
+    Play(big) when Last == none
+    Close()
+}
+learning { max_turns 5 }
+"""
+
+
+def _rich(tmp_path: Path, text: str = RICH) -> Path:
+    shutil.copy(PLAIN, tmp_path / "plain.rdl")
+    root = tmp_path / "rich.rdl"
+    root.write_text(text, encoding="utf-8")
+    return root
+
+
+def test_a_game_without_subgames_compiles_as_before():
+    """compile_file goes through load_tree; a file without `subgame` keeps its hashes (they are the same
+    function of its text as before: no children, nothing appended)."""
+    from rdsl.compiler.compile import compile_program, source_hash
+    from rdsl.syntax.parser import load_program
+
+    path = ROOT / "games" / "quiz.rdl"
+    game, _, program = compile_file(path)
+    assert game.children == () and game.model.subgames == () and game.program.invocations == ()
+    alone, _ = compile_program(load_program(path))
+    assert (game.source_hash, game.structure_hash) == (alone.source_hash, alone.structure_hash)
+    assert game.source_hash == source_hash(program)
+
+
+def test_the_rich_root_lowers_invocations_outcomes_afters_and_baselines(tmp_path):
+    game, diags, _ = compile_file(_rich(tmp_path))
+    assert [d.message for d in diags if d.is_error] == []
+    m = game.model
+    (child,) = game.children
+    assert child.name == "plain" and [s.name for s in m.subgames] == ["p"]
+    assert m.subgames[0].source_hash == child.source_hash and m.subgames[0].max_turns == 6
+    # the outcome variables come after the game's own, the built-ins turns then ended
+    outcomes = [(v.name, v.role, v.owner) for v in m.variables if v.role == "outcome"]
+    assert outcomes == [("p.turns", "outcome", "game"), ("p.ended", "outcome", "game")]
+    ended = next(v for v in m.variables if v.name == "p.ended")
+    assert ended.domain.values == ("none", "goal", "limit") and ended.init == "none"
+    turns = next(v for v in m.variables if v.name == "p.turns")
+    assert (turns.domain.low, turns.domain.high) == (0, 6)
+    # both expansions of Play(s: Size) invoke p, each with its binding; Close() invokes nothing
+    labels = [a.label for a in m.system_acts]
+    assert labels == ["Play(small)", "Play(big)", "Close()"]
+    inv = game.program.invocations
+    assert [None if v is None else (v.subgame, v.binds, v.limit, v.args) for v in inv] == [
+        (0, (("s", "small"),), 4, ()), (0, (("s", "big"),), 4, ()), None]
+    # `p.ended` in a rule is the root's variable
+    rule = next(r for r in m.rules if 0 in r.acts)
+    assert any(isinstance(n, I.Var) and n.name == "p.ended" for n in I.walk(rule.body))
+    (belief,) = game.program.beliefs
+    (after,) = belief.afters
+    assert (after.node, after.subgame, after.values, after.states) == ("W", 0, ("well", "quit"), (1, 2))
+    (baseline,) = game.program.baselines
+    assert baseline.name == "first" and [acts for acts, _ in baseline.lines] == [(1,), (2,)]
+    assert baseline.lines[1][1] is None and isinstance(baseline.lines[0][1], I.Binary)
+    assert [path for path, _ in agents(game)] == ["", "p"]
+
+
+def test_the_child_is_compiled_exactly_as_alone(tmp_path):
+    game, _, _ = compile_file(_rich(tmp_path))
+    alone, _, _ = compile_file(tmp_path / "plain.rdl")
+    assert game.children[0] == alone
+    assert (game.children[0].source_hash, game.children[0].structure_hash) == (alone.source_hash, alone.structure_hash)
+
+
+def test_editing_a_child_changes_the_roots_hashes(tmp_path):
+    root = _rich(tmp_path)
+    before, _, _ = compile_file(root)
+    child = tmp_path / "plain.rdl"
+    child.write_text(child.read_text().replace("on system Finish() 5", "on system Finish() 6"))
+    after, _, _ = compile_file(root)
+    assert after.children[0].source_hash != before.children[0].source_hash
+    assert after.source_hash != before.source_hash
+    # a change of the child's structure (not only its numbers) moves the root's structure hash too
+    child.write_text(child.read_text().replace("system Finish()\n", "system Finish()\nsystem Wait()\n"))
+    moved, _, _ = compile_file(root)
+    assert moved.structure_hash != after.structure_hash
+
+
+def test_the_root_reads_only_the_outcomes_there_are(tmp_path):
+    with pytest.raises(RdslError) as e:
+        compile_file(_rich(tmp_path, RICH.replace("p.ended == goal then well", "p.endd == goal then well", 1)))
+    (d,) = [d for d in e.value.diagnostics if d.is_error]
+    assert d.code == "unknown-outcome" and "did you mean 'ended'?" in d.hint
+
+
+def test_a_childs_error_is_in_its_own_file_with_its_line(tmp_path):
+    root = _rich(tmp_path)
+    child = tmp_path / "plain.rdl"
+    child.write_text(child.read_text().replace("Step := done", "Step := dnoe"))
+    with pytest.raises(RdslError) as e:
+        compile_file(root)
+    (d,) = [d for d in e.value.diagnostics if d.is_error]
+    assert Path(d.span.file).resolve() == child.resolve() and d.span.line == 13
+    assert e.value.sources.line(d.span.file, d.span.line).startswith("on system Finish()")
+
+
+def test_the_loader_refuses_a_child_outside_the_tree_and_a_missing_one(tmp_path):
+    inner = tmp_path / "inner"
+    inner.mkdir()
+    shutil.copy(PLAIN, tmp_path / "plain.rdl")
+    (inner / "root.rdl").write_text(RICH.replace('"plain.rdl"', '"../plain.rdl"'))
+    with pytest.raises(RdslError) as e:
+        load_tree(inner / "root.rdl")
+    (d,) = e.value.diagnostics
+    assert d.code == "import-refused" and "cannot load the sub-game '../plain.rdl'" in d.message
+    load_tree(inner / "root.rdl", import_path=(tmp_path,))  # allowed by --import-path
+    (inner / "root.rdl").write_text(RICH.replace('"plain.rdl"', '"absent.rdl"'))
+    with pytest.raises(RdslError) as e:
+        load_tree(inner / "root.rdl")
+    assert e.value.diagnostics[0].code == "import-missing"
+
+
+def test_the_loader_bounds_the_depth(tmp_path):
+    """A chain of sub-games one deeper than MAX_DEPTH is refused at the declaration that goes too deep."""
+    head = PLAIN.read_text()
+    for k in range(MAX_DEPTH + 2, 0, -1):  # g1 (the root) .. g6: g6 is MAX_DEPTH + 1 levels below g1
+        body = head if k == MAX_DEPTH + 2 else head.replace("game plain", f"game g{k}\nsubgame c = \"g{k + 1}.rdl\"")
+        (tmp_path / f"g{k}.rdl").write_text(body.replace("game plain", f"game g{k}"))
+    with pytest.raises(RdslError) as e:
+        load_tree(tmp_path / "g1.rdl")
+    assert e.value.diagnostics[0].code == "limit" and f"{MAX_DEPTH} levels" in e.value.diagnostics[0].message
+    tree = load_tree(tmp_path / "g2.rdl")
+    assert len(tree.nodes()) == MAX_DEPTH + 1
