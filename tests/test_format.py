@@ -54,6 +54,20 @@ def test_every_game_and_fixture_is_covered():
     assert any(n.startswith("tests/games/") for n in names)
 
 
+def test_the_sub_game_constructs_are_covered():
+    """tests/fixtures/hierarchy/ holds every construct of sub-games, so the three tests below cover them."""
+    root = ROOT / "tests" / "fixtures" / "hierarchy" / "hierarchy.rdl"
+    assert root in FILES and root.with_name("round.rdl") in FILES
+    items = parse_text(root.read_text(encoding="utf-8"), str(root)).items
+    kinds = {type(i) for i in items}
+    assert {A.SubgameDecl, A.ParamDecl, A.OutcomeDecl, A.BaselineDecl} <= kinds
+    invocations = [a.invokes for a in items if isinstance(a, A.ActDecl) and a.invokes is not None]
+    assert any(i.args and i.within for i in invocations) and any(not i.args and not i.within for i in invocations)
+    assert any(isinstance(u, A.UserModel) and u.params for u in items)
+    assert any(isinstance(b, A.BeliefDecl) and b.afters for b in items)
+    assert any(isinstance(b, A.BaselineDecl) and any(ln.when for ln in b.lines) for b in items)
+
+
 @pytest.mark.parametrize("path", FILES, ids=_id)
 def test_formatting_keeps_the_tree(path):
     text = path.read_text(encoding="utf-8")

@@ -188,3 +188,11 @@ def test_syntax_error_hints():
     with pytest.raises(RdslError) as e:
         parse_text("system A() within 3\n", "bad.rdl")
     assert "invokes quiz within 30" in (e.value.diagnostics[0].hint or "")
+
+
+def test_the_language_server_completes_the_new_words():
+    from rdsl.faces.lsp.analysis import analyse, completions
+
+    a = analyse("g.rdl", "predicate Done = {no, yes}\n")
+    words = {c.label for c in completions(a.index, "") if c.kind == "keyword"}
+    assert {"subgame", "param", "outcome", "baseline", "invokes", "within", "after"} <= words
