@@ -49,6 +49,8 @@ class DiagnosticCode(enum.StrEnum):
     UNKNOWN_SUBGAME = "unknown-subgame"
     UNKNOWN_PARAMETER = "unknown-parameter"
     UNKNOWN_OUTCOME = "unknown-outcome"
+    SUBGAME_GOAL = "subgame-goal"
+    SUBGAME_UNUSED = "subgame-unused"
     HIDDEN_VALUE = "hidden-value"
     LET = "let"
     CYCLE = "cycle"

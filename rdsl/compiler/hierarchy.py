@@ -50,7 +50,18 @@ def interface_of(name: str, path: str, game: CompiledGame) -> SubgameInterface:
     return SubgameInterface(
         name=name, path=path, game=m.name, source_hash=game.source_hash, params=params, outcomes=outcomes,
         max_turns=game.program.max_turns, goal=m.forms[m.goal].name if m.goal is not None else None,
-        goal_span=m.goal_span, goal_problem=goal_problem(m), work=game.work)
+        goal_span=m.goal_span, goal_problem=goal_problem(m), work=game.work, turn_work=heaviest_turn(game))
+
+
+def heaviest_turn(game: CompiledGame) -> int:
+    """The most statements one turn of the game may run, the dialogue an invoking act runs included (and, in
+    it, the dialogues that game invokes)."""
+    invoked = [dialogue_work(game.children[v.subgame], v.limit) for v in game.program.invocations if v is not None]
+    return game.work.turn + max(invoked, default=0)
+
+
+def dialogue_work(game: CompiledGame, limit: int) -> int:
+    return game.work.start + limit * heaviest_turn(game)
 
 
 def tree_hash(digest: str, children: Mapping[str, str] | tuple[tuple[str, str], ...]) -> str:

@@ -25,11 +25,12 @@ from rdsl.semantics.interface import SubgameInterface
 from rdsl.semantics.learning import LEARNING_SETTINGS, SCHEDULED_SETTINGS, check_learning
 from rdsl.semantics.model import Model
 from rdsl.semantics.names import check_hidden_values, check_utterances
+from rdsl.semantics.outcomes import check_outcomes
 from rdsl.semantics.references import check_references
 from rdsl.semantics.report import Report
 from rdsl.semantics.reward import check_reward
 from rdsl.semantics.rules import check_robot_side, check_rules, check_user
-from rdsl.semantics.subgames import check_invocations, lower_afters, subgame_specs
+from rdsl.semantics.subgames import check_invocations, check_subgames, lower_afters, subgame_specs
 from rdsl.source import Span
 from rdsl.syntax import ast as A
 from rdsl.syntax.parser import Program
@@ -48,7 +49,7 @@ def check_program(program: Program, subgames: Mapping[str, SubgameInterface] = M
     except RecursionError:
         deep = Diagnostic("error", "the file nests too deeply to check", Span(program.path, 1, 1, 1, 2), code="limit")
         raise RdslError([*report.diagnostics, deep]) from None
-    _work_limits(program, report, model)
+    _work_limits(program, report, model, subgames)
     return model, report.diagnostics
 
 
@@ -72,7 +73,9 @@ def _check(program: Program, report: Report, subgames: Mapping[str, SubgameInter
     learning = check_learning(symbols, report)
     check_utterances(symbols, report)
     references = check_references(symbols, report, channels)  # published figures, never learned
+    outcomes = check_outcomes(symbols, report, stmts)
     invocations = check_invocations(symbols, report, stmts)
+    check_subgames(symbols, report)
     baselines = check_baselines(symbols, report, stmts)
     report.raise_errors()
     return Model(
@@ -82,7 +85,7 @@ def _check(program: Program, report: Report, subgames: Mapping[str, SubgameInter
         consts=tuple(symbols.consts.items()), variables=tuple(symbols.variables.values()), rules=rules,
         user=user, channels=channels, beliefs=beliefs, reward=reward, learning=learning,
         act_spans=symbols.act_spans["system"], goal_span=goal_span, references=references,
-        subgames=subgame_specs(symbols), invocations=invocations, baselines=baselines,
+        subgames=subgame_specs(symbols), invocations=invocations, baselines=baselines, outcomes=outcomes,
     )
 
 
@@ -96,8 +99,10 @@ def _game(program: Program, report: Report) -> tuple[str, str]:
     return name, (games[0].title if games else None) or name
 
 
-def _work_limits(program: Program, report: Report, model: Model) -> None:
-    """A turn and a dialogue within the limits of rdsl.semantics.work (signals wait for a dialogue's end)."""
+def _work_limits(program: Program, report: Report, model: Model,
+                 subgames: Mapping[str, SubgameInterface] = MappingProxyType({})) -> None:
+    """A turn and a dialogue within the limits of rdsl.semantics.work (signals wait for a dialogue's end); for a
+    root of a hierarchy, a session (its turns with the dialogues its acts invoke) within the dialogue's limit."""
     bound = work.bound(model)
     games = [i for i in program.items if isinstance(i, A.GameDecl)]
     place = bound.heaviest if bound.heaviest != A.NOWHERE else (
@@ -110,9 +115,13 @@ def _work_limits(program: Program, report: Report, model: Model) -> None:
         settings = [s for i in program.items if isinstance(i, A.LearningDecl) for s in i.settings
                     if s.name == "max_turns"]
         max_turns = int(settings[-1].value) if settings else work.DEFAULT_MAX_TURNS
-        problem = work.dialogue_problem(bound, max_turns)
+        invoked = [(subgames[model.subgames[v.subgame].name].dialogue_work(v.limit), v.span)
+                   for v in model.invocations if v is not None]
+        problem = work.dialogue_problem(bound, max_turns) if not invoked else \
+            work.session_problem(bound, max_turns, max(n for n, _ in invoked))
         if problem is not None:
-            report.error(settings[-1].span if settings else place, problem,
-                         "Ctrl-C and SIGTERM wait for the dialogue they arrive in to end", code="limit")
+            heaviest = max(invoked, key=lambda x: x[0])[1] if invoked else place
+            report.error(settings[-1].span if settings else heaviest, problem,
+                         "Ctrl-C and SIGTERM wait for the dialogue they arrive in to end"
+                         + ("; lower max_turns or an invocation's 'within'" if invoked else ""), code="limit")
     report.raise_errors()
-

@@ -542,6 +542,9 @@ class StmtChecker:
         value = self._assigned(s, local, predicate)
         if s.target in sym.variables and s.field is None:
             var = sym.variables[s.target]
+            if var.role != "var":
+                self.report.error(s.span, _READ_ONLY[var.role](var), code="assign")
+                return None
             self.expect(value, var.domain, s.value.span, f"'{var.name}'")
             return I.AssignVar(s.target, value, span=s.span)
         if s.target in sym.predicates:
@@ -552,6 +555,11 @@ class StmtChecker:
         elif s.target in sym.belief_names:
             self.report.error(s.span, f"'{s.target}' is a belief: it changes only with observations "
                               f"('reset {s.target}' clears it)", code="assign")
+        elif s.target in sym.subgames and s.target not in local:
+            outcome = f"'{s.target}.{s.field}' is an outcome of the sub-game '{s.target}': it is set when that game " \
+                "ends"
+            self.report.error(s.span, outcome if s.field else f"'{s.target}' is a sub-game and cannot be assigned",
+                              code="assign")
         elif s.target in local:
             self.report.error(s.span, f"'{s.target}' is bound by the pattern and cannot be assigned", code="assign")
         else:
@@ -613,6 +621,35 @@ _SAY_ELSEWHERE = {
 
 MAX_CONST_BITS = 4096  # an integer constant's size: far beyond any count a game needs
 MAX_CONST_ITEMS = 10_000  # a constant sequence's length
+
+# what an assignment to a read-only variable is told, by the variable's role
+_READ_ONLY = {
+    "param": lambda v: f"'{v.name}' is a parameter: it is set when the game is invoked (its default is "
+                       f"{show_value(v.init)})",
+    "outcome": lambda v: f"'{v.name}' is an outcome of the sub-game '{v.name.split('.')[0]}': it is set when "
+                         "that game ends",
+}
+
+
+def param_hint(name: str, where: str) -> str:
+    """The hint for the parameter `name` read where a constant is needed (`slots`, `const`, a table's entries,
+    `within`); `where` says what the place takes instead."""
+    return f"'{name}' is a parameter: its value is known only when the game is invoked; {where}"
+
+
+def params_read(e: A.Expr, params: Collection[str]) -> list[str]:
+    """The parameters among `params` that an expression names, in the order written."""
+    found: list[str] = []
+    stack = [e]
+    while stack:
+        x = stack.pop()
+        if isinstance(x, A.Name) and x.id in params and x.id not in found:
+            found.append(x.id)
+        elif isinstance(x, tuple):
+            stack.extend(reversed(x))
+        elif hasattr(x, "__dataclass_fields__") and not isinstance(x, A.Span):
+            stack.extend(reversed([getattr(x, f) for f in x.__dataclass_fields__]))
+    return found
 
 
 def _too_big(op: str, a, b) -> bool:

@@ -41,6 +41,11 @@ class SubgameInterface:
     goal_span: Span = field(default=NOWHERE, compare=False)
     goal_problem: str | None = None  # rdsl.semantics.reach.goal_problem: why the goal can never hold
     work: Work = field(default_factory=lambda: Work(0, 0, 0))
+    turn_work: int = 0  # the most one of its turns may run, with the dialogues of the games it invokes itself
+
+    def dialogue_work(self, limit: int) -> int:
+        """The most statements one invocation of `limit` turns may run (its start and its turns)."""
+        return self.work.start + limit * max(self.work.turn, self.turn_work)
 
     def param(self, name: str) -> Param | None:
         return next((p for p in self.params if p.name == name), None)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 from rdsl.diagnostics import suggest
@@ -62,6 +63,24 @@ def subgame_specs(symbols: Symbols) -> tuple[SubgameSpec, ...]:
     spans = {d.name: d.span for d in symbols.of(A.SubgameDecl)}
     return tuple(SubgameSpec(g.name, g.path, g.game, g.source_hash, g.max_turns, spans[name])
                  for name, g in symbols.subgames.items())
+
+
+def check_subgames(symbols: Symbols, report: Report) -> None:
+    """At each `subgame` declaration: a game that can never reach its goal never returns (an error); a game
+    no act invokes is a warning."""
+    decls = {d.name: d for d in symbols.of(A.SubgameDecl)}
+    used = {d.invokes.subgame for d in symbols.of(A.ActDecl) if d.invokes is not None}  # even one with an error
+    for name, g in symbols.subgames.items():
+        span = decls[name].span
+        if g.goal_problem is not None:
+            goal = f" {g.goal}" if g.goal else ""
+            where = f"its goal is at {g.goal_span}" if g.goal else "declare its goal: goal FORM"
+            report.error(span, f"the sub-game '{name}' ({Path(g.path).name}) cannot reach its goal{goal}: "
+                         f"{g.goal_problem}", f"{where}; an invocation ends at its goal or after its turns",
+                         code="subgame-goal")
+        elif name not in used:
+            report.warning(span, f"the sub-game '{name}' is never invoked",
+                           f"invoke it from a system act: system ACT() invokes {name}(…)", code="subgame-unused")
 
 
 # ------------------------------------------------------------------ invocations

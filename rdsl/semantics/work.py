@@ -69,6 +69,17 @@ def dialogue_problem(work: Work, max_turns: int) -> str | None:
             f"the limit of {DIALOGUE_LIMIT:,}; max_turns may be at most {work.max_turns_within():,} for this game")
 
 
+def session_problem(work: Work, max_turns: int, invoked: int) -> str | None:
+    """Why sessions of a root of `max_turns` turns are refused, or None; `invoked` is the most an invoking act's
+    sub-game dialogue may run (rdsl.semantics.interface.SubgameInterface.dialogue_work)."""
+    turn = work.turn + invoked
+    total = work.start + max_turns * turn
+    if total <= DIALOGUE_LIMIT:
+        return None
+    return (f"one session may run up to {total:,} statements ({max_turns:,} turns of up to {turn:,}, with the "
+            f"dialogue of the sub-game an act invokes), over the limit of {DIALOGUE_LIMIT:,}")
+
+
 def turn_problem(work: Work) -> str | None:
     if work.turn <= TURN_LIMIT:
         return None
