@@ -170,3 +170,45 @@ def test_the_loader_bounds_the_depth(tmp_path):
     assert e.value.diagnostics[0].code == "limit" and f"{MAX_DEPTH} levels" in e.value.diagnostics[0].message
     tree = load_tree(tmp_path / "g2.rdl")
     assert len(tree.nodes()) == MAX_DEPTH + 1
+
+
+def test_flat_counts_and_the_report_by_hand(tmp_path):
+    """rich: 3 root states (3 forms of one state each), r_open allows the two expansions of Play, each invoking p
+    (3 states, one per form); so flat = 3 + 1 * 2 * 3 = 9 relational. Propositional: 2 games x (Phase 3 x Last 3)
+    x (Step 3) = 54, no robot-side parameter."""
+    from rdsl.compiler.hierarchy import flat_counts
+    from rdsl.compiler.summary import summary, summary_text
+
+    game, _, program = compile_file(_rich(tmp_path))
+    assert (game.relational_states, game.propositional_states) == (3, 9)
+    assert (game.children[0].relational_states, game.children[0].propositional_states) == (3, 3)
+    assert flat_counts(game) == (9, 54)
+    info = summary(game, program, budget=8)
+    assert [(a["name"], a["path"], a["relational_states"]) for a in info["agents"]] == [("rich", "", 3), ("p", "p", 3)]
+    h = info["hierarchy"]
+    assert (h["sum"], h["flat_relational"], h["flat_propositional"], h["flat_fits"]) == (6, 9, 54, False)
+    assert h["why"] == ("over the budget of 8: the 3 states of 'p' repeat for each of 2 (state, act) contexts "
+                        "that invoke it")
+    assert info["invocations"] == [{"act": "Play(small)", "subgame": "p", "parameters": [], "within": 4},
+                                   {"act": "Play(big)", "subgame": "p", "parameters": [], "within": 4}]
+    text = summary_text(summary(game, program))
+    assert "2 agents" in text and "the flat equivalent 9 relational, 54 propositional" in text
+    assert "Play(small), Play(big) -> p (within 4)" in text
+    assert "agents" not in summary(compile_file(PLAIN)[0])  # a single game's report is as it was
+
+
+def test_save_and_load_a_hierarchy(tmp_path):
+    from rdsl.compiler.game import CompiledGame, GameFileError
+
+    game, _, _ = compile_file(_rich(tmp_path))
+    out = game.save(tmp_path / "out")
+    assert (out / "subgames" / "p" / "game.json").is_file()
+    loaded = CompiledGame.load(out)
+    assert loaded == game and loaded.children[0] == game.children[0]
+    assert loaded.program.invocations == game.program.invocations
+    # a child that is not the one the root was compiled with is refused
+    other = tmp_path / "other.rdl"
+    other.write_text(PLAIN.read_text().replace("Finish() 5", "Finish() 7"))
+    compile_file(other)[0].save(out / "subgames" / "p")
+    with pytest.raises(GameFileError, match="not the sub-game 'p'"):
+        CompiledGame.load(out)

@@ -42,6 +42,8 @@ def compile_file(path: str | Path, *, budget: int = DEFAULT_STATE_BUDGET, verify
     except RdslError as e:
         e.sources = tree.sources() if tree.children else program.sources  # type: ignore[attr-defined]  # to quote
         raise
+    if tree.children:  # the root's items with every file's text, so that a child's warning quotes its line too
+        program = Program(program.path, program.items, tree.sources())
     return game, diags, program
 
 

@@ -27,6 +27,7 @@ from rdsl.syntax.ast import Span
 
 FORMAT = "rdsl-compiled-game"
 FORMAT_VERSION = 2  # 2: expressions are typed nodes with their spans
+MAX_SUBGAME_DEPTH = 4  # rdsl.syntax.hierarchy.MAX_DEPTH: a saved tree deeper than a loadable one is damaged
 
 # Only these types may be rebuilt from a file: loading never instantiates anything else.
 _TYPES = {cls.__name__: cls for cls in (
@@ -127,14 +128,21 @@ class CompiledGame:
             "source_hash": self.source_hash, "structure_hash": self.structure_hash, "warnings": list(self.warnings),
             "model": to_json(self.model), "program": to_json(self.program),
         }
+        if self.children:  # each sub-game saved whole beside it, as it would be alone (subgames/<name>/)
+            doc["subgames"] = [{"name": spec.name, "source_hash": child.source_hash}
+                               for spec, child in zip(self.model.subgames, self.children)]
+            for spec, child in zip(self.model.subgames, self.children):
+                child.save(out / "subgames" / spec.name)
         _atomic_write(out / "game.json", json.dumps(doc, indent=1, sort_keys=True).encode("utf-8"))
         buf = _npz_bytes(mask=self.mask, source_hash=np.array(self.source_hash))
         _atomic_write(out / "game.npz", buf)
         return out
 
     @classmethod
-    def load(cls, directory: str | Path) -> CompiledGame:
+    def load(cls, directory: str | Path, _depth: int = 0) -> CompiledGame:
         d = Path(directory)
+        if _depth > MAX_SUBGAME_DEPTH:
+            raise GameFileError(f"{d}: sub-games nested more than {MAX_SUBGAME_DEPTH} deep (damaged)")
         jpath, npath = d / "game.json", d / "game.npz"
         try:
             doc = json.loads(jpath.read_text(encoding="utf-8"))
@@ -164,7 +172,9 @@ class CompiledGame:
         if not isinstance(model, M.Model) or mask.shape != (len(model.forms), len(model.system_acts)):
             raise GameFileError(f"{jpath}: damaged model")
         mask.setflags(write=False)
-        game = cls(model, doc["source_hash"], mask, tuple(doc.get("warnings", ())), str(doc.get("structure_hash", "")))
+        children = _load_children(d, model, doc.get("subgames", []), _depth)
+        game = cls(model, doc["source_hash"], mask, tuple(doc.get("warnings", ())), str(doc.get("structure_hash", "")),
+                   children)
         try:  # the state space and the program, from a model a hand may have edited: any failure is damage
             same = program == game.program
         except Exception as e:  # any: whatever a tampered model makes the lowering do, it is not a bug
@@ -173,6 +183,23 @@ class CompiledGame:
             raise GameFileError(f"{jpath}: the program does not match the model (damaged); recompile the game")
         object.__setattr__(game, "_program", program)  # the one read from the file, spans and all
         return game
+
+
+def _load_children(d: Path, model: M.Model, listed: Any, depth: int) -> tuple[CompiledGame, ...]:
+    """The sub-games saved beside a root (subgames/<name>/), each the one the root was compiled with: its
+    source hash is the one the root's model records."""
+    specs = model.subgames
+    names = [x.get("name") if isinstance(x, dict) else None for x in listed] if isinstance(listed, list) else None
+    if names != [s.name for s in specs]:
+        raise GameFileError(f"{d / 'game.json'}: its sub-games do not match its model (damaged); recompile the game")
+    children = []
+    for spec in specs:
+        child = CompiledGame.load(d / "subgames" / spec.name, depth + 1)
+        if child.source_hash != spec.source_hash:
+            raise GameFileError(f"{d / 'subgames' / spec.name}: not the sub-game '{spec.name}' this game was compiled "
+                                "with (its source hash differs); recompile the game")
+        children.append(child)
+    return tuple(children)
 
 
 def build_space(model: M.Model, budget: int | None) -> StateSpace:

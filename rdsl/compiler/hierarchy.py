@@ -81,3 +81,39 @@ def agents(game: CompiledGame) -> list[tuple[str, CompiledGame]]:
     for spec, child in zip(game.model.subgames, game.children):
         out += [(spec.name if not path else f"{spec.name}.{path}", g) for path, g in agents(child)]
     return out
+
+
+def flat_counts(game: CompiledGame) -> tuple[int, int]:
+    """The states of the one flat agent equivalent to the hierarchy, counted without building it (exact ints):
+    relational `flat(g) = S_g + Σ_f sizes[f] · Σ_{a ∈ allowed(f), a invokes c} flat(c)` (each child's states
+    repeat under every (root state, invoking act) context), and propositional `n_games · Π_g P_g · Π_p |dom p|`
+    over every game g of the tree and every robot-side parameter p (which game is active; simulator-side
+    parameters are hidden, as variables are)."""
+    nodes = [g for _, g in agents(game)]
+    propositional = len(nodes)
+    for g in nodes:
+        propositional *= g.propositional_states
+        for v in g.model.variables:
+            if v.role == "param" and v.owner == "game":
+                propositional *= v.domain.size
+    return flat_relational(game), propositional
+
+
+def flat_relational(game: CompiledGame) -> int:
+    return game.relational_states + sum(n * flat_relational(game.children[c]) for c, n in contexts(game).items())
+
+
+def contexts(game: CompiledGame) -> dict[int, int]:
+    """Per child (index), the (state, act) pairs of the game that invoke it: Σ over forms of the form's states
+    times its allowed acts that invoke that child."""
+    out: dict[int, int] = {}
+    invocations = game.program.invocations
+    if not invocations:
+        return out
+    sizes = game.space.sizes
+    for i, acts in enumerate(game.model.allowed):
+        for a in acts:
+            v = invocations[a]
+            if v is not None:
+                out[v.subgame] = out.get(v.subgame, 0) + int(sizes[i])
+    return out

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from rdsl.compiler.compile import DEFAULT_STATE_BUDGET
 from rdsl.compiler.game import CompiledGame
+from rdsl.compiler.hierarchy import agents, contexts, flat_counts
 from rdsl.diagnostics import visible
 from rdsl.semantics import domains as D
 
@@ -19,9 +21,10 @@ def _domain_text(dom: D.Domain) -> str:
     return f"{dom.element.name}[{lengths}]"
 
 
-def summary(game: CompiledGame, program=None) -> dict:
+def summary(game: CompiledGame, program=None, budget: int = DEFAULT_STATE_BUDGET) -> dict:
     """The report; with the game's syntax `program` (rdsl.syntax.parser.Program), also its numbers by
-    name, as --set and rdsl fit call them."""
+    name, as --set and rdsl fit call them. For a root of a hierarchy, also its agents, the flat equivalent's
+    counts against `budget` and what each act invokes (docs/design/hierarchy.md, section 4.1)."""
     m, space = game.model, game.space
     shadowed = set(space.shadowed) - {m.goal}
     predicates = [
@@ -62,6 +65,8 @@ def summary(game: CompiledGame, program=None) -> dict:
         "work": _work(game),
         "references": _references(game),
     }
+    if game.children:
+        info.update(hierarchy(game, program.path if program is not None else "", budget))
     if program is not None:
         from rdsl.compiler.parameters import parameters
 
@@ -98,6 +103,8 @@ def summary_text(info: dict) -> str:
     if "parameters" in info:
         sim = sum(1 for p in info["parameters"] if p["simulator"])
         lines.append(f"  numbers by name     {len(info['parameters'])} ({sim} of the simulator; --json lists them)")
+    if "agents" in info:
+        lines += hierarchy_text(info)
     lines.append(f"  warnings            {len(info['warnings'])}")
     for w in info.get("written", []):
         lines.append(f"  wrote {w}")
@@ -147,3 +154,81 @@ def _channel_text(ch: dict) -> str:
         verb = "depends" if len(ch["state_dependent"]) == 1 else "depend"
         text += ("; " if text else "") + f"{', '.join(ch['state_dependent']).replace('_', ' ')} {verb} on the state"
     return f"{ch['name']} ({text})" if text else ch["name"]
+
+
+# ------------------------------------------------------------------ hierarchies
+
+
+def hierarchy(game: CompiledGame, path: str, budget: int) -> dict:
+    """The agents of a hierarchy (pre-order), the sum of their states, the flat equivalent's and what each
+    invoking act invokes."""
+    rows = []
+    for name, g in agents(game):
+        file = path if not name else _spec(game, name).path
+        rows.append({"name": name or g.name, "path": name, "file": file, "forms": len(g.model.forms),
+                     "relational_states": g.relational_states, "propositional_states": g.propositional_states,
+                     "source_hash": g.source_hash})
+    flat, flat_p = flat_counts(game)
+    return {"agents": rows,
+            "hierarchy": {"sum": sum(r["relational_states"] for r in rows), "flat_relational": flat,
+                          "flat_propositional": flat_p, "budget": budget, "flat_fits": flat <= budget,
+                          "why": None if flat <= budget else _over_budget(game, budget)},
+            "invocations": _invocations(game)}
+
+
+def _spec(game: CompiledGame, path: str):
+    """The SubgameSpec of the node at `path` ("arm", "arm.x"), in its parent's model."""
+    parent, spec = game, None
+    for part in path.split("."):
+        i = next(k for k, s in enumerate(parent.model.subgames) if s.name == part)
+        spec, parent = parent.model.subgames[i], parent.children[i]
+    return spec
+
+
+def _over_budget(game: CompiledGame, budget: int) -> str:
+    """Which child's states repeat the most (at the root's level) and under how many contexts."""
+    from rdsl.compiler.hierarchy import flat_relational
+
+    counts = contexts(game)
+    c, n = max(counts.items(), key=lambda kv: kv[1] * flat_relational(game.children[kv[0]]))
+    name, states = game.model.subgames[c].name, flat_relational(game.children[c])
+    return (f"over the budget of {budget:,}: the {states:,} states of '{name}' repeat for each of {n:,} "
+            "(state, act) contexts that invoke it")
+
+
+def _invocations(game: CompiledGame) -> list[dict]:
+    """Per invoking act of the root: the sub-game, the parameters given (in written order) and the limit."""
+    out = []
+    for a, v in enumerate(game.program.invocations):
+        if v is not None:
+            out.append({"act": game.system_acts[a], "subgame": game.model.subgames[v.subgame].name,
+                        "parameters": [name for name, _ in v.args], "within": v.limit})
+    return out
+
+
+def hierarchy_text(info: dict) -> list[str]:
+    rows, h = info["agents"], info["hierarchy"]
+    width = max(len(r["name"]) for r in rows) + 2
+    fwidth = max(len(visible(r["file"])) for r in rows) + 2
+    lines = [f"  hierarchy           {len(rows)} agents",
+             f"    {'agent':<{width}}{'file':<{fwidth}}{'forms':>6}{'relational':>16}{'propositional':>22}"]
+    for r in rows:
+        lines.append(f"    {visible(r['name']):<{width}}{visible(r['file']):<{fwidth}}{r['forms']:>6}"
+                     f"{r['relational_states']:>16,}{r['propositional_states']:>22,}")
+    lines.append(f"    the hierarchy (sum of its agents) {h['sum']:,} relational states")
+    lines.append(f"    the flat equivalent {h['flat_relational']:,} relational, {_big(h['flat_propositional'])} "
+                 "propositional")
+    if h["why"]:
+        lines.append(f"      {h['why']}")
+    groups: dict[tuple, list[str]] = {}
+    for v in info["invocations"]:
+        groups.setdefault((v["subgame"], tuple(v["parameters"]), v["within"]), []).append(v["act"])
+    for (sub, params, within), acts in groups.items():
+        given = ", ".join(params) + "; " if params else ""
+        lines.append(f"    invocations         {', '.join(acts)} -> {sub} ({given}within {within})")
+    return lines
+
+
+def _big(n: int) -> str:
+    """An exact count, with its order of magnitude when it is long."""
+    return f"{n:,}" if n < 10**15 else f"~{n:.1e} ({n:,})"
