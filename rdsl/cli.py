@@ -109,7 +109,13 @@ def _parser() -> argparse.ArgumentParser:
                         "is warned of)")
     e.add_argument("--conditions", default=None, metavar="C,…",
                    help="comma-separated channel conditions (default: joint, then each of the game's channels "
-                        "alone when it has more than one)")
+                        "alone when it has more than one; for a game with sub-games: joint, each of the root's "
+                        "channels alone, flat and fixed, and a sub-game's name is a source of the root's beliefs)")
+    e.add_argument("--baseline", type=_name, default=None, metavar="NAME",
+                   help="the root's baseline that the condition fixed runs (default: the first it declares)")
+    e.add_argument("--max-states", type=_states, default=None, metavar="N",
+                   help="relational state budget of each game and of the flat agent, which is not run over it "
+                        "(default 10,000,000)")
     e.add_argument("--jobs", type=_jobs, default=None, metavar="N",
                    help="parallel processes (default: the number of cores)")
     e.add_argument("--out", type=_name, metavar="DIR", default=None,
@@ -616,10 +622,17 @@ def cmd_experiment(args) -> int:
         if not conditions:
             print("rdsl: --conditions: give at least one", file=sys.stderr)
             return EXIT_USAGE
-    for c in conditions:
-        if not _check_channels(game, c, "--conditions"):
-            return EXIT_USAGE
+    problems = [X.condition_problem(game, c, args.baseline) for c in conditions]
+    if args.baseline is not None and not (game.children and X.FIXED in conditions):
+        problems.append(f"--baseline {args.baseline}: only the condition fixed of a game with sub-games runs one")
+    for problem in filter(None, problems):
+        print(f"rdsl: --conditions: {problem}", file=sys.stderr)
+        return EXIT_USAGE
     settings = _settings(game, args)
+    from rdsl.compiler.compile import DEFAULT_STATE_BUDGET
+
+    skipped = X.not_run(game, conditions, args.max_states or DEFAULT_STATE_BUDGET)
+    conditions = tuple(c for c in conditions if c not in skipped)
     seeds = list(range(args.seeds))
     jobs = args.jobs or os.cpu_count() or 1
     out = Path(args.out or "out/experiment")
@@ -639,7 +652,7 @@ def cmd_experiment(args) -> int:
     try:
         with _bar(len(seeds) * len(conditions), "runs", not args.json) as advance:
             raw, failures = X.run(game, settings, seeds, conditions, jobs=jobs, progress=lambda t: advance(),
-                                  backend=args.backend)
+                                  backend=args.backend, baseline=args.baseline)
     except X.Interrupted as e:
         raw, failures = e.raw, e.failures
         caught.append(caught[0] if caught else signal.SIGINT)
@@ -647,12 +660,16 @@ def cmd_experiment(args) -> int:
         signal.signal(signal.SIGTERM, previous)
     seconds = time.perf_counter() - started
     results = X.analyse(raw, args.window, settings.dialogues, seeds, conditions, failures,
-                        X.references_for(game, conditions))  # the figures the game's `reference` blocks give
+                        X.references_for(game, conditions),  # the figures the game's `reference` blocks give
+                        {c: X.agent_states(game, X.task_condition(game, c, args.baseline)) for c in conditions},
+                        skipped)
     for warning in results["warnings"]:  # in results.json too
         print(f"rdsl: warning: {warning}", file=sys.stderr)
     if caught:
         results["complete"], results["interrupted"] = False, True
     results["game"] = game.name
+    if game.children:
+        results["hierarchy"] = True
     results["settings"] = {k: v for k, v in vars(settings).items()}
     try:
         paths = X.write_outputs(out, raw, results, f"{game.model.title}")

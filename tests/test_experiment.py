@@ -104,9 +104,12 @@ def test_a_cut_window_is_warned_of_on_stderr(tmp_path):
 def test_csv_rows(runs):
     d, _ = runs["A"]
     lines = (d / "results.csv").read_text().splitlines()
-    assert lines[0] == "condition,seed,first_mean,last_mean"
+    assert lines[0] == "condition,seed,first_mean,last_mean,learning_speed"
     assert sorted((x.split(",")[0], x.split(",")[1]) for x in lines[1:]) == sorted(
         (c, str(s)) for c in ("joint", "speech", "gesture") for s in (0, 1))
+    doc = json.loads((d / "results.json").read_text())
+    speeds = {(c, s["seed"]): s["learning_speed"] for c, info in doc["conditions"].items() for s in info["seeds"]}
+    assert {(x.split(",")[0], int(x.split(",")[1])): int(x.split(",")[4]) for x in lines[1:]} == speeds
 
 
 def test_learning_curves_png(runs):

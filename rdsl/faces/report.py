@@ -467,11 +467,23 @@ def experiment_page(folder: Path) -> Page:
         page = Page("experiment", f"Experiment: {res.get('game', 'a game')}",
                     f"{int(res['dialogues']):,} training dialogues × {int(res['seeds'])} seeds per condition; "
                     f"windows of {w:,}; mean [95% confidence interval of the mean over seeds]")
+        unit = "session" if res.get("hierarchy") else "dialogue"
         page.tables.append({
-            "title": "Average reward by where the beliefs come from",
-            "head": ["beliefs from", f"first {w:,}", f"last {w:,}", "robot turns per dialogue"], "numeric": [1, 2, 3],
+            "title": "Average reward by condition" if res.get("hierarchy") else
+                     "Average reward by where the beliefs come from",
+            "head": ["condition" if res.get("hierarchy") else "beliefs from", f"first {w:,}", f"last {w:,}",
+                     f"robot turns per {unit}", f"{unit}s to 90%", "states"], "numeric": [1, 2, 3, 4, 5],
             "rows": [[c, _ci(r["first_mean"], r["first_ci95"]), _ci(r["last_mean"], r["last_ci95"]),
-                      f"{r['mean_turns']:.1f}"] for c, r in conditions.items()]})
+                      f"{r['mean_turns']:.1f}", _speed(r.get("learning_speed")),
+                      f"{r['states']:,}" if isinstance(r.get("states"), int) else "—"] for c, r in conditions.items()]
+            + [[c, "not run", "—", "—", "—", f"{int(x['states']):,}"] for c, x in (res.get("not_run") or {}).items()],
+            "note": (f"{unit.capitalize()}s to 90%: the first {unit} at which the moving mean of 100 reaches 90% of "
+                     "the way from the first window's mean to the last's (per seed; mean and 95% interval). States: "
+                     "the relational states of the agents that learn.")
+            + "".join(f" {c}: not run, {x['why']}." for c, x in (res.get("not_run") or {}).items())})
+        agents = _agents_table(conditions)
+        if agents is not None:
+            page.tables.append(agents)
         differences = _differences_table(res)
         if differences is not None:
             page.tables.append(differences)
@@ -501,6 +513,24 @@ def experiment_page(folder: Path) -> Page:
         groups = {g: groups[g] for g in _ordered(groups, listed)}
     _usage_parts(page, usage, groups, "summed over the condition's seeds")
     return page
+
+
+def _speed(x) -> str:
+    """A learning speed's mean and interval (— in a results.json from before it was measured)."""
+    if not isinstance(x, dict):
+        return "—"
+    return f"{x['mean']:,.0f} [{x['ci95'][0]:,.0f}, {x['ci95'][1]:,.0f}]"
+
+
+def _agents_table(conditions: dict) -> dict | None:
+    """Each condition's agents and their relational states, when some condition has several (a hierarchy)."""
+    shown = {c: r["agent_states"] for c, r in conditions.items() if isinstance(r.get("agent_states"), dict)}
+    if not any(len(a) > 1 for a in shown.values()):
+        return None
+    names = list(dict.fromkeys(n for a in shown.values() for n in a))
+    return {"title": "States of the agents that learn", "head": ["condition", *names],
+            "numeric": list(range(1, len(names) + 1)),
+            "rows": [[c, *(f"{a[n]:,}" if n in a else "—" for n in names)] for c, a in shown.items()]}
 
 
 @kind("train", lambda folder: (folder / "summary.json").is_file() and (folder / "curve.csv").is_file(),

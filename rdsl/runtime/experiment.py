@@ -16,6 +16,7 @@ import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -25,12 +26,94 @@ from rdsl.runtime.train import USAGE_FILE, reduce_trace, reduced_record, train, 
 
 CONDITIONS = ("joint", "speech", "gesture")
 BETWEEN, WITHIN = ("last", "last"), ("last", "first")  # which windows a difference compares
+# the conditions of a hierarchy that are not channel sets (docs/design/hierarchy.md, section 4.4): one flat
+# agent over the whole session, and the root on a `baseline` while the children learn
+FLAT, FIXED = "flat", "fixed"
+BASELINE = "baseline:"  # a task's condition `baseline:NAME`: the `fixed` condition with its baseline named
+SPEED_WINDOW, SPEED_SHARE = 100, 0.9  # the learning speed: a moving mean of 100 reaching 90% of the way
 
 
 def default_conditions(game: CompiledGame) -> tuple[str, ...]:
-    """Joint beliefs, then each channel alone (the arm game's joint, speech, gesture)."""
+    """Joint beliefs, then each channel alone (the arm game's joint, speech, gesture). For a game that invokes
+    sub-games: joint, each of the root's channels alone (its beliefs without the games' `observe … after`
+    results), flat, and fixed when the root declares a baseline (the companion's joint, gaze, flat, fixed)."""
     names = tuple(ch.name for ch in game.model.channels)
+    if game.children:
+        return ("joint", *names, FLAT, *((FIXED,) if game.program.baselines else ()))
     return ("joint", *names) if len(names) > 1 else ("joint",)
+
+
+def condition_problem(game: CompiledGame, condition: str, baseline: str | None = None) -> str | None:
+    """Why `condition` is not one of the game's conditions (None when it is): a channel set (the root's sources
+    for a hierarchy: its channels and its sub-games), or, for a hierarchy, flat or fixed."""
+    from rdsl.runtime.env import parse_channels
+
+    if game.children and condition == FLAT:
+        return None
+    if game.children and condition == FIXED:
+        names = [b.name for b in game.program.baselines]
+        if not names:
+            return (f"fixed: {game.name} declares no baseline (`baseline NAME {{ ACT when COND … }}` gives the "
+                    "root's fixed policy)")
+        if baseline is not None and baseline not in names:
+            return f"--baseline {baseline}: {game.name} declares no such baseline (it has {', '.join(names)})"
+        return None
+    try:
+        parse_channels(game, condition)
+    except ValueError as e:
+        extra = " or flat, fixed" if game.children else ""
+        return f"{e}{extra}"
+    return None
+
+
+def task_condition(game: CompiledGame, condition: str, baseline: str | None = None) -> str:
+    """What a task of `condition` is given to train: the condition itself (channels), or `baseline:NAME` for
+    fixed (the first baseline unless `baseline` names one)."""
+    if game.children and condition == FIXED:
+        return BASELINE + (baseline or game.program.baselines[0].name)
+    return condition
+
+
+def training_mode(game: CompiledGame, condition: str) -> tuple[str, str]:
+    """A task's (mode, channels) for `train`: hsmq with the condition's channels, flat or a baseline at the root
+    (both with every source joint)."""
+    if game.children and condition == FLAT:
+        return FLAT, "joint"
+    if game.children and condition.startswith(BASELINE):
+        return condition, "joint"
+    return "hsmq", condition
+
+
+def agent_states(game: CompiledGame, condition: str) -> dict[str, int]:
+    """The relational states of each agent that learns in `condition`, by its name (the root's game name, then
+    each sub-game's path): every agent of the hierarchy, the children alone under a baseline, one flat agent."""
+    from rdsl.compiler.hierarchy import agents, flat_counts
+
+    if game.children and condition == FLAT:
+        return {FLAT: flat_counts(game)[0]}
+    out = {(path or g.name): g.relational_states for path, g in agents(game)}
+    if game.children and (condition == FIXED or condition.startswith(BASELINE)):
+        del out[game.name]
+    return out
+
+
+def not_run(game: CompiledGame, conditions: tuple[str, ...], budget: int) -> dict[str, dict]:
+    """The conditions that are not tasks, each with why: a flat agent whose states are over the budget."""
+    if FLAT not in conditions or not game.children:
+        return {}
+    from rdsl.compiler.hierarchy import contexts, flat_relational
+
+    states = agent_states(game, FLAT)[FLAT]
+    if states <= budget:
+        return {}
+    repeats = sorted(((n * flat_relational(game.children[c]), c, n) for c, n in contexts(game).items()), reverse=True)
+    why = f"{states:,} relational states, over the budget of {budget:,} (--max-states)"
+    if repeats:
+        _, c, n = repeats[0]
+        child = game.children[c]
+        why += (f": the {game.model.subgames[c].name} game's {flat_relational(child):,} states repeat for each "
+                f"of the {n:,} (state, act) contexts of {game.name} that invoke it")
+    return {FLAT: {"states": states, "budget": budget, "why": why}}
 
 
 @dataclass(frozen=True)
@@ -91,8 +174,11 @@ def train_task(game: CompiledGame, settings: Settings, condition: str, seed: int
     """The one task function of every runner (local pool, Ray): never raises for a failed run."""
     from rdsl.runtime.evaluate import GameRuntimeError
 
+    mode, channels = training_mode(game, condition)
+    modes: dict[str, Any] = {"mode": mode} if game.children else {}  # a hierarchy's: hsmq, flat, baseline:NAME
     try:
-        result = train(game, settings, seed=seed, channels=condition, backend=backend, should_stop=STOP.is_set)
+        result = train(game, settings, seed=seed, channels=channels, backend=backend, should_stop=STOP.is_set,
+                       **modes)
         if not result.complete:
             return Outcome(error=INTERRUPTED)
     except GameRuntimeError as e:
@@ -297,11 +383,13 @@ def describe(error: str, **settings) -> str:
 
 def run(game: CompiledGame, settings: Settings, seeds: list[int], conditions: tuple[str, ...] = CONDITIONS,
         jobs: int = 1, workdir: Path | None = None,
-        progress: Callable[[Task], None] | None = None, backend: str = "compiled") -> tuple[dict, list[dict]]:
+        progress: Callable[[Task], None] | None = None, backend: str = "compiled",
+        baseline: str | None = None) -> tuple[dict, list[dict]]:
     """Train every (condition, seed). Returns the finished tasks' (rewards, turns, seconds) in task
-    order and the failed ones as {"condition", "seed", "error"}, also in task order."""
+    order and the failed ones as {"condition", "seed", "error"}, also in task order. A hierarchy's `fixed`
+    runs `baseline` at its root (default: its first)."""
     tasks = [Task(c, s) for c in conditions for s in seeds]
-    items: list[Item] = [(settings, t.condition, t.seed) for t in tasks]
+    items: list[Item] = [(settings, task_condition(game, t.condition, baseline), t.seed) for t in tasks]
     # later conditions (single channels) make longer dialogues: start them first to pack the pool
     order = sorted(range(len(tasks)), key=lambda i: -conditions.index(tasks[i].condition))
 
@@ -352,6 +440,25 @@ def window_means(rewards: np.ndarray, window: int) -> tuple[float, float]:
     return float(rewards[:w].mean()), float(rewards[-w:].mean())
 
 
+def learning_speed(rewards: np.ndarray, window: int, moving: int = SPEED_WINDOW, share: float = SPEED_SHARE) -> int:
+    """The dialogues (sessions) of one run until its moving mean of `moving` first reaches `share` of the way
+    from its first window's mean to its last's (docs/design/hierarchy.md, R8): the first d whose mean of
+    dialogues d − moving + 1 … d is at least first + share · (last − first), or at most it when the run ended
+    lower than it began. "90% of the final reward" would mean nothing for negative rewards; this does. The
+    windows are the experiment's (`window`), the moving mean is cut to the run when it is shorter."""
+    rewards = np.asarray(rewards, dtype=float)
+    first, last = window_means(rewards, window)
+    k = max(1, min(moving, len(rewards)))
+    sums = np.cumsum(np.concatenate(([0.0], rewards)))
+    means = (sums[k:] - sums[:-k]) / k  # means[i]: dialogues i+1 … i+k
+    target = first + share * (last - first)
+    # a tolerance of rounding: a run whose moving mean is the target to the last bits has reached it
+    slack = 1e-9 * max(1.0, abs(first), abs(last))
+    reached = means >= target - slack if last >= first else means <= target + slack
+    hits = np.flatnonzero(reached)
+    return int(hits[0] + k) if len(hits) else len(rewards)
+
+
 def window_warning(window: int, dialogues: int) -> str | None:
     """Why the first and the last window cannot show the change learning makes, when they cannot: a window as
     long as the run is cut to it (both windows are then every dialogue: `last − first` is 0 by construction),
@@ -375,9 +482,13 @@ def references_for(game: CompiledGame, conditions: tuple[str, ...]) -> list[dict
     from rdsl.runtime.env import parse_channels
     from rdsl.semantics.references import condition_name
 
-    channels = tuple(c.name for c in game.model.channels)
+    # a hierarchy's root: its sub-games are sources after its channels, as parse_channels numbers them
+    channels = (*(c.name for c in game.model.channels), *(g.name for g in game.model.subgames))
     named: dict[str, str] = {}  # canonical name -> the first condition of the run that is it
     for c in conditions:
+        if game.children and c in (FLAT, FIXED):  # not channel sets
+            named.setdefault(c, c)
+            continue
         try:
             named.setdefault(condition_name({channels[i] for i in parse_channels(game, c)}, channels), c)
         except ValueError:  # not a condition of this game: nothing to compare it with
@@ -397,9 +508,13 @@ def difference_key(a: str, b: str, windows) -> str:
 
 
 def analyse(raw: dict, window: int, dialogues: int, seeds: list[int], conditions: tuple[str, ...],
-            failures: list[dict] | None = None, references: list[dict] | None = None) -> dict:
+            failures: list[dict] | None = None, references: list[dict] | None = None,
+            states: dict[str, dict[str, int]] | None = None, skipped: dict[str, dict] | None = None) -> dict:
     """Means and CIs over the seeds that finished. A condition with no finished seed is left out
-    of `conditions`; `complete` is False whenever a task failed, and `failures` lists them.
+    of `conditions`; `complete` is False whenever a task failed, and `failures` lists them. Each condition
+    has its learning speed (`learning_speed`, per seed and its mean and CI) and, given `states` (per condition,
+    each learning agent's relational states: `agent_states`), their sum and each agent's. `skipped` are the
+    conditions that were not run (`not_run`), kept under `not_run` with why.
 
     The differences are joint less each other condition and joint's last window less its first, and
     any other pair a reference (`references_for`) gives a figure for; each carries the figures of the
@@ -414,14 +529,20 @@ def analyse(raw: dict, window: int, dialogues: int, seeds: list[int], conditions
         firsts = np.array([raw[Task(c, s)][0][:w].mean() for s in done])
         lasts = np.array([raw[Task(c, s)][0][-w:].mean() for s in done])
         turns = np.array([raw[Task(c, s)][1].mean() for s in done])
+        speeds = [learning_speed(raw[Task(c, s)][0], w) for s in done]
         fm, flo, fhi = ci95(firsts)
         lm, llo, lhi = ci95(lasts)
+        sm, slo, shi = ci95(np.array(speeds, dtype=float))
+        slo, shi = max(slo, 1.0), min(shi, float(dialogues))  # a speed is a count of the run's dialogues
         per[c] = {
             "first_mean": fm, "first_ci95": [flo, fhi], "last_mean": lm, "last_ci95": [llo, lhi],
-            "mean_turns": float(turns.mean()),
-            "seeds": [{"seed": s, "first_mean": float(first), "last_mean": float(last)}
-                      for s, first, last in zip(done, firsts, lasts)],
+            "mean_turns": float(turns.mean()), "learning_speed": {"mean": sm, "ci95": [slo, shi]},
+            "seeds": [{"seed": s, "first_mean": float(first), "last_mean": float(last), "learning_speed": speed}
+                      for s, first, last, speed in zip(done, firsts, lasts, speeds)],
         }
+        if states is not None and c in states:
+            per[c]["states"] = sum(states[c].values())
+            per[c]["agent_states"] = dict(states[c])
     diffs: dict[str, dict] = {}
 
     def paired(a: str, b: str, windows=BETWEEN) -> str | None:
@@ -454,14 +575,14 @@ def analyse(raw: dict, window: int, dialogues: int, seeds: list[int], conditions
             "warnings": [warning] if warning else [], "conditions": per, "condition_list": list(conditions),
             "differences": diffs,
             "references": [{"name": r["name"], "source": r["source"]} for r in references or ()],
-            "complete": not failures, "failures": failures}
+            "not_run": dict(skipped or {}), "complete": not failures, "failures": failures}
 
 
 def results_csv(results: dict) -> bytes:
     """One row per (condition, seed) in task order; a failed task's row has empty means."""
     buf = io.StringIO()
     wr = csv.writer(buf, lineterminator="\n")
-    wr.writerow(["condition", "seed", "first_mean", "last_mean"])
+    wr.writerow(["condition", "seed", "first_mean", "last_mean", "learning_speed"])
     failed = {(f["condition"], f["seed"]) for f in results.get("failures", ())}
     conditions = (results.get("condition_list")
                   or [*results["conditions"], *(f["condition"] for f in results.get("failures", ()))])
@@ -469,9 +590,10 @@ def results_csv(results: dict) -> bytes:
         info = {s["seed"]: s for s in results["conditions"].get(c, {}).get("seeds", ())}
         for seed in results["seed_list"]:
             if seed in info:
-                wr.writerow([c, seed, repr(info[seed]["first_mean"]), repr(info[seed]["last_mean"])])
+                wr.writerow([c, seed, repr(info[seed]["first_mean"]), repr(info[seed]["last_mean"]),
+                             info[seed].get("learning_speed", "")])
             elif (c, seed) in failed:
-                wr.writerow([c, seed, "", ""])
+                wr.writerow([c, seed, "", "", ""])
     return buf.getvalue().encode()
 
 
@@ -494,12 +616,12 @@ def plot_curves(raw: dict, results: dict, path: Path, title: str) -> None:
         mean = np.array([s[0] for s in stats])
         ax.plot(x, mean, marker="o", ms=3, label=c)
         ax.fill_between(x, [s[1] for s in stats], [s[2] for s in stats], alpha=0.2)
-    ax.set_xlabel("training dialogues")
+    ax.set_xlabel("training sessions" if results.get("hierarchy") else "training dialogues")
     ax.set_ylabel(f"average reward (window of {w})")
     ax.set_title(title)
     ax.grid(alpha=0.3)
     if ax.get_legend_handles_labels()[0]:  # an interrupted run may have no curve yet
-        ax.legend(title="beliefs from")
+        ax.legend(title="condition" if results.get("hierarchy") else "beliefs from")
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", metadata={"Software": None})
@@ -534,16 +656,27 @@ def write_outputs(out: Path, raw: dict, results: dict, title: str) -> list[Path]
     return paths
 
 
+def speed_text(speed: dict) -> str:
+    """A learning speed as the table prints it: `1,234 [1,100, 1,368]`."""
+    return f"{speed['mean']:,.0f} [{speed['ci95'][0]:,.0f}, {speed['ci95'][1]:,.0f}]"
+
+
 def table_text(results: dict) -> str:
+    unit = "sessions" if results.get("hierarchy") else "dialogues"
+    speed = f"{unit} to 90%"
     lines = [
-        f"{results['dialogues']:,} training dialogues, {results['seeds']} seeds, window {results['window']:,}; "
+        f"{results['dialogues']:,} training {unit}, {results['seeds']} seeds, window {results['window']:,}; "
         "mean [95% CI] over seeds",
-        f"{'beliefs':10} {'first window':>24} {'last window':>24} {'turns':>7}",
+        f"{'beliefs':10} {'first window':>24} {'last window':>24} {'turns':>7} {speed:>24} {'states':>13}",
     ]
     for c, r in results["conditions"].items():
         first = f"{r['first_mean']:7.2f} [{r['first_ci95'][0]:6.2f}, {r['first_ci95'][1]:6.2f}]"
         last = f"{r['last_mean']:7.2f} [{r['last_ci95'][0]:6.2f}, {r['last_ci95'][1]:6.2f}]"
-        lines.append(f"{c:10} {first:>24} {last:>24} {r['mean_turns']:7.1f}")
+        states = f"{r['states']:,}" if "states" in r else ""
+        lines.append(f"{c:10} {first:>24} {last:>24} {r['mean_turns']:7.1f} {speed_text(r['learning_speed']):>24} "
+                     f"{states:>13}".rstrip())
+    for c, why in results.get("not_run", {}).items():
+        lines.append(f"{c:10} not run: {why['why']}; --max-states {why['states']:,} would run it")
     if not results.get("complete", True):
         failed = results["failures"]
         lines.append(f"INCOMPLETE: {len(failed)} run{'s' if len(failed) != 1 else ''} failed "
