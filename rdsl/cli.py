@@ -431,7 +431,7 @@ def cmd_compile(args) -> int:
         else:
             _print_diagnostics(e.diagnostics, getattr(e, "sources", None))
         return EXIT_ERROR
-    info = summary(game, program)
+    info = summary(game, program, **({"budget": args.max_states} if getattr(args, "max_states", None) else {}))
     if args.out:
         from rdsl.compiler.report import write_report
 

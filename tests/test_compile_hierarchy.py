@@ -212,3 +212,37 @@ def test_save_and_load_a_hierarchy(tmp_path):
     compile_file(other)[0].save(out / "subgames" / "p")
     with pytest.raises(GameFileError, match="not the sub-game 'p'"):
         CompiledGame.load(out)
+
+
+def test_an_after_value_may_name_the_states_of_a_node_written_in_place(tmp_path):
+    """`node R: {none, well, poorly, quit}` declares no domain; its states are values of the `after` expression."""
+    text = RICH.replace("node W: {none, well, quit} = [0.2, 0.4, 0.4]",
+                        "node W: {none, well, quit} = [0.2, 0.4, 0.4]\n"
+                        "    node R: {none, fine, poorly} given W = { none: 0.9 0.05 0.05  well: 0.1 0.6 0.3  "
+                        "quit: 0.1 0.3 0.6 }\n    observe R after p: if p.turns < 3 then fine else poorly")
+    game, _, _ = compile_file(_rich(tmp_path, text))
+    after = next(a for a in game.program.beliefs[0].afters if a.node == "R")
+    assert (after.values, after.states) == (("fine", "poorly"), (1, 2))
+    with pytest.raises(RdslError) as e:
+        compile_file(_rich(tmp_path, text.replace("else poorly", "else porly")))
+    (d,) = [d for d in e.value.diagnostics if d.is_error]
+    assert d.message == "'porly' is not a value of node 'R'" and d.hint == "did you mean 'poorly'?"
+
+
+def test_unbind_reaches_a_child_by_its_name(tmp_path):
+    """`--unbind p:Count` unbinds the child's field (its states and hash change, as they would alone); a name
+    that is no sub-game is refused with the code `unbind`."""
+    root = _rich(tmp_path)
+    child = tmp_path / "plain.rdl"
+    child.write_text(child.read_text().replace("predicate Step = {start, mid, done}",
+                                               "predicate Step = {start, mid, done}\npredicate Count = 0 .. 3")
+                     .replace("p_start := Step(start)", "p_start := Step(start) ∧ Count(value)"))
+    bound, _, _ = compile_file(root)
+    unbound, _, _ = compile_file(root, unbind=("p:Count",))
+    alone, _, _ = compile_file(child, unbind=("Count",))
+    assert (bound.children[0].relational_states, unbound.children[0].relational_states) == (6, 3)
+    assert unbound.children[0].source_hash == alone.source_hash != bound.children[0].source_hash
+    assert unbound.source_hash != bound.source_hash
+    with pytest.raises(RdslError) as e:
+        compile_file(root, unbind=("q:Count",))
+    assert e.value.diagnostics[0].code == "unbind" and "no sub-game 'q'" in e.value.diagnostics[0].message

@@ -16,6 +16,7 @@ from rdsl.compiler.game import CompiledGame
 from rdsl.diagnostics import Diagnostic, RdslError
 from rdsl.semantics.interface import Param, SubgameInterface
 from rdsl.semantics.reach import goal_problem
+from rdsl.source import Span
 from rdsl.syntax.hierarchy import ProgramTree
 
 
@@ -25,21 +26,46 @@ def compile_tree(tree: ProgramTree, *, budget: int, verify_networks: bool = Fals
     first). Raises RdslError with the diagnostics of the first game that has an error."""
     from rdsl.compiler.compile import compile_program
 
+    own, below = split_unbind(tree, unbind)
     diags: list[Diagnostic] = []
     children: list[CompiledGame] = []
     interfaces: dict[str, SubgameInterface] = {}
     for child in tree.children:
-        game, warnings = compile_tree(child, budget=budget, verify_networks=verify_networks)
+        game, warnings = compile_tree(child, budget=budget, verify_networks=verify_networks,
+                                      unbind=below.get(child.name, ()))
         diags += warnings
         children.append(game)
         assert child.decl is not None
         interfaces.setdefault(child.name, interface_of(child.name, child.program.path, game))
     try:
-        root, warnings = compile_program(tree.program, budget=budget, verify_networks=verify_networks, unbind=unbind,
+        root, warnings = compile_program(tree.program, budget=budget, verify_networks=verify_networks, unbind=own,
                                          subgames=interfaces, children=tuple(children))
     except RdslError as e:
         raise RdslError([*diags, *e.diagnostics]) from None
     return root, [*diags, *warnings]
+
+
+def split_unbind(tree: ProgramTree, labels: tuple[str, ...]) -> tuple[tuple[str, ...], dict[str, tuple[str, ...]]]:
+    """`--unbind` labels: the game's own (`Pred.field`) and, per child, its (`arm:Pred.field` gives the child `arm`
+    the label `Pred.field`; `arm.x:Pred.field` gives it `x:Pred.field`, for its own child x)."""
+    own: list[str] = []
+    below: dict[str, list[str]] = {}
+    names = [c.name for c in tree.children]
+    for label in labels:
+        if ":" not in label:
+            own.append(label)
+            continue
+        path, field = label.split(":", 1)
+        head, _, rest = path.partition(".")
+        if head not in names:
+            from rdsl.diagnostics import suggest
+
+            span = Span(tree.program.path, 0, 0, 0, 0)
+            raise RdslError([Diagnostic("error", f"--unbind: the game has no sub-game '{head}'", span,
+                                        suggest(head, names) or f"sub-games: {', '.join(names) or 'none'}",
+                                        code="unbind")])
+        below.setdefault(head, []).append(f"{rest}:{field}" if rest else field)
+    return tuple(own), {k: tuple(v) for k, v in below.items()}
 
 
 def interface_of(name: str, path: str, game: CompiledGame) -> SubgameInterface:

@@ -215,8 +215,8 @@ def _after(symbols: Symbols, report: Report, stmts: StmtChecker, b: BeliefSpec, 
             report.error(o.span, f"unknown sub-game '{o.subgame}'", suggest(o.subgame, declared)
                          or (f"the sub-games are {', '.join(declared)}" if declared else None), code="unknown-subgame")
         return None
-    value = stmts.expr(o.value, set())
-    if value == I.INVALID:
+    value = _after_value(stmts, o.value, node.name, node.states)
+    if value == I.INVALID or any(n == I.INVALID for n in I.walk(value)):
         return None
     values = _possible(stmts, value)
     if values is None:
@@ -230,6 +230,19 @@ def _after(symbols: Symbols, report: Report, stmts: StmtChecker, b: BeliefSpec, 
         return None
     return AfterSpec(o.node, index[o.subgame], value, tuple(node.states.index(v) for v in values), tuple(values),
                      o.span)
+
+
+def _after_value(stmts: StmtChecker, e: A.Expr, node: str, states: tuple) -> I.Node:
+    """An `after` value: where it gives a value (the expression itself, or a branch of an `if`), a bare name that
+    names nothing else is a state of the node, so a node whose states are written in place needs no domain."""
+    if isinstance(e, A.IfExpr):
+        return I.Cond(stmts.expr(e.cond, set()), _after_value(stmts, e.then, node, states),
+                      _after_value(stmts, e.orelse, node, states), span=e.span)
+    if isinstance(e, A.Name) and e.id in states and not stmts._known(e.id, set()):
+        return I.Sym(e.id, span=e.span)
+    names = tuple(v for v in states if isinstance(v, str))
+    dom = D.EnumDomain(node, names) if len(names) == len(states) else None
+    return stmts._value(e, set(), dom, f"node '{node}'")
 
 
 def _possible(stmts: StmtChecker, value: I.Node) -> list[str] | None:
