@@ -437,6 +437,12 @@ def run(args) -> int:
     game = _compile(args.file, args.import_path)
     if game is None:
         return EXIT_ERROR
+    from rdsl.runtime.command import hierarchy_refusal
+
+    refused = hierarchy_refusal(game, "rdsl serve")
+    if refused:
+        print(f"rdsl: {refused}", file=sys.stderr)
+        return EXIT_USAGE
     try:
         agent = load_policy_or_say(args.policy, game)
     except _NoPolicy:

@@ -85,3 +85,15 @@ def prepare_backend(game, backend: str, quiet: bool = False) -> None:
             print(f"rdsl: compiling {game.name} for the compiled backend (once: the kernel is cached in "
                   f"{kernel.folder})", file=sys.stderr)
         kernel.warm()
+
+
+INSTEAD = "train, simulate, experiment, evaluate or play it, or give a sub-game's own file"
+
+
+def hierarchy_refusal(game, what: str, instead: str = INSTEAD) -> str | None:
+    """Why `what` does not take `game` yet, when the game invokes sub-games (docs/design/hierarchy.md, R9: sweep,
+    fit, serve, a live Session and --set refuse a hierarchy until a follow-up issue); None for a single game."""
+    if not getattr(game, "children", ()):
+        return None
+    names = ", ".join(s.name for s in game.model.subgames)
+    return f"{what} does not take a game with sub-games yet ({game.name} invokes {names}); {instead}"

@@ -401,6 +401,11 @@ def _run(args) -> int:
     game = game_of(args)
     if game is None:
         return EXIT_ERROR
+    if sets and game.children:
+        from rdsl.runtime.command import hierarchy_refusal
+
+        raise EvaluationError(str(hierarchy_refusal(game, "--set", "evaluate it without --set, or give a "
+                                                                   "sub-game's own file with --set")))
     contenders = contenders_of(args, game)
     for c in contenders:
         if not channels_ok(game, c.channels, "--channels" if args.channels else f"--policy {c.label}"):

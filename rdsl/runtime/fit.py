@@ -2027,11 +2027,15 @@ def write_fitted(r: Result, program, game: CompiledGame, args) -> str | None:
 
 
 def run(args) -> int:
-    from rdsl.runtime.command import game_of
+    from rdsl.runtime.command import game_of, hierarchy_refusal
 
     game = game_of(args)
     if game is None:
         return EXIT_ERROR
+    refused = hierarchy_refusal(game, "rdsl fit")
+    if refused:
+        print(f"rdsl: {refused}", file=sys.stderr)
+        return EXIT_USAGE
     try:
         program = _program(args)
         paths = log_paths(args.logs)

@@ -121,6 +121,11 @@ class Session:
         """`log`: a file every turn is appended to (docs/serve.md, "Logs"), flushed and fsynced per turn.
         `policy_id` names the policy in the log (a path or a hash), so a resumed session can check it."""
         self.game = game if isinstance(game, CompiledGame) else _load_game(Path(game))
+        from rdsl.runtime.command import hierarchy_refusal
+
+        refused = hierarchy_refusal(self.game, "a live Session")
+        if refused:
+            raise SessionError(refused)
         if isinstance(policy, (str, Path)):
             policy_id = policy_id or str(policy)
             policy = load_policy(Path(policy), self.game)[0]

@@ -647,7 +647,7 @@ def run(args) -> int:
 
 
 def _run(args) -> int:
-    from rdsl.runtime.command import channels_ok, game_of, progress
+    from rdsl.runtime.command import channels_ok, game_of, hierarchy_refusal, progress
 
     grid = parse_grid(args.grid)
     if args.dialogues is not None and "dialogues" in grid:
@@ -669,6 +669,9 @@ def _run(args) -> int:
     game = game_of(args)
     if game is None:
         return EXIT_ERROR
+    refused = hierarchy_refusal(game, "rdsl sweep")
+    if refused:
+        raise SweepError(refused)
     sets: dict[str, list[str]] = {}
     parameters: dict[str, dict] = {}
     options = {"budget": getattr(args, "max_states", None), "unbind": tuple(getattr(args, "unbind", ()) or ()),
