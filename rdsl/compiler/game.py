@@ -37,6 +37,7 @@ _TYPES = {cls.__name__: cls for cls in (
     P.Program, P.Handler, P.Rules, P.User, P.Distribution, P.ConfidenceWhen, P.Channel, P.Becomes, P.ActReward,
     P.Reward, P.FormIndex, P.Setting,
     M.AfterSpec, M.SubgameSpec, M.InvocationSpec, M.BaselineSpec, P.Invocation, P.Baseline,
+    M.OutcomeSpec,
 )}
 
 

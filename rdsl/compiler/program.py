@@ -191,6 +191,8 @@ class Program:
     max_turns: int
     invocations: tuple[Invocation | None, ...] = ()  # per system act; () when no act invokes a sub-game
     baselines: tuple[Baseline, ...] = ()
+    params: tuple[str, ...] = ()  # the game's own parameters (read-only variables set when it is invoked), in order
+    outcomes: tuple[tuple[str, Node], ...] = ()  # (name, value) of its declared outcomes, evaluated when it ends
 
     def setting(self, name: str, default: float | None = None) -> float | None:
         return next((s.value for s in self.learning if s.name == name), default)
@@ -217,6 +219,8 @@ def lower(model: M.Model, space: StateSpace) -> Program:
         invocations=tuple(None if v is None else Invocation(v.subgame, v.args, v.binds, v.limit)
                           for v in model.invocations),
         baselines=tuple(Baseline(b.name, b.lines) for b in model.baselines),
+        params=tuple(v.name for v in model.variables if v.role == "param"),
+        outcomes=tuple((o.name, o.value) for o in model.outcomes),
     )
 
 

@@ -17,7 +17,7 @@ from rdsl.diagnostics import suggest
 from rdsl.semantics import domains as D
 from rdsl.semantics import ir as I
 from rdsl.semantics.acts import match_acts
-from rdsl.semantics.expressions import StmtChecker, eval_const
+from rdsl.semantics.expressions import StmtChecker, eval_const, param_hint, params_read
 from rdsl.semantics.model import BeliefSpec, ChannelSpec, NodeDef, ObserveSpec
 from rdsl.semantics.report import Report
 from rdsl.semantics.symbols import Symbols, unique
@@ -129,6 +129,11 @@ class _Belief:
         b = self.b
         if b.slots is None:
             return dom.max_length
+        params = params_read(b.slots, [n for n, v in self.sym.variables.items() if v.role == "param"])
+        if params:
+            self.error(b.slots.span, f"'slots' is a constant whole number; '{params[0]}' is a parameter",
+                       param_hint(params[0], "'slots' defaults to the domain's maximum length"), code="const")
+            return None
         try:
             slots = eval_const(b.slots, self.sym.consts)
         except ValueError as e:

@@ -8,13 +8,13 @@ runs them in order and freezes what they give.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Iterator, Mapping
+from collections.abc import Collection, Iterator, Mapping
 from itertools import product
 from types import MappingProxyType
 from typing import Any
 
 from rdsl.semantics import domains as D
-from rdsl.semantics.expressions import eval_const, show_value
+from rdsl.semantics.expressions import eval_const, param_hint, params_read, show_value
 from rdsl.semantics.interface import SubgameInterface
 from rdsl.semantics.model import Act, Field, Predicate, Table, Variable
 from rdsl.semantics.report import Report
@@ -41,9 +41,10 @@ def declare(program: Program, report: Report,
     domains = declare_domains(report, items_of(items, A.DomainDecl))
     fields, predicates = declare_predicates(report, domains, items_of(items, A.PredicateDecl))
     seen: dict[str, Span] = {}  # constants, tables and variables share one space of names
-    consts = declare_consts(report, seen, items_of(items, A.ConstDecl))
-    variable_names = {v.name for v in items_of(items, A.VarDecl)}
-    tables = declare_tables(report, seen, domains, consts, variable_names, items_of(items, A.TableDecl))
+    params = [v.name for v, _ in variable_decls(items) if isinstance(v, A.ParamDecl)]
+    consts = declare_consts(report, seen, items_of(items, A.ConstDecl), params)
+    variable_names = {v.name for v in items_of(items, A.VarDecl)} | set(params)
+    tables = declare_tables(report, seen, domains, consts, variable_names, items_of(items, A.TableDecl), params)
     variables = declare_variables(report, seen, domains, consts, predicates, variable_decls(items))
     subgames, outcomes = declare_subgames(report, seen, predicates, items_of(items, A.SubgameDecl), interfaces)
     variables.update(outcomes)  # after the game's own: "G.x", per sub-game in order
@@ -117,42 +118,53 @@ def declare_predicates(report: Report, domains: Domains,
     return fields, predicates
 
 
-def declare_consts(report: Report, seen: dict[str, Span], decls: list[A.ConstDecl]) -> dict[str, Any]:
-    """The constants whose values can be computed; what is made of a failed one is not reported again."""
+def declare_consts(report: Report, seen: dict[str, Span], decls: list[A.ConstDecl],
+                   params: Collection[str] = ()) -> dict[str, Any]:
+    """The constants whose values can be computed; what is made of a failed one is not reported again.
+    A constant may not read a parameter (`params`): its value is known only when the game is invoked."""
     consts: dict[str, Any] = {}
     failed: set[str] = set()
     for c in decls:
-        if unique(report, "name", seen, c.name, c.span):
-            try:
-                consts[c.name] = eval_const(c.value, consts)
-            except ValueError as e:
-                failed.add(c.name)
-                used = {n.id for n in _walk_ast(c.value) if isinstance(n, A.Name)}
-                if not used & failed:
-                    report.error(c.value.span, str(e), code="const")
+        if not unique(report, "name", seen, c.name, c.span):
+            continue
+        read = params_read(c.value, params)
+        if read:
+            failed.add(c.name)
+            report.error(c.value.span, f"a constant cannot read the parameter '{read[0]}'",
+                         param_hint(read[0], "make this a variable, or its value a number"), code="const")
+            continue
+        try:
+            consts[c.name] = eval_const(c.value, consts)
+        except ValueError as e:
+            failed.add(c.name)
+            used = {n.id for n in _walk_ast(c.value) if isinstance(n, A.Name)}
+            if not used & failed:
+                report.error(c.value.span, str(e), code="const")
     return consts
 
 
 def declare_tables(report: Report, seen: dict[str, Span], domains: Domains, consts: Mapping[str, Any],
-                   variable_names: set[str], decls: list[A.TableDecl]) -> dict[str, Table | None]:
+                   variable_names: set[str], decls: list[A.TableDecl],
+                   params: Collection[str] = ()) -> dict[str, Table | None]:
     """The tables; one with an error is kept as None, so that its uses give no second diagnostic."""
     tables: dict[str, Table | None] = {}
     for t in decls:
         if unique(report, "name", seen, t.name, t.span):
-            tables[t.name] = check_table(report, domains, consts, variable_names, t)
+            tables[t.name] = check_table(report, domains, consts, variable_names, t, params)
     return tables
 
 
-def variable_decls(items: tuple[A.Item, ...]) -> list[tuple[A.VarDecl, str]]:
-    """The game's variables, then those the user model declares (only the simulated user knows them)."""
+def variable_decls(items: tuple[A.Item, ...]) -> list[tuple[A.VarDecl | A.ParamDecl, str]]:
+    """The game's variables and parameters in the order written, then the user model's parameters and
+    variables (only the simulated user knows them)."""
     models = items_of(items, A.UserModel)
-    return [(v, "game") for v in items_of(items, A.VarDecl)] + [(v, "user") for v in
-                                                                (models[0].variables if models else ())]
+    user = (*models[0].params, *models[0].variables) if models else ()
+    return [(v, "game") for v in items if isinstance(v, (A.VarDecl, A.ParamDecl))] + [(v, "user") for v in user]
 
 
 def declare_variables(report: Report, seen: dict[str, Span], domains: Domains, consts: Mapping[str, Any],
                       predicates: Mapping[str, Predicate],
-                      decls: list[tuple[A.VarDecl, str]]) -> dict[str, Variable]:
+                      decls: list[tuple[A.VarDecl | A.ParamDecl, str]]) -> dict[str, Variable]:
     variables: dict[str, Variable] = {}
     for v, owner in decls:
         if not unique(report, "name", seen, v.name, v.span):
@@ -166,28 +178,36 @@ def declare_variables(report: Report, seen: dict[str, Span], domains: Domains, c
     return variables
 
 
-def _variable(report: Report, domains: Domains, consts: Mapping[str, Any], v: A.VarDecl,
+def _variable(report: Report, domains: Domains, consts: Mapping[str, Any], v: A.VarDecl | A.ParamDecl,
               owner: str) -> Variable | None:
-    """The variable; after an error in its initial value, still declared (its domain's first value standing in,
-    the error stopping the check) so that its uses are checked and not each reported unknown."""
+    """The variable, or the parameter (a read-only variable whose initial value is its default); after an error
+    in its initial value, still declared (its domain's first value standing in, the error stopping the check)
+    so that its uses are checked and not each reported unknown."""
     dom = domains.lower(report, v.domain, v.name if not isinstance(v.domain, A.DomainRef) else v.domain.name)
     if dom is None:
         return None
-    first = Variable(v.name, dom, dom.value(0), owner)  # `var x: D` starts at D's first value, as a field does
-    if v.init is None:
+    role, init_expr = ("param", v.default) if isinstance(v, A.ParamDecl) else ("var", v.init)
+    first = Variable(v.name, dom, dom.value(0), owner, role)  # `var x: D` starts at D's first value, as a field does
+    if role == "param" and isinstance(dom, D.SeqDomain):
+        report.error(v.domain.span if v.domain.span != A.NOWHERE else v.span,
+                     f"a parameter is a value of an enumeration or a range, not a sequence ('{v.name}')",
+                     "its value crosses from the invoking game as one number", code="domain")
+        return first
+    if init_expr is None:
         return first
     try:
-        init = eval_const(v.init, consts)
+        init = eval_const(init_expr, consts)
     except ValueError as e:
-        report.error(v.init.span, str(e), code="const")
+        report.error(init_expr.span, str(e), code="const")
         return first
     if isinstance(init, list):
         init = tuple(init)
     if not dom.contains(init):
-        report.error(v.init.span, f"the initial value {show_value(init)} is outside the domain of '{v.name}'",
+        what = "default" if role == "param" else "initial value"
+        report.error(init_expr.span, f"the {what} {show_value(init)} is outside the domain of '{v.name}'",
                      code="out-of-domain")
         return first
-    return Variable(v.name, dom, init, owner)
+    return Variable(v.name, dom, init, owner, role)
 
 
 def declare_acts(report: Report, domains: Domains,

@@ -218,9 +218,21 @@ class Model:
     act_spans: tuple[Span, ...] = field(default=(), compare=False)  # system acts, for warnings
     goal_span: Span = field(default=NOWHERE, compare=False)
     references: tuple[Reference, ...] = ()  # published results to compare the experiment with
+    outcomes: tuple[OutcomeSpec, ...] = ()  # `outcome NAME: DOMAIN = EXPR`: what the game reports when it ends
     subgames: tuple[SubgameSpec, ...] = ()  # the games it invokes (docs/design/hierarchy.md), in declaration order
     invocations: tuple[InvocationSpec | None, ...] = ()  # per system act; () when no act invokes
     baselines: tuple[BaselineSpec, ...] = ()  # hand-written policies (`baseline NAME { … }`)
+
+
+@dataclass(frozen=True)
+class OutcomeSpec:
+    """`outcome NAME: DOMAIN = EXPR`: evaluated in the game's final context when its dialogue ends, in
+    declaration order; the game that invokes it reads it as `G.NAME`."""
+
+    name: str
+    domain: Domain
+    value: IR
+    span: Span = field(default=NOWHERE, compare=False)
 
 
 @dataclass(frozen=True)

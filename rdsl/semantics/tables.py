@@ -11,7 +11,7 @@ from typing import Any
 
 from rdsl.diagnostics import suggest
 from rdsl.semantics import domains as D
-from rdsl.semantics.expressions import eval_const, show_value
+from rdsl.semantics.expressions import eval_const, param_hint, show_value
 from rdsl.semantics.model import Table
 from rdsl.semantics.report import Report
 from rdsl.semantics.symbols import Domains
@@ -19,9 +19,10 @@ from rdsl.syntax import ast as A
 
 
 def check_table(report: Report, domains: Domains, consts: Mapping[str, Any], variables: Collection[str],
-                t: A.TableDecl) -> Table | None:
+                t: A.TableDecl, params: Collection[str] = ()) -> Table | None:
     """A value of `t.domain` for every value of the key enumeration, each exactly once;
-    None (with the errors reported) otherwise. `variables` are the names the game declares as variables."""
+    None (with the errors reported) otherwise. `variables` are the names the game declares as variables
+    (and parameters); `params` are its parameters."""
     key = domains.named(report, t.key.name, t.key.span)
     dom = domains.lower(report, t.domain, t.name if not isinstance(t.domain, A.DomainRef) else t.domain.name)
     if key is None or dom is None:
@@ -34,7 +35,7 @@ def check_table(report: Report, domains: Domains, consts: Mapping[str, Any], var
     values: dict[str, Any] = {}
     ok = True
     for e in t.entries:
-        v = _entry(report, consts, t, e, key, dom, values, variables)
+        v = _entry(report, consts, t, e, key, dom, values, variables, params)
         if v is None:
             ok = False
         else:
@@ -51,7 +52,7 @@ def check_table(report: Report, domains: Domains, consts: Mapping[str, Any], var
 
 
 def _entry(report: Report, consts: Mapping[str, Any], t: A.TableDecl, e: A.TableEntry, key: D.EnumDomain,
-           dom: D.Domain, seen: dict[str, Any], variables: Collection[str]) -> Any:
+           dom: D.Domain, seen: dict[str, Any], variables: Collection[str], params: Collection[str] = ()) -> Any:
     """One entry's value, or None after reporting what is wrong with it."""
     if e.key not in key.values:
         hint = suggest(e.key, key.values) or f"the values are {', '.join(key.values)}"
@@ -61,7 +62,9 @@ def _entry(report: Report, consts: Mapping[str, Any], t: A.TableDecl, e: A.Table
         report.error(e.span, f"'{e.key}' has two entries in the table '{t.name}'", code="duplicate")
         return None
     if isinstance(e.value, A.Name) and e.value.id in variables and not dom.contains(e.value.id):
-        report.error(e.value.span, f"a table's entries are constants; '{e.value.id}' is a variable", code="const")
+        kind = "parameter" if e.value.id in params else "variable"
+        report.error(e.value.span, f"a table's entries are constants; '{e.value.id}' is a {kind}",
+                     param_hint(e.value.id, "write its value") if kind == "parameter" else None, code="const")
         return None
     try:
         v = eval_const(e.value, consts)
