@@ -19,6 +19,8 @@ from rdsl.runtime.train import train, write_outputs
 ROOT = Path(__file__).resolve().parent.parent
 GAMES = sorted(ROOT.glob("games/*.rdl")) + [ROOT / "docs" / "tutorial" / "colours.rdl"] + \
     sorted(ROOT.glob("tests/games/*.rdl"))
+# a root of a hierarchy (it declares a `subgame`) runs through rdsl.runtime.hierarchy, tested on its own
+GAMES = [p for p in GAMES if not any(line.startswith("subgame ") for line in p.read_text().splitlines())]
 # games the compiled backend hands to the interpreter, and why
 INTERPRETED = {"chained.rdl": "is not star-shaped"}
 # long_evidence runs every dialogue to its 3,000-turn limit: 30 dialogues are 90,000 turns a condition

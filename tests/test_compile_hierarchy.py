@@ -246,3 +246,53 @@ def test_unbind_reaches_a_child_by_its_name(tmp_path):
     with pytest.raises(RdslError) as e:
         compile_file(root, unbind=("q:Count",))
     assert e.value.diagnostics[0].code == "unbind" and "no sub-game 'q'" in e.value.diagnostics[0].message
+
+
+# ------------------------------------------------------------------ the HSMQ test's games (design §3.5)
+
+
+def test_h_root_compiles_with_its_child_as_alone():
+    from rdsl.compiler.hierarchy import flat_counts
+    from rdsl.compiler.program import Invocation
+
+    game, diags, _ = compile_file(GAMES / "h_root.rdl")
+    assert diags == []
+    (child,) = game.children
+    assert child == compile_file(GAMES / "h_child.rdl")[0] and child.name == "h_child"
+    assert [(s.name, s.game, s.max_turns) for s in game.model.subgames] == [("h_child", "h_child", 5)]
+    # Play() invokes h_child with bonus = 2 (a number, the robot's side of the child) within its max_turns
+    assert game.system_acts == ("Play()", "Skip()", "Close()", "Stay()")
+    play = game.program.invocations[0]
+    assert game.program.invocations[1:] == (None, None, None) and isinstance(play, Invocation)
+    assert (play.subgame, play.binds, play.limit) == (0, (), 5)
+    ((name, value),) = play.args
+    assert name == "bonus" and isinstance(value, I.Const) and value.value == 2
+    bonus = next(v for v in child.model.variables if v.name == "bonus")
+    assert (bonus.role, bonus.owner, bonus.init) == ("param", "game", 0)
+    # the root's outcome variables: the declared one, then turns and ended
+    outcomes = [(v.name, v.domain.size) for v in game.model.variables if v.role == "outcome"]
+    assert outcomes == [("h_child.paid", 6), ("h_child.turns", 6), ("h_child.ended", 3)]
+    # flat: 3 root states + r_open's one state x Play's one invocation x 3 child states = 6; propositional
+    # 2 games x Phase 3 x Step 3 x bonus's 6 values = 108
+    assert flat_counts(game) == (6, 108)
+
+
+def test_editing_h_child_changes_h_roots_hash(tmp_path):
+    for name in ("h_root.rdl", "h_child.rdl"):
+        shutil.copy(GAMES / name, tmp_path / name)
+    before = compile_file(tmp_path / "h_root.rdl")[0]
+    assert before.source_hash == compile_file(GAMES / "h_root.rdl")[0].source_hash  # no path in the hash
+    child = tmp_path / "h_child.rdl"
+    child.write_text(child.read_text().replace("6 + bonus", "7 + bonus"))
+    after = compile_file(tmp_path / "h_root.rdl")[0]
+    assert after.source_hash != before.source_hash and after.children[0].source_hash != before.children[0].source_hash
+
+
+def test_the_language_server_checks_a_root_with_its_sub_games(tmp_path):
+    from rdsl.faces.lsp.analysis import analyse
+
+    root = _rich(tmp_path)
+    a = analyse(str(root), root.read_text())
+    assert a.errors == [] and a.game is not None and len(a.game.children) == 1
+    a = analyse(str(root), RICH.replace("p.ended == goal then well", "p.endd == goal then well", 1))
+    assert [d.code for d in a.errors] == ["unknown-outcome"]

@@ -24,6 +24,8 @@ ROOT = Path(__file__).resolve().parent.parent
 GAME_FILES = sorted((ROOT / "games").glob("*.rdl"))
 ARM = ROOT / "games" / "arm_imitation.rdl"
 SMALL = sorted((Path(__file__).resolve().parent / "games").glob("*.rdl"))
+# a root of a hierarchy (it declares a `subgame`): its Gymnasium modes are tested on their own
+SMALL = [p for p in SMALL if not any(line.startswith("subgame ") for line in p.read_text().splitlines())]
 
 
 def test_the_games_are_found():

@@ -16,7 +16,7 @@ from typing import Any
 from rdsl.diagnostics import suggest
 from rdsl.semantics import domains as D
 from rdsl.semantics import ir as I
-from rdsl.semantics.expressions import StmtChecker, eval_const
+from rdsl.semantics.expressions import StmtChecker, eval_const, param_hint, params_read
 from rdsl.semantics.interface import SubgameInterface
 from rdsl.semantics.model import (
     AfterSpec,
@@ -150,8 +150,9 @@ def _argument(symbols: Symbols, report: Report, stmts: StmtChecker, iface: Subga
         return None
     given[arg.name] = arg.span
     before = len(report.diagnostics)
-    value = stmts.expr(arg.value, local)
-    stmts.expect(value, param.domain, arg.value.span, f"the parameter '{iface.name}.{arg.name}'")
+    what = f"the parameter '{iface.name}.{arg.name}'"
+    value = valued(stmts, arg.value, local, param.domain, what)
+    stmts.expect(value, param.domain, arg.value.span, what)
     if param.side == "game" and not _robot_side(symbols, report, value, iface.name, arg.name):
         return None
     return None if value == I.INVALID or any(d.is_error for d in report.diagnostics[before:]) else (arg.name, value)
@@ -179,8 +180,10 @@ def _within(symbols: Symbols, report: Report, inv: A.Invocation, iface: SubgameI
         value = None
     if isinstance(value, bool) or not isinstance(value, (int, float)) or float(value) != int(value) \
             or not 1 <= value <= iface.max_turns:
+        params = params_read(inv.within, [n for n, v in symbols.variables.items() if v.role == "param"])
         report.error(inv.within.span, f"'within' takes a constant whole number of turns from 1 to "
-                     f"{iface.max_turns} (the max_turns of '{iface.name}')", code="setting")
+                     f"{iface.max_turns} (the max_turns of '{iface.name}')",
+                     param_hint(params[0], "'within' is written as a number") if params else None, code="setting")
         return None
     return int(value)
 
@@ -233,16 +236,24 @@ def _after(symbols: Symbols, report: Report, stmts: StmtChecker, b: BeliefSpec, 
 
 
 def _after_value(stmts: StmtChecker, e: A.Expr, node: str, states: tuple) -> I.Node:
-    """An `after` value: where it gives a value (the expression itself, or a branch of an `if`), a bare name that
-    names nothing else is a state of the node, so a node whose states are written in place needs no domain."""
-    if isinstance(e, A.IfExpr):
-        return I.Cond(stmts.expr(e.cond, set()), _after_value(stmts, e.then, node, states),
-                      _after_value(stmts, e.orelse, node, states), span=e.span)
-    if isinstance(e, A.Name) and e.id in states and not stmts._known(e.id, set()):
-        return I.Sym(e.id, span=e.span)
+    """An `after` value: a state of the node (see `valued`), so a node whose states are written in place needs
+    no domain."""
     names = tuple(v for v in states if isinstance(v, str))
     dom = D.EnumDomain(node, names) if len(names) == len(states) else None
-    return stmts._value(e, set(), dom, f"node '{node}'")
+    return valued(stmts, e, set(), dom, f"node '{node}'")
+
+
+def valued(stmts: StmtChecker, e: A.Expr, local: set[str], dom: D.Domain | None, what: str) -> I.Node:
+    """An expression that gives a value of `dom`, a domain of another game (a sub-game's parameter) or written
+    in place (a node's states): where it gives a value (the expression itself, or a branch of an `if`), a bare
+    name that names nothing else is a value of `dom`, and one that is not is reported as such."""
+    if isinstance(e, A.IfExpr):
+        return I.Cond(stmts.expr(e.cond, local), valued(stmts, e.then, local, dom, what),
+                      valued(stmts, e.orelse, local, dom, what), span=e.span)
+    if isinstance(e, A.Name) and isinstance(dom, D.EnumDomain) and e.id in dom.values \
+            and not stmts._known(e.id, local):
+        return I.Sym(e.id, span=e.span)
+    return stmts._value(e, local, dom, what)
 
 
 def _possible(stmts: StmtChecker, value: I.Node) -> list[str] | None:

@@ -14,11 +14,13 @@ from pathlib import Path
 
 from rdsl.compiler.compile import DEFAULT_STATE_BUDGET, compile_program
 from rdsl.compiler.game import CompiledGame
+from rdsl.compiler.hierarchy import compile_tree
 from rdsl.diagnostics import Diagnostic, RdslError
 from rdsl.faces.lsp.index import NAME, Index, Occurrence, build
 from rdsl.syntax import ast as A
 from rdsl.syntax import format as F
-from rdsl.syntax.parser import Program, grammar_path, load_program
+from rdsl.syntax.hierarchy import load_tree
+from rdsl.syntax.parser import Program, grammar_path
 
 MAX_LISTED = 12  # acts, forms or labels a hover lists before "and N more"
 
@@ -49,12 +51,13 @@ def analyse(path: str, text: str, version: int | None = None, *, budget: int = D
     diagnostics give them), under the rules of docs/language.md, section 1."""
     options = {"budget": budget, "import_path": tuple(import_path), "replaced": dict(replaced or {})}
     try:
-        program = load_program(path, text, import_path, replaced)
+        tree = load_tree(path, text, import_path, replaced)  # a root's sub-games too, each checked as alone
     except RdslError as e:
         return Analysis(path, text, version, e.diagnostics, options=options)
+    program = tree.program
     index = build(program.items, program.sources.texts)
     try:
-        game, diags = compile_program(program, budget=budget)
+        game, diags = compile_tree(tree, budget=budget) if tree.children else compile_program(program, budget=budget)
     except RdslError as e:
         return Analysis(path, text, version, e.diagnostics, program, index, options=options)
     from rdsl.compiler.summary import summary
