@@ -173,3 +173,33 @@ def test_the_arm_game_s_instructions_still_name_the_length():
     env.reset(3)
     index = next(i for i, a in enumerate(param.model.system_acts) if a.label == "Provide(GameInstructions)")
     assert "until a 7-long sequence" in utterance(env, "system", index)
+
+
+@pytest.mark.parametrize("name", ["round.rdl", "hierarchy.rdl"])
+def test_the_language_server_renames_every_name_of_params_and_outcomes(name, tmp_path):
+    """Every symbol renamed at once from the index's occurrences (as tests/test_lsp.py does for the shipped
+    games): the uses in parameters' defaults, outcomes, invocations, `observe … after` and baselines are found,
+    so the game still compiles, to the same states."""
+    import shutil
+
+    from rdsl.faces.lsp.analysis import analyse
+
+    folder = ROOT / "tests" / "fixtures" / "hierarchy"
+    for f in folder.glob("*.rdl"):
+        shutil.copy(f, tmp_path / f.name)
+    path = tmp_path / name
+    text = path.read_text(encoding="utf-8")
+    a = analyse(str(path), text)
+    assert a.game is not None and not a.index.shared
+    # a root's values stay: `first.won == yes` compares with the child's value, which a rename of one file leaves
+    new = {key: f"z{k}_{key[0]}" for k, key in enumerate(a.index.declared) if name == "round.rdl" or key[0] != "value"}
+    assert {("var", "rounds"), ("var", "engagement")} <= set(new) or ("var", "length") in new
+    lines = text.split("\n")
+    spots = sorted(((o.line, o.column, o.end, new[o.key]) for o in a.index.occurrences
+                    if o.key in new and o.file == str(path)), reverse=True)
+    for line, column, end, word in spots:
+        lines[line - 1] = lines[line - 1][: column - 1] + word + lines[line - 1][end - 1:]
+    path.write_text("\n".join(lines), encoding="utf-8")
+    before, after = compile_file(folder / name)[0], compile_file(path)[0]
+    assert after.relational_states == before.relational_states
+    assert len(after.model.outcomes) == len(before.model.outcomes)

@@ -151,8 +151,9 @@ class _Walker:
         self.predicates = {i.name: i for i in items if isinstance(i, A.PredicateDecl)}
         self.consts = {i.name for i in items if isinstance(i, (A.ConstDecl, A.TableDecl))}
         models = [i for i in items if isinstance(i, A.UserModel)]
-        self.variables = {i.name for i in items if isinstance(i, A.VarDecl)}
+        self.variables = {i.name for i in items if isinstance(i, (A.VarDecl, A.ParamDecl))}
         self.variables |= {v.name for m in models for v in m.variables}
+        self.variables |= {p.name for m in models for p in m.params}
         self.beliefs = {i.name for i in items if isinstance(i, A.BeliefDecl)}
         self.acts: dict[tuple[str, str], list[A.ActDecl]] = {}
         for i in items:
@@ -427,6 +428,10 @@ def _act(w: _Walker, a: A.ActDecl) -> None:
             w.domain(p.domain)
     if a.template is not None:
         w.template(a, scope)
+    if a.invokes is not None:  # the arguments read the act's parameters; their names are the sub-game's
+        local = w.locals(scope)
+        for e in (*(arg.value for arg in a.invokes.args), a.invokes.within):
+            w.expr(e, local, scope)
 
 
 def _allow(w: _Walker, a: A.AllowDecl) -> None:
@@ -450,10 +455,22 @@ def _table(w: _Walker, t: A.TableDecl) -> None:
         w.expr(entry.value, frozenset(), None)
 
 
-def _var(w: _Walker, v: A.VarDecl) -> None:
+def _var(w: _Walker, v: A.VarDecl | A.ParamDecl) -> None:
     w.declare(("var", v.name), v, v.span, owner=v)
     w.domain(v.domain, owner=v)
-    w.expr(v.init, frozenset(), None)
+    w.expr(v.init if isinstance(v, A.VarDecl) else v.default, frozenset(), None)
+
+
+def _outcome(w: _Walker, o: A.OutcomeDecl) -> None:
+    w.domain(o.domain, owner=o)
+    w.expr(o.value, frozenset(), None)
+
+
+def _baseline(w: _Walker, b: A.BaselineDecl) -> None:
+    for line in b.lines:
+        scope = _scope(line.span)
+        w.pattern(line.pattern, "system", scope)
+        w.expr(line.when, w.locals(scope), scope)
 
 
 def _rule(w: _Walker, r: A.RuleDecl) -> None:
@@ -477,6 +494,8 @@ def _responds(w: _Walker, responses) -> None:
 
 
 def _user(w: _Walker, m: A.UserModel) -> None:
+    for p in m.params:
+        _var(w, p)
     for v in m.variables:
         _var(w, v)
     if m.silence is not None:
@@ -515,6 +534,9 @@ def _belief(w: _Walker, b: A.BeliefDecl) -> None:
         local = w.locals(scope)
         for guard in (getattr(o, "against", None), getattr(o, "when", None)):  # `against EXPR`, `when EXPR`
             w.expr(guard, local, scope)
+    for af in b.afters:  # `observe NODE after G: EXPR`
+        w.emit(("node", b.name, af.node), af.span, af.node)
+        w.expr(af.value, frozenset(), None)
     if b.estimate is not None:
         w.emit(("node", b.name, b.estimate), b.estimate_span, b.estimate)
     for c in b.chains:
@@ -574,5 +596,5 @@ _ITEMS: dict[type, Callable[[_Walker, Any], None]] = {
     A.DomainDecl: _domain_decl, A.PredicateDecl: _predicate, A.FormDecl: _form, A.GoalDecl: _goal,
     A.ActDecl: _act, A.AllowDecl: _allow, A.ConstDecl: _const, A.TableDecl: _table, A.VarDecl: _var,
     A.RuleDecl: _rule, A.UserModel: _user, A.ChannelDecl: _channel, A.BeliefDecl: _belief, A.RewardDecl: _reward,
-    A.ReferenceDecl: _reference,
+    A.ReferenceDecl: _reference, A.ParamDecl: _var, A.OutcomeDecl: _outcome, A.BaselineDecl: _baseline,
 }
