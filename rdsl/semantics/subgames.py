@@ -31,6 +31,8 @@ from rdsl.semantics.symbols import Symbols
 from rdsl.source import Span
 from rdsl.syntax import ast as A
 
+MODES = ("flat", "fixed")  # the experiment conditions of a hierarchy that are no channel set (design §4.2)
+
 # ------------------------------------------------------------------ declaration
 
 
@@ -70,6 +72,11 @@ def check_subgames(symbols: Symbols, report: Report) -> None:
     no act invokes is a warning."""
     decls = {d.name: d for d in symbols.of(A.SubgameDecl)}
     used = {d.invokes.subgame for d in symbols.of(A.ActDecl) if d.invokes is not None}  # even one with an error
+    channels = {c.name for c in symbols.of(A.ChannelDecl)}
+    for c in symbols.of(A.ChannelDecl) if decls else ():
+        if c.name in MODES:
+            report.error(c.span, f"a channel of a game with sub-games may not be named '{c.name}'",
+                         f"'{c.name}' is a mode of training a hierarchy (rdsl train --mode {c.name})", code="duplicate")
     for name, g in symbols.subgames.items():
         span = decls[name].span
         if g.goal_problem is not None:
@@ -78,6 +85,9 @@ def check_subgames(symbols: Symbols, report: Report) -> None:
             report.error(span, f"the sub-game '{name}' ({Path(g.path).name}) cannot reach its goal{goal}: "
                          f"{g.goal_problem}", f"{where}; an invocation ends at its goal or after its turns",
                          code="subgame-goal")
+        elif name in channels:
+            report.error(span, f"'{name}' is both a sub-game and a channel", "an experiment condition names both "
+                         "channels and sub-games (its 'after' evidence): rename one", code="duplicate")
         elif name not in used:
             report.warning(span, f"the sub-game '{name}' is never invoked",
                            f"invoke it from a system act: system ACT() invokes {name}(…)", code="subgame-unused")
@@ -199,10 +209,32 @@ def lower_afters(symbols: Symbols, report: Report, stmts: StmtChecker,
     index = {name: i for i, name in enumerate(symbols.subgames)}
     out = []
     for b in beliefs:
-        afters = getattr(decls.get(b.name), "afters", ())
-        specs = [s for s in (_after(symbols, report, stmts, b, o, index) for o in afters) if s is not None]
+        afters: tuple[A.ObserveAfter, ...] = getattr(decls.get(b.name), "afters", ())
+        seen: dict[tuple[str, str], Span] = {}
+        specs = []
+        for o in afters:
+            if (o.node, o.subgame) in seen:
+                report.error(o.span, f"a second 'observe {o.node} after {o.subgame}' in belief '{b.name}'",
+                             f"the first is at {seen[o.node, o.subgame]}: one value per invocation", code="duplicate")
+                continue
+            seen[o.node, o.subgame] = o.span
+            spec = _after(symbols, report, stmts, b, o, index)
+            if spec is not None and _robot_knows(symbols, report, spec.value, f"belief '{b.name}'"):
+                specs.append(spec)
         out.append(replace(b, afters=tuple(specs)) if specs else b)
     return tuple(out)
+
+
+def _robot_knows(symbols: Symbols, report: Report, value: I.Node, where: str) -> bool:
+    """An `after` value reads only what the robot knows (a belief is the robot's)."""
+    private = {name for name, v in symbols.variables.items() if v.owner == "user"}
+    for node in I.walk(value):
+        if isinstance(node, I.Var) and node.name in private:
+            report.error(node.span, f"an 'observe … after' of {where} reads '{node.name}', which only the simulated "
+                         "user knows", "a belief is the robot's: it reads the sub-game's outcomes and what the robot "
+                         "knows", code="user-only")
+            return False
+    return True
 
 
 def _after(symbols: Symbols, report: Report, stmts: StmtChecker, b: BeliefSpec, o: A.ObserveAfter,
