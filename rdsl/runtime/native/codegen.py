@@ -1,8 +1,8 @@
 """Source generation: a compiled game's rules, user model, reward and beliefs as numba-compilable Python.
 
 Each game gets one generated module (cached on disk under its content hash, see
-`kernel.py`): the training loop of `template.RUN` with the game's parts written in at its
-markers (`Generator.parts`). The parts mirror the interpreter's closures
+`kernel.py`): the training loop of `template.RUN` around `template.DIALOGUE`, with the game's
+parts written in at its markers (`Generator.parts`). The parts mirror the interpreter's closures
 (`rdsl/runtime/evaluate.py`) statement by statement, with every expression's type resolved
 here, once:
 
@@ -44,7 +44,8 @@ SIM_FIELDS = ("pl_err", "plr_k", "plr_a", "plr_b", "plr_j", "plw_k", "plw_a", "p
 SAID_CAPACITY = 1 << 16  # user acts in one turn
 E_FIELDS = ("fl, xv, qv, ql, bev, bhas, bfresh, btop, btopv, best, bestn, bscore, bok, "
             "rng, ub, us, bb, bs, bp, " + ", ".join(SIM_FIELDS) + ", said, sn, scratch, err, errv, where")
-# where: [the dialogue, its turn (0 at the start), the place (an index into Generator.sites, -1 for none)]
+# where: [the dialogue, its turn (0 at the start), the place (an index into Generator.sites, -1 for none),
+# 1 while this game's dialogue runs (in a hierarchy, the deepest game still marked is where an error was)]
 ENV_STREAM = ("rng", "ub", "us")
 AGENT_STREAM = ("arng", "aub", "aus")
 STAR_ARGS = ("SLOTS, K, PRIOR, bev, bhas, bfresh, btop, btopv, TO_VALUE, KEEP, best, bestn, bscore, bok, scratch, "
@@ -992,7 +993,7 @@ class Generator:
         self.check_beliefs(depth)
 
     def parts(self) -> dict[str, list[str]]:
-        """Each marker of `template.RUN` and its lines."""
+        """Each marker of `template.DIALOGUE` and `template.RUN` and its lines."""
         p, n_sys, n_user = self.p, len(self.p.system_acts), len(self.p.user_acts)
         out = {}
         self.sim_values = []

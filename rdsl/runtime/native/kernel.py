@@ -1,6 +1,6 @@
 """The compiled backend: a game's generated module, built once per content and cached on disk, and its driver.
 
-`load(game)` writes the module that `codegen.Generator` and `template.TEMPLATE` make
+`load(game)` writes the module that `codegen.Generator` and `template` (`DIALOGUE`, `RUN`) make
 for the game (with its tables beside it, as .npz), imports it, and lets numba compile
 it, or load what it compiled before (`cache=True`: the machine code sits in the
 module's `__pycache__`). The folder is named by a hash of everything the machine code
@@ -63,6 +63,8 @@ class Layout:
 
     def __init__(self, game: CompiledGame):
         self.game = game
+        if game.children or any(v is not None for v in game.program.invocations):
+            raise Unsupported("hierarchies of games yet (a game with sub-games runs on the interpreter)")
         env = DialogueEnv(game, None, trace=False)
         m = game.model
         self.gen = codegen.Generator(game)
@@ -335,6 +337,7 @@ def source(layout: Layout) -> tuple[str, dict[str, np.ndarray]]:
              "_T = np.load(os.path.join(os.path.dirname(__file__), 'tables.npz'), allow_pickle=False)"]
     lines += [f"{name} = _T[{name!r}]" for name in sorted(tables)]
     lines += [f"{name} = {value}" for name, value in sorted(layout.scalars.items())]
+    parts["DIALOGUE"] = codegen.fill(template.DIALOGUE, parts).strip("\n").split("\n")
     return "\n".join(lines) + "\n\n" + codegen.fill(template.RUN, parts) + "\n", tables
 
 
@@ -418,7 +421,7 @@ class Kernel:
         """The interpreter's GameRuntimeError for a code the kernel raised: its message, and its place,
         rule, dialogue and turn from `where`."""
         e = GameRuntimeError(self.message(code, frame))
-        dialogue, turn, site = (int(x) for x in frame[-1])
+        dialogue, turn, site = (int(x) for x in frame[-1][:3])
         if site >= 0:
             e.span, e.rule = self.layout.gen.sites[site]
         e.dialogue, e.turn = dialogue + 1, turn
@@ -427,7 +430,8 @@ class Kernel:
     @property
     def cached(self) -> bool:
         """Whether numba has the training loop's machine code on disk (or in this process) already."""
-        return bool(self.module.run.overloads) or any((self.folder / "__pycache__").glob("kernel.run-*.nbi"))
+        return bool(self.module.dialogues.overloads) or \
+            any((self.folder / "__pycache__").glob("kernel.dialogues-*.nbi"))
 
     def frame(self, env_draws: Draws) -> tuple:
         """The arrays of one dialogue's state (E), and the simulation's streams exported into them."""
@@ -441,7 +445,19 @@ class Kernel:
                 np.zeros((nb, smax)), np.zeros(nb, dtype=np.int64), np.zeros(nb), np.zeros(nb, dtype=np.bool_),
                 env_draws.rng, *betas, *(lay.sim[k] for k in SIM_FIELDS[:-1]), lay.sim_p,
                 np.zeros(SAID_CAPACITY, dtype=np.int64), np.zeros(1, dtype=np.int64),
-                np.zeros(kmax + 1), np.zeros(1, dtype=np.int64), np.zeros(4), np.full(3, -1, dtype=np.int64))
+                np.zeros(kmax + 1), np.zeros(1, dtype=np.int64), np.zeros(4), np.full(4, -1, dtype=np.int64))
+
+    def scratch(self) -> tuple:
+        """The arrays a dialogue works in (W of `template.DIALOGUE`), made once for a run: nothing in them
+        lasts from one dialogue to the next."""
+        sc = self.layout.scalars
+        n_said, n_ch, nb = SAID_CAPACITY, sc["N_CHANNELS"], max(sc["N_BELIEFS"], 1)
+        max_obs, i64 = sc["MAX_OBS"], np.int64
+        return (np.zeros(3, dtype=i64), np.empty(n_said + n_ch, dtype=i64), np.empty(n_said + n_ch),
+                np.zeros(nb, dtype=i64), np.zeros((nb, max(n_ch, 1)), dtype=i64), np.empty((n_said, 5), dtype=i64),
+                np.ones((nb, max_obs), dtype=np.bool_),  # per belief and observe: its `when` holds
+                np.full((nb, max_obs), -1, dtype=i64),  # the state its `against` names
+                np.empty(n_said), np.empty(n_said, dtype=np.bool_), np.zeros(max(sc["N_BECOMES"], 1), dtype=np.bool_))
 
     def warm(self) -> float:
         """Compile (or load from the cache) the training loop; the seconds it took."""
@@ -483,11 +499,14 @@ class Kernel:
             start.env_rng.beta_sampler(a, b)
         frame = self.frame(start.env_rng)
         route_node, route_value = lay.routes(parse_channels(self.game, channels))
-        hkeys, hrows, qval, qn = table
         aub, aus = _export_uniform(start.agent_rng)
         fcache = np.full(lay.form_cache_size, -1, dtype=np.int64)
         trace = _TraceBlocks(start, settings)
         s, n, first = settings, settings.dialogues, start.first
+        scratch, routes = self.scratch(), (route_node, route_value, fcache)
+        results = (start.rewards[first:], start.turns[first:], start.goals[first:], trace.ends, first)
+        plan = (int(s.max_turns), float(s.alpha), float(s.alpha_decay), float(s.alpha_min), float(s.gamma),
+                float(s.epsilon), float(s.epsilon_decay), float(s.epsilon_min), trace.states, trace.codes, trace.used)
         ep, chunk, stopped = first, 16, False
         began = time.perf_counter()
         support._STOP.ask = should_stop
@@ -496,11 +515,9 @@ class Kernel:
                 t0 = time.perf_counter()
                 stop = min(n, ep + chunk)
                 try:
-                    reached, qval, hkeys, hrows = self.module.run(
-                        ep, stop, frame, route_node, route_value, s.max_turns, s.alpha, s.alpha_decay, s.alpha_min,
-                        s.gamma, s.epsilon, s.epsilon_decay, s.epsilon_min, start.agent_rng.rng, aub, aus, hkeys,
-                        hrows, qval, qn, start.rewards, start.turns, start.goals, trace.states, trace.codes, trace.used,
-                        trace.ends, first, fcache, should_stop is not None)
+                    reached, table, _, _, _ = self.module.dialogues(
+                        ep, stop, frame, scratch, routes, table, plan, start.agent_rng.rng, aub, aus, results,
+                        should_stop is not None)
                 except GameRuntimeError as e:
                     raise self.error(str(e), frame) from None
                 if reached < 0:  # asked to stop before dialogue -reached - 1
@@ -520,6 +537,7 @@ class Kernel:
         _import_uniform(start.env_rng, frame[14], frame[15])  # the frame's streams (E_FIELDS: ub, us, bb, bs)
         _import_betas(start.env_rng, lay.betas, frame[16], frame[17])
         _import_uniform(start.agent_rng, aub, aus)
+        hkeys, hrows, qval, _ = table
         return ep, qval, hkeys, hrows, trace, seconds
 
     def _values(self, hkeys: np.ndarray, hrows: np.ndarray, qval: np.ndarray) -> dict[int, list[float]]:
