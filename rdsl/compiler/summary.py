@@ -61,7 +61,8 @@ def summary(game: CompiledGame, program=None, budget: int = DEFAULT_STATE_BUDGET
         "propositional_states": space.propositional,
         "counts": {"predicates": len(m.predicates), "forms": len(m.forms), "system_acts": len(m.system_acts),
                    "user_acts": len(m.user_acts), "shadowed_forms": len(shadowed)},
-        "warnings": [f"{w['file']}:{w['line']}:{w['column']}: {w['message']}" for w in game.warnings],
+        "warnings": [f"{w['file']}:{w['line']}:{w['column']}: {w['message']}"
+                     for _, g in agents(game) for w in g.warnings],  # a hierarchy's: every game's, in pre-order
         "work": _work(game),
         "references": _references(game),
     }
