@@ -203,3 +203,15 @@ def test_the_language_server_renames_every_name_of_params_and_outcomes(name, tmp
     before, after = compile_file(folder / name)[0], compile_file(path)[0]
     assert after.relational_states == before.relational_states
     assert len(after.model.outcomes) == len(before.model.outcomes)
+
+
+def test_the_language_server_hovers_over_a_parameter():
+    from rdsl.faces.lsp.analysis import analyse, hover
+
+    text = SMALL
+    a = analyse("small.rdl", text)
+    line = next(k for k, t in enumerate(text.split("\n"), 1) if t.startswith("    if Points >= rounds"))
+    occ = a.index.at("small.rdl", line, text.split("\n")[line - 1].index("rounds") + 1)
+    assert occ is not None and occ.key == ("var", "rounds")
+    shown = hover(a, occ)
+    assert shown is not None and "param rounds: 1 .. 3 = 2" in shown and "set when the game is invoked" in shown

@@ -167,7 +167,8 @@ def _owner_text(node, owner) -> str:
         return f"a constant of {owner.side} act `{owner.name}`"
     if isinstance(owner, A.DomainDecl):
         return f"domain `{owner.name}`"
-    what = {A.PredicateDecl: "predicate", A.VarDecl: "variable", A.TableDecl: "table", A.BeliefDecl: "belief"}
+    what = {A.PredicateDecl: "predicate", A.VarDecl: "variable", A.TableDecl: "table", A.BeliefDecl: "belief",
+            A.ParamDecl: "parameter", A.OutcomeDecl: "outcome"}
     kind = what.get(type(owner))
     return f"{kind} `{owner.name}`" if kind else "an enumeration"
 
@@ -208,8 +209,12 @@ def _hover_var(a: Analysis, key: tuple) -> str | None:
     if not decls:
         return None
     d = decls[0]
-    init = f" = {F.expr(d.init)}" if d.init is not None else ""
-    text = _code(f"var {d.name}: {F.domain(d.domain)}{init}")
+    if isinstance(d, A.ParamDecl):
+        init = f" = {F.expr(d.default)}" if d.default is not None else ""
+        text = _code(f"param {d.name}: {F.domain(d.domain)}{init}") + "\n\na parameter: set when the game is invoked"
+    else:
+        init = f" = {F.expr(d.init)}" if d.init is not None else ""
+        text = _code(f"var {d.name}: {F.domain(d.domain)}{init}")
     variables = a.game.model.variables if a.game is not None else ()
     users = [v for v in variables if v.name == d.name and v.owner == "user"]
     return text + ("\n\nknown to the simulated user only" if users else "")
@@ -430,6 +435,7 @@ _SYMBOLS = {
     A.ConstDecl: lambda index, c: _named(index, ("const", c.name), c, "const", F.expr(c.value)),
     A.TableDecl: lambda index, t: _named(index, ("const", t.name), t, "const", f"{t.key.name} -> {F.domain(t.domain)}"),
     A.VarDecl: lambda index, v: _named(index, ("var", v.name), v, "var", F.domain(v.domain)),
+    A.ParamDecl: lambda index, v: _named(index, ("var", v.name), v, "var", F.domain(v.domain)),
     A.ChannelDecl: lambda index, c: _named(index, ("channel", c.name), c, "channel", F.patterns(c.carries)),
     A.BeliefDecl: _sym_belief,
     A.RuleDecl: _sym_rule,
