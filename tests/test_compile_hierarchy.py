@@ -296,3 +296,23 @@ def test_the_language_server_checks_a_root_with_its_sub_games(tmp_path):
     assert a.errors == [] and a.game is not None and len(a.game.children) == 1
     a = analyse(str(root), RICH.replace("p.ended == goal then well", "p.endd == goal then well", 1))
     assert [d.code for d in a.errors] == ["unknown-outcome"]
+
+
+def test_rdsl_compile_reports_and_saves_h_root(tmp_path, capsys):
+    import json
+
+    from rdsl.cli import main
+    from rdsl.compiler.game import CompiledGame
+
+    assert main(["compile", str(GAMES / "h_root.rdl"), "--json", "-o", str(tmp_path / "out")]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert [(a["name"], a["relational_states"], a["propositional_states"]) for a in info["agents"]] == [
+        ("h_root", 3, 3), ("h_child", 3, 3)]
+    assert {k: info["hierarchy"][k] for k in ("sum", "flat_relational", "flat_propositional", "flat_fits")} == {
+        "sum": 6, "flat_relational": 6, "flat_propositional": 108, "flat_fits": True}
+    assert info["invocations"] == [{"act": "Play()", "subgame": "h_child", "parameters": ["bonus"], "within": 5}]
+    loaded = CompiledGame.load(tmp_path / "out")
+    assert loaded.source_hash == info["source_hash"] and loaded.children[0].name == "h_child"
+    assert main(["compile", str(GAMES / "h_root.rdl")]) == 0
+    text = capsys.readouterr().out
+    assert "hierarchy           2 agents" in text and "Play() -> h_child (bonus; within 5)" in text
