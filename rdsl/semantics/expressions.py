@@ -194,6 +194,11 @@ class StmtChecker:
         if n in self.forms:
             self.report.error(at, f"'{n}' is a form; expressions read predicates and variables", code="unknown-name")
             return INVALID
+        if n in sym.subgames:
+            outcomes = ", ".join(f"{n}.{x}" for x, _ in sym.subgames[n].outcome_domains())
+            self.report.error(at, f"'{n}' is a sub-game; an expression reads its outcomes", outcomes,
+                              code="unknown-name")
+            return INVALID
         hint = suggest(n, self.scope.names() + sorted(local))
         if "-" in n and hint is None:
             hint = "write spaces around '-' to subtract"
@@ -352,7 +357,7 @@ class StmtChecker:
     def _known(self, n: str, local: set[str]) -> bool:
         sym = self.sym
         return (n in local or n in sym.consts or n in sym.tables or n in sym.variables or n in sym.belief_names
-                or n in sym.predicates or n in self.scope.symbols or n in self.forms)
+                or n in sym.predicates or n in self.scope.symbols or n in self.forms or n in sym.subgames)
 
     def _what(self, ir: I.Node) -> str:
         if isinstance(ir, I.FieldValue):
