@@ -316,3 +316,20 @@ def test_rdsl_compile_reports_and_saves_h_root(tmp_path, capsys):
     assert main(["compile", str(GAMES / "h_root.rdl")]) == 0
     text = capsys.readouterr().out
     assert "hierarchy           2 agents" in text and "Play() -> h_child (bonus; within 5)" in text
+
+
+def test_the_loader_bounds_the_games_of_a_tree(tmp_path):
+    """The same file declared N times is N games; a tree of more than MAX_SUBGAMES is refused at the first
+    declaration over it."""
+    from rdsl.syntax.hierarchy import MAX_SUBGAMES
+
+    shutil.copy(PLAIN, tmp_path / "plain.rdl")
+    decls = "".join(f'subgame p{k} = "plain.rdl"\n' for k in range(MAX_SUBGAMES))  # root + 16 > 16
+    (tmp_path / "wide.rdl").write_text(f"game wide\n{decls}" + PLAIN.read_text().split("\n", 2)[2])
+    with pytest.raises(RdslError) as e:
+        load_tree(tmp_path / "wide.rdl")
+    (d,) = e.value.diagnostics
+    assert d.code == "limit" and d.span.line == MAX_SUBGAMES + 1 and f"at most {MAX_SUBGAMES} games" in d.message
+    body = PLAIN.read_text().split("\n", 2)[2]
+    (tmp_path / "wide.rdl").write_text("game wide\n" + decls.rsplit("subgame", 1)[0] + body)
+    assert len(load_tree(tmp_path / "wide.rdl").nodes()) == MAX_SUBGAMES
