@@ -136,10 +136,16 @@ def test_a_game_with_parameters_trains_as_the_game_with_variables():
     assert _curve(params, "interp", 300) == _curve(variables, "interp", 300)
 
 
-def test_the_kernel_of_a_game_with_parameters_is_that_of_the_game_with_variables():
+def test_the_kernel_of_a_game_with_parameters_is_that_of_the_game_with_variables(monkeypatch):
+    """But for the parameters' writes (from P, when a parent invokes it) and its outcomes (into outc)."""
     pytest.importorskip("numba")
+    from rdsl.runtime.native.codegen import Generator
     from rdsl.runtime.native.kernel import Layout, source
 
+    full, _ = source(Layout(_small()))
+    assert "P[0]" in full and "P[2]" in full and "outc[1] = " in full  # rounds, mood, engagement; won, points
+    monkeypatch.setattr(Generator, "params", lambda self: None)
+    monkeypatch.setattr(Generator, "outcomes", lambda self: None)
     (text, tables), (text_vars, tables_vars) = source(Layout(_small())), source(Layout(_small(VARS)))
     assert text == text_vars and sorted(tables) == sorted(tables_vars)
     for name, table in tables.items():
@@ -215,3 +221,23 @@ def test_the_language_server_hovers_over_a_parameter():
     assert occ is not None and occ.key == ("var", "rounds")
     shown = hover(a, occ)
     assert shown is not None and "param rounds: 1 .. 3 = 2" in shown and "set when the game is invoked" in shown
+
+
+def test_a_parameter_s_default_is_a_number_by_name(tmp_path):
+    """`--set param.NAME=V` (or `NAME=V`) sets a parameter's default, as `const.NAME` sets a constant."""
+    from rdsl.compiler.compile import compile_with
+    from rdsl.compiler.parameters import ParameterError, parameters
+    from rdsl.diagnostics import RdslError
+    from rdsl.syntax.parser import load_program
+
+    path = tmp_path / "small.rdl"
+    path.write_text(SMALL, encoding="utf-8")
+    named = {p.name: p for p in parameters(load_program(path).items, {str(path): SMALL})}
+    assert (named["param.rounds"].value, named["param.engagement"].value) == (2, 10)
+    assert not named["param.rounds"].simulator and not named["param.mood"].literal  # a value of an enumeration
+    game = compile_with(path, [("rounds", "3"), ("param.engagement", "4")])[0]
+    assert {v.name: v.init for v in game.model.variables} == {"rounds": 3, "mood": "lively", "engagement": 4}
+    with pytest.raises(RdslError, match="the default 5 is outside the domain of 'rounds'"):
+        compile_with(path, [("rounds", "5")])
+    with pytest.raises(ParameterError, match="did you mean 'rounds'"):
+        compile_with(path, [("rouns", "3")])

@@ -13,12 +13,14 @@ change without touching the game's structure, with the span of its literal in it
     user.coherence                   the simulated user's coherence
     user.choose.N.K                  branch K of the N-th `choose` of the user model, as written
     const.NAME (or NAME)             a constant
+    param.NAME (or NAME)             a parameter's default (what it is when the game runs alone)
 
 A rate written as an expression (`error if Room == noisy then 0.3 else 0.1`) is named, not set or
 fitted. The channel and user numbers are the simulator's numbers: they change what the simulated user and its
 channels do, never a state, an act or a rule of the robot. The structure hash (`structure_hash`)
 is the game's text with those literals left out, so a policy or a log of the same game with other
-simulator numbers is recognised as of the same game. A constant is part of the structure.
+simulator numbers is recognised as of the same game. A constant is part of the structure, and so is a
+parameter's default (on either side: it is the value the game has alone).
 
 `rewrite` puts new literals in place of old ones, leaving every other character as it was: the
 comments, the layout and every other number."""
@@ -88,11 +90,23 @@ def _params(items: tuple[A.Item, ...], sources: dict[str, str]) -> Iterator[Para
                     literal = isinstance(p, A.Num) or (isinstance(p, A.Unary) and isinstance(p.operand, A.Num))
                     yield Parameter(f"user.choose.{n}.{k}", "weight", _text(p.span, sources), p.span,
                                     f"branch {k} of the user model's choose at {choose.span}", literal)
+            yield from (_param(p, sources) for p in item.params if p.default is not None)
         elif isinstance(item, A.ConstDecl):
             v = item.value
             literal = isinstance(v, A.Num) or (isinstance(v, A.Unary) and isinstance(v.operand, A.Num))
             yield Parameter(f"const.{item.name}", "constant", _text(v.span, sources), v.span,
                             f"the constant '{item.name}'", literal)
+        elif isinstance(item, A.ParamDecl) and item.default is not None:
+            yield _param(item, sources)
+
+
+def _param(p: A.ParamDecl, sources: dict[str, str]) -> Parameter:
+    """A parameter's default, named as a constant is (a value of an enumeration is named, never set)."""
+    v = p.default
+    assert v is not None  # (the callers pass parameters with a default)
+    literal = isinstance(v, A.Num) or (isinstance(v, A.Unary) and isinstance(v.operand, A.Num))
+    return Parameter(f"param.{p.name}", "constant", _text(v.span, sources), v.span,
+                     f"the default of the parameter '{p.name}'", literal)
 
 
 def _channel_params(item: A.ChannelDecl, sources: dict[str, str]) -> Iterator[Parameter]:
@@ -287,14 +301,14 @@ def _short(x: float) -> str:
 
 
 def find(params: tuple[Parameter, ...], name: str) -> Parameter:
-    """The parameter a --set names: a full name, or a constant's bare name."""
+    """The parameter a --set names: a full name, or a constant's (or a parameter's default's) bare name."""
     for p in params:
-        if p.name == name or (p.kind == "constant" and p.name == f"const.{name}"):
+        if p.name == name or (p.kind == "constant" and p.name in (f"const.{name}", f"param.{name}")):
             return p
     from rdsl.diagnostics import suggest
 
     names = [p.name for p in params]
-    hint = suggest(name, names + [p.name[len("const."):] for p in params if p.kind == "constant"])
+    hint = suggest(name, names + [p.name.split(".", 1)[1] for p in params if p.kind == "constant"])
     listed = ", ".join(names) if len(names) <= 12 else ", ".join(names[:12]) + ", …"
     raise ParameterError(f"the game has no number named {name!r}" + (f"; {hint}" if hint else "")
                          + (f" (it has: {listed})" if names else " (it has none)"))
