@@ -163,7 +163,7 @@ class Generator:
         self.p = game.program  # what runs; the model names things
         strings: set[str] = set()
         for d in list(m.domains) + [f.domain for f in m.fields] + [v.domain for v in m.variables] + \
-                [b.element for b in m.beliefs]:
+                [b.element for b in m.beliefs] + [o.domain for o in m.outcomes]:
             self._domain_strings(d, strings)
         _walk_strings([a.args for a in m.system_acts + m.user_acts], strings)
         _walk_strings([v.init for v in m.variables], strings)
@@ -205,7 +205,7 @@ class Generator:
         out: list = [h.when for h in self._handlers()] + [h.body for h in self._handlers()]
         out += [p.user.otherwise, p.user.on_start, p.reward.turn, p.reward.goal,
                 [(b.condition, b.value) for b in p.reward.becomes], [item.value for item in p.reward.acts],
-                [b.start for b in p.beliefs]]
+                [b.start for b in p.beliefs], [value for _, value in p.outcomes]]
         return out
 
     # ------------------------------------------------------------ helpers
@@ -1092,7 +1092,39 @@ class Generator:
         out["CONFIDENCE_UNIFORM"] = self.part(
             lambda: self.emit(0, f"confidence_u = {self.uniform(0, ENV_STREAM)}"))
         out.update(self.channel_parts())
+        # last, so that a game's other parts (their names and places) are those of its twin without parameters
+        out["PARAMS"], out["OUTCOMES"] = self.part(self.params), self.part(self.outcomes)
         return out
+
+    # ------------------------------------------------------------ a game another invokes (docs/design/hierarchy.md)
+    def params(self) -> None:
+        """The parameters from P (an enumeration's value as its index in the domain, a number as itself, snapped
+        into the range as an assignment would: Interpreter.var_writer)."""
+        for i, name in enumerate(self.p.params):
+            dom = self.var_domain[name]
+            if isinstance(dom, D.EnumDomain):
+                self.emit(0, f"xv[{self.scalar_vars[name]}] = {self.sym_table(dom)}[int(P[{i}])]")
+            elif isinstance(dom, D.RangeDomain):
+                self.emit(0, f"xv[{self.scalar_vars[name]}] = {self.range_values(dom)}[{self.snap(f'P[{i}]', dom)}]")
+            else:
+                raise Unsupported(f"the parameter {name} over {dom.name}")
+
+    def outcomes(self) -> None:
+        """The declared outcomes into outc, in declaration order, in the dialogue's final context: an
+        enumeration's value as its index in the outcome's domain (-1 outside it), a number as itself."""
+        for i, spec in enumerate(self.m.outcomes):
+            self.place(0, spec.value.span)
+            self.reads_belief = False
+            code, t = self.expr(spec.value, {}, 0)
+            self.check_beliefs(0)
+            if isinstance(spec.domain, D.EnumDomain):
+                if t != "sym":
+                    raise Unsupported(f"the outcome {spec.name}: a {t} for {spec.domain.name}")
+                self.emit(0, f"outc[{i}] = float({self.to_index_table(spec.domain)}[int({code})])")
+            elif t in ("int", "float", "num"):
+                self.emit(0, f"outc[{i}] = {code}")
+            else:
+                raise Unsupported(f"the outcome {spec.name}: a {t}")
 
     # ------------------------------------------------------------ channels closer to real recognisers
     def channel_parts(self) -> dict[str, list[str]]:

@@ -24,8 +24,10 @@ import sys
 import tempfile
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numba.core.errors import NumbaWarning
@@ -38,6 +40,7 @@ from rdsl.runtime.env import DialogueEnv, check_max_turns, describe_fields, pars
 from rdsl.runtime.evaluate import GameRuntimeError, magnitude
 from rdsl.runtime.native import codegen, support, template
 from rdsl.runtime.native.codegen import E_FIELDS, SAID_CAPACITY, SIM_FIELDS, Unsupported
+from rdsl.semantics import domains as D
 
 # the loop releases the GIL (learners run side by side in threads) and takes it back for the
 # moment a block of random numbers is drawn by numpy: numba warns that that part is serial
@@ -294,6 +297,29 @@ class Layout:
                            AL_ACTS=np.array(acts or [0], dtype=np.int64), POS=pos,
                            DECIDES=np.array([len(a) > 1 for a in allowed], dtype=np.bool_))
 
+    def params(self, values: Mapping[str, Any] | None = None) -> np.ndarray:
+        """The parameters as the kernel takes them (P of `template.RUN`), in Program.params order: `values` by
+        name (an enumeration's value by its name), the others at their defaults."""
+        values = values or {}
+        out = np.zeros(max(len(self.game.program.params), 1))
+        variables = {v.name: v for v in self.game.model.variables}
+        for i, name in enumerate(self.game.program.params):
+            v = variables[name]
+            value = values.get(name, v.init)
+            out[i] = v.domain.values.index(value) if isinstance(v.domain, D.EnumDomain) else float(value)
+        return out
+
+    def outcomes(self, outc: np.ndarray) -> dict[str, Any]:
+        """The kernel's outcomes (outc) as the interpreter's DialogueEnv.outcomes gives them: by name, an
+        enumeration's value by its name."""
+        out: dict[str, Any] = {}
+        for x, spec in zip(outc.tolist(), self.game.model.outcomes):
+            if isinstance(spec.domain, D.EnumDomain):
+                out[spec.name] = spec.domain.values[int(x)] if x >= 0 else None
+            else:
+                out[spec.name] = x
+        return out
+
     def _variables(self, m) -> None:
         gen = self.gen
         scalars = [v for v in m.variables if v.name in gen.scalar_vars]
@@ -504,6 +530,7 @@ class Kernel:
         trace = _TraceBlocks(start, settings)
         s, n, first = settings, settings.dialogues, start.first
         scratch, routes = self.scratch(), (route_node, route_value, fcache)
+        params, outc = lay.params(), np.zeros(max(len(self.game.program.outcomes), 1))
         results = (start.rewards[first:], start.turns[first:], start.goals[first:], trace.ends, first)
         plan = (int(s.max_turns), float(s.alpha), float(s.alpha_decay), float(s.alpha_min), float(s.gamma),
                 float(s.epsilon), float(s.epsilon_decay), float(s.epsilon_min), trace.states, trace.codes, trace.used)
@@ -515,9 +542,9 @@ class Kernel:
                 t0 = time.perf_counter()
                 stop = min(n, ep + chunk)
                 try:
-                    reached, table, _, _, _ = self.module.dialogues(
+                    reached, table, _, _, _, _ = self.module.dialogues(
                         ep, stop, frame, scratch, routes, table, plan, start.agent_rng.rng, aub, aus, results,
-                        should_stop is not None)
+                        should_stop is not None, params, outc, False, 0.0)
                 except GameRuntimeError as e:
                     raise self.error(str(e), frame) from None
                 if reached < 0:  # asked to stop before dialogue -reached - 1
@@ -540,6 +567,42 @@ class Kernel:
         hkeys, hrows, qval, _ = table
         return ep, qval, hkeys, hrows, trace, seconds
 
+    def invocations(self, settings: Settings, seed: int, channels: str, calls: list[Mapping[str, Any]],
+                    gamma_parent: float) -> tuple[list[Invoked], QAgent, tuple[Draws, Draws]]:
+        """Dialogues of this game as a parent game invokes them: one call of the kernel's `dialogues` each, with
+        that call's parameters (by name; the others at their defaults) and `settings.max_turns` as the limit,
+        learning from the seed's streams. Returns per call what the parent reads (Invoked), then the agent
+        and the (env, agent) streams where they ended."""
+        check_max_turns(self.game, settings.max_turns)
+        start, lay, s = _Start(self.game, settings, seed, None), self.layout, settings
+        for a, b in lay.betas:
+            start.env_rng.beta_sampler(a, b)
+        frame = self.frame(start.env_rng)
+        routes = (*lay.routes(parse_channels(self.game, channels)), np.full(lay.form_cache_size, -1, dtype=np.int64))
+        aub, aus = _export_uniform(start.agent_rng)
+        trace = _TraceBlocks(start, settings)
+        plan = (int(s.max_turns), float(s.alpha), float(s.alpha_decay), float(s.alpha_min), float(s.gamma),
+                float(s.epsilon), float(s.epsilon_decay), float(s.epsilon_min), trace.states, trace.codes, trace.used)
+        table, scratch = _export_q(start.agent, lay.width), self.scratch()
+        outc, out = np.zeros(max(len(self.game.program.outcomes), 1)), []
+        for ep, values in enumerate(calls):
+            if trace.used[0] + s.max_turns > len(trace.states):
+                trace.flush()
+            results = (np.zeros(1), np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.bool_),
+                       np.zeros(1, dtype=np.int64), ep)
+            try:
+                _, table, total, disc, n, goal = self.module.dialogues(
+                    ep, ep + 1, frame, scratch, routes, table, plan, start.agent_rng.rng, aub, aus, results, False,
+                    lay.params(values), outc, True, float(gamma_parent))
+            except GameRuntimeError as e:
+                raise self.error(str(e), frame) from None
+            out.append(Invoked(lay.outcomes(outc), float(total), float(disc), int(n), "goal" if goal else "limit"))
+        _import_uniform(start.env_rng, frame[14], frame[15])
+        _import_betas(start.env_rng, lay.betas, frame[16], frame[17])
+        _import_uniform(start.agent_rng, aub, aus)
+        start.agent.q = self._values(table[0], table[1], table[2])
+        return out, start.agent, (start.env_rng, start.agent_rng)
+
     def _values(self, hkeys: np.ndarray, hrows: np.ndarray, qval: np.ndarray) -> dict[int, list[float]]:
         """The kernel's table as QAgent's dict: its states in the order they got values, each with its
         allowed acts' values."""
@@ -548,6 +611,19 @@ class Kernel:
         states = np.array([s for s, _ in pairs], dtype=np.int64)
         widths = al_n[space.forms_of(states)].tolist() if len(pairs) else []
         return {state: qval[row, :n].tolist() for (state, row), n in zip(pairs, widths)}
+
+
+@dataclass(frozen=True)
+class Invoked:
+    """What one invoked dialogue gives its parent (docs/design/hierarchy.md §2.6): its declared outcomes by name,
+    its total reward, that reward discounted under the parent's gamma (sum_j gamma ** (j + 1) * r_j), its turns,
+    and how it ended ("goal" or "limit")."""
+
+    outcomes: dict[str, Any]
+    total: float
+    disc: float
+    turns: int
+    ended: str
 
 
 class _Start:

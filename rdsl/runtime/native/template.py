@@ -22,13 +22,17 @@ of floating-point operations.
 
 RUN = '''
 @njit(cache=True, nogil=True)
-def dialogues(ep0, ep1, E, W, C, A, S, arng, aub, aus, O, ask):
+def dialogues(ep0, ep1, E, W, C, A, S, arng, aub, aus, O, ask, P, outc, invoked, pgamma):
     """Dialogues ep0 .. ep1-1, learning: a chunk of a training run (`rdsl.runtime.train.train`), or one
-    dialogue of a sub-game its parent invokes (ep1 = ep0 + 1). E is the dialogue's state, W the scratch
-    arrays, C the routes and the form cache, A the agent's tables (hkeys, hrows, qval, qn), S the settings
-    and the trace, O where each dialogue's reward, turns, goal and trace end go (at ep - O[4]).
+    dialogue of a sub-game its parent invokes (ep1 = ep0 + 1, `invoked`). E is the dialogue's state, W the
+    scratch arrays, C the routes and the form cache, A the agent's tables (hkeys, hrows, qval, qn), S the
+    settings and the trace, O where each dialogue's reward, turns, goal and trace end go (at ep - O[4]).
+    P holds the parameters' values (Program.params: an enumeration's as its index in the domain, a number
+    as itself), set after the variables' initial values and before `on start`. When invoked, the declared
+    outcomes (Program.outcomes, in the same form) go into outc at the end, and the turns' rewards are also
+    summed discounted under the parent's gamma: disc = sum_j pgamma ** (j + 1) * r_j.
     Returns the next dialogue, the tables A (new arrays when they grew) and the last dialogue's (total
-    reward, turns, whether it reached the goal); it stops early when the trace may not hold another
+    reward, disc, turns, whether it reached the goal); it stops early when the trace may not hold another
     dialogue, and returns -(next dialogue) - 1 when asked to stop."""
     #@UNPACK
     loc, perceived, confs, starts, counters, pend, gate, against_v, pconf, pdone, held = W
@@ -38,22 +42,26 @@ def dialogues(ep0, ep1, E, W, C, A, S, arng, aub, aus, O, ask):
     rewards, turns, goals, te, o0 = O
     where[3] = 1  # this game's dialogue runs (the driver names the deepest game still marked on an error)
     total = 0.0
+    disc = 0.0
     n_turns = 0
     reached_goal = False
     for ep in range(ep0, ep1):
         if tn[0] + max_turns > len(ts):
             where[3] = 0
-            return ep, (hkeys, hrows, qval, qn), total, n_turns, reached_goal
+            return ep, (hkeys, hrows, qval, qn), total, disc, n_turns, reached_goal
         if ask and stop_requested():  # train()'s should_stop, before each dialogue
             where[3] = 0
-            return -ep - 1, (hkeys, hrows, qval, qn), total, n_turns, reached_goal
+            return -ep - 1, (hkeys, hrows, qval, qn), total, disc, n_turns, reached_goal
         #@DIALOGUE
+        if invoked:
+            where[2] = -1
+            #@OUTCOMES
         rewards[ep - o0] = total
         turns[ep - o0] = n_turns
         goals[ep - o0] = reached_goal
         te[ep - o0] = tn[0]
     where[3] = 0
-    return ep1, (hkeys, hrows, qval, qn), total, n_turns, reached_goal
+    return ep1, (hkeys, hrows, qval, qn), total, disc, n_turns, reached_goal
 '''
 
 DIALOGUE = '''
@@ -65,6 +73,7 @@ fl[:] = 0
 xv[:] = XV_INIT
 qv[:, :] = QV_INIT
 ql[:] = QL_INIT
+#@PARAMS
 for b in range(N_BELIEFS):
     belief_reset(b, SLOTS, bhas, bfresh, bok)
 conf = 1.0
@@ -86,6 +95,7 @@ has_pending = False
 acc = 0.0
 steps = 0
 total = 0.0
+disc = 0.0
 n_turns = 0
 reached_goal = False
 done = False
@@ -290,6 +300,8 @@ while not done:
     state = nxt
     form = next_form
     total += reward
+    if invoked:
+        disc += math.pow(pgamma, float(n_turns)) * reward
 '''
 
 CLOSE = '''
