@@ -333,3 +333,24 @@ def test_the_loader_bounds_the_games_of_a_tree(tmp_path):
     body = PLAIN.read_text().split("\n", 2)[2]
     (tmp_path / "wide.rdl").write_text("game wide\n" + decls.rsplit("subgame", 1)[0] + body)
     assert len(load_tree(tmp_path / "wide.rdl").nodes()) == MAX_SUBGAMES
+
+
+def test_a_tree_three_games_deep(tmp_path):
+    """g1 -> g2 -> g3, each plain.rdl whose Go() invokes the next: agents in pre-order by path, hashes that
+    cover the grandchild, and flat counts by hand: flat(g3) = 3, flat(g2) = 3 + 1 x 3 = 6, flat(g1) = 3 + 6 = 9;
+    propositional 3 games x 3 x 3 x 3 = 81."""
+    from rdsl.compiler.hierarchy import agents, flat_counts
+
+    body = PLAIN.read_text()
+    (tmp_path / "g3.rdl").write_text(body.replace("game plain", "game g3"))
+    for k in (2, 1):
+        text = body.replace("game plain", f"game g{k}\nsubgame c = \"g{k + 1}.rdl\"").replace(
+            "system Go()\n", "system Go() invokes c within 3\n")
+        (tmp_path / f"g{k}.rdl").write_text(text)
+    game, diags, _ = compile_file(tmp_path / "g1.rdl")
+    assert [d.message for d in diags] == []
+    assert [(path, g.name) for path, g in agents(game)] == [("", "g1"), ("c", "g2"), ("c.c", "g3")]
+    assert flat_counts(game) == (9, 81)
+    before = game.source_hash
+    (tmp_path / "g3.rdl").write_text(body.replace("game plain", "game g3").replace("Finish() 5", "Finish() 4"))
+    assert compile_file(tmp_path / "g1.rdl")[0].source_hash != before
