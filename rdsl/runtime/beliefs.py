@@ -293,9 +293,14 @@ def _row_sum(k: int):
     return lambda p: float(np.add.reduce(np.array(p)))
 
 
+def _observed(spec: BeliefSpec) -> set[str]:
+    return {o.node for o in spec.observes} | {a.node for a in spec.afters}
+
+
 def _lifts(spec: BeliefSpec) -> dict[str, tuple[str, np.ndarray]]:
-    """Observed leaf nodes with one parent: (parent, CPT rows by the leaf's value)."""
-    observed = {o.node for o in spec.observes}
+    """Observed leaf nodes with one parent: (parent, CPT rows by the leaf's value). A node is observed by a
+    channel's `observe` or by a sub-game's `observe … after` (docs/design/hierarchy.md §2.6)."""
+    observed = _observed(spec)
     has_children = {p for n in spec.nodes for p in n.parents} | {parent for _, parent, _ in spec.chains}
     chained = {child for child, _, _ in spec.chains}
     lifts = {}
@@ -310,7 +315,7 @@ def _star(spec: BeliefSpec, lifts: dict) -> np.ndarray | None:
     is its prior times the messages: exact, and a few vector operations per turn."""
     by_name = {n.name: n for n in spec.nodes}
     root = by_name[spec.estimate]
-    observed = {o.node for o in spec.observes}
+    observed = _observed(spec)
     if spec.chains or root.parents or any(lifts.get(n, (None,))[0] != root.name for n in observed if n != root.name):
         return None
     return np.array([row[0] for row in root.cpt], dtype=float)

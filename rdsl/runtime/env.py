@@ -13,7 +13,7 @@ numpy Generator seeded at `reset`.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import partial
 from itertools import repeat
@@ -52,6 +52,7 @@ class TurnRecord:
     recognitions: list[Recognition] = field(default_factory=list)
     perceived: list[int] = field(default_factory=list)
     reward: float = 0.0
+    afters: list[tuple[int, int, Any]] = field(default_factory=list)  # `observe … after G`: (G, belief, value)
 
 
 def check_max_turns(game: CompiledGame, max_turns: int) -> None:
@@ -62,17 +63,23 @@ def check_max_turns(game: CompiledGame, max_turns: int) -> None:
 
 
 def parse_channels(game: CompiledGame, spec: str | None) -> frozenset[int]:
-    """`joint` (every channel), a channel name, or a comma-separated subset."""
+    """`joint` (every channel), a channel name, or a comma-separated subset. In a game that invokes sub-games
+    each sub-game is a source too (its `observe … after` evidence), numbered after the channels."""
     names = [c.name for c in game.model.channels]
+    subgames = [g.name for g in game.model.subgames]
     if spec in (None, "", "joint", "all"):
-        return frozenset(range(len(names)))
+        return frozenset(range(len(names) + len(subgames)))
     chosen = set()
     for part in spec.split(","):
         part = part.strip()
-        if part not in names:
+        if part in names:
+            chosen.add(names.index(part))
+        elif part in subgames:
+            chosen.add(len(names) + subgames.index(part))
+        else:
             known = ", ".join(names) or "none"
-            raise ValueError(f"unknown channel {part!r}; the game's channels are {known} (or 'joint')")
-        chosen.add(names.index(part))
+            more = f" and its sub-games {', '.join(subgames)}" if subgames else ""
+            raise ValueError(f"unknown channel {part!r}; the game's channels are {known}{more} (or 'joint')")
     return frozenset(chosen)
 
 
@@ -103,9 +110,17 @@ class DialogueEnv:
         self.trackers = {b.name: BeliefTracker(b, self.channels, net)
                          for b, net in zip(game.program.beliefs, run.networks)}
         self._trackers = list(self.trackers.values())
+        self._slots = [t.slots for t in self._trackers]
         self.plans = run.plans(self.channels, noise, [t.routes for t in self._trackers])
         self.alarms = run.alarms(self.channels, noise, [t.routes for t in self._trackers])
         self._mask_rows = run.mask_rows
+        n_channels = len(game.program.channels)
+        self._n_sources = n_channels + len(run.subgame_names)  # the slot counters: channels, then sub-games
+        self._after_routes = [row if n_channels + g in self.channels else [] for g, row in enumerate(run.afters)]
+        self._after: int | None = None  # the sub-game whose invocation this turn's finish() closes
+        self._partial: tuple | None = None  # begin()'s turn, until finish()
+        self._invoking = run.invoking  # the system acts that invoke a sub-game, which step() refuses
+        self._params: Mapping[str, Any] | None = None  # the parameters of the dialogue reset() is starting
         self.rng = Draws(np.random.default_rng(0))
         self._plans_for: Draws | None = None
         self.ctx: Context | None = None
@@ -113,7 +128,11 @@ class DialogueEnv:
         self._held: list[bool] = []  # each `becomes` condition at the end of the last turn
 
     # ------------------------------------------------------------ the API
-    def reset(self, seed: int | np.random.Generator | Draws | None = None) -> int:
+    def reset(self, seed: int | np.random.Generator | Draws | None = None,
+              params: Mapping[str, Any] | None = None) -> int:
+        """A new dialogue. `params` sets the game's parameters (by name; an enumeration's value by its name), after
+        the variables' initial values and before the `on start` rules: what an invocation passes."""
+        self._params = params  # read by _reset (whose signature subclasses keep)
         try:
             return self._reset(seed)
         except GameRuntimeError as e:  # the turn it happened in: 0, the start
@@ -125,13 +144,100 @@ class DialogueEnv:
         """One turn. `user_acts`, when given, is the user's turn (user act indices, possibly
         none) instead of the simulated user's response; it still goes through the channels.
         `heard` (a live environment's only input) is what the recognisers reported instead:
-        the channels are not simulated. The reward is NaN when it cannot be known."""
+        the channels are not simulated. The reward is NaN when it cannot be known.
+        An act that invokes a sub-game is refused: rdsl.runtime.hierarchy runs it (begin, the
+        sub-game's dialogue, finish)."""
+        return self._turn(act, user_acts, heard, _STEP, None)
+
+    def begin(self, act: int) -> None:
+        """The first part of a turn (docs/design/hierarchy.md §2.6, step 1): the act checked, the turn's reward
+        and the act's own rewards, which come before it changes anything. `finish(act)` completes the turn."""
+        self._turn(act, None, None, _BEGIN, None)
+
+    def finish(self, act: int, outcomes: Mapping[str, Any] | None = None, user_acts: Sequence[int] | None = None,
+               heard: Sequence[Recognition] | None = None) -> tuple[int, float, bool]:
+        """The rest of the turn begun by `begin(act)`: for an invoking act, `outcomes` (the invoker's outcome
+        variables by name: `arm.won`, `arm.turns`, `arm.ended`) are written first; then the act's rules, the
+        user's turn, perception (with the sub-game's `observe … after` evidence), and the end of the turn.
+        `begin(act)` then `finish(act)` is exactly `step(act)`."""
+        if self._partial is None or self._partial[0] != act:
+            raise RuntimeError(f"finish({act}) without begin({act})")
+        return self._turn(act, user_acts, heard, _FINISH, outcomes)
+
+    def _turn(self, act: int, user_acts, heard, phase: int, outcomes) -> tuple[int, float, bool]:
         turn = self.turns + 1 if self.ctx is not None else None
         try:
-            return self._step(act, user_acts, heard)
+            return self._step(act, user_acts, heard, phase, outcomes)
         except GameRuntimeError as e:  # the turn it happened in, from 1
             e.turn = turn if e.turn is None else e.turn
             raise
+
+    def arguments(self, act: int) -> dict[str, Any]:
+        """An invoking act's arguments, evaluated in this dialogue's context in written order with the act's
+        bindings: the invoked game's parameters by name (an enumeration's value by its name)."""
+        inv = self.run.invocations[act]
+        if inv is None:
+            raise ValueError(f"{self.game.system_acts[act]} invokes no sub-game")
+        ctx = self.ctx
+        assert ctx is not None, "reset() first"
+        ctx.locals = inv[2]
+        try:
+            return {name: f(ctx) for name, f in inv[1]}
+        except GameRuntimeError as e:
+            e.turn = self.turns + 1 if e.turn is None else e.turn
+            raise
+        finally:
+            ctx.locals = _NO_LOCALS
+
+    def invocation(self, act: int) -> tuple[int, int] | None:
+        """(the sub-game's index in game.children, the turn limit) of an invoking act; None for any other."""
+        inv = self.run.invocations[act]
+        return None if inv is None else (inv[0], inv[3])
+
+    def outcomes(self) -> dict[str, Any]:
+        """This game's declared outcomes, in declaration order, evaluated in the dialogue's current (final)
+        context."""
+        ctx = self.ctx
+        assert ctx is not None, "reset() first"
+        try:
+            return {name: f(ctx) for name, f in self.run.outcome_fns}
+        except GameRuntimeError as e:
+            e.turn = self.turns if e.turn is None else e.turn
+            raise
+
+    def bind(self, rng: Draws) -> None:
+        """Use `rng` from the next reset on, with the channels' samplers registered now (a hierarchy binds every
+        game's in pre-order at its first session, so that the Beta streams are listed in that order)."""
+        self.rng = rng
+        self._bind_draws()
+
+    def _invokes(self, act: int) -> str:
+        inv = self.run.invocations[act]
+        assert inv is not None
+        return (f"{self.game.system_acts[act]} invokes the sub-game '{self.run.subgame_names[inv[0]]}': "
+                "run the game through rdsl.runtime.hierarchy")
+
+    def _write_outcomes(self, act: int, outcomes: Mapping[str, Any]) -> None:
+        """An invocation's results into this game's outcome variables (each stored as an assignment would)."""
+        inv = self.run.invocations[act]
+        if inv is None:
+            raise ValueError(f"{self.game.system_acts[act]} invokes no sub-game: it has no outcomes")
+        ctx = self.ctx
+        assert ctx is not None
+        for name, value in outcomes.items():
+            if name not in ctx.vars:
+                raise ValueError(f"{name!r} is not a variable of the game {self.game.name!r}")
+            ctx.vars[name] = self.run.var_writer(name)(value)
+        self._after = inv[0]
+
+    def _set_params(self, ctx: Context, params: Mapping[str, Any]) -> None:
+        writers = self.run.param_writers
+        for name, value in params.items():
+            write = writers.get(name)
+            if write is None:
+                known = ", ".join(writers) or "none"
+                raise ValueError(f"the game {self.game.name!r} has no parameter {name!r} (its parameters: {known})")
+            ctx.vars[name] = write(value)
 
     def _reset(self, seed) -> int:
         if isinstance(seed, Draws):
@@ -143,6 +249,8 @@ class DialogueEnv:
         ctx = Context(len(self.model.fields))
         ctx.rng = self.rng
         ctx.vars = {v.name: v.init for v in self.model.variables}
+        if self._params:
+            self._set_params(ctx, self._params)
         for tracker in self.trackers.values():
             tracker.reset()
         ctx.beliefs = dict(self.trackers)
@@ -159,6 +267,7 @@ class DialogueEnv:
         self.done = False
         self.truncated = False
         self.history = []
+        self._after = self._partial = None
         self._held = [bool(cond(ctx)) for cond, _ in run.becomes] if self.scored else []
         self._locate()
         return self.state
@@ -170,11 +279,16 @@ class DialogueEnv:
     def allowed(self) -> np.ndarray:
         return np.flatnonzero(self.mask_table[self.form])
 
-    def _step(self, act: int, user_acts, heard) -> tuple[int, float, bool]:
-        if self.ctx is None or self.done:
-            raise RuntimeError("call reset() before step(), and again after a dialogue ends")
-        if not 0 <= act < len(self._mask_rows[0]) or not self._mask_rows[self.form][act]:
-            raise ValueError(f"act {act} is not allowed in form {self.model.forms[self.form].name}")
+    def _step(self, act: int, user_acts, heard, phase: int = 0, outcomes=None) -> tuple[int, float, bool]:
+        """A whole turn (phase _STEP), its beginning kept for finish() (_BEGIN: the act's own rewards, as step 1
+        of the design's §2.6), or the rest of the turn so begun (_FINISH). One function, as it is the hot path."""
+        if phase != _FINISH:
+            if self.ctx is None or self.done:
+                raise RuntimeError("call reset() before step(), and again after a dialogue ends")
+            if not 0 <= act < len(self._mask_rows[0]) or not self._mask_rows[self.form][act]:
+                raise ValueError(f"act {act} is not allowed in form {self.model.forms[self.form].name}")
+            if phase == _STEP and act in self._invoking:
+                raise ValueError(self._invokes(act))
         if user_acts is not None:
             n_user = len(self.model.user_acts)
             user_acts = [int(u) for u in user_acts]
@@ -182,16 +296,27 @@ class DialogueEnv:
                 raise ValueError(f"user acts {user_acts} are not all in 0..{n_user - 1}")
         if heard is not None and not self.live:
             raise ValueError("a simulated environment hears through its channels: step(act, heard=...) is live only")
-        if self.live and heard is None and user_acts is None:
+        if self.live and heard is None and user_acts is None and phase != _BEGIN:
             raise ValueError("a live environment has no simulated user: give heard=... or user_acts=...")
         ctx, run, scored = self.ctx, self.run, self.scored
-        rec = TurnRecord(self.state, self.form, act) if self.trace else None
-        reward = 0.0
-        if run.turn_reward is not None and scored:
-            reward += run.turn_reward(ctx)
-        if scored:
-            for f in run.system_rewards[act]:
-                reward += f(ctx)
+        assert ctx is not None  # made by reset()
+        if phase != _FINISH:
+            rec = TurnRecord(self.state, self.form, act) if self.trace else None
+            reward = 0.0
+            if run.turn_reward is not None and scored:
+                reward += run.turn_reward(ctx)
+            if scored:
+                for f in run.system_rewards[act]:
+                    reward += f(ctx)
+            if phase == _BEGIN:
+                self._partial = (act, rec, reward)
+                return self.state, reward, False
+        else:
+            assert self._partial is not None
+            _, rec, reward = self._partial
+            self._partial = None
+            if outcomes is not None:
+                self._write_outcomes(act, outcomes)
         if run.on_system[act]:
             self._fire(run.on_system[act], act)
         if heard is not None:
@@ -338,15 +463,23 @@ class DialogueEnv:
         return heard, wrong()
 
     def _perceive(self, said: list[int], rec: TurnRecord | None) -> list[int]:
-        """Each said act through every channel that carries it, then each channel's false alarm: the beliefs'
-        evidence, and the acts perceived (per said act heard at all, its recognition of highest confidence;
-        then each false alarm), or the silence act when nothing is."""
+        """Each said act through every channel that carries it, then each channel's false alarm, then an ended
+        invocation's `observe … after` evidence: the beliefs' evidence, and the acts perceived (per said act heard
+        at all, its recognition of highest confidence; then each false alarm), or the silence act when nothing is.
+        The evidence of a recognition is routed here inline, as it is the turn's hot loop (`_evidence` does the
+        same for the rarer false alarms)."""
         alarms = self._alarms
-        if not said and not alarms:
+        if not said and not alarms and self._after is None:
             return self._silence(rec)
-        ev: list | None = None  # the turn's evidence, from its first recognition that a belief observes
+        # the turn's evidence, [starts, counters, pending, clauses], made at its first routed recognition
+        ev: list | None = None
+        starts: Any = None
+        counters: Any = None
+        pending: Any = None
+        clauses: Any = None
+        slots: Any = None
         perceived, confidences = [], []
-        random, integers, plans = self.rng.random, self.rng.integers, self._plans
+        random, integers, plans, trackers = self.rng.random, self.rng.integers, self._plans, self._trackers
         for pos, u in enumerate(said):
             best, best_conf, heard_any = u, -1.0, not plans[u]
             for ci, error, options, n_options, right, wrong, beliefs, more in plans[u]:
@@ -362,15 +495,48 @@ class DialogueEnv:
                 heard_any = True
                 if rec is not None:
                     rec.recognitions.append(Recognition(ci, u, heard, conf, pos))
-                if beliefs:
-                    ev = self._evidence(ev, ci, heard, conf, beliefs)
+                for b, routes in beliefs:
+                    target = routes.get(heard)
+                    if target is None:
+                        continue
+                    if ev is None:
+                        ev = self._open_evidence()
+                        starts, counters, pending, clauses = ev
+                        slots = self._slots
+                    value, against = _routed(target, clauses[b]) if clauses is not None else (target[1], False)
+                    if value is None:  # `observe … when`: no evidence, and no slot taken
+                        continue
+                    row = counters[b]
+                    slot = starts[b] + row[ci]
+                    row[ci] += 1
+                    if 0 <= slot < slots[b]:
+                        group = pending[b].get(target[0])
+                        if group is None:
+                            group = pending[b][target[0]] = []
+                        group.append((slot, value, conf, against))
                 if conf > best_conf:
                     best, best_conf = heard, conf
             if heard_any:  # an act every carrying channel missed is not perceived
                 perceived.append(best)
                 confidences.append(best_conf if best_conf >= 0 else 1.0)
-        position = len(said)  # each false alarm at a position of its own, after the said acts
-        for alarm in alarms:
+        if alarms or self._after is not None:
+            ev = self._extras(ev, len(said), perceived, confidences, rec)
+        if ev is not None:
+            for tracker, groups in zip(trackers, ev[2]):
+                if groups:
+                    tracker.enter_groups(groups)
+        if not perceived:
+            return self._silence(rec)
+        self._confidences = confidences
+        if rec is not None:
+            rec.perceived = perceived
+        return perceived
+
+    def _extras(self, ev: list | None, position: int, perceived: list[int], confidences: list[float],
+                rec: TurnRecord | None) -> list | None:
+        """After the said acts: each channel's false alarm, at a position of its own, then the evidence of the
+        invocation this turn ended (`observe … after G`)."""
+        for alarm in self._alarms:
             got = self._alarm(alarm)
             if got is None:
                 continue
@@ -382,16 +548,37 @@ class DialogueEnv:
                 ev = self._evidence(ev, ci, heard, conf, beliefs)
             perceived.append(heard)
             confidences.append(conf)
-        if ev is not None:
-            for tracker, groups in zip(self._trackers, ev[2]):
-                if groups:
-                    tracker.enter_groups(groups)
-        if not perceived:
-            return self._silence(rec)
-        self._confidences = confidences
-        if rec is not None:
-            rec.perceived = perceived
-        return perceived
+        if self._after is not None:
+            ev = self._after_evidence(ev, rec)
+        return ev
+
+    def _after_evidence(self, ev: list | None, rec: TurnRecord | None) -> list | None:
+        """The ended invocation of sub-game G as evidence: per `observe NODE after G: EXPR`, in the beliefs' order
+        and then their declaration order, EXPR's value (read now) on NODE with confidence 1, a recognition of the
+        source G (its slot counter numbered after the channels' counters)."""
+        g, self._after = self._after, None
+        assert g is not None and self.ctx is not None
+        source, ctx, trackers = len(self.run.program.channels) + g, self.ctx, self._trackers
+        for b, node, value_of, states in self._after_routes[g]:
+            value = value_of(ctx)
+            if rec is not None:
+                rec.afters.append((g, b, value))
+            if ev is None:
+                ev = self._open_evidence()
+            starts, counters, pending = ev[0], ev[1], ev[2]
+            row = counters[b]
+            slot = starts[b] + row[source]
+            row[source] += 1
+            if 0 <= slot < trackers[b].slots:
+                pending[b].setdefault(node, []).append((slot, states[value], 1.0, False))
+        return ev
+
+    def _open_evidence(self) -> list:
+        """The turn's evidence at its first routed recognition: [the beliefs' starts, per belief its slot counter
+        per source, per belief node -> [(slot, value, confidence, against)], the observations' clauses]."""
+        trackers = self._trackers
+        return [[int(f(self.ctx)) if f is not None else 0 for f in self.run.belief_starts],
+                [[0] * self._n_sources for _ in trackers], [{} for _ in trackers], self._clauses()]
 
     def _silence(self, rec: TurnRecord | None) -> list[int]:
         """Nothing perceived: the game's silence act, if it has one."""
@@ -412,9 +599,7 @@ class DialogueEnv:
             if target is None:
                 continue
             if ev is None:
-                ev = [[int(f(self.ctx)) if f is not None else 0 for f in self.run.belief_starts],
-                      [[0] * len(self.run.program.channels) for _ in trackers], [{} for _ in trackers],
-                      self._clauses()]
+                ev = self._open_evidence()
             starts, counters, pending, clauses = ev
             value, against = _routed(target, clauses[b]) if clauses is not None else (target[1], False)
             if value is None:  # `observe … when`: no evidence, and no slot taken
@@ -513,6 +698,7 @@ class DialogueEnv:
 
 
 _NO_LOCALS: dict = {}
+_STEP, _BEGIN, _FINISH = 0, 1, 2  # what DialogueEnv._step runs of a turn
 
 
 def _routed(target: tuple, clauses: list) -> tuple[int | None, bool]:

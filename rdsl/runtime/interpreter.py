@@ -17,7 +17,7 @@ from typing import Any
 from rdsl.compiler.game import CompiledGame
 from rdsl.compiler.networks import CompiledNetwork, belief_network
 from rdsl.compiler.program import PERFECT, Handler, Program, reads_user_variables
-from rdsl.runtime.evaluate import Compiler, GameRuntimeError, _constant, located, magnitude
+from rdsl.runtime.evaluate import Compiler, GameRuntimeError, _constant, _writer, located, magnitude
 from rdsl.semantics.domains import EnumDomain, RangeDomain
 from rdsl.semantics.ir import FieldValue
 
@@ -77,6 +77,40 @@ class Interpreter:
         self.mask_rows = game.mask.tolist()  # indexed once per turn: lists beat numpy there
         self._index_forms()
         self._plans: dict[tuple[frozenset[int], bool], list] = {}
+        self._hierarchy(game)
+
+    # ------------------------------------------------------------ sub-games (docs/design/hierarchy.md)
+    def _hierarchy(self, game: CompiledGame) -> None:
+        """What a game of a hierarchy runs beside its turns: its parameters' writers, its outcomes, per system
+        act its invocation (or None), and per sub-game the `observe … after` evidence its end brings."""
+        p = self.program
+        params = set(getattr(p, "params", ()))
+        self.param_writers = {v.name: self.var_writer(v.name) for v in p.variables if v.name in params}
+        self.outcome_fns = [(name, self._expr(node)) for name, node in getattr(p, "outcomes", ())]
+        self.invocations: list[tuple[int, list, dict, int] | None] = [None] * len(p.system_acts)
+        for act, inv in enumerate(p.invocations):
+            if inv is not None:
+                self.invocations[act] = (inv.subgame, [(name, self._expr(v)) for name, v in inv.args],
+                                         dict(inv.binds), inv.limit)
+        self.invoking = frozenset(a for a, inv in enumerate(self.invocations) if inv is not None)
+        self.subgame_names = [g.name for g in game.model.subgames]
+        self.afters: list[list[tuple[int, str, Any, dict]]] = [[] for _ in self.subgame_names]
+        for b, spec in enumerate(p.beliefs):
+            for after in spec.afters:
+                self.afters[after.subgame].append((b, after.node, self._expr(after.value),
+                                                   dict(zip(after.values, after.states))))
+
+    def var_writer(self, name: str) -> Callable[[Any], Any]:
+        """A variable's value as an assignment stores it (a number snapped into its range), or a GameRuntimeError."""
+        dom = self._compiler.var_domains[name]
+        write = _writer(dom, name)
+        if isinstance(dom, RangeDomain):
+            return lambda v: dom.value(write(v))
+
+        def store(v):
+            write(v)
+            return v
+        return store
 
     def _against(self, o) -> tuple | None:
         """`observe … against X`: X's expression, and its value's index among the node's states."""
