@@ -241,3 +241,10 @@ def test_a_parameter_s_default_is_a_number_by_name(tmp_path):
         compile_with(path, [("rounds", "5")])
     with pytest.raises(ParameterError, match="did you mean 'rounds'"):
         compile_with(path, [("rouns", "3")])
+
+
+def test_a_parameter_named_like_a_value_is_warned_about_as_a_parameter():
+    text = SMALL.replace("param mood:", "param lively: 0 .. 1\nparam mood:")
+    _, warnings, _ = compile_file("hidden.rdl", text=text)
+    (w,) = [d for d in warnings if d.code == "hidden-value"]
+    assert w.message == "the parameter 'lively' has the name of a value: in expressions 'lively' means the parameter"

@@ -17,7 +17,8 @@ def check_hidden_values(symbols: Symbols, report: Report, scope: Scope) -> None:
     """A constant, variable or belief named like an enumeration value hides the value in expressions."""
     decls: list[tuple[str, Span, str]] = [(d.name, d.span, "constant") for d in symbols.of(A.ConstDecl)]
     decls += [(d.name, d.span, "table") for d in symbols.of(A.TableDecl)]
-    decls += [(d.name, d.span, "variable") for d, _ in variable_decls(symbols.items)]
+    decls += [(d.name, d.span, "parameter" if isinstance(d, A.ParamDecl) else "variable")
+              for d, _ in variable_decls(symbols.items)]
     decls += [(d.name, d.span, "belief") for d in symbols.of(A.BeliefDecl)]
     for name, span, kind in decls:
         if name in scope.symbols:
