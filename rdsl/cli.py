@@ -685,10 +685,11 @@ def cmd_experiment(args) -> int:
         from rdsl.runtime.native import kernel_for
 
         # the kernel's learners run side by side as threads of this process, the interpreter's in processes
-        threads = used > 1 and args.backend == "compiled" and kernel_for(game)[0] is not None
+        compiled = args.backend == "compiled" and kernel_for(game)[0] is not None  # the backend that ran
+        threads = used > 1 and compiled
         where = f"{used} thread{'s' if used > 1 else ''}" if threads else f"{used} process{'es' if used > 1 else ''}"
         print(f"{len(raw)} run{'s' if len(raw) != 1 else ''}, {turns:,} turns in {seconds:.1f} s on {where}, "
-              f"{args.backend} backend ({turns / max(seconds, 1e-9):,.0f} turns/s)")
+              f"{'compiled' if compiled else 'interp'} backend ({turns / max(seconds, 1e-9):,.0f} turns/s)")
         print("wrote " + ", ".join(str(p) for p in paths))
     if caught:
         print(f"rdsl: interrupted after {len(raw)} of {len(seeds) * len(conditions)} runs; their results are in {out} "

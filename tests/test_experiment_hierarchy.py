@@ -58,9 +58,10 @@ def test_sub_games_are_sources_of_the_roots_beliefs(root, single):
 def test_what_each_condition_trains(root, single):
     assert X.task_condition(root, "fixed") == "baseline:order"
     assert X.task_condition(root, "fixed", "order") == "baseline:order"
-    assert [X.training_mode(root, X.task_condition(root, c)) for c in ("joint", "quick", "flat", "fixed")] == [
-        ("hsmq", "joint"), ("hsmq", "quick"), ("flat", "joint"), ("baseline:order", "joint")]
-    assert X.training_mode(single, "flat") == ("hsmq", "flat")  # a channel's name there, never a mode
+    assert [X.train_options(root, X.task_condition(root, c)) for c in ("joint", "quick", "flat", "fixed")] == [
+        {"channels": "joint", "mode": "hsmq"}, {"channels": "quick", "mode": "hsmq"},
+        {"channels": "joint", "mode": "flat"}, {"channels": "joint", "mode": "fixed", "baseline": "order"}]
+    assert X.train_options(single, "flat") == {"channels": "flat"}  # a channel's name there, never a mode
 
 
 def test_the_learning_agents_states(root, single):
@@ -166,3 +167,4 @@ def test_the_refusal_is_for_hierarchies_only(single):
     from rdsl.runtime.command import hierarchy_refusal
 
     assert hierarchy_refusal(single, "rdsl sweep") is None
+

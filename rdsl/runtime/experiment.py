@@ -74,14 +74,16 @@ def task_condition(game: CompiledGame, condition: str, baseline: str | None = No
     return condition
 
 
-def training_mode(game: CompiledGame, condition: str) -> tuple[str, str]:
-    """A task's (mode, channels) for `train`: hsmq with the condition's channels, flat or a baseline at the root
-    (both with every source joint)."""
-    if game.children and condition == FLAT:
-        return FLAT, "joint"
-    if game.children and condition.startswith(BASELINE):
-        return condition, "joint"
-    return "hsmq", condition
+def train_options(game: CompiledGame, condition: str) -> dict[str, Any]:
+    """A task's channels and, for a hierarchy, its mode, as `train` takes them: hsmq with the condition's
+    channels; flat, or fixed with its baseline at the root, both with every source joint."""
+    if not game.children:
+        return {"channels": condition}
+    if condition == FLAT:
+        return {"channels": "joint", "mode": FLAT}
+    if condition.startswith(BASELINE):
+        return {"channels": "joint", "mode": FIXED, "baseline": condition[len(BASELINE):]}
+    return {"channels": condition, "mode": "hsmq"}
 
 
 def agent_states(game: CompiledGame, condition: str) -> dict[str, int]:
@@ -132,6 +134,7 @@ class Outcome:
     error: str | None = None  # one line: what went wrong (no paths, so it is the same on every machine)
     traceback: str | None = None  # for errors that are not the game's: where, for a bug report
     usage: dict | None = None  # the run's trace, reduced (train.reduce_trace), for policy_usage.npz
+    agents: dict | None = None  # a hierarchy's: per agent, its learned states, turns and dialogues (`agent_facts`)
 
     @property
     def ok(self) -> bool:
@@ -161,12 +164,26 @@ class RunData(tuple):
 
     usage: dict | None = None
     game: CompiledGame | None = None
+    agents: dict | None = None
 
     @classmethod
     def of(cls, outcome: Outcome, game: CompiledGame) -> RunData:
         d = cls((outcome.rewards, outcome.turns, outcome.seconds))
-        d.usage, d.game = outcome.usage, game
+        d.usage, d.game, d.agents = outcome.usage, game, outcome.agents
         return d
+
+
+def agent_facts(result) -> dict | None:
+    """A hierarchy's run, per agent (by label, in pre-order): the states it gave values, its primitive turns in
+    all and its dialogues (a sub-game's: its invocations); the flat agent as one, `flat`. None for a game."""
+    if not getattr(result, "mode", ""):
+        return None
+    if result.flat is not None:
+        return {FLAT: {"learned_states": len(result.flat.q), "turns": int(result.turns.sum()),
+                       "episodes": len(result.rewards)}}
+    agents, episodes = result.agents or {}, result.episodes or {}
+    return {label: {"learned_states": len(agents[label].q) if label in agents else 0, "turns": int(turns.sum()),
+                    "episodes": int(episodes.get(label, 0))} for label, turns in (result.by_agent or {}).items()}
 
 
 def train_task(game: CompiledGame, settings: Settings, condition: str, seed: int,
@@ -174,11 +191,9 @@ def train_task(game: CompiledGame, settings: Settings, condition: str, seed: int
     """The one task function of every runner (local pool, Ray): never raises for a failed run."""
     from rdsl.runtime.evaluate import GameRuntimeError
 
-    mode, channels = training_mode(game, condition)
-    modes: dict[str, Any] = {"mode": mode} if game.children else {}  # a hierarchy's: hsmq, flat, baseline:NAME
     try:
-        result = train(game, settings, seed=seed, channels=channels, backend=backend, should_stop=STOP.is_set,
-                       **modes)
+        result = train(game, settings, seed=seed, backend=backend, should_stop=STOP.is_set,
+                       **train_options(game, condition))
         if not result.complete:
             return Outcome(error=INTERRUPTED)
     except GameRuntimeError as e:
@@ -188,7 +203,8 @@ def train_task(game: CompiledGame, settings: Settings, condition: str, seed: int
 
         return Outcome(error=f"{type(e).__name__}: {e}", traceback=traceback.format_exc())
     assert result.trace is not None  # train() and the kernel always hand back the run's trace
-    return Outcome(result.rewards, result.turns, result.seconds, usage=reduce_trace(game, result.trace))
+    return Outcome(result.rewards, result.turns, result.seconds, usage=reduce_trace(game, result.trace),
+                   agents=agent_facts(result))
 
 
 # A work item: (settings, condition, seed), or (settings, condition, seed, k) to run on the k-th of several
@@ -543,6 +559,9 @@ def analyse(raw: dict, window: int, dialogues: int, seeds: list[int], conditions
         if states is not None and c in states:
             per[c]["states"] = sum(states[c].values())
             per[c]["agent_states"] = dict(states[c])
+        facts = [f for f in (getattr(raw[Task(c, s)], "agents", None) for s in done) if f is not None]
+        if facts and len(facts) == len(done):
+            per[c]["agents"] = _agents_mean(facts, dialogues)
     diffs: dict[str, dict] = {}
 
     def paired(a: str, b: str, windows=BETWEEN) -> str | None:
@@ -576,6 +595,17 @@ def analyse(raw: dict, window: int, dialogues: int, seeds: list[int], conditions
             "differences": diffs,
             "references": [{"name": r["name"], "source": r["source"]} for r in references or ()],
             "not_run": dict(skipped or {}), "complete": not failures, "failures": failures}
+
+
+def _agents_mean(facts: list[dict], dialogues: int) -> dict:
+    """Per agent, the means over seeds of its learned states, and of its turns and dialogues per session."""
+    out = {}
+    for label in facts[0]:
+        rows = [f[label] for f in facts]
+        out[label] = {"learned_states": float(np.mean([r["learned_states"] for r in rows])),
+                      "turns_per_session": float(np.mean([r["turns"] for r in rows])) / max(1, dialogues),
+                      "dialogues_per_session": float(np.mean([r["episodes"] for r in rows])) / max(1, dialogues)}
+    return out
 
 
 def results_csv(results: dict) -> bytes:
@@ -677,6 +707,12 @@ def table_text(results: dict) -> str:
                      f"{states:>13}".rstrip())
     for c, why in results.get("not_run", {}).items():
         lines.append(f"{c:10} not run: {why['why']}; --max-states {why['states']:,} would run it")
+    agents = [(c, label, a) for c, r in results["conditions"].items() for label, a in (r.get("agents") or {}).items()]
+    if agents:
+        lines += ["", f"{'agents':10} {'agent':12} {'learned states':>15} {'turns a session':>16} "
+                      f"{'dialogues a session':>20}"]
+        lines += [f"{c:10} {label:12} {a['learned_states']:15,.1f} {a['turns_per_session']:16.2f} "
+                  f"{a['dialogues_per_session']:20.2f}" for c, label, a in agents]
     if not results.get("complete", True):
         failed = results["failures"]
         lines.append(f"INCOMPLETE: {len(failed)} run{'s' if len(failed) != 1 else ''} failed "
