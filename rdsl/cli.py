@@ -79,6 +79,11 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--json", action="store_true", help="print the summary as one JSON object (no progress bar)")
     t.add_argument("--resume", metavar="DIR", help="continue the interrupted run whose checkpoint is in DIR "
                    "(its settings, seed and channels; outputs go to --out or DIR)")
+    t.add_argument("--mode", choices=("hsmq", "flat", "fixed"), default="hsmq",
+                   help="a game that invokes sub-games: an agent per game (hsmq, the default), one agent over "
+                   "every game's states (flat), or the root's baseline while the sub-games learn (fixed)")
+    t.add_argument("--baseline", type=_name, default=None, metavar="NAME",
+                   help="with --mode fixed: the root's baseline to follow (default: its first)")
     _backend_flag(t)
 
     s = sub.add_parser("simulate", help="print simulated dialogues in the style of the paper's Table 2", epilog=EPILOG,
@@ -500,10 +505,15 @@ def cmd_train(args) -> int:
             if checkpoint is not None:
                 advance(checkpoint.done)
             result = train(game, settings, seed=seed, channels=channels, progress=lambda i: advance(),
-                           resume=checkpoint, should_stop=lambda: bool(caught), backend=args.backend)
+                           resume=checkpoint, should_stop=lambda: bool(caught), backend=args.backend,
+                           mode=args.mode, baseline=args.baseline)
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+    if not result.complete and result.hierarchical:
+        print(f"rdsl: interrupted after {len(result.rewards):,} of {settings.dialogues:,} sessions; a hierarchy's "
+              "run cannot be resumed yet, so no checkpoint is written", file=sys.stderr)
+        return 128 + caught[0]
     if not result.complete:
         where = out or Path("rdsl-checkpoint")
         try:
@@ -534,6 +544,9 @@ def cmd_train(args) -> int:
         print(f"  last  {info['window']:,}: mean reward {info['last_mean']:.2f}")
         print(f"  {info['turns']:,} turns in {info['seconds']:.1f} s ({info['turns_per_second']:,.0f} turns/s); "
               f"{info['learned_states']:,} states with values")
+        for label, a in info.get("agents", {}).items():
+            print(f"  agent {label}: {a['episodes']:,} dialogues, mean reward {a['mean_reward']:.2f}, "
+                  f"mean turns {a['mean_turns']:.2f}, {a['learned_states']:,} states with values")
         if out is not None:
             print(f"  wrote {out}/policy.npz, curve.csv, summary.json")
     return EXIT_OK

@@ -205,6 +205,19 @@ class DialogueEnv:
             e.turn = self.turns if e.turn is None else e.turn
             raise
 
+    def baseline(self, index: int) -> int:
+        """The act baseline `index` takes in the current state (design §2.8): the first line whose guard holds
+        and whose pattern matches an allowed act (the first such act in declaration order), else the first
+        allowed act. It draws nothing."""
+        ctx, row = self.ctx, self._mask_rows[self.form]
+        assert ctx is not None, "reset() first"
+        for acts, when in self.run.baselines[index][1]:
+            if when is None or when(ctx):
+                for act in acts:
+                    if row[act]:
+                        return act
+        return row.index(True)
+
     def bind(self, rng: Draws) -> None:
         """Use `rng` from the next reset on, with the channels' samplers registered now (a hierarchy binds every
         game's in pre-order at its first session, so that the Beta streams are listed in that order)."""

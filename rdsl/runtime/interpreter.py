@@ -84,9 +84,9 @@ class Interpreter:
         """What a game of a hierarchy runs beside its turns: its parameters' writers, its outcomes, per system
         act its invocation (or None), and per sub-game the `observe … after` evidence its end brings."""
         p = self.program
-        params = set(getattr(p, "params", ()))
+        params = set(p.params)
         self.param_writers = {v.name: self.var_writer(v.name) for v in p.variables if v.name in params}
-        self.outcome_fns = [(name, self._expr(node)) for name, node in getattr(p, "outcomes", ())]
+        self.outcome_fns = [(name, self._expr(node)) for name, node in p.outcomes]
         self.invocations: list[tuple[int, list, dict, int] | None] = [None] * len(p.system_acts)
         for act, inv in enumerate(p.invocations):
             if inv is not None:
@@ -99,6 +99,8 @@ class Interpreter:
             for after in spec.afters:
                 self.afters[after.subgame].append((b, after.node, self._expr(after.value),
                                                    dict(zip(after.values, after.states))))
+        # per baseline: its lines, (the acts its pattern matches in act order, guard or None)
+        self.baselines = [(b.name, [(acts, self._expr(when)) for acts, when in b.lines]) for b in p.baselines]
 
     def var_writer(self, name: str) -> Callable[[Any], Any]:
         """A variable's value as an assignment stores it (a number snapped into its range), or a GameRuntimeError."""

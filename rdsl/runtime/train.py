@@ -11,6 +11,7 @@ from array import array
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -55,6 +56,19 @@ class TrainResult:
     streams: tuple[Draws, Draws] | None = None  # where the random streams stand, for a checkpoint
     trace: Trace | None = None  # the robot's turns, for the usage file (policy_usage.npz)
     goals: np.ndarray | None = None  # bool per dialogue done so far: it ended at the goal, not at the turn limit
+    # a hierarchy's run (rdsl.runtime.hsmq): the dialogues are sessions, `turns` their primitive turns
+    mode: str = ""  # "hsmq", "flat" or "fixed:NAME"; "" for a single game
+    agents: dict[str, QAgent] | None = None  # the learning agents by label (the root's game name, else its path)
+    agent_settings: dict[str, Settings] | None = None  # every node's settings, by label, in pre-order
+    episodes: dict[str, int] | None = None  # every node's dialogues so far (a child's: its invocations)
+    traces: dict[str, Trace] | None = None  # every node's turns, the sessions as its dialogues
+    by_agent: dict[str, np.ndarray] | None = None  # every node's turns in each session
+    agent_rewards: dict[str, float] | None = None  # every node's dialogues' rewards, summed over the run
+    flat: Any = None  # the FlatAgent of a flat run
+
+    @property
+    def hierarchical(self) -> bool:
+        return bool(self.mode)
 
     @property
     def complete(self) -> bool:
@@ -73,14 +87,24 @@ def streams(seed: int) -> tuple[Draws, Draws]:
 
 def train(game: CompiledGame, settings: Settings, seed: int = 0, channels: str = "joint",
           progress: Callable[[int], None] | None = None, resume: Checkpoint | None = None,
-          should_stop: Callable[[], bool] | None = None, backend: str = "compiled") -> TrainResult:
+          should_stop: Callable[[], bool] | None = None, backend: str = "compiled", mode: str = "hsmq",
+          baseline: str | None = None) -> TrainResult:
     """Train for `settings.dialogues` dialogues, or from a checkpoint on; `should_stop` is asked
     between dialogues (between chunks of them on the compiled backend), and a stopped run returns
     what a checkpoint needs to continue it exactly.
 
     `backend` "compiled" runs the game's numba kernel where it can (`rdsl.runtime.native`), else
-    the interpreter; "interp" always the interpreter. Both give the same bytes for the same seed."""
+    the interpreter; "interp" always the interpreter. Both give the same bytes for the same seed.
+
+    A game that invokes sub-games trains every agent of its hierarchy over sessions (rdsl.runtime.hsmq):
+    `mode` "hsmq" (an agent per game), "fixed" (the root follows `baseline`, else its first, while the
+    children learn) or "flat" (one agent over every game's states in context); on the interpreter."""
     check_max_turns(game, settings.max_turns)  # a dialogue's work is bounded, so a signal waits a bounded time
+    if game.children:
+        return _train_hierarchy(game, settings, seed, channels, progress, resume, should_stop, mode, baseline)
+    if mode != "hsmq" or baseline is not None:
+        flag = f"--mode {mode}" if mode != "hsmq" else f"--baseline {baseline}"
+        raise RdslUserError(f"{flag} is for a game that invokes sub-games; '{game.name}' invokes none")
     if backend == "compiled":
         from rdsl.runtime.native import kernel_for
 
@@ -130,6 +154,17 @@ def train(game: CompiledGame, settings: Settings, seed: int = 0, channels: str =
     except GameRuntimeError as e:
         e.seed = seed
         raise
+
+
+def _train_hierarchy(game, settings, seed, channels, progress, resume, should_stop, mode, baseline) -> TrainResult:
+    from rdsl.runtime.hsmq import train_hierarchy
+
+    if resume is not None:
+        raise RdslUserError("a hierarchy's run cannot be resumed yet: its checkpoint (version 2) is not built")
+    if baseline is not None and mode == "hsmq":
+        mode = "fixed"
+    return train_hierarchy(game, settings, seed, channels, mode=mode, baseline=baseline, progress=progress,
+                           should_stop=should_stop)
 
 
 def _run(game, env, agent, settings, seed, channels, first, n, rewards, turns, goals, env_rng, agent_rng,
@@ -197,6 +232,9 @@ def evaluate(game: CompiledGame, agent: QAgent | None, dialogues: int, seed: int
 
 # ------------------------------------------------------------------ files
 def save_policy(path: Path, game: CompiledGame, result: TrainResult) -> None:
+    if result.hierarchical:
+        _atomic_write(path, _policy_v2(game, result))
+        return
     states, table = result.agent.table(game)
     meta = {
         "format": POLICY_FORMAT, "version": POLICY_VERSION, "game": game.name, "source_hash": game.source_hash,
@@ -206,6 +244,57 @@ def save_policy(path: Path, game: CompiledGame, result: TrainResult) -> None:
     }
     data = _npz_bytes(states=states, q=table, meta=np.array(json.dumps(meta, sort_keys=True)))
     _atomic_write(path, data)
+
+
+POLICY_VERSION_HIERARCHY = 2
+
+
+def _policy_v2(game: CompiledGame, result: TrainResult) -> bytes:
+    """policy.npz of a hierarchy (format version 2): the root's `states` and `q`, then `PATH.states` and `PATH.q`
+    for each child that learned, in pre-order; `meta.agents` lists every game of the tree (a flat run's one
+    table is `flat.ids` and `flat.q`, its rows over the acts of the game each id is a state of)."""
+    from rdsl.runtime.hierarchy import tree
+
+    nodes, agents = tree(game), result.agents or {}
+    settings, episodes = result.agent_settings or {}, result.episodes or {}
+    arrays: dict[str, np.ndarray] = {}
+    described = []
+    for n in nodes:
+        agent = agents.get(n.label)
+        prefix = f"{n.path}." if n.path else ""
+        if agent is not None:
+            arrays[prefix + "states"], arrays[prefix + "q"] = agent.table(n.game)
+        else:  # a baseline or the flat agent decided for it: an empty table
+            arrays[prefix + "states"] = np.zeros(0, dtype=np.int64)
+            arrays[prefix + "q"] = np.zeros((0, n.game.mask.shape[1]))
+        described.append({"name": n.path, "label": n.label, "game": n.game.name, "source_hash": n.game.source_hash,
+                          "structure_hash": n.game.structure_hash, "learned": agent is not None,
+                          "settings": asdict(settings[n.label]) if n.label in settings else None,
+                          "episodes": int(episodes.get(n.label, 0)),
+                          "system_acts": list(n.game.system_acts), "relational_states": n.game.relational_states})
+    if result.flat is not None:
+        arrays["flat.ids"], arrays["flat.q"] = _flat_table(nodes, result.flat)
+    meta = {
+        "format": POLICY_FORMAT, "version": POLICY_VERSION_HIERARCHY, "game": game.name,
+        "source_hash": game.source_hash, "structure_hash": game.structure_hash, "settings": asdict(result.settings),
+        "seed": result.seed, "channels": result.channels, "mode": result.mode, "agents": described,
+        "system_acts": list(game.system_acts), "relational_states": game.relational_states,
+    }
+    return _npz_bytes(**arrays, meta=np.array(json.dumps(meta, sort_keys=True)))
+
+
+def _flat_table(nodes: list, flat) -> tuple[np.ndarray, np.ndarray]:
+    """A FlatAgent's values: ids in order, and per id its row over the widest game's acts (NaN elsewhere)."""
+    ids = np.array(sorted(flat.q), dtype=np.int64)
+    width = max(n.game.mask.shape[1] for n in nodes)
+    table = np.full((len(ids), width), np.nan)
+    bases = flat.base[1:]
+    for row, sid in enumerate(ids.tolist()):
+        node = 0 if not bases or sid < bases[0] else max(i for i in range(1, len(nodes)) if flat.base[i] <= sid)
+        state = sid if node == 0 else (sid - flat.base[node]) % nodes[node].game.relational_states
+        form = int(nodes[node].game.space.forms_of(np.array([state]))[0])
+        table[row, flat.allowed[node][form]] = flat.q[sid]
+    return ids, table
 
 
 class PolicyError(RdslUserError):
@@ -263,6 +352,12 @@ def _member_limits(game: CompiledGame, meta: dict) -> dict[str, int]:
     max_turns = max_turns if isinstance(max_turns, int) and 0 <= max_turns <= MAX_TURNS else 0
     turns = dialogues * max_turns
     limits = {"meta": META_BYTES, "states": header + 8 * n_states, "q": header + 8 * n_states * n_acts}
+    if game.children:  # a hierarchy's policy: each agent's table, bounded by its own game
+        from rdsl.runtime.hierarchy import tree
+
+        for n in tree(game)[1:]:
+            n_states, n_acts = n.game.relational_states, n.game.mask.shape[1]
+            limits.update({f"{n.path}.states": header + 8 * n_states, f"{n.path}.q": header + 8 * n_states * n_acts})
     if meta.get("format") == CHECKPOINT_FORMAT:
         limits.update(rewards=header + 8 * dialogues, turns=header + 8 * dialogues, goals=header + dialogues,
                       trace_states=header + 8 * turns, trace_codes=header + 8 * turns,
@@ -351,12 +446,42 @@ def load_policy(path: Path, game: CompiledGame, same_structure: bool = False) ->
     return agent, meta
 
 
+def load_policies(path: Path, game: CompiledGame) -> tuple[dict[str, QAgent], dict]:
+    """Every learned agent of a hierarchy's policy (format version 2), by label (the root's game name, else its
+    path), each checked against its own game; and the file's meta."""
+    from rdsl.runtime.hierarchy import tree
+
+    meta, arrays = _read_npz(path, game, "policy", POLICY_FORMAT, POLICY_VERSION_HIERARCHY, "no such policy file",
+                             "trained on another game or another version of it; retrain it")
+    agents: dict[str, QAgent] = {}
+    try:
+        described = {a["name"]: a for a in meta["agents"]}
+        for n in tree(game):
+            prefix = f"{n.path}." if n.path else ""
+            if not described[n.path]["learned"]:
+                continue
+            if described[n.path]["source_hash"] != n.game.source_hash:
+                raise ValueError(f"the agent '{n.label}' was trained on another version of {n.game.name}")
+            states, q = arrays[prefix + "states"], arrays[prefix + "q"]
+            _check_table(n.game, states, q)
+            agent = QAgent(n.game, _check_settings(described[n.path]["settings"]))
+            agent.load_table(n.game, states, q)
+            agents[n.label] = agent
+    except (KeyError, TypeError, ValueError, IndexError) as e:
+        raise PolicyError(f"{path}: damaged policy ({type(e).__name__}: {e})") from None
+    return agents, meta
+
+
 def curve_csv(result: TrainResult) -> bytes:
+    """dialogue,reward,turns per dialogue; a hierarchy's per session, then each agent's turns in it
+    (`<agent>_turns`, the root's game name, then the sub-games' paths, in pre-order)."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["dialogue", "reward", "turns"])
+    by_agent = result.by_agent or {}
+    w.writerow(["dialogue", "reward", "turns", *(f"{label}_turns" for label in by_agent)])
+    columns = [v.tolist() for v in by_agent.values()]
     for i, (r, t) in enumerate(zip(result.rewards.tolist(), result.turns.tolist())):
-        w.writerow([i + 1, repr(float(r)), int(t)])
+        w.writerow([i + 1, repr(float(r)), int(t), *(int(c[i]) for c in columns)])
     return buf.getvalue().encode()
 
 
@@ -371,7 +496,23 @@ def summary(result: TrainResult, window: int, game: CompiledGame) -> dict:
         "mean_turns": float(result.turns.mean()) if len(result.turns) else 0.0,
         "seconds": result.seconds, "turns_per_second": total_turns / result.seconds if result.seconds else None,
         "learned_states": len(result.agent.q), "settings": asdict(result.settings),
+        **(_agents_summary(result) if result.hierarchical else {}),
     }
+
+
+def _agents_summary(result: TrainResult) -> dict:
+    """A hierarchy's run: its mode, and per agent (by label, in pre-order) its learned states, its dialogues
+    (a child's: its invocations), and the mean reward and turns of one of its dialogues."""
+    agents, episodes, rewards = result.agents or {}, result.episodes or {}, result.agent_rewards or {}
+    out = {}
+    for label, turns in (result.by_agent or {}).items():
+        n = int(episodes.get(label, 0))
+        agent = agents.get(label)
+        out[label] = {"learned_states": len(agent.q) if agent is not None else 0, "episodes": n,
+                      "mean_reward": rewards.get(label, 0.0) / n if n else 0.0,
+                      "mean_turns": float(turns.sum()) / n if n else 0.0}
+    flat = {"learned_states": len(result.flat.q)} if result.flat is not None else {}
+    return {"mode": result.mode, "agents": out, **flat}
 
 
 # ------------------------------------------------------------------ usage
