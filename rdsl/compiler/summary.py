@@ -191,6 +191,8 @@ def _over_budget(game: CompiledGame, budget: int) -> str:
     from rdsl.compiler.hierarchy import flat_relational
 
     counts = contexts(game)
+    if not counts:  # the root's own states are over it (a budget smaller than the one it was compiled with)
+        return f"over the budget of {budget:,}: the root alone has {game.relational_states:,} states"
     c, n = max(counts.items(), key=lambda kv: kv[1] * flat_relational(game.children[kv[0]]))
     name, states = game.model.subgames[c].name, flat_relational(game.children[c])
     return (f"over the budget of {budget:,}: the {states:,} states of '{name}' repeat for each of {n:,} "
