@@ -195,6 +195,9 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--policy", action="append", default=[], metavar="[LABEL=]P",
                     help="a policy.npz from rdsl train, optionally labelled; repeatable")
     ev.add_argument("--random", action="store_true", help="also the policy that picks uniformly among the allowed acts")
+    ev.add_argument("--baseline", type=_name, default=None, metavar="NAME",
+                    help="also the game's baseline NAME (a game with sub-games: at its root, the sub-games greedy "
+                         "with the first --policy's values, else random)")
     ev.add_argument("--dialogues", type=_dialogues, default=1000, metavar="N",
                     help="dialogues per policy and seed (default 1000)")
     ev.add_argument("--seeds", type=_seeds, default=10, metavar="K", help="seeds 0..K-1 (default 10)")

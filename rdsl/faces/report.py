@@ -437,7 +437,9 @@ def evaluation_page(folder: Path) -> Page:
                          + [_mean_ci(cell["results"][lab]["reward"]) for lab in labels]
                          for cell in cells]})
         page.details.append({"title": "The policies", "head": ["label", "file", "beliefs", "trained"], "numeric": [],
-                             "rows": [[c["label"], c["policy"] or "(uniformly random among the allowed acts)",
+                             "rows": [[c["label"], c["policy"] or (f"(the game's baseline {c['baseline']})"
+                                                                   if c.get("baseline") else
+                                                                   "(uniformly random among the allowed acts)"),
                                        c["channels"], _trained(c.get("trained"))] for c in contenders]})
     except (KeyError, TypeError, ValueError, AttributeError) as e:
         raise ReportError(f"{path}: damaged evaluation ({type(e).__name__}: {e})") from None
@@ -451,6 +453,8 @@ def evaluation_page(folder: Path) -> Page:
 def _trained(t: dict | None) -> str:
     if not t:
         return ""
+    if "baseline" in t:
+        return f"sub-games greedy from {t['sub-games']}" if t.get("sub-games") else ""
     text = f"seed {t.get('seed')}, beliefs from {t.get('channels')}, {t.get('dialogues') or 0:,} dialogues"
     return text + ("" if t.get("same_text", True) else "; on the game with other simulator numbers")
 
@@ -481,9 +485,9 @@ def experiment_page(folder: Path) -> Page:
                      "the way from the first window's mean to the last's (per seed; mean and 95% interval). States: "
                      "the relational states of the agents that learn.")
             + "".join(f" {c}: not run, {x['why']}." for c, x in (res.get("not_run") or {}).items())})
-        agents = _agents_table(conditions)
-        if agents is not None:
-            page.tables.append(agents)
+        for table in (_agents_table(conditions), _experiment_agents_table(conditions)):
+            if table is not None:
+                page.tables.append(table)
         differences = _differences_table(res)
         if differences is not None:
             page.tables.append(differences)
@@ -551,6 +555,8 @@ def train_page(folder: Path) -> Page:
                      ["robot turns per dialogue", f"{doc['mean_turns']:.1f}"],
                      ["robot turns in all", f"{doc['turns']:,}"],
                      ["states with values", f"{doc['learned_states']:,}"]]})
+        if isinstance(doc.get("agents"), dict):  # a hierarchy's run: its agents, the root's first
+            page.tables.append(_train_agents_table(doc, n))
         if isinstance(doc.get("settings"), dict):
             page.details.append(_settings_table(doc["settings"]))
     except (KeyError, TypeError, ValueError) as e:
@@ -565,6 +571,33 @@ def train_page(folder: Path) -> Page:
     groups = {str(doc["channels"]): [0]} if usage is not None else {}
     _usage_parts(page, usage, groups, "")
     return page
+
+
+def _train_agents_table(doc: dict, sessions: int) -> dict:
+    """A hierarchy's training run, per agent: its dialogues (a sub-game's: its invocations), their mean reward and
+    turns, and the states it gave values."""
+    rows = []
+    for label, a in doc["agents"].items():
+        episodes = int(a["episodes"])
+        rows.append([label, f"{episodes:,}", f"{episodes / max(1, sessions):.2f}", f"{float(a['mean_reward']):.2f}",
+                     f"{float(a['mean_turns']):.2f}", f"{int(a['learned_states']):,}"])
+    return {"title": f"Agents ({doc.get('mode') or 'hsmq'})", "numeric": [1, 2, 3, 4, 5],
+            "head": ["agent", "dialogues", "per session", "mean reward", "mean turns", "states with values"],
+            "rows": rows,
+            "note": "The root's dialogues are the sessions; a sub-game's are its invocations, with the reward and "
+                    "turns of one of them (its own, its sub-games' included)."}
+
+
+def _experiment_agents_table(conditions: dict) -> dict | None:
+    """A hierarchy's experiment, per condition and agent: means over seeds of its learned states and of its turns
+    and dialogues a session."""
+    rows = [[c, label, f"{a['learned_states']:,.1f}", f"{a['turns_per_session']:.2f}",
+             f"{a['dialogues_per_session']:.2f}"]
+            for c, r in conditions.items() for label, a in (r.get("agents") or {}).items()]
+    if not rows:
+        return None
+    return {"title": "The agents (means over seeds)", "numeric": [2, 3, 4], "rows": rows,
+            "head": ["condition", "agent", "states with values", "turns a session", "dialogues a session"]}
 
 
 def build(folder: Path) -> Page:

@@ -60,6 +60,10 @@ class Contender:
     channels: str  # the channels that feed its beliefs
     policy: str | None = None  # the file it came from
     trained: dict | None = None  # how it was trained: seed, channels, dialogues
+    # a hierarchy's agents: each game's values by label (the root's game name, else its path) from a policy of
+    # version 2; a game without values there chooses at random
+    tables: dict[str, tuple[np.ndarray, np.ndarray]] | None = None
+    baseline: str | None = None  # the root follows this `baseline` (any game may declare one)
 
 
 @dataclass(frozen=True)
@@ -115,6 +119,73 @@ def run_fixed(game: CompiledGame, base: CompiledGame, who: Contender, seed: int,
     result = train(game, settings, seed=seed, channels=who.channels, resume=start, backend="interp")
     assert result.goals is not None  # train() records every dialogue's goal flag (None only in old checkpoints)
     return Run(result.rewards, result.turns, result.goals, result.seconds)
+
+
+def run_sessions(game: CompiledGame, who: Contender, seed: int, sessions: int, max_turns: int) -> Run:
+    """`sessions` sessions of a hierarchy (or dialogues of a game, for a baseline) with every agent fixed: greedy
+    where `who.tables` has its values, uniformly random elsewhere, the root on `who.baseline` when it names one
+    (docs/design/hierarchy.md, section 4.5); from the evaluation streams of `seed`, on the interpreter."""
+    from rdsl.runtime.hierarchy import HierarchyEnv
+    from rdsl.runtime.hsmq import Agents, BaselineAgent, run_session
+
+    henv = HierarchyEnv(game, who.channels, trace=False, max_turns=max_turns)
+    tables = who.tables or {}
+    learners: list = []
+    for i, node in enumerate(henv.nodes):
+        limit = max_turns if i == 0 else Settings.from_game(node.game).max_turns
+        agent = QAgent(node.game, fixed_settings(sessions, limit, node.label not in tables))
+        if node.label in tables:
+            agent.load_table(node.game, *tables[node.label])
+        learners.append(agent)
+    if who.baseline is not None:
+        learners[0] = BaselineAgent(henv.root, who.baseline)
+    env_draws, agent_draws = eval_streams(seed)
+    controls = Agents(learners, agent_draws)
+    henv.reset(env_draws)
+    rewards, turns = np.zeros(sessions), np.zeros(sessions, dtype=np.int64)
+    goals = np.zeros(sessions, dtype=np.bool_)
+    started = time.perf_counter()
+    for k in range(sessions):
+        try:
+            result = run_session(henv, controls)
+        except GameRuntimeError as e:
+            e.dialogue, e.seed = k + 1, seed
+            raise
+        rewards[k], turns[k], goals[k] = result.total, result.steps, not henv.root.truncated
+    return Run(rewards, turns, goals, time.perf_counter() - started)
+
+
+def policy_tables(path: Path, game: CompiledGame) -> tuple[dict[str, tuple[np.ndarray, np.ndarray]], dict]:
+    """A hierarchy's policy.npz (version 2): each learned agent's (states, q) by label, and its meta. Its root's
+    hash must be the game's (it covers every game of the tree), and each table must fit its game."""
+    from rdsl.runtime.hierarchy import tree
+    from rdsl.runtime.train import PolicyError
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            members = {k: np.array(z[k]) for k in z.files if k != "meta"}
+    except FileNotFoundError:
+        raise PolicyError(f"{path}: no such policy file") from None
+    except Exception as e:
+        raise PolicyError(f"{path}: not a readable policy file ({type(e).__name__}: {e})") from None
+    if not isinstance(meta, dict) or meta.get("format") != "rdsl-policy" or meta.get("version") != 2:
+        raise PolicyError(f"{path}: not a policy of a game with sub-games (rdsl-policy version 2)")
+    if meta.get("source_hash") != game.source_hash:
+        raise PolicyError(f"{path}: trained on another text of {meta.get('game')!r} or of its sub-games "
+                          f"(its hash is not {game.name}'s): train it again")
+    tables = {}
+    for node in tree(game):
+        prefix = f"{node.path}." if node.path else ""
+        states, q = members.get(prefix + "states"), members.get(prefix + "q")
+        if states is None or q is None:
+            continue
+        bad = (states.ndim != 1 or q.ndim != 2 or len(states) != len(q) or q.shape[1] != node.game.mask.shape[1]
+               or (len(states) and (states.min() < 0 or states.max() >= node.game.relational_states)))
+        if bad:
+            raise PolicyError(f"{path}: the values of {node.label} do not fit its game")
+        tables[node.label] = (states.astype(np.int64), q.astype(np.float64))
+    return tables, meta
 
 
 # ------------------------------------------------------------------ analysis
@@ -186,13 +257,16 @@ def evaluate(games: list[tuple[dict[str, str], CompiledGame]], base: CompiledGam
     """One cell per (values, game): every contender × seed run on it, then summarised."""
     tasks = [(k, c, s) for k in range(len(games)) for c in contenders for s in seeds]
     runs: dict[tuple[int, str, int], Run] = {}
-    tables = {c.label: c.agent.table(base) for c in contenders if c.agent is not None}
+    tables = {c.label: c.agent.table(base) for c in contenders if c.agent is not None and c.tables is None}
 
     def one(task) -> Run:
         k, c, s = task
+        if games[k][1].children or c.baseline is not None:  # sessions, or a game's baseline: the interpreter
+            return run_sessions(games[k][1], c, s, dialogues, max_turns)
         return run_fixed(games[k][1], base, c, s, dialogues, max_turns, backend, tables.get(c.label))
 
-    threaded = jobs > 1 and backend == "compiled" and all(_kernel_runs(g) for _, g in games)
+    threaded = (jobs > 1 and backend == "compiled" and all(_kernel_runs(g) for _, g in games)
+                and all(c.baseline is None for c in contenders))
     if threaded:  # the kernel releases the GIL: its runs share the cores as threads
         from concurrent.futures import ThreadPoolExecutor
 
@@ -225,8 +299,8 @@ def document(game: CompiledGame, contenders: list[Contender], sets, cells: list[
     return {
         "format": FORMAT, "version": VERSION, "game": game.name, "source_hash": game.source_hash,
         "dialogues": dialogues, "max_turns": max_turns, "seeds": len(seeds), "seed_list": seeds,
-        "contenders": [{"label": c.label, "policy": c.policy, "channels": c.channels, "trained": c.trained}
-                       for c in contenders],
+        "contenders": [{"label": c.label, "policy": c.policy, "channels": c.channels, "trained": c.trained,
+                        **({"baseline": c.baseline} if c.baseline is not None else {})} for c in contenders],
         "set": {name: values for name, values in sets}, "cells": cells,
     }
 
@@ -367,6 +441,9 @@ def contenders_of(args, game: CompiledGame) -> list[Contender]:
         label, sep, path = spec.partition("=")
         if not sep or not label or "/" in label or label.endswith(".npz"):
             label, path = "", spec
+        if game.children:
+            out.append(_hierarchy_contender(label or _label(Path(path)), path, game, args))
+            continue
         try:
             agent, meta = load_policy(Path(path), game, same_structure=True)
         except PolicyError as e:
@@ -378,13 +455,43 @@ def contenders_of(args, game: CompiledGame) -> list[Contender]:
                    "same_text": meta.get("source_hash") == game.source_hash}
         out.append(Contender(label, agent, channels, path, trained))
     if args.random:
-        out.append(Contender("random", None, args.channels or "joint"))
+        out.append(Contender("random", None, args.channels or "joint", tables={} if game.children else None))
+    if getattr(args, "baseline", None):
+        out.append(_baseline_contender(args.baseline, game, args, out))
     labels = [c.label for c in out]
     for c in out:
         if labels.count(c.label) > 1:
             raise EvaluationError(f"--policy: two policies are labelled {c.label!r}; label them: "
                                   f"--policy NAME={c.policy or 'P'}")
     return out
+
+
+def _hierarchy_contender(label: str, path: str, game: CompiledGame, args) -> Contender:
+    """A hierarchy's policy (version 2): every agent greedy with its values."""
+    from rdsl.runtime.train import PolicyError
+
+    try:
+        tables, meta = policy_tables(Path(path), game)
+    except PolicyError as e:
+        raise EvaluationError(str(e), EXIT_ERROR) from None
+    trained = {"seed": meta.get("seed"), "channels": meta.get("channels"),
+               "dialogues": (meta.get("settings") or {}).get("dialogues"), "same_text": True,
+               "mode": meta.get("mode")}
+    return Contender(label, None, args.channels or str(meta.get("channels", "joint")), path, trained, tables)
+
+
+def _baseline_contender(name: str, game: CompiledGame, args, others: list[Contender]) -> Contender:
+    """The root on its baseline NAME; a hierarchy's sub-games greedy with the first --policy's values, else
+    random."""
+    names = [b.name for b in game.program.baselines]
+    if name not in names:
+        have = f"its baselines are {', '.join(names)}" if names else "it declares none"
+        raise EvaluationError(f"--baseline {name}: {game.name} has no such baseline ({have})")
+    policy = next((c for c in others if c.tables), None)
+    tables = {k: v for k, v in (policy.tables or {}).items() if k != game.name} if policy is not None else {}
+    return Contender(f"baseline {name}", None, args.channels or "joint", None,
+                     {"baseline": name, "sub-games": policy.label if policy is not None and game.children else None},
+                     tables, name)
 
 
 def _label(path: Path) -> str:
@@ -395,8 +502,8 @@ def _label(path: Path) -> str:
 def _run(args) -> int:
     from rdsl.runtime.command import channels_ok, game_of, prepare_backend, progress
 
-    if not args.policy and not args.random:
-        raise EvaluationError("give one or more --policy P, or --random, or both")
+    if not args.policy and not args.random and not getattr(args, "baseline", None):
+        raise EvaluationError("give one or more --policy P, or --random, or --baseline NAME")
     sets = parse_sets(args.sets)
     game = game_of(args)
     if game is None:
@@ -439,7 +546,9 @@ def _run(args) -> int:
     else:
         print(table_text(doc))
         runs = total * args.dialogues
-        print(f"{runs:,} dialogues in {seconds:.1f} s, {args.backend} backend")
+        ran = "compiled" if args.backend == "compiled" and not game.children and _kernel_runs(game) else "interp"
+        print(f"{runs:,} {'sessions' if game.children else 'dialogues'} in {seconds:.1f} s, {ran} backend"
+              + (" (the baseline on the interpreter)" if ran == "compiled" and args.baseline else ""))
         if paths:
             print("wrote " + ", ".join(str(p) for p in paths))
     return EXIT_OK
