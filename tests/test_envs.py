@@ -309,3 +309,156 @@ def test_integer_actions_of_every_kind_are_accepted():
 def test_settings_that_cannot_work_are_refused(kwargs, message):
     with pytest.raises(ValueError, match=message):
         DialogueGymEnv(compile_file(ARM)[0], **kwargs)
+
+
+# ------------------------------------------------------------------ a game with sub-games (design section 4.5)
+F_ROOT = ROOT / "tests" / "fixtures" / "hierarchy_faces" / "f_root.rdl"
+
+
+def test_check_env_passes_for_a_hierarchys_root_mode():
+    env = DialogueGymEnv(F_ROOT, render_mode="ansi")
+    assert env.hierarchy == "root" and env.action_space.n == len(env.game.system_acts) == 4
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env)
+    assert [str(w.message) for w in caught if "not having a spec" not in str(w.message)] == []
+    check_env(gymnasium.make(ENV_ID, game=str(F_ROOT), hierarchy="root").unwrapped)
+
+
+def reference_sessions(seed: int, acts_seed: int, sessions: int = 3):
+    """The same sessions as the root mode's, driven here on HierarchyEnv: per root turn (act, r_root + the
+    sub-game's total, τ, R), the sub-games' agents learning from the gym's agent stream."""
+    from rdsl.envs import SubAgents
+    from rdsl.runtime.draws import Draws
+    from rdsl.runtime.hierarchy import Decision, HierarchyEnv, Start, Step
+
+    game = compile_file(F_ROOT)[0]
+    session = HierarchyEnv(game, trace=True)
+    agents = SubAgents(session)
+    env_draws = Draws(np.random.default_rng(seed))
+    agent_draws = Draws(np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0]))
+    rng, out = np.random.default_rng(acts_seed), []
+    session.reset(env_draws)
+    for _ in range(sessions):
+        events, turns = session.session(), []
+        event, total = next(events), None
+        while True:
+            answer = None
+            if isinstance(event, Decision):
+                answer = (int(rng.choice(np.flatnonzero(session.root.mask))) if event.node == 0
+                          else agents.choose(event, agent_draws))
+            elif isinstance(event, Start):
+                agents.start(event)
+            elif isinstance(event, Step):
+                if event.node:
+                    agents.observe(event)
+                else:
+                    inv = event.invocation
+                    turns.append((event.act, event.own + (inv.total if inv else 0.0), event.duration, event.reward))
+            try:
+                event = events.send(answer)
+            except StopIteration as stop:
+                total = stop.value.total
+                break
+        out.append((turns, total))
+    return out
+
+
+def test_root_mode_steps_are_the_hierarchys_turns():
+    """Each step of the root mode is one root turn of HierarchyEnv's session: an invoking act runs the sub-game's
+    whole dialogue, its reward is every primitive reward of the turn, `duration` τ and `discounted` R."""
+    env = DialogueGymEnv(F_ROOT)
+    rng = np.random.default_rng(4)
+    obs, info = env.reset(seed=9)
+    mine = []
+    for e in range(6):
+        if e:
+            obs, info = env.reset()
+        turns = []
+        while True:
+            act = int(rng.choice(np.flatnonzero(info["action_mask"])))
+            obs, reward, terminated, truncated, info = env.step(act)
+            turns.append((act, reward, info["duration"], info["discounted"]))
+            if terminated or truncated:
+                break
+        mine.append((turns, sum(t[1] for t in turns)))
+    reference = reference_sessions(9, 4, 6)
+    assert [t for t, _ in mine] == [t for t, _ in reference]
+    for (_, total), (_, expected) in zip(mine, reference):
+        assert total == pytest.approx(expected)  # the session's total, summed in another order
+    invoked = [t for turns, _ in mine for t in turns if t[2] > 1]
+    assert invoked and all(env.game.system_acts[a] == "Play()" for a, *_ in invoked)
+    assert env.sub_agents.episodes[1] == len(invoked) and env.sub_agents.agents[1].q  # the child learned
+
+
+def test_hierarchy_modes_that_do_not_apply_are_refused():
+    with pytest.raises(ValueError, match="for a game with sub-games; arm_imitation invokes none"):
+        DialogueGymEnv(ARM, hierarchy="root")
+    with pytest.raises(ValueError, match="hierarchy must be 'root' or 'flat'"):
+        DialogueGymEnv(F_ROOT, hierarchy="both")
+
+
+def test_check_env_passes_for_a_hierarchys_flat_mode():
+    from rdsl.envs import FlatSessionGymEnv
+
+    env = FlatSessionGymEnv(F_ROOT, render_mode="ansi")
+    assert env.offsets == [0, 4] and env.action_space.n == 4 + 3
+    # ids: the root's 7 states, then the child's 3 under each of (7 root states × 1 act invoking it)
+    assert (env.bases, env.blocks, env.observation_space["state"].n) == ([0, 7], [7, 21], 28)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env)
+    assert [str(w.message) for w in caught if "not having a spec" not in str(w.message)] == []
+    made = gymnasium.make(ENV_ID, game=str(F_ROOT), hierarchy="flat")
+    assert isinstance(made.unwrapped, FlatSessionGymEnv)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(made.unwrapped)
+    assert [str(w.message) for w in caught] == []
+
+
+def test_flat_mode_steps_are_every_games_turns():
+    """Each flat step is one primitive turn of whichever game is running; an episode's rewards add up to the
+    session's total; the state is the composite id of (the invoker's id, the invoking act, the child's state)."""
+    from rdsl.envs import FlatSessionGymEnv
+    from rdsl.runtime.draws import Draws
+    from rdsl.runtime.hierarchy import Decision, HierarchyEnv
+
+    env = FlatSessionGymEnv(F_ROOT, masked="raise")
+    game = env.game
+    session = HierarchyEnv(game, trace=True)
+    session.reset(Draws(np.random.default_rng(5)))
+    mine, theirs = np.random.default_rng(8), np.random.default_rng(8)
+    obs, info = env.reset(seed=5)
+    seen_child = False
+    for _ in range(6):
+        events = session.session()
+        event, root_state = next(events), None
+        rewards, turns = [], []
+        while True:
+            if isinstance(event, Decision):
+                live = session.envs[event.node]
+                act = int(theirs.choice(np.flatnonzero(live.mask)))
+                assert info["game"] == session.nodes[event.node].label and int(obs["game"]) == event.node
+                if event.node == 0:
+                    root_state = event.state
+                    assert int(obs["state"]) == event.state
+                else:  # the child's 3 states under the root's state at its invoking act (the one act j = 0)
+                    seen_child = True
+                    assert int(obs["state"]) == 7 + root_state * 3 + event.state
+                flat = int(mine.choice(np.flatnonzero(info["action_mask"])))
+                assert flat == env.offsets[event.node] + act  # the same draw over the same allowed acts
+                obs, reward, terminated, truncated, info = env.step(flat)
+                rewards.append(reward)
+                turns.append((terminated, truncated))
+            try:
+                event = events.send(act if isinstance(event, Decision) else None)
+            except StopIteration as stop:
+                total = stop.value
+                break
+        assert sum(rewards) == pytest.approx(total.total)
+        assert turns[-1] == (session.root.done and not session.root.truncated, session.root.truncated)
+        obs, info = env.reset()
+    assert seen_child
+    with pytest.raises(ValueError, match=r"act 4 is masked: the active game is f_root"):
+        env.step(4)  # the child's first act, while the root decides

@@ -168,3 +168,35 @@ def test_the_refusal_is_for_hierarchies_only(single):
 
     assert hierarchy_refusal(single, "rdsl sweep") is None
 
+
+
+# ------------------------------------------------------------------ a whole experiment of a hierarchy
+@pytest.fixture(scope="module")
+def experiment(tmp_path_factory):
+    out = tmp_path_factory.mktemp("h_experiment")
+    assert main(["experiment", str(F_ROOT), "--dialogues", "200", "--seeds", "2", "--window", "50", "--jobs", "1",
+                 "--backend", "interp", "--out", str(out)]) == 0
+    return out, json.loads((out / "results.json").read_text())
+
+
+def test_a_hierarchys_experiment(experiment):
+    """Every condition of a hierarchy runs from one command: the agents' states and facts, the learning speed,
+    the differences to joint, and the report's tables."""
+    out, doc = experiment
+    assert doc["condition_list"] == ["joint", "gaze", "flat", "fixed"] and doc["hierarchy"] is True
+    c = doc["conditions"]
+    assert {k: c[k]["states"] for k in c} == {"joint": 10, "gaze": 10, "flat": 25, "fixed": 3}
+    assert set(c["joint"]["agents"]) == {"f_root", "quick"} and set(c["flat"]["agents"]) == {"flat"}
+    assert c["fixed"]["agents"]["f_root"]["learned_states"] == 0  # the baseline learns nothing
+    # under the baseline the root plays once and closes: its two turns, and one invocation of the child
+    fixed = c["fixed"]["agents"]
+    assert (fixed["f_root"]["turns_per_session"], fixed["quick"]["dialogues_per_session"]) == (2.0, 1.0)
+    for info in c.values():  # each session's turns are its agents' turns
+        assert info["mean_turns"] == pytest.approx(sum(a["turns_per_session"] for a in info["agents"].values()))
+        assert all(1 <= s["learning_speed"] <= 200 for s in info["seeds"])
+    # joint and gaze differ only in the root's beliefs: the same agents and the same space, not the same runs
+    assert c["joint"]["seeds"] != c["gaze"]["seeds"]
+    assert set(doc["differences"]) >= {"joint_minus_gaze", "joint_minus_flat", "joint_minus_fixed"}
+    assert main(["report", str(out)]) == 0
+    page = (out / "report.html").read_text()
+    assert "The agents (means over seeds)" in page and "sessions to 90%" in page

@@ -368,6 +368,149 @@ class Player:
             self.show_trace()
 
 
+class SessionPlayer(Player):
+    """`rdsl play` on a game with sub-games (docs/design/hierarchy.md, section 4.5): the person is the session's
+    user in every game. The session runs on `HierarchyEnv`; each game's robot turns follow its agent (greedy from
+    the hierarchy's policy, else at random), and each user turn asks the person, with that game's acts. A
+    sub-game's start and end are announced, and its turns indented four spaces a level, as in simulate."""
+
+    def __init__(self, game, agents: dict[int, object], args, out: TextIO = sys.stdout,
+                 read: Callable[[str], str] = input):
+        from rdsl.runtime.hierarchy import HierarchyEnv
+        from rdsl.runtime.train import streams
+
+        self.root_game, self.agents, self.args = game, agents, args
+        self.session = HierarchyEnv(game, args.channels, trace=True, noise=args.noise)
+        self.env_rng, self.agent_rng = streams(args.seed)
+        self.out, self.json, self.total = out, args.json, 0.0
+        self.read = lambda prompt: read(self.indent + prompt)  # the prompt at the game's depth
+        self.ui = sys.stderr if self.json else out
+        for i, env in enumerate(self.session.envs):  # each game's user turn is the person's
+            setattr(env, "_respond", self._person(i))  # noqa: B010 (an instance's simulated user replaced)
+        self.indent = ""
+        self.focus(0)
+
+    def focus(self, node: int) -> None:
+        """Make `node`'s game the one the menus, the matcher and the trace are of."""
+        self.node = node
+        self.env = self.session.envs[node]
+        self.game = self.env.game
+        self.m = self.game.model
+        self.agent = self.agents.get(node)
+        self.indent = "    " * self.session.nodes[node].depth
+
+    def say(self, text: str = "") -> None:
+        super().say(self.indent + text if text else text)
+
+    def _person(self, node: int) -> Callable[[int], list[int]]:
+        def answer(act: int) -> list[int]:
+            self.focus(node)
+            return self.ask()
+        return answer
+
+    def play(self) -> int:
+        self.session.reset(self.env_rng)
+        policy = (f"the policy {self.args.policy}" if self.agents else f"random robots (seed {self.args.seed})")
+        names = ", ".join(n.label for n in self.session.nodes[1:])
+        self.say(f"{self.root_game.model.title}: a session with sub-games ({names}); you are the user in each, "
+                 f"against {policy}; {'noisy channels' if self.args.noise else 'exact perception'}.")
+        events = self.session.session()
+        try:
+            event, answer = next(events), None
+            while True:
+                answer = self.event(event)
+                event = events.send(answer)
+        except StopIteration:
+            pass
+        except Quit:
+            self.focus(0)
+            self.say()
+            self.say(f"goodbye: ended after {self.env.turns} turns of {self.m.name}, reward so far {self.total:.1f}")
+            if self.json:
+                self.emit(self.end("eof"))
+            return EXIT_OK
+        except KeyboardInterrupt:
+            self.focus(0)
+            self.say()
+            self.say(f"interrupted: goodbye, reward so far {self.total:.1f}")
+            if self.json:
+                self.emit(self.end("interrupted"))
+            return EXIT_INTERRUPTED
+        self.focus(0)
+        how = "truncated" if self.env.truncated else "goal"
+        self.say(("cut at the turn limit" if self.env.truncated else "goal reached") +
+                 f": {self.env.turns} turns of the session, reward {self.total:.1f}")
+        if self.json:
+            self.emit(self.end(how))
+        return EXIT_OK
+
+    def event(self, event) -> int | None:
+        from rdsl.runtime.hierarchy import Decision, End, Start, Step
+
+        if isinstance(event, Decision):
+            self.focus(event.node)
+            return self.robot(event.node)
+        if isinstance(event, Start):
+            self.focus(event.node)
+            if event.node:
+                shown = {k: v for k, v in (event.params or {}).items() if self._robot_side(k)}
+                args = ", ".join(f"{k} = {v}" for k, v in shown.items())
+                self.say(f"── {self.session.nodes[event.node].label}{f' ({args})' if args else ''} ──")
+            self.menu()
+        elif isinstance(event, Step):
+            self.focus(event.node)
+            self.total += event.own
+            self.after_turn(event)
+        elif isinstance(event, End) and event.node:
+            self.focus(event.node)
+            inv = event.invocation
+            self.say(f"-- {inv.turns} turn{'s' if inv.turns != 1 else ''}, reward {inv.total:.1f} ({inv.ended})")
+            node = self.session.nodes[event.node]
+            self.focus(node.parent)
+            told = ", ".join(f"{node.name}.{k} = {v}" for k, v in inv.outcomes.items())
+            self.say(f"── back in {self.session.nodes[node.parent].label}" + (f": {told}" if told else "") + " ──")
+            if self.json:
+                self.emit({"game": node.label, "end": inv.ended, "turns": inv.turns, "reward": inv.total,
+                           "outcomes": {k: v if isinstance(v, (int, float, str)) else str(v)
+                                        for k, v in inv.outcomes.items()}})
+        return None
+
+    def _robot_side(self, name: str) -> bool:
+        """Whether a sub-game's parameter is the robot's (a simulator-side one is what the robot cannot know)."""
+        return any(v.name == name and v.role == "param" and v.owner == "game" for v in self.m.variables)
+
+    def robot(self, node: int) -> int:
+        env, m = self.env, self.m
+        act = self.choose()
+        text = self.utterance("system", act)
+        label = m.system_acts[act].label
+        self.say(f"robot: {text}  [{label}]" if text else f"robot: [{label}]")
+        if self.json:
+            self.emit({"game": self.session.nodes[node].label, "turn": env.turns + 1, "robot": label,
+                       "utterance": text, "form": m.forms[env.form].name, "state": int(env.state)})
+        return act
+
+    def after_turn(self, event) -> None:
+        env, m, rec = self.env, self.m, event.record
+        if rec is None:
+            return
+        if self.args.noise or self.args.trace:
+            heard = [[f"{m.channels[r.channel].name}{f' {m.user_acts[r.heard].label}' if r.heard != r.said else ''}"
+                      f" {r.confidence:.2f}" for r in group] for group in _by_perceived(env, rec)]
+            parts = [m.user_acts[u].label + (f" ({', '.join(h)})" if h else "") for u, h in zip(rec.perceived, heard)]
+            self.say(f"  robot perceived: {', '.join(parts) if parts else 'nothing'}")
+        if self.json:
+            self.emit({"game": self.session.nodes[event.node].label, "turn": env.turns,
+                       "said": [m.user_acts[u].label for u in rec.said],
+                       "perceived": [m.user_acts[u].label for u in rec.perceived], "reward": event.own,
+                       "done": event.done})
+        if self.args.trace and not event.done:
+            self.show_trace()
+
+    def end(self, how: str) -> dict:
+        return {"end": how, "turns": self.session.root.turns, "reward": self.total}
+
+
 def _by_perceived(env, rec) -> list[list]:
     """The recognitions behind each perceived act: a said act's (none for one no channel carries; a said act
     every channel missed is not perceived), then each false alarm's; none for the silence act."""
@@ -417,6 +560,30 @@ def load_policy_or_say(path: str | None, game):
         raise _NoPolicy from None
 
 
+def _agents_of(game, path: str | None) -> dict[int, object]:
+    """A hierarchy's agents by node index, greedy with the values of its policy (version 2); none without one.
+    A policy that cannot be loaded is said on stderr and raises _NoPolicy."""
+    if not path:
+        return {}
+    from rdsl.runtime.agent import QAgent, Settings
+    from rdsl.runtime.evaluation import policy_tables
+    from rdsl.runtime.hierarchy import tree
+    from rdsl.runtime.train import PolicyError
+
+    try:
+        tables, _ = policy_tables(Path(path), game)
+    except PolicyError as e:
+        print(f"rdsl: {e}", file=sys.stderr)
+        raise _NoPolicy from None
+    agents: dict[int, object] = {}
+    for i, node in enumerate(tree(game)):
+        if node.label in tables:
+            agent = QAgent(node.game, Settings.from_game(node.game))
+            agent.load_table(node.game, *tables[node.label])
+            agents[i] = agent
+    return agents
+
+
 def _read_to_stderr(prompt: str) -> str:
     """input() for --json: the prompt goes with the menus, to stderr."""
     sys.stderr.write(prompt)
@@ -440,7 +607,8 @@ def run(args) -> int:
         print(f"rdsl: --channels: {e}", file=sys.stderr)
         return EXIT_USAGE
     try:
-        agent = load_policy_or_say(args.policy, game)
+        agent = load_policy_or_say(args.policy, game) if not game.children else None
+        agents = _agents_of(game, args.policy) if game.children else {}
     except _NoPolicy:
         return EXIT_ERROR
     if args.seed is None:
@@ -451,6 +619,8 @@ def run(args) -> int:
             import readline  # noqa: F401  (line editing and history for input())
     read: Callable[[str], str] = _read_to_stderr if args.json else input
     try:
+        if game.children:
+            return SessionPlayer(game, agents, args, read=read).play()
         return Player(game, agent, args, read=read).play()
     except KeyboardInterrupt:  # before the game started
         print("\ninterrupted: goodbye", file=sys.stderr)
