@@ -29,6 +29,8 @@ def _load(game):
     from rdsl.runtime.native.codegen import Unsupported
     from rdsl.runtime.native.kernel import CacheError, load
 
+    if game.children:  # HierarchyKernel.sessions runs them; train() reaches it once it returns their TrainResult
+        return None, "the compiled backend does not run hierarchies of games yet (the interpreter runs them)"
     try:
         return load(game), None
     except Unsupported as e:

@@ -22,6 +22,7 @@ and the interpreter runs that game instead.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -70,6 +71,18 @@ def pair_ids(program) -> tuple[list[int], list[list[int]]]:
         conditional.append(list(range(n + 1, n + 1 + len(ch.confidences))))
         n += 1 + len(ch.confidences)
     return plain, conditional
+
+def param_values(game: CompiledGame, values: Mapping[str, Any]) -> np.ndarray:
+    """A game's parameters as its kernel takes them (P), in Program.params order: `values` by name (an
+    enumeration's value by its name), the others at their defaults; an enumeration's as its index."""
+    out = np.zeros(max(len(game.program.params), 1))
+    variables = {v.name: v for v in game.model.variables}
+    for i, name in enumerate(game.program.params):
+        v = variables[name]
+        value = values.get(name, v.init)
+        out[i] = v.domain.values.index(value) if isinstance(v.domain, D.EnumDomain) else float(value)
+    return out
+
 
 class Unsupported(Exception):
     """A construct the compiled backend does not run (the interpreter does)."""
@@ -205,7 +218,9 @@ class Generator:
         out: list = [h.when for h in self._handlers()] + [h.body for h in self._handlers()]
         out += [p.user.otherwise, p.user.on_start, p.reward.turn, p.reward.goal,
                 [(b.condition, b.value) for b in p.reward.becomes], [item.value for item in p.reward.acts],
-                [b.start for b in p.beliefs], [value for _, value in p.outcomes]]
+                [b.start for b in p.beliefs], [value for _, value in p.outcomes],
+                [(inv.args, inv.binds) for inv in p.invocations if inv is not None],
+                [(a.value, a.values) for b in p.beliefs for a in b.afters]]
         return out
 
     # ------------------------------------------------------------ helpers
@@ -1015,6 +1030,7 @@ class Generator:
             if p.reward.turn is not None:
                 self.add_reward(p.reward.turn, 0)
             self.reward_items("system", "act", 0)
+            self.invocations(0)
             self.rule_dispatch(p.rules.on_system, n_sys, "act", 0)
 
         def respond():
@@ -1094,6 +1110,7 @@ class Generator:
         out.update(self.channel_parts())
         # last, so that a game's other parts (their names and places) are those of its twin without parameters
         out["PARAMS"], out["OUTCOMES"] = self.part(self.params), self.part(self.outcomes)
+        out.update(self.hierarchy_parts(out["STARTS"]))
         return out
 
     # ------------------------------------------------------------ a game another invokes (docs/design/hierarchy.md)
@@ -1125,6 +1142,124 @@ class Generator:
                 self.emit(0, f"outc[{i}] = {code}")
             else:
                 raise Unsupported(f"the outcome {spec.name}: a {t}")
+
+    # ------------------------------------------------------------ a game that invokes others (§2.6, §5.1 K3)
+    def hierarchy_parts(self, starts: list[str]) -> dict[str, list[str]]:
+        """The markers of a game with sub-games: its children's contexts from CH, their traces' room, the
+        invoking acts (arguments, the child's dialogue, its outcomes into the invoker's variables), the
+        `observe … after` evidence, and the invocation's share of the agent's reward and of the total.
+        A game without sub-games gets the plain lines (nothing changes for it)."""
+        n = len(self.game.children)
+        unpack = [f"E_{i}, W_{i}, C_{i}, A_{i}, S_{i}, O_{i}, P_{i}, outc_{i}, epc_{i}, se_{i} = CH[{i}]"
+                  for i in range(n)]
+        ends = [f"se_{i}[ep - o0] = S_{i}[10][0]" for i in range(n)]  # each child's trace at each session's end
+        room = [f"room = room and S_{i}[10][0] + max_turns * {self._worst(i)} <= len(S_{i}[8])" for i in range(n)]
+        pack = "cha = (" + "".join(f"A_{i}, " for i in range(n)) + ")"
+        if not n:
+            return {"CH_UNPACK": ["pass"], "CH_ROOM": ["pass"], "CH_PACK": ["cha = ()"], "CH_ENDS": ["pass"],
+                    "INVOKE_INIT": ["pass"],
+                    "AFTER": ["pass"], "AGENT_REWARD": ["agent_r = reward"], "TOTAL": ["pass"]}
+        return {"CH_UNPACK": unpack, "CH_ROOM": room, "CH_PACK": [pack], "CH_ENDS": ends,
+                "INVOKE_INIT": ["inv_disc = 0.0", "inv_total = 0.0"], "AFTER": self.part(lambda: self._afters(starts)),
+                "AGENT_REWARD": ["agent_r = reward + inv_disc"], "TOTAL": ["total += inv_total"]}
+
+    def _worst(self, child: int) -> int:
+        """The most turns one invocation of this child may take (its largest `within`)."""
+        return max([inv.limit for inv in self.p.invocations if inv is not None and inv.subgame == child] + [1])
+
+    def invocations(self, depth: int) -> None:
+        """§2.6 steps 2-4 for each invoking act, after its rewards and before its rules."""
+        for act, inv in enumerate(self.p.invocations):
+            if inv is None:
+                continue
+            i, child = inv.subgame, self.game.children[inv.subgame]
+            self.emit(depth, f"if act == {act}:")
+            d = depth + 1
+            self.emit(d, f"P_{i}[:] = {self.table(param_values(child, {}))}")  # those not given: their defaults
+            env = {name: (self.scalar(v), value_type(v)) for name, v in inv.binds}
+            variables = {v.name: v for v in child.model.variables}
+            for name, node in inv.args:  # in written order, in this game's context
+                k = child.program.params.index(name)
+                self.place(d, node.span)
+                self.reads_belief = False
+                code, t = self.expr(node, env, d)
+                self.check_beliefs(d)
+                dom = variables[name].domain
+                if (t == "sym") != isinstance(dom, D.EnumDomain) or isinstance(t, Seq):
+                    raise Unsupported(f"the argument {name} = a {t} for {dom.name}")
+                if isinstance(dom, D.EnumDomain):
+                    table = np.array([dom.values.index(s) if s in dom.values else -1 for s in self.symbols])
+                    self.emit(d, f"P_{i}[{k}] = float({self.table(table, np.int64, 'X')}[int({code})])")
+                else:
+                    self.emit(d, f"P_{i}[{k}] = {code}")
+            self.emit(d, "where[2] = -1")
+            limited = ", ".join([str(inv.limit)] + [f"S_{i}[{j}]" for j in range(1, 11)])
+            r = self.fresh("inv")
+            self.emit(d, f"{r} = dialogues_{i}(epc_{i}[0], epc_{i}[0] + 1, E_{i}, W_{i}, C_{i}, A_{i}, ({limited}), "
+                         f"arng, aub, aus, O_{i}, False, P_{i}, outc_{i}, True, gamma, ())")
+            self.emit(d, f"epc_{i}[0] += 1")
+            self.emit(d, f"A_{i} = {r}[1]")
+            self.emit(d, f"inv_total = {r}[2]")
+            self.emit(d, f"inv_disc = {r}[3]")
+            self.emit(d, f"dur = 1 + {r}[5]")
+            self._write_outcomes(d, i, child, r)
+            self.emit(d, f"after_g = {i}")
+
+    def _write_outcomes(self, d: int, i: int, child: CompiledGame, r: str) -> None:
+        """G.turns, G.ended, then G's outcomes into this game's variables, as DialogueEnv.finish writes them."""
+        name = self.m.subgames[i].name
+        self._store(d, f"{name}.turns", f"float({r}[4])")
+        ended = self.var_domain[f"{name}.ended"]
+        assert isinstance(ended, D.EnumDomain)
+        self.emit(d, f"xv[{self.scalar_vars[f'{name}.ended']}] = {self.sym_id('goal')!r} if {r}[6] else "
+                     f"{self.sym_id('limit')!r}")
+        for j, spec in enumerate(child.model.outcomes):
+            self._store(d, f"{name}.{spec.name}", f"outc_{i}[{j}]")
+
+    def _store(self, d: int, var: str, code: str) -> None:
+        """A sub-game's result into variable `var`: an enumeration's from its index, a number snapped."""
+        dom, j = self.var_domain[var], self.scalar_vars[var]
+        if isinstance(dom, D.EnumDomain):
+            self.emit(d, f"if {code} < 0:")
+            self.fail(d + 1, f"{var}: the sub-game's value is not a value of {dom.name}")
+            self.emit(d, f"xv[{j}] = {self.sym_table(dom)}[int({code})]")
+        elif isinstance(dom, D.RangeDomain):
+            self.emit(d, f"xv[{j}] = {self.range_values(dom)}[{self.snap(code, dom)}]")
+        else:
+            raise Unsupported(f"the sub-game's result {var} over {dom.name}")
+
+    def _afters(self, starts: list[str]) -> None:
+        """`observe … after G`, after the false alarms: per belief, then per line, EXPR's state on NODE with
+        confidence 1, a recognition of the source G (its slot counter after the channels')."""
+        n_ch = len(self.p.channels)
+        for g in range(len(self.game.children)):
+            lines = [(b, spec, a) for b, spec in enumerate(self.p.beliefs) for a in spec.afters if a.subgame == g]
+            if not lines:
+                continue
+            self.emit(0, f"if after_g == {g} and after_on[{g}]:")
+            for b, spec, a in lines:
+                node = [x.name for x in spec.nodes].index(a.node)
+                self.place(1, a.value.span)
+                self.reads_belief = False
+                code, _ = self.expr(a.value, {}, 1)
+                self.check_beliefs(1)
+                table = np.array([a.states[a.values.index(s)] if s in a.values else -1 for s in self.symbols])
+                st = self.fresh("st")
+                self.emit(1, f"{st} = {self.table(table, np.int64, 'X')}[int({code})]")
+                self.emit(1, "if not started:")
+                self.emit(2, "conf = 1.0")
+                self.lines.extend("        " + x if x else x for x in starts)
+                self.emit(2, "counters[:, :] = 0")
+                self.emit(2, "started = True")
+                self.emit(1, f"slot = starts[{b}] + counters[{b}, {n_ch + g}]")
+                self.emit(1, f"counters[{b}, {n_ch + g}] += 1")
+                self.emit(1, f"if 0 <= slot < SLOTS[{b}]:")
+                self.emit(2, "if n_pend >= pend.shape[0]:")
+                self.emit(3, 'raise GameRuntimeError("more than 65,536 recognitions for beliefs in one turn")')
+                for k, v in enumerate((str(b), str(node), "slot", st, "0")):
+                    self.emit(2, f"pend[n_pend, {k}] = {v}")
+                self.emit(2, "pconf[n_pend] = 1.0")
+                self.emit(2, "n_pend += 1")
 
     # ------------------------------------------------------------ channels closer to real recognisers
     def channel_parts(self) -> dict[str, list[str]]:

@@ -66,8 +66,8 @@ class Layout:
 
     def __init__(self, game: CompiledGame):
         self.game = game
-        if game.children or any(v is not None for v in game.program.invocations):
-            raise Unsupported("hierarchies of games yet (a game with sub-games runs on the interpreter)")
+        if any(child.children for child in game.children):
+            raise Unsupported("sub-games that invoke sub-games yet (the hierarchy runs on the interpreter)")
         env = DialogueEnv(game, None, trace=False)
         m = game.model
         self.gen = codegen.Generator(game)
@@ -297,17 +297,16 @@ class Layout:
                            AL_ACTS=np.array(acts or [0], dtype=np.int64), POS=pos,
                            DECIDES=np.array([len(a) > 1 for a in allowed], dtype=np.bool_))
 
+    def after_on(self, channels: str) -> np.ndarray:
+        """Per sub-game, whether its `observe … after` evidence counts under this channel condition (each
+        sub-game is a source, numbered after the channels: env.parse_channels)."""
+        chosen, n_ch = parse_channels(self.game, channels), len(self.game.model.channels)
+        return np.array([n_ch + g in chosen for g in range(len(self.game.children))] or [False], dtype=np.bool_)
+
     def params(self, values: Mapping[str, Any] | None = None) -> np.ndarray:
         """The parameters as the kernel takes them (P of `template.RUN`), in Program.params order: `values` by
         name (an enumeration's value by its name), the others at their defaults."""
-        values = values or {}
-        out = np.zeros(max(len(self.game.program.params), 1))
-        variables = {v.name: v for v in self.game.model.variables}
-        for i, name in enumerate(self.game.program.params):
-            v = variables[name]
-            value = values.get(name, v.init)
-            out[i] = v.domain.values.index(value) if isinstance(v.domain, D.EnumDomain) else float(value)
-        return out
+        return codegen.param_values(self.game, values or {})
 
     def outcomes(self, outc: np.ndarray) -> dict[str, Any]:
         """The kernel's outcomes (outc) as the interpreter's DialogueEnv.outcomes gives them: by name, an
@@ -346,8 +345,9 @@ def _package_hash() -> str:
     return h.hexdigest()
 
 
-def source(layout: Layout) -> tuple[str, dict[str, np.ndarray]]:
-    """The module's text and its tables."""
+def source(layout: Layout, children: tuple[str, ...] = ()) -> tuple[str, dict[str, np.ndarray]]:
+    """The module's text and its tables; `children` are the modules of the sub-games it invokes (their names
+    hold their keys, so this module's key changes whenever a child's does)."""
     parts = layout.gen.parts()
     layout.sim_p = np.array(layout.gen.sim_values or [0.0], dtype=np.float64)  # filled as the parts were made
     parts["UNPACK"] = [f"{E_FIELDS} = E"]
@@ -359,7 +359,8 @@ def source(layout: Layout) -> tuple[str, dict[str, np.ndarray]]:
              "import math", "import os", "", "import numpy as np", "from numba import njit", "",
              "from rdsl.runtime.draws import BLOCK",
              "from rdsl.runtime.evaluate import GameRuntimeError",
-             "from rdsl.runtime.native.support import *  # noqa: F403", "",
+             "from rdsl.runtime.native.support import *  # noqa: F403",
+             *(f"from {name} import dialogues as dialogues_{i}" for i, name in enumerate(children)), "",
              "_T = np.load(os.path.join(os.path.dirname(__file__), 'tables.npz'), allow_pickle=False)"]
     lines += [f"{name} = _T[{name!r}]" for name in sorted(tables)]
     lines += [f"{name} = {value}" for name, value in sorted(layout.scalars.items())]
@@ -377,8 +378,9 @@ class CacheError(RdslUserError):
 def load(game: CompiledGame) -> Kernel:
     """The game's kernel (built, or found in the cache); `Unsupported` when the game needs the interpreter,
     `CacheError` when the cache folder cannot be used."""
+    children = tuple(load(child) for child in game.children)  # each its own kernel, as alone: loaded first
     layout = Layout(game)
-    text, tables = source(layout)
+    text, tables = source(layout, tuple(c.module.__name__ for c in children))
     buf = io.BytesIO()
     # numbers only (the module loads them with allow_pickle=False). The keyword is not passed here: numpy
     # before 2.1 would store it as one more array, and numpy's stubs let **tables reach that bool parameter.
@@ -396,6 +398,10 @@ def load(game: CompiledGame) -> Kernel:
             except OSError as e:
                 raise CacheError(f"the kernel cache {cache_root()} cannot be used ({e.strerror or e})") from None
         _LOADED[key] = module
+    if children:
+        from rdsl.runtime.native.hierarchy import HierarchyKernel
+
+        return HierarchyKernel(game, layout, module, children)
     return Kernel(game, layout, module)
 
 
@@ -459,17 +465,23 @@ class Kernel:
         return bool(self.module.dialogues.overloads) or \
             any((self.folder / "__pycache__").glob("kernel.dialogues-*.nbi"))
 
-    def frame(self, env_draws: Draws) -> tuple:
-        """The arrays of one dialogue's state (E), and the simulation's streams exported into them."""
+    def frame(self, env_draws: Draws, shared: tuple | None = None, union: list | None = None) -> tuple:
+        """The arrays of one dialogue's state (E), and the simulation's streams exported into them. In a
+        hierarchy every game's frame holds the same stream arrays (`shared`: ub, us, bb, bs, bp over the
+        `union` of the Beta streams), and its confidences' stream indices are remapped to that union."""
         lay, m = self.layout, self.game.model
         nb, smax, kmax = lay.shape
         qinit = lay.tables["QV_INIT"]
-        betas = _export(env_draws, lay.betas)
+        betas = _export(env_draws, lay.betas) if shared is None else shared
+        sim = [lay.sim[k] for k in SIM_FIELDS[:-1]]
+        if union is not None:
+            remap = np.array([union.index(b) for b in lay.betas] or [0], dtype=np.int64)
+            sim = [remap[v] if k in ("plr_j", "plw_j", "cp_j") else v for k, v in zip(SIM_FIELDS, sim)]
         return (np.zeros(len(m.fields), dtype=np.int64), lay.tables["XV_INIT"].copy(), qinit.copy(),
                 lay.tables["QL_INIT"].copy(), np.ones((nb, smax, kmax)), np.zeros((nb, smax), dtype=np.bool_),
                 np.zeros((nb, smax), dtype=np.bool_), np.zeros((nb, smax), dtype=np.int64), np.zeros((nb, smax)),
                 np.zeros((nb, smax)), np.zeros(nb, dtype=np.int64), np.zeros(nb), np.zeros(nb, dtype=np.bool_),
-                env_draws.rng, *betas, *(lay.sim[k] for k in SIM_FIELDS[:-1]), lay.sim_p,
+                env_draws.rng, *betas, *sim, lay.sim_p,
                 np.zeros(SAID_CAPACITY, dtype=np.int64), np.zeros(1, dtype=np.int64),
                 np.zeros(kmax + 1), np.zeros(1, dtype=np.int64), np.zeros(4), np.full(4, -1, dtype=np.int64))
 
@@ -479,8 +491,9 @@ class Kernel:
         sc = self.layout.scalars
         n_said, n_ch, nb = SAID_CAPACITY, sc["N_CHANNELS"], max(sc["N_BELIEFS"], 1)
         max_obs, i64 = sc["MAX_OBS"], np.int64
+        sources = max(n_ch + len(self.game.children), 1)  # a slot counter per channel, then per sub-game
         return (np.zeros(3, dtype=i64), np.empty(n_said + n_ch, dtype=i64), np.empty(n_said + n_ch),
-                np.zeros(nb, dtype=i64), np.zeros((nb, max(n_ch, 1)), dtype=i64), np.empty((n_said, 5), dtype=i64),
+                np.zeros(nb, dtype=i64), np.zeros((nb, sources), dtype=i64), np.empty((n_said, 5), dtype=i64),
                 np.ones((nb, max_obs), dtype=np.bool_),  # per belief and observe: its `when` holds
                 np.full((nb, max_obs), -1, dtype=i64),  # the state its `against` names
                 np.empty(n_said), np.empty(n_said, dtype=np.bool_), np.zeros(max(sc["N_BECOMES"], 1), dtype=np.bool_))
@@ -529,7 +542,7 @@ class Kernel:
         fcache = np.full(lay.form_cache_size, -1, dtype=np.int64)
         trace = _TraceBlocks(start, settings)
         s, n, first = settings, settings.dialogues, start.first
-        scratch, routes = self.scratch(), (route_node, route_value, fcache)
+        scratch, routes = self.scratch(), (route_node, route_value, fcache, lay.after_on(channels))
         params, outc = lay.params(), np.zeros(max(len(self.game.program.outcomes), 1))
         results = (start.rewards[first:], start.turns[first:], start.goals[first:], trace.ends, first)
         plan = (int(s.max_turns), float(s.alpha), float(s.alpha_decay), float(s.alpha_min), float(s.gamma),
@@ -542,9 +555,9 @@ class Kernel:
                 t0 = time.perf_counter()
                 stop = min(n, ep + chunk)
                 try:
-                    reached, table, _, _, _, _ = self.module.dialogues(
+                    reached, table, *_ = self.module.dialogues(
                         ep, stop, frame, scratch, routes, table, plan, start.agent_rng.rng, aub, aus, results,
-                        should_stop is not None, params, outc, False, 0.0)
+                        should_stop is not None, params, outc, False, 0.0, ())
                 except GameRuntimeError as e:
                     raise self.error(str(e), frame) from None
                 if reached < 0:  # asked to stop before dialogue -reached - 1
@@ -578,7 +591,8 @@ class Kernel:
         for a, b in lay.betas:
             start.env_rng.beta_sampler(a, b)
         frame = self.frame(start.env_rng)
-        routes = (*lay.routes(parse_channels(self.game, channels)), np.full(lay.form_cache_size, -1, dtype=np.int64))
+        routes = (*lay.routes(parse_channels(self.game, channels)), np.full(lay.form_cache_size, -1, dtype=np.int64),
+                  lay.after_on(channels))
         aub, aus = _export_uniform(start.agent_rng)
         trace = _TraceBlocks(start, settings)
         plan = (int(s.max_turns), float(s.alpha), float(s.alpha_decay), float(s.alpha_min), float(s.gamma),
@@ -591,9 +605,9 @@ class Kernel:
             results = (np.zeros(1), np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.bool_),
                        np.zeros(1, dtype=np.int64), ep)
             try:
-                _, table, total, disc, n, goal = self.module.dialogues(
+                _, table, total, disc, n, _, goal, _ = self.module.dialogues(
                     ep, ep + 1, frame, scratch, routes, table, plan, start.agent_rng.rng, aub, aus, results, False,
-                    lay.params(values), outc, True, float(gamma_parent))
+                    lay.params(values), outc, True, float(gamma_parent), ())
             except GameRuntimeError as e:
                 raise self.error(str(e), frame) from None
             out.append(Invoked(lay.outcomes(outc), float(total), float(disc), int(n), "goal" if goal else "limit"))

@@ -22,46 +22,59 @@ of floating-point operations.
 
 RUN = '''
 @njit(cache=True, nogil=True)
-def dialogues(ep0, ep1, E, W, C, A, S, arng, aub, aus, O, ask, P, outc, invoked, pgamma):
+def dialogues(ep0, ep1, E, W, C, A, S, arng, aub, aus, O, ask, P, outc, invoked, pgamma, CH):
     """Dialogues ep0 .. ep1-1, learning: a chunk of a training run (`rdsl.runtime.train.train`), or one
     dialogue of a sub-game its parent invokes (ep1 = ep0 + 1, `invoked`). E is the dialogue's state, W the
-    scratch arrays, C the routes and the form cache, A the agent's tables (hkeys, hrows, qval, qn), S the
-    settings and the trace, O where each dialogue's reward, turns, goal and trace end go (at ep - O[4]).
+    scratch arrays, C the routes, the form cache and which sub-games' `after` evidence counts, A the agent's
+    tables (hkeys, hrows, qval, qn), S the settings and the trace, O where each dialogue's reward, primitive
+    steps, goal and trace end go (at ep - O[4]).
     P holds the parameters' values (Program.params: an enumeration's as its index in the domain, a number
     as itself), set after the variables' initial values and before `on start`. When invoked, the declared
     outcomes (Program.outcomes, in the same form) go into outc at the end, and the turns' rewards are also
     summed discounted under the parent's gamma: disc = sum_j pgamma ** (j + 1) * r_j.
-    Returns the next dialogue, the tables A (new arrays when they grew) and the last dialogue's (total
-    reward, disc, turns, whether it reached the goal); it stops early when the trace may not hold another
-    dialogue, and returns -(next dialogue) - 1 when asked to stop."""
+    CH holds the contexts of the sub-games this game invokes, one (E, W, C, A, S, O, P, outc, episode, its
+    trace's end at each of this game's dialogues) each (empty for a game without sub-games): its invoking
+    acts call their `dialogues` for one dialogue.
+    Returns the next dialogue, the tables A (new arrays when they grew), the last dialogue's (total reward,
+    disc, turns, primitive steps (its sub-games' included), whether it reached the goal), and the
+    sub-games' tables; it stops early when a trace may not hold another dialogue, and returns
+    -(next dialogue) - 1 when asked to stop."""
     #@UNPACK
     loc, perceived, confs, starts, counters, pend, gate, against_v, pconf, pdone, held = W
-    route_node, route_value, fcache = C
+    route_node, route_value, fcache, after_on = C
     hkeys, hrows, qval, qn = A
     max_turns, alpha0, alpha_decay, alpha_min, gamma, eps0, eps_decay, eps_min, ts, tc, tn = S
     rewards, turns, goals, te, o0 = O
+    #@CH_UNPACK
     where[3] = 1  # this game's dialogue runs (the driver names the deepest game still marked on an error)
     total = 0.0
     disc = 0.0
     n_turns = 0
+    k_steps = 0
     reached_goal = False
     for ep in range(ep0, ep1):
-        if tn[0] + max_turns > len(ts):
+        room = tn[0] + max_turns <= len(ts)
+        #@CH_ROOM
+        if not room:
             where[3] = 0
-            return ep, (hkeys, hrows, qval, qn), total, disc, n_turns, reached_goal
+            #@CH_PACK
+            return ep, (hkeys, hrows, qval, qn), total, disc, n_turns, k_steps, reached_goal, cha
         if ask and stop_requested():  # train()'s should_stop, before each dialogue
             where[3] = 0
-            return -ep - 1, (hkeys, hrows, qval, qn), total, disc, n_turns, reached_goal
+            #@CH_PACK
+            return -ep - 1, (hkeys, hrows, qval, qn), total, disc, n_turns, k_steps, reached_goal, cha
         #@DIALOGUE
         if invoked:
             where[2] = -1
             #@OUTCOMES
         rewards[ep - o0] = total
-        turns[ep - o0] = n_turns
+        turns[ep - o0] = k_steps
         goals[ep - o0] = reached_goal
         te[ep - o0] = tn[0]
+        #@CH_ENDS
     where[3] = 0
-    return ep1, (hkeys, hrows, qval, qn), total, disc, n_turns, reached_goal
+    #@CH_PACK
+    return ep1, (hkeys, hrows, qval, qn), total, disc, n_turns, k_steps, reached_goal, cha
 '''
 
 DIALOGUE = '''
@@ -97,6 +110,7 @@ steps = 0
 total = 0.0
 disc = 0.0
 n_turns = 0
+k_steps = 0  # primitive steps: this game's turns and its sub-games'
 reached_goal = False
 done = False
 while not done:
@@ -124,6 +138,8 @@ while not done:
     # DialogueEnv.step
     reward = 0.0
     dur = 1  # the turn's duration for the semi-Markov step: 1 for a primitive act
+    after_g = -1  # the sub-game whose invocation this turn ended (its `observe … after` evidence)
+    #@INVOKE_INIT
     conf = 1.0
     #@SYSTEM
     #@RESPOND
@@ -131,7 +147,7 @@ while not done:
     # DialogueEnv._perceive: each act through every channel that carries it, then each channel's false
     # alarm (positions n_said.. : channel pos - n_said); an act every carrying channel missed is not perceived
     n_perceived = 0
-    if n_said > 0 or HAS_ALARMS:
+    if n_said > 0 or HAS_ALARMS or after_g >= 0:
         started = False
         n_pend = 0
         for pos in range(n_said + (N_CHANNELS if HAS_ALARMS else 0)):
@@ -253,6 +269,7 @@ while not done:
                 perceived[n_perceived] = top
                 confs[n_perceived] = top_conf if top_conf >= 0 else 1.0
                 n_perceived += 1
+        #@AFTER
         if n_pend:
             enter_pending(pend, pconf, pdone, n_pend, bev, bhas, bfresh, bok, NODE_K, NODE_ROWS, NODE_LIFT, K)
     if n_perceived == 0 and SILENCE >= 0:
@@ -291,7 +308,8 @@ while not done:
         acc = 0.0
         steps = 0
     if has_pending:
-        acc += math.pow(gamma, float(steps)) * reward
+        #@AGENT_REWARD
+        acc += math.pow(gamma, float(steps)) * agent_r
         steps += dur
     if done and has_pending:
         c_state, c_form = 0, -1
@@ -300,8 +318,10 @@ while not done:
     state = nxt
     form = next_form
     total += reward
+    #@TOTAL
     if invoked:
-        disc += math.pow(pgamma, float(n_turns)) * reward
+        disc += math.pow(pgamma, float(k_steps + 1)) * reward
+    k_steps += dur
 '''
 
 CLOSE = '''
