@@ -577,6 +577,8 @@ def cmd_simulate(args) -> int:
         return EXIT_ERROR
     if not _check_channels(game, args.channels):
         return EXIT_USAGE
+    if game.children:
+        return _simulate_hierarchy(game, args)
     from rdsl.faces.play import _NoPolicy, load_policy_or_say
 
     try:
@@ -592,6 +594,31 @@ def cmd_simulate(args) -> int:
         except GameRuntimeError as e:
             e.seed = seed + i if e.seed is None else e.seed
             raise
+    return EXIT_OK
+
+
+def _simulate_hierarchy(game, args) -> int:
+    """`rdsl simulate` of a game that invokes sub-games: each session printed with its games indented."""
+    from rdsl.runtime.hierarchy import tree
+    from rdsl.runtime.simulate import format_rows, hierarchy_rows
+    from rdsl.runtime.train import PolicyError, load_policies
+
+    if args.json or args.log:
+        print("rdsl: --json and --log do not print a hierarchy's sessions yet", file=sys.stderr)
+        return EXIT_USAGE
+    agents = None
+    if args.policy:
+        try:
+            agents, _ = load_policies(Path(args.policy), game)
+        except PolicyError as e:
+            print(f"rdsl: {e}", file=sys.stderr)
+            return EXIT_ERROR
+    seed = _seed(game, args)
+    width = max(len(f.name) for n in tree(game) for f in n.game.model.forms)
+    for i in range(args.n):
+        print(f"== session {i + 1} (seed {seed + i}) ==")
+        for line in format_rows(hierarchy_rows(game, agents, seed + i, args.channels, args.max_turns), width):
+            print(line)
     return EXIT_OK
 
 

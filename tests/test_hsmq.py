@@ -241,3 +241,46 @@ def test_rdsl_train_prints_each_agent_and_refuses_a_mode_for_one_game(capsys):
     assert "last  1: mean reward 1.00" in capsys.readouterr().out  # session 2 takes Skip
     assert main(["train", str(GAMES / "det.rdl"), "--mode", "flat"]) != 0
     assert "--mode flat is for a game that invokes sub-games; 'det' invokes none" in capsys.readouterr().err
+
+
+def test_simulate_frames_and_indents_a_child(tmp_path, capsys):
+    from rdsl.cli import main
+
+    assert main(["train", str(GAMES / "h_root.rdl"), "--dialogues", "2", "--backend", "interp", "--out",
+                 str(tmp_path)]) == 0
+    capsys.readouterr()
+    assert main(["simulate", str(GAMES / "h_root.rdl"), "--policy", str(tmp_path / "policy.npz")]) == 0
+    lines = [line.rstrip() for line in capsys.readouterr().out.splitlines()]
+    assert lines[:4] == ["== session 1 (seed 0) ==", "Robot    r_open #0       Play()",
+                         "    ── h_child (bonus = 2) ──", "    Robot   c_start #0       Long()"]
+    assert "    -- 2 robot turns, reward 6.0 (goal)" in lines
+    assert "    ── back in h_root: h_child.paid = 2, h_child.turns = 2; R = 3.8 over τ = 3 ──" in lines
+    assert lines[-2:] == ["User                     (nothing)", "-- 2 robot turns, reward 7.0 (goal)"]
+
+
+def test_after_evidence_through_the_driver(tmp_path):
+    """A root whose belief hears how its sub-game went (`observe … after`): after each Play, with confidence 1."""
+    from test_env_split import CHILD, ROOT
+
+    from runtime_helpers import likelihood, star_posterior
+
+    (tmp_path / "child.rdl").write_text(CHILD)
+    (tmp_path / "root.rdl").write_text(ROOT)
+    game = compile_file(tmp_path / "root.rdl")[0]
+    henv = HierarchyEnv(game, trace=True)
+    henv.reset(Draws(np.random.default_rng(0)))
+    gen, plays = henv.session(), 0
+    ev = next(gen)
+    try:
+        while True:
+            act = None
+            if isinstance(ev, Decision):
+                act = sys_act(henv.nodes[ev.node].game, "Go()" if ev.node else ("Play()" if plays < 2 else "Close()"))
+                plays += ev.node == 0
+            ev = gen.send(act)
+    except StopIteration:
+        pass
+    spec = game.program.beliefs[0]
+    two_wells = star_posterior(spec, [("Result", likelihood(3, 1, 1.0))] * 2)  # both in slot 0
+    np.testing.assert_allclose(henv.root.trackers["engaged"].posteriors()[0], two_wells, rtol=0, atol=1e-12)
+    assert [r.afters for r in henv.root.history] == [[(0, 0, "well")], [(0, 0, "well")], []]
