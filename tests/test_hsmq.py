@@ -284,3 +284,23 @@ def test_after_evidence_through_the_driver(tmp_path):
     two_wells = star_posterior(spec, [("Result", likelihood(3, 1, 1.0))] * 2)  # both in slot 0
     np.testing.assert_allclose(henv.root.trackers["engaged"].posteriors()[0], two_wells, rtol=0, atol=1e-12)
     assert [r.afters for r in henv.root.history] == [[(0, 0, "well")], [(0, 0, "well")], []]
+
+
+@pytest.mark.parametrize("mode", ["hsmq"])
+def test_both_backends_write_the_same_files(root, tmp_path, mode):
+    """The kernel's hierarchy (design §5.1, K3) gives the interpreter's bytes; with exploration, so that every
+    agent draws."""
+    from rdsl.runtime.native import hierarchy_kernel_for
+
+    kernel, why = hierarchy_kernel_for(root, mode)
+    assert kernel is not None, why
+    settings = Settings.from_game(root, dialogues=300, epsilon=0.3)
+    outputs = {}
+    for backend in ("interp", "compiled"):
+        result = train(root, settings, seed=5, backend=backend, mode=mode)
+        write_outputs(tmp_path / backend, root, result, window=50)
+        outputs[backend] = {name: (tmp_path / backend / name).read_bytes()
+                            for name in ("policy.npz", "curve.csv", "summary.json")}
+        outputs[backend]["streams"] = [d.state() for d in result.streams]
+    assert outputs["interp"] == outputs["compiled"]
+    assert b",h_root_turns,h_child_turns" in outputs["interp"]["curve.csv"]

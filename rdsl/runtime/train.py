@@ -101,7 +101,8 @@ def train(game: CompiledGame, settings: Settings, seed: int = 0, channels: str =
     children learn) or "flat" (one agent over every game's states in context); on the interpreter."""
     check_max_turns(game, settings.max_turns)  # a dialogue's work is bounded, so a signal waits a bounded time
     if game.children:
-        return _train_hierarchy(game, settings, seed, channels, progress, resume, should_stop, mode, baseline)
+        return _train_hierarchy(game, settings, seed, channels, progress, resume, should_stop, mode, baseline,
+                                backend)
     if mode != "hsmq" or baseline is not None:
         flag = f"--mode {mode}" if mode != "hsmq" else f"--baseline {baseline}"
         raise RdslUserError(f"{flag} is for a game that invokes sub-games; '{game.name}' invokes none")
@@ -156,13 +157,28 @@ def train(game: CompiledGame, settings: Settings, seed: int = 0, channels: str =
         raise
 
 
-def _train_hierarchy(game, settings, seed, channels, progress, resume, should_stop, mode, baseline) -> TrainResult:
+def _train_hierarchy(game, settings, seed, channels, progress, resume, should_stop, mode, baseline,
+                     backend) -> TrainResult:
+    """A hierarchy's run: on its kernel where it can (a fresh hsmq run), else on the interpreter; both give the
+    same bytes."""
     from rdsl.runtime.hsmq import train_hierarchy
 
     if resume is not None:
         raise RdslUserError("a hierarchy's run cannot be resumed yet: its checkpoint (version 2) is not built")
     if baseline is not None and mode == "hsmq":
         mode = "fixed"
+    if backend == "compiled":
+        from rdsl.runtime.native import hierarchy_kernel_for
+
+        kernel, _ = hierarchy_kernel_for(game, mode)
+        if kernel is not None:
+            try:
+                return kernel.train(settings, seed, channels, progress=progress, should_stop=should_stop, mode=mode)
+            except GameRuntimeError as e:
+                e.seed = seed
+                raise
+    elif backend != "interp":
+        raise ValueError(f"unknown backend {backend!r} (compiled or interp)")
     return train_hierarchy(game, settings, seed, channels, mode=mode, baseline=baseline, progress=progress,
                            should_stop=should_stop)
 
