@@ -19,8 +19,9 @@ from rdsl.runtime.train import train, write_outputs
 ROOT = Path(__file__).resolve().parent.parent
 GAMES = sorted(ROOT.glob("games/*.rdl")) + [ROOT / "docs" / "tutorial" / "colours.rdl"] + \
     sorted(ROOT.glob("tests/games/*.rdl"))
-# a root of a hierarchy (it declares a `subgame`) runs through rdsl.runtime.hierarchy, tested on its own
-GAMES = [p for p in GAMES if not any(line.startswith("subgame ") for line in p.read_text().splitlines())]
+# a root of a hierarchy (it declares a `subgame`) trains through rdsl.runtime.hsmq: test_hierarchies_... below
+ROOTS = [p for p in GAMES if any(line.startswith("subgame ") for line in p.read_text().splitlines())]
+GAMES = [p for p in GAMES if p not in ROOTS]
 # games the compiled backend hands to the interpreter, and why
 INTERPRETED = {"chained.rdl": "is not star-shaped"}
 # long_evidence runs every dialogue to its 3,000-turn limit: 30 dialogues are 90,000 turns a condition
@@ -273,3 +274,26 @@ def test_games_that_differ_in_simulator_numbers_share_one_kernel_and_keep_their_
     a, b = (train(variant, settings, seed=1, backend=x) for x in ("interp", "compiled"))
     assert a.rewards.tolist() == b.rewards.tolist() and a.agent.q == b.agent.q
     assert train(base, settings, seed=1, backend="compiled").rewards.tolist() != b.rewards.tolist()
+
+
+@pytest.mark.parametrize("path", ROOTS, ids=[p.name for p in ROOTS])
+def test_hierarchies_write_the_same_files_on_both_backends(path, tmp_path):
+    """Every agent learning (HSMQ), in each condition of the root's sources (its channels, its sub-games)."""
+    from rdsl.runtime.hsmq import train_hierarchy
+    from rdsl.runtime.native import hierarchy_kernel_for
+
+    game = _game(path)
+    kernel, why = hierarchy_kernel_for(game)
+    assert kernel is not None, why
+    settings = Settings.from_game(game, dialogues=300)
+    sources = [c.name for c in game.model.channels] + [g.name for g in game.model.subgames]
+    for condition in ["joint", *sources]:
+        a, b = tmp_path / f"interp-{condition}", tmp_path / f"compiled-{condition}"
+        ra = train_hierarchy(game, settings, seed=3, channels=condition)
+        rb = kernel.train(settings, seed=3, channels=condition)
+        write_outputs(a, game, ra, window=50)
+        write_outputs(b, game, rb, window=50)
+        for name in OUTPUTS:
+            assert (a / name).read_bytes() == (b / name).read_bytes(), f"{path.name} {condition}: {name} differs"
+        assert [d.state() for d in ra.streams] == [d.state() for d in rb.streams], f"{path.name} {condition}"
+        assert {k: v.q for k, v in ra.agents.items()} == {k: v.q for k, v in rb.agents.items()}

@@ -2,7 +2,8 @@
 
 `kernel_for(game)` gives the game's `Kernel` (`kernel.py`), or None with the reason
 when it cannot run: numba is not importable, or the game uses a construct that only
-the interpreter runs (`codegen.Unsupported`). The interpreter (`rdsl/runtime/env.py`)
+the interpreter runs (`codegen.Unsupported`). `hierarchy_kernel_for(game)` gives a game
+with sub-games its `HierarchyKernel` (`hierarchy.py`), which trains it. The interpreter (`rdsl/runtime/env.py`)
 is the reference: for the same seed both write the same bytes (tests/test_backends.py).
 """
 
@@ -21,7 +22,20 @@ def kernel_for(game):
     return hit
 
 
-def _load(game):
+def hierarchy_kernel_for(game, mode: str = "hsmq"):
+    """For a game with sub-games: (HierarchyKernel, None), or (None, why the interpreter runs instead): numba
+    is not importable, a game of the tree uses what only the interpreter runs, sub-games nest deeper than one
+    level, or `mode` is not "hsmq" (the flat agent and a fixed root run on the interpreter)."""
+    if mode != "hsmq":
+        return None, f"the compiled backend does not run the {mode!r} mode of a hierarchy"
+    key = (id(game), game.source_hash + ":hierarchy")
+    hit = _KERNELS.get(key)
+    if hit is None:
+        hit = _KERNELS[key] = _load(game, hierarchy=True)
+    return hit
+
+
+def _load(game, hierarchy: bool = False):
     try:
         import numba  # noqa: F401 (only whether it imports)
     except ImportError as e:  # a platform without numba's wheels: the interpreter is complete without it
@@ -29,8 +43,8 @@ def _load(game):
     from rdsl.runtime.native.codegen import Unsupported
     from rdsl.runtime.native.kernel import CacheError, load
 
-    if game.children:  # HierarchyKernel.sessions runs them; train() reaches it once it returns their TrainResult
-        return None, "the compiled backend does not run hierarchies of games yet (the interpreter runs them)"
+    if game.children and not hierarchy:  # a hierarchy's kernel only trains (hierarchy_kernel_for)
+        return None, "the compiled backend trains a game with sub-games (hierarchy_kernel_for), nothing else yet"
     try:
         return load(game), None
     except Unsupported as e:
