@@ -304,3 +304,77 @@ def test_both_backends_write_the_same_files(root, tmp_path, mode):
         outputs[backend]["streams"] = [d.state() for d in result.streams]
     assert outputs["interp"] == outputs["compiled"]
     assert b",h_root_turns,h_child_turns" in outputs["interp"]["curve.csv"]
+
+
+KID = """game kid
+predicate Step = {start, done}
+c_start := Step(start)
+c_done := Step(done)
+goal c_done
+system Ask()
+user Yes()
+user No()
+allow c_start: Ask()
+on system Ask() { Step := done }
+user model {
+    param engagement: 0 .. 10 = 10
+    respond Ask() { if engagement <= 3 { say No() } else { say Yes() } }
+}
+channel voice { error 0.0  confidence Fixed(1.0) right, Fixed(1.0) wrong  carries Yes(), No() }
+outcome agreed: {no, yes} = yes
+reward { turn -1  on user Yes() 5 }
+learning { max_turns 2 }
+"""
+
+TOP = """game top
+subgame kid = "kid.rdl"
+predicate Phase = {open, closed}
+r_open := Phase(open)
+r_closed := Phase(closed)
+goal r_closed
+system Play() invokes kid(engagement = energy)
+system Rest()
+system Close()
+allow r_open: Play(), Rest(), Close()
+on system Close() { Phase := closed }
+user model {
+    var energy: 0 .. 10 = 6
+    on start { choose { 0.5: energy := 2  0.5: energy := 8 } }
+    on system Play() { energy := energy - 5 }
+    on system Rest() { energy := energy + 4 }
+}
+reward { turn -1 }
+learning { max_turns 6 }
+"""
+
+
+def test_the_session_user_reaches_a_child_through_a_simulator_side_parameter(tmp_path):
+    """The root's user model is the session's child (design §2.7): its energy, drawn at the session's start and
+    spent at each Play (a notice, after the invocation), is the kid game's engagement, which its user reads."""
+    (tmp_path / "kid.rdl").write_text(KID)
+    (tmp_path / "top.rdl").write_text(TOP)
+    game = compile_file(tmp_path / "top.rdl")[0]
+    seen = set()
+    for seed in range(8):
+        henv = HierarchyEnv(game)
+        henv.reset(Draws(np.random.default_rng(seed)))
+        gen, script, given, child_rewards = henv.session(), iter(["Play()", "Play()", "Close()"]), [], []
+        ev = next(gen)
+        try:
+            while True:
+                act = None
+                if isinstance(ev, Decision):
+                    act = sys_act(henv.nodes[ev.node].game, "Ask()" if ev.node else next(script))
+                elif isinstance(ev, Start) and ev.node == 1:
+                    given.append(ev.params["engagement"])
+                elif isinstance(ev, Step) and ev.node == 1:
+                    child_rewards.append(ev.reward)
+                ev = gen.send(act)
+        except StopIteration:
+            pass
+        first = given[0]
+        assert first in (2, 8)
+        seen.add(first)
+        assert given == [first, max(0, first - 5)]  # the notice ran after the first invocation; the range clamps
+        assert child_rewards == [-1.0 + (5 if e > 3 else 0) for e in given]  # Yes() only when engagement > 3
+    assert seen == {2, 8}
