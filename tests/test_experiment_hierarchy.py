@@ -200,3 +200,9 @@ def test_a_hierarchys_experiment(experiment):
     assert main(["report", str(out)]) == 0
     page = (out / "report.html").read_text()
     assert "The agents (means over seeds)" in page and "sessions to 90%" in page
+    # the sub-game's own usage (its acts per form over the last window of sessions), beside the root's
+    assert "policy_usage.quick.npz" in doc["files"] and "Learned policy — quick, joint." in page
+    with np.load(out / "policy_usage.quick.npz") as z:
+        assert z["acts"].shape == (8, 3, 3)  # 4 conditions × 2 seeds, the child's forms × its acts
+        meta = json.loads(str(z["meta"]))
+    assert [r["condition"] for r in meta["runs"]][::2] == ["joint", "gaze", "flat", "fixed"]

@@ -122,8 +122,8 @@ def _format_of(path: Path) -> str | None:
     return doc.get("format") if isinstance(doc, dict) and isinstance(doc.get("format"), str) else None
 
 
-def _usage(folder: Path) -> dict | None:
-    path = folder / USAGE_FILE
+def _usage(folder: Path, name: str = USAGE_FILE) -> dict | None:
+    path = folder / name
     if not path.is_file():
         return None
     try:
@@ -219,8 +219,9 @@ def _settings_table(settings: dict) -> dict:
             "rows": [[k, f"{v:,}" if isinstance(v, int) else str(v)] for k, v in sorted(settings.items())]}
 
 
-def _usage_parts(page: Page, usage: dict | None, groups: dict[str, list[int]], what: str) -> None:
-    """The heatmaps (one per group of runs), the visits picture and the per-form table."""
+def _usage_parts(page: Page, usage: dict | None, groups: dict[str, list[int]], what: str, agent: str = "") -> None:
+    """The heatmaps (one per group of runs), the visits picture and the per-form table (of one agent of a
+    hierarchy, when `agent` names it)."""
     if usage is None:
         page.notes.append(f"No {USAGE_FILE} in this folder (a run from before it was recorded): "
                           "no policy heatmap and no visited states.")
@@ -230,6 +231,7 @@ def _usage_parts(page: Page, usage: dict | None, groups: dict[str, list[int]], w
     for name, runs in groups.items():
         counts = usage["acts"][runs].sum(axis=0)
         label = f" — {name}" if len(groups) > 1 else ""
+        label = f" — {agent}{label.replace(' — ', ', ')}" if agent else label
         first = min(meta["runs"][i]["from_dialogue"] for i in runs)
         span = f"dialogues {first + 1:,}–{meta['dialogues']:,}"
         page.pictures.append(Picture(
@@ -242,7 +244,8 @@ def _usage_parts(page: Page, usage: dict | None, groups: dict[str, list[int]], w
     form_visits = {name: usage["form_visits"][runs].mean(axis=0) for name, runs in groups.items()}
     hists = {name: usage["state_visits_hist"][runs].mean(axis=0) for name, runs in groups.items()}
     page.pictures.append(Picture(
-        "Visited states", pictures.visits(form_visits, hists, forms, "Where the runs went"),
+        f"Visited states{' — ' + agent if agent else ''}",
+        pictures.visits(form_visits, hists, forms, f"Where the runs went{' in ' + agent if agent else ''}"),
         "Left: the robot's turns in each form over the whole run. Right: how many states were visited how often "
         f"(bins of powers of two){'; means over a condition’s seeds' if what else ''}."))
     names = list(groups)
@@ -252,7 +255,8 @@ def _usage_parts(page: Page, usage: dict | None, groups: dict[str, list[int]], w
         row = [f] + [f"{usage['form_visits'][groups[n]][:, i].mean():,.0f}" for n in names]
         row += [f"{usage['form_states'][groups[n]][:, i].mean():,.0f}" for n in names]
         rows.append(row)
-    page.details.append({"title": "Visits per form", "head": head, "rows": rows, "numeric": list(range(1, len(head))),
+    page.details.append({"title": f"Visits per form{' — ' + agent if agent else ''}", "head": head, "rows": rows,
+                         "numeric": list(range(1, len(head))),
                         "note": "Robot turns taken in each form, and distinct states of the form visited, over the "
                                 "whole run" + (" (mean per seed)" if what else "") + "."})
 
@@ -516,6 +520,14 @@ def experiment_page(folder: Path) -> Page:
             groups.setdefault(r.get("condition") or r.get("channels") or "run", []).append(i)
         groups = {g: groups[g] for g in _ordered(groups, listed)}
     _usage_parts(page, usage, groups, "summed over the condition's seeds")
+    for path in sorted(folder.glob("policy_usage.*.npz")):  # a hierarchy's sub-games, each its own agent
+        sub = _usage(folder, path.name)
+        assert sub is not None
+        runs: dict[str, list[int]] = {}
+        for i, r in enumerate(sub["meta"]["runs"]):
+            runs.setdefault(r.get("condition") or "run", []).append(i)
+        _usage_parts(page, sub, {g: runs[g] for g in _ordered(runs, listed)}, "summed over the condition's seeds",
+                     agent=path.name[len("policy_usage."):-len(".npz")])
     return page
 
 

@@ -135,6 +135,7 @@ class Outcome:
     traceback: str | None = None  # for errors that are not the game's: where, for a bug report
     usage: dict | None = None  # the run's trace, reduced (train.reduce_trace), for policy_usage.npz
     agents: dict | None = None  # a hierarchy's: per agent, its learned states, turns and dialogues (`agent_facts`)
+    agent_usage: dict | None = None  # a hierarchy's: each sub-game's reduced trace, by label
 
     @property
     def ok(self) -> bool:
@@ -165,11 +166,12 @@ class RunData(tuple):
     usage: dict | None = None
     game: CompiledGame | None = None
     agents: dict | None = None
+    agent_usage: dict | None = None
 
     @classmethod
     def of(cls, outcome: Outcome, game: CompiledGame) -> RunData:
         d = cls((outcome.rewards, outcome.turns, outcome.seconds))
-        d.usage, d.game, d.agents = outcome.usage, game, outcome.agents
+        d.usage, d.game, d.agents, d.agent_usage = outcome.usage, game, outcome.agents, outcome.agent_usage
         return d
 
 
@@ -204,7 +206,17 @@ def train_task(game: CompiledGame, settings: Settings, condition: str, seed: int
         return Outcome(error=f"{type(e).__name__}: {e}", traceback=traceback.format_exc())
     assert result.trace is not None  # train() and the kernel always hand back the run's trace
     return Outcome(result.rewards, result.turns, result.seconds, usage=reduce_trace(game, result.trace),
-                   agents=agent_facts(result))
+                   agents=agent_facts(result), agent_usage=_sub_game_usage(game, result))
+
+
+def _sub_game_usage(game: CompiledGame, result) -> dict | None:
+    """Each sub-game's turns of a hierarchy's run, reduced as the root's are (its sessions as its dialogues)."""
+    if not game.children or not getattr(result, "traces", None):
+        return None
+    from rdsl.compiler.hierarchy import agents
+
+    games = {path: g for path, g in agents(game) if path}
+    return {label: reduce_trace(games[label], trace) for label, trace in result.traces.items() if label in games}
 
 
 # A work item: (settings, condition, seed), or (settings, condition, seed, k) to run on the k-th of several
@@ -671,6 +683,24 @@ def usage_file(raw: dict, results: dict) -> bytes | None:
     return usage_npz(game, records, runs, results["window"], results["dialogues"])
 
 
+def agent_usage_files(raw: dict, results: dict) -> dict[str, bytes]:
+    """A hierarchy's `policy_usage.<agent>.npz` for each sub-game: its acts per form over the last window of
+    sessions and its visits, for every finished (condition, seed) in task order, as policy_usage.npz is the root's."""
+    from rdsl.compiler.hierarchy import agents
+
+    tasks = [Task(c, s["seed"]) for c, info in results["conditions"].items() for s in info["seeds"]]
+    data = [raw[t] for t in tasks]
+    if not data or any(getattr(d, "agent_usage", None) is None for d in data) or data[0].game is None:
+        return {}
+    games = {path: g for path, g in agents(data[0].game) if path}
+    runs = [{"condition": t.condition, "seed": t.seed, "channels": t.condition} for t in tasks]
+    out = {}
+    for label, g in games.items():
+        records = [reduced_record(g, d.agent_usage[label], results["dialogues"], results["window"]) for d in data]
+        out[label] = usage_npz(g, records, runs, results["window"], results["dialogues"])
+    return out
+
+
 def write_outputs(out: Path, raw: dict, results: dict, title: str) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / "results.json", out / "results.csv", out / "learning_curves.png"]
@@ -680,6 +710,9 @@ def write_outputs(out: Path, raw: dict, results: dict, title: str) -> list[Path]
     if usage is not None:
         paths.append(out / USAGE_FILE)
         _atomic_write(paths[-1], usage)
+    for label, data in agent_usage_files(raw, results).items():
+        paths.append(out / USAGE_FILE.replace(".npz", f".{label}.npz"))
+        _atomic_write(paths[-1], data)
     # results.json last, with the hashes of the others: a reader tells this run's set from a half-written one
     results["files"] = file_hashes(out, [p.name for p in paths[1:]])  # in the caller's results too: --json prints them
     _atomic_write(paths[0], (json.dumps(results, indent=2, sort_keys=True, allow_nan=False) + "\n").encode())
