@@ -92,3 +92,16 @@ def test_evaluate_refuses_what_does_not_apply(trained, capsys):
     arm = ROOT / "games" / "arm_imitation.rdl"
     assert main(["evaluate", str(arm), "--policy", str(trained), "--dialogues", "5", "--seeds", "1"]) == 1
     assert "policy" in capsys.readouterr().err
+
+
+def test_the_report_of_a_hierarchys_training_run(trained):
+    """rdsl report on a hierarchy's rdsl train folder: its agents, each with its dialogues (the sub-game's are its
+    invocations), their mean reward and turns, and its learned states, as summary.json gives them."""
+    folder = trained.parent
+    summary = json.loads((folder / "summary.json").read_text())
+    assert main(["report", str(folder)]) == 0
+    page = (folder / "report.html").read_text()
+    assert "Agents (hsmq)" in page
+    for label, a in summary["agents"].items():
+        cells = [label, f"{a['episodes']:,}", f"{a['mean_reward']:.2f}", f"{a['learned_states']:,}"]
+        assert all(f"<td>{c}</td>" in page or f'<td class="num">{c}</td>' in page for c in cells), (label, cells)
