@@ -513,9 +513,9 @@ def cmd_train(args) -> int:
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    if not result.complete and result.hierarchical:
-        print(f"rdsl: interrupted after {len(result.rewards):,} of {settings.dialogues:,} sessions; a hierarchy's "
-              "run cannot be resumed yet, so no checkpoint is written", file=sys.stderr)
+    if not result.complete and result.flat is not None:
+        print(f"rdsl: interrupted after {len(result.rewards):,} of {settings.dialogues:,} sessions; a flat run "
+              "cannot be resumed, so no checkpoint is written", file=sys.stderr)
         return 128 + caught[0]
     if not result.complete:
         where = out or Path("rdsl-checkpoint")

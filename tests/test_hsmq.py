@@ -378,3 +378,27 @@ def test_the_session_user_reaches_a_child_through_a_simulator_side_parameter(tmp
         assert given == [first, max(0, first - 5)]  # the notice ran after the first invocation; the range clamps
         assert child_rewards == [-1.0 + (5 if e > 3 else 0) for e in given]  # Yes() only when engagement > 3
     assert seen == {2, 8}
+
+
+@pytest.mark.parametrize("mode", ["hsmq", "fixed"])
+def test_a_stopped_run_resumes_to_the_same_bytes(tmp_path, mode):
+    """A checkpoint of version 2 holds every agent's table, episodes, trace and turns, and both streams."""
+    from rdsl.runtime.train import load_checkpoint, save_checkpoint
+
+    game = _variant("learning {", "baseline b {\n    Play()\n    Close()\n}\nlearning {")
+    settings = Settings.from_game(game, dialogues=60, epsilon=0.4)
+    whole = train(game, settings, seed=2, backend="interp", mode=mode)
+    asked = iter(range(1000))
+    part = train(game, settings, seed=2, backend="interp", mode=mode, should_stop=lambda: next(asked) >= 23)
+    assert len(part.rewards) == 23 and not part.complete
+    save_checkpoint(tmp_path / "checkpoint.npz", game, part, window=10)
+    checkpoint = load_checkpoint(tmp_path / "checkpoint.npz", game)
+    assert checkpoint.done == 23 and checkpoint.hierarchy.mode == ("fixed:b" if mode == "fixed" else "hsmq")
+    resumed = train(game, checkpoint.settings, seed=checkpoint.seed, backend="interp", resume=checkpoint)
+    for result, out in ((whole, tmp_path / "whole"), (resumed, tmp_path / "resumed")):
+        write_outputs(out, game, result, window=10)
+    for name in ("policy.npz", "curve.csv", "summary.json", "policy_usage.npz"):
+        assert (tmp_path / "whole" / name).read_bytes() == (tmp_path / "resumed" / name).read_bytes(), name
+    assert [d.state() for d in whole.streams] == [d.state() for d in resumed.streams]
+    assert {k: v.ends.tolist() for k, v in whole.traces.items()} == {k: v.ends.tolist() for k, v in
+                                                                       resumed.traces.items()}

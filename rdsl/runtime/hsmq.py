@@ -280,14 +280,15 @@ def node_settings(henv: HierarchyEnv, settings: Settings) -> list[Settings]:
 def train_hierarchy(game: CompiledGame, settings: Settings, seed: int = 0, channels: str = "joint",
                     mode: str = "hsmq", baseline: str | None = None,
                     progress: Callable[[int], None] | None = None, should_stop: Callable[[], bool] | None = None,
-                    agent_settings: list[Settings] | None = None, tables: dict[str, tuple] | None = None):
+                    agent_settings: list[Settings] | None = None, tables: dict[str, tuple] | None = None,
+                    resume=None):
     """Train every agent of the hierarchy for `settings.dialogues` sessions (the interpreter); a TrainResult
     whose dialogues are the sessions.
 
     `mode` "hsmq": a QAgent per game; "fixed": the root follows its baseline (`baseline`, else its first) while
     the children learn; "flat": one FlatAgent. `agent_settings` replaces every node's settings (an evaluation's
     frozen ones, say), and `tables` gives agents their starting values by label: (states, q) as policy files
-    hold them."""
+    hold them. `resume` (a train.Checkpoint of version 2) continues an interrupted run exactly."""
     if mode not in MODES:
         raise ValueError(f"unknown mode {mode!r} ({', '.join(MODES)})")
     henv = HierarchyEnv(game, channels, trace=False, max_turns=settings.max_turns)
@@ -295,17 +296,25 @@ def train_hierarchy(game: CompiledGame, settings: Settings, seed: int = 0, chann
     henv.gammas = [s.gamma for s in per_node]
     from rdsl.runtime.train import streams
 
-    env_rng, agent_rng = streams(seed)
+    env_rng, agent_rng = streams(seed) if resume is None else (resume.env_draws, resume.agent_draws)
+    progress_so_far = resume.hierarchy if resume is not None else None
+    if progress_so_far is not None:
+        tables = {**progress_so_far.tables, **(tables or {})}
     ctl = _controller(henv, mode, baseline, per_node, agent_rng, tables)
     n = settings.dialogues
     rewards, turns = np.zeros(n), np.zeros(n, dtype=np.int64)
     goals = np.zeros(n, dtype=np.bool_)
     by_node = np.zeros((len(henv.nodes), n), dtype=np.int64)
     traces = _Traces(henv.nodes)
+    first = 0
+    if resume is not None:
+        first = resume.done
+        rewards[:first], turns[:first], goals[:first] = resume.rewards, resume.turns, resume.goals
+        _restore(henv, ctl, traces, by_node, progress_so_far)
     henv.reset(env_rng)
     start = time.perf_counter()
     done = n
-    for ep in range(n):
+    for ep in range(first, n):
         if should_stop is not None and should_stop():
             done = ep
             break
@@ -321,6 +330,21 @@ def train_hierarchy(game: CompiledGame, settings: Settings, seed: int = 0, chann
     seconds = time.perf_counter() - start
     return _result(henv, ctl, mode, settings, per_node, seed, channels, seconds, (env_rng, agent_rng),
                    (rewards[:done], turns[:done], goals[:done], by_node[:, :done]), traces)
+
+
+def _restore(henv: HierarchyEnv, ctl, traces: _Traces, by_node: np.ndarray, progress) -> None:
+    """Every node's episodes, trace, turns per session and rewards as a checkpoint left them."""
+    for i, node in enumerate(henv.nodes):
+        label = node.label
+        trace = progress.traces[label]
+        traces.states[i].extend(trace.states.tolist())
+        traces.codes[i].extend(trace.codes.tolist())
+        traces.ends[i].extend(trace.ends.tolist())
+        traces.rewards[i] = progress.agent_rewards[label]
+        traces.dialogues[i] = progress.episodes[label]
+        by_node[i, :len(progress.by_agent[label])] = progress.by_agent[label]
+        if isinstance(ctl, Agents):
+            ctl.episodes[i] = progress.episodes[label]
 
 
 def _controller(henv: HierarchyEnv, mode: str, baseline: str | None, per_node: list[Settings], rng: Draws,

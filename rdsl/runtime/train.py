@@ -164,10 +164,12 @@ def _train_hierarchy(game, settings, seed, channels, progress, resume, should_st
     from rdsl.runtime.hsmq import train_hierarchy
 
     if resume is not None:
-        raise RdslUserError("a hierarchy's run cannot be resumed yet: its checkpoint (version 2) is not built")
+        assert resume.hierarchy is not None  # load_checkpoint reads a hierarchy's as version 2
+        mode, _, name = resume.hierarchy.mode.partition(":")
+        baseline = name or None
     if baseline is not None and mode == "hsmq":
         mode = "fixed"
-    if backend == "compiled":
+    if backend == "compiled" and resume is None:
         from rdsl.runtime.native import hierarchy_kernel_for
 
         kernel, _ = hierarchy_kernel_for(game, mode)
@@ -180,7 +182,7 @@ def _train_hierarchy(game, settings, seed, channels, progress, resume, should_st
     elif backend != "interp":
         raise ValueError(f"unknown backend {backend!r} (compiled or interp)")
     return train_hierarchy(game, settings, seed, channels, mode=mode, baseline=baseline, progress=progress,
-                           should_stop=should_stop)
+                           should_stop=should_stop, resume=resume)
 
 
 def _run(game, env, agent, settings, seed, channels, first, n, rewards, turns, goals, env_rng, agent_rng,
@@ -378,6 +380,15 @@ def _member_limits(game: CompiledGame, meta: dict) -> dict[str, int]:
         limits.update(rewards=header + 8 * dialogues, turns=header + 8 * dialogues, goals=header + dialogues,
                       trace_states=header + 8 * turns, trace_codes=header + 8 * turns,
                       trace_ends=header + 8 * dialogues)
+        if game.children:  # every node's trace and turns per session; a child's turns at most its limit a turn
+            from rdsl.runtime.hierarchy import tree
+
+            limits["turns_per_session"] = header + 8 * dialogues
+            for n in tree(game)[1:]:
+                most = turns * n.game.program.max_turns
+                limits.update({f"{n.path}.trace_states": header + 8 * most, f"{n.path}.trace_codes": header + 8 * most,
+                               f"{n.path}.trace_ends": header + 8 * dialogues,
+                               f"{n.path}.turns_per_session": header + 8 * dialogues})
     return limits
 
 
@@ -619,6 +630,7 @@ def write_outputs(out: Path, game: CompiledGame, result: TrainResult, window: in
 # ------------------------------------------------------------ checkpoints
 CHECKPOINT_FORMAT = "rdsl-checkpoint"
 CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION_HIERARCHY = 2
 
 
 @dataclass
@@ -638,9 +650,25 @@ class Checkpoint:
     window: int | None = None  # the run's --window, so a resumed run writes the same summary
     trace: Trace | None = None  # the robot's turns so far (None in a checkpoint written before traces)
     goals: np.ndarray | None = None  # per dialogue so far: ended at the goal (None in an older checkpoint)
+    hierarchy: HierarchyProgress | None = None  # a hierarchy's run (version 2): every agent's part
+
+
+@dataclass
+class HierarchyProgress:
+    """Where every agent of a hierarchy's run stands, by label in pre-order (a checkpoint of version 2)."""
+
+    mode: str  # "hsmq" or "fixed:NAME" (a flat run is not checkpointed)
+    tables: dict[str, tuple[np.ndarray, np.ndarray]]  # the learning agents' (states, q)
+    episodes: dict[str, int]
+    traces: dict[str, Trace]
+    by_agent: dict[str, np.ndarray]
+    agent_rewards: dict[str, float]
 
 
 def save_checkpoint(path: Path, game: CompiledGame, result: TrainResult, window: int | None = None) -> None:
+    if result.hierarchical:
+        _atomic_write(path, _checkpoint_v2(game, result, window))
+        return
     states, table = result.agent.table(game)
     assert result.streams is not None  # train() and the kernel always say where their streams stand
     env_rng, agent_rng = result.streams
@@ -661,7 +689,88 @@ def save_checkpoint(path: Path, game: CompiledGame, result: TrainResult, window:
                                    meta=np.array(json.dumps(meta, sort_keys=True))))
 
 
+def _checkpoint_v2(game: CompiledGame, result: TrainResult, window: int | None) -> bytes:
+    """A hierarchy's checkpoint (format version 2): the sessions so far, both streams, and per node (the root's
+    members unprefixed, a child's prefixed by its path) its table, trace and turns per session."""
+    from rdsl.runtime.hierarchy import tree
+
+    if result.flat is not None:
+        raise RdslUserError("a flat run cannot be resumed: its one table is not checkpointed")
+    assert result.streams is not None and result.traces is not None and result.by_agent is not None
+    env_rng, agent_rng = result.streams
+    arrays: dict[str, np.ndarray] = {"rewards": result.rewards, "turns": result.turns}
+    if result.goals is not None:
+        arrays["goals"] = result.goals
+    agents, described = result.agents or {}, []
+    for n in tree(game):
+        prefix = f"{n.path}." if n.path else ""
+        agent = agents.get(n.label)
+        if agent is not None:
+            arrays[prefix + "states"], arrays[prefix + "q"] = agent.table(n.game)
+        else:
+            arrays[prefix + "states"] = np.zeros(0, dtype=np.int64)
+            arrays[prefix + "q"] = np.zeros((0, n.game.mask.shape[1]))
+        trace = result.traces[n.label]
+        arrays.update({prefix + "trace_states": trace.states, prefix + "trace_codes": trace.codes,
+                       prefix + "trace_ends": trace.ends, prefix + "turns_per_session": result.by_agent[n.label]})
+        described.append({"name": n.path, "label": n.label, "learned": agent is not None,
+                          "episodes": int((result.episodes or {}).get(n.label, 0)),
+                          "reward": float((result.agent_rewards or {}).get(n.label, 0.0))})
+    meta = {
+        "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION_HIERARCHY, "game": game.name,
+        "source_hash": game.source_hash, "settings": asdict(result.settings), "seed": result.seed,
+        "channels": result.channels, "done": len(result.rewards), "mode": result.mode, "agents": described,
+        "env_draws": env_rng.state(), "agent_draws": agent_rng.state(), "window": window,
+    }
+    return _npz_bytes(**arrays, meta=np.array(json.dumps(meta, sort_keys=True)))
+
+
+def _load_checkpoint_v2(path: Path, game: CompiledGame) -> Checkpoint:
+    from rdsl.runtime.hierarchy import tree
+
+    meta, arrays = _read_npz(path, game, "checkpoint", CHECKPOINT_FORMAT, CHECKPOINT_VERSION_HIERARCHY,
+                             "no checkpoint here (a run leaves one when it is interrupted)",
+                             "made for another game or another version of it")
+    try:
+        settings, done = _check_settings(meta["settings"]), meta["done"]
+        if not isinstance(done, int) or not 0 <= done <= settings.dialogues:
+            raise ValueError(f"done {done!r} is not a count of sessions from 0 to {settings.dialogues:,}")
+        mode = str(meta["mode"])
+        if mode != "hsmq" and not mode.startswith("fixed:"):
+            raise ValueError(f"mode {mode!r} is not hsmq or fixed:NAME")
+        described = {a["name"]: a for a in meta["agents"]}
+        progress = HierarchyProgress(mode, {}, {}, {}, {}, {})
+        for n in tree(game):
+            prefix, about = (f"{n.path}." if n.path else ""), described[n.path]
+            if about["learned"]:
+                _check_table(n.game, arrays[prefix + "states"], arrays[prefix + "q"])
+                progress.tables[n.label] = (arrays[prefix + "states"], arrays[prefix + "q"])
+            progress.traces[n.label] = _checked_trace(n.game, arrays, prefix, done)
+            progress.by_agent[n.label] = arrays[prefix + "turns_per_session"].astype(np.int64)
+            progress.episodes[n.label] = int(about["episodes"])
+            progress.agent_rewards[n.label] = float(about["reward"])
+        rewards, turns, goals = arrays["rewards"], arrays["turns"], arrays["goals"].astype(bool)
+        if any(a.shape != (done,) for a in (rewards, turns, goals, *progress.by_agent.values())):
+            raise ValueError(f"the sessions' arrays do not hold one value for each of the {done:,} sessions done")
+        return Checkpoint(done, rewards, turns, arrays["states"], arrays["q"], Draws.from_state(meta["env_draws"]),
+                          Draws.from_state(meta["agent_draws"]), settings, int(meta["seed"]), str(meta["channels"]),
+                          meta.get("window"), progress.traces[tree(game)[0].label], goals, progress)
+    except (KeyError, TypeError, ValueError, AttributeError, OverflowError, IndexError) as e:
+        raise PolicyError(f"{path}: damaged checkpoint ({type(e).__name__}: {e})") from None
+
+
+def _checked_trace(game: CompiledGame, arrays: dict, prefix: str, done: int) -> Trace:
+    ts, tc, te = (arrays[prefix + k].astype(np.int64) for k in ("trace_states", "trace_codes", "trace_ends"))
+    if te.shape != (done,) or ts.shape != tc.shape or (len(te) and (np.any(np.diff(te) < 0) or te[-1] != len(tc))):
+        raise ValueError("a trace does not cover the sessions it says")
+    if len(tc) and (tc.min() < 0 or tc.max() >= game.mask.size or ts.min() < 0 or ts.max() >= game.relational_states):
+        raise ValueError("a trace names states or acts its game does not have")
+    return Trace(ts, tc, te, 0)
+
+
 def load_checkpoint(path: Path, game: CompiledGame) -> Checkpoint:
+    if game.children:
+        return _load_checkpoint_v2(path, game)
     meta, arrays = _read_npz(path, game, "checkpoint", CHECKPOINT_FORMAT, CHECKPOINT_VERSION,
                              "no checkpoint here (a run leaves one when it is interrupted)",
                              "made for another game or another version of it")
