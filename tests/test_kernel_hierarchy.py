@@ -102,3 +102,26 @@ def test_an_error_in_a_child_names_the_child(tmp_path):
         load(game).train(settings, seed=0)
     assert str(compiled.value) == str(interp.value) and "division by zero" in str(compiled.value)
     assert compiled.value.span == interp.value.span
+
+
+def test_a_fixed_root_follows_its_baseline_as_the_interpreter_does(tmp_path):
+    """Mode fixed: the root takes its baseline's acts (guards read lazily, patterns in act order, else the first
+    allowed act), draws and learns nothing, while the child learns."""
+    from rdsl.runtime.native import hierarchy_kernel_for
+
+    (tmp_path / "h_child.rdl").write_text((ROOT / "tests" / "games" / "h_child.rdl").read_text())
+    (tmp_path / "h_root.rdl").write_text(H_ROOT.read_text().replace("reward {", (
+        "baseline careful {\n    Play() when h_child.turns == 0\n    Stay() when h_child.ended == goal\n}\n"
+        "baseline other { Skip() }\nreward {")))
+    game = compile_file(tmp_path / "h_root.rdl")[0]
+    kernel, why = hierarchy_kernel_for(game, "fixed")
+    assert kernel is not None, why
+    settings = Settings.from_game(game, dialogues=200)
+    n_acts = game.mask.shape[1]  # Play, Skip, Close, Stay; forms r_open 0, r_played 1
+    # careful: Play, then Stay (the child reached its goal); other: Skip, then Close (the first allowed act)
+    for name, acts in ((None, {0 * n_acts + 0, 1 * n_acts + 3}), ("other", {0 * n_acts + 1, 1 * n_acts + 2})):
+        a = train_hierarchy(game, settings, seed=1, mode="fixed", baseline=name)
+        b = kernel.train(settings, seed=1, mode="fixed", baseline=name)
+        assert a.mode == b.mode == f"fixed:{name or 'careful'}"
+        _same(a, b, tmp_path / (name or "first"), game)
+        assert set(b.traces["h_root"].codes.tolist()) == acts

@@ -25,8 +25,8 @@ def kernel_for(game):
 def hierarchy_kernel_for(game, mode: str = "hsmq"):
     """For a game with sub-games: (HierarchyKernel, None), or (None, why the interpreter runs instead): numba
     is not importable, a game of the tree uses what only the interpreter runs, sub-games nest deeper than one
-    level, or `mode` is not "hsmq" (the flat agent and a fixed root run on the interpreter)."""
-    if mode != "hsmq":
+    level, or `mode` is neither "hsmq" nor "fixed" (the flat agent runs on the interpreter)."""
+    if mode not in ("hsmq", "fixed"):
         return None, f"the compiled backend does not run the {mode!r} mode of a hierarchy"
     key = (id(game), game.source_hash + ":hierarchy")
     hit = _KERNELS.get(key)

@@ -1110,6 +1110,7 @@ class Generator:
         out.update(self.channel_parts())
         # last, so that a game's other parts (their names and places) are those of its twin without parameters
         out["PARAMS"], out["OUTCOMES"] = self.part(self.params), self.part(self.outcomes)
+        out["BASELINE"] = self.part(self.baselines)
         out.update(self.hierarchy_parts(out["STARTS"]))
         return out
 
@@ -1163,6 +1164,34 @@ class Generator:
                 "INVOKE_INIT": ["inv_disc = 0.0", "inv_total = 0.0"], "AFTER": self.part(lambda: self._afters(starts)),
                 "AGENT_REWARD": ["agent_r = reward + inv_disc"], "TOTAL": ["total += inv_total"]}
 
+    def baselines(self) -> None:
+        """The act of baseline `scripted` (DialogueEnv.baseline): the first line whose guard holds (read only
+        when no earlier line gave an act) and whose pattern matches an allowed act (the first such, in act
+        order), else the first allowed act."""
+        if not self.p.baselines:
+            self.emit(0, "act = AL_ACTS[base]")
+            return
+        mask = self.table(np.asarray(self.game.mask, dtype=np.bool_), np.bool_, "M")
+        for k, b in enumerate(self.p.baselines):
+            self.emit(0, f"{'if' if k == 0 else 'elif'} scripted == {k}:")
+            self.emit(1, "act = -1")
+            depth = 1
+            for acts, guard in b.lines:
+                inner = depth
+                if guard is not None:
+                    self.emit(depth, f"if {self.when(guard, {}, depth)}:")
+                    inner += 1
+                for j, a in enumerate(acts):
+                    self.emit(inner, f"{'if' if j == 0 else 'elif'} {mask}[form, {a}]:")
+                    self.emit(inner + 1, f"act = {a}")
+                if not acts:
+                    self.emit(inner, "pass")
+                self.emit(depth, "if act < 0:")
+                depth += 1
+            self.emit(depth, "act = AL_ACTS[base]")
+        self.emit(0, "else:")
+        self.emit(1, "act = AL_ACTS[base]")
+
     def _worst(self, child: int) -> int:
         """The most turns one invocation of this child may take (its largest `within`)."""
         return max([inv.limit for inv in self.p.invocations if inv is not None and inv.subgame == child] + [1])
@@ -1193,7 +1222,7 @@ class Generator:
                 else:
                     self.emit(d, f"P_{i}[{k}] = {code}")
             self.emit(d, "where[2] = -1")
-            limited = ", ".join([str(inv.limit)] + [f"S_{i}[{j}]" for j in range(1, 11)])
+            limited = ", ".join([str(inv.limit)] + [f"S_{i}[{j}]" for j in range(1, 12)])
             r = self.fresh("inv")
             self.emit(d, f"{r} = dialogues_{i}(epc_{i}[0], epc_{i}[0] + 1, E_{i}, W_{i}, C_{i}, A_{i}, ({limited}), "
                          f"arng, aub, aus, O_{i}, False, P_{i}, outc_{i}, True, gamma, ())")

@@ -20,7 +20,7 @@ import numpy as np
 from rdsl.compiler.game import CompiledGame
 from rdsl.runtime.agent import QAgent, Settings
 from rdsl.runtime.draws import Draws
-from rdsl.runtime.env import check_max_turns, parse_channels
+from rdsl.runtime.env import DialogueEnv, check_max_turns, parse_channels
 from rdsl.runtime.evaluate import GameRuntimeError
 from rdsl.runtime.native import support
 from rdsl.runtime.native.kernel import (
@@ -55,9 +55,13 @@ class HierarchyRun:
     children: list  # per sub-game, its _Child (its trace, its dialogues' rewards)
 
 
-def _plan(s: Settings, trace_states: np.ndarray, trace_codes: np.ndarray, used: np.ndarray) -> tuple:
-    return (int(s.max_turns), float(s.alpha), float(s.alpha_decay), float(s.alpha_min), float(s.gamma),
-            float(s.epsilon), float(s.epsilon_decay), float(s.epsilon_min), trace_states, trace_codes, used)
+def _plan(s: Settings, trace_states: np.ndarray, trace_codes: np.ndarray, used: np.ndarray,
+          scripted: int = -1) -> tuple:
+    """S of template.RUN: the settings, the trace, and the baseline followed (-1: the agent, learning; a
+    baseline learns nothing: its alpha is 0)."""
+    alpha, alpha_min = (float(s.alpha), float(s.alpha_min)) if scripted < 0 else (0.0, 0.0)
+    return (int(s.max_turns), alpha, float(s.alpha_decay), alpha_min, float(s.gamma), float(s.epsilon),
+            float(s.epsilon_decay), float(s.epsilon_min), trace_states, trace_codes, used, scripted)
 
 
 class _Child:
@@ -122,9 +126,10 @@ class HierarchyKernel(Kernel):
         super().__init__(game, layout, module)
         self.children = children
 
-    def sessions(self, settings: Settings, seed: int = 0, channels: str = "joint",
-                 progress=None, should_stop=None) -> HierarchyRun:
-        """`settings.dialogues` sessions from the seed's streams, every agent learning (HSMQ, design §3.1)."""
+    def sessions(self, settings: Settings, seed: int = 0, channels: str = "joint", progress=None, should_stop=None,
+                 scripted: int = -1) -> HierarchyRun:
+        """`settings.dialogues` sessions from the seed's streams, every agent learning (HSMQ, design §3.1), or
+        the root following its baseline `scripted` (an index into Program.baselines) while the others learn."""
         check_max_turns(self.game, settings.max_turns)
         start = _Start(self.game, settings, seed, None)
         env_rng, agent_rng = start.env_rng, start.agent_rng
@@ -142,7 +147,7 @@ class HierarchyKernel(Kernel):
                   lay.after_on(channels))
         aub, aus = _export_uniform(agent_rng)
         trace = _TraceBlocks(start, settings)
-        plan = _plan(settings, trace.states, trace.codes, trace.used)
+        plan = _plan(settings, trace.states, trace.codes, trace.used, scripted)
         table, scratch = _export_q(start.agent, lay.width), self.scratch()
         results = (start.rewards, start.turns, start.goals, trace.ends, 0)
         params, outc = lay.params(), np.zeros(max(len(self.game.program.outcomes), 1))
@@ -201,21 +206,32 @@ class HierarchyKernel(Kernel):
         return self.error(code, frame)
 
     def train(self, settings: Settings, seed: int = 0, channels: str = "joint", progress=None, resume=None,
-              should_stop=None, mode: str = "hsmq"):
-        """`rdsl.runtime.hsmq.train_hierarchy` on the kernel (mode "hsmq"): the same TrainResult, byte for byte."""
-        if resume is not None or mode != "hsmq":
-            raise ValueError(f"the compiled backend runs a hierarchy's fresh hsmq runs only, not {mode!r}")
+              should_stop=None, mode: str = "hsmq", baseline: str | None = None):
+        """`rdsl.runtime.hsmq.train_hierarchy` on the kernel, mode "hsmq" or "fixed" (the root follows `baseline`,
+        else its first): the same TrainResult, byte for byte."""
+        if resume is not None or mode not in ("hsmq", "fixed"):
+            raise ValueError(f"the compiled backend runs a hierarchy's fresh hsmq and fixed runs only, not {mode!r}")
         from rdsl.runtime.hierarchy import tree
+        from rdsl.runtime.hsmq import BaselineAgent
         from rdsl.runtime.train import TrainResult
 
-        run = self.sessions(settings, seed, channels, progress, should_stop)
+        scripted, fixed = -1, None
+        if mode == "fixed":
+            fixed = BaselineAgent(DialogueEnv(self.game, None), baseline)  # its checks and name, as interpreted
+            scripted = fixed.index
+        run = self.sessions(settings, seed, channels, progress, should_stop, scripted)
         n = len(run.rewards)
         labels = [node.label for node in tree(self.game)]
         traces = [run.trace] + [c.trace(n) for c in run.children]
         totals = [_summed(run.rewards)] + [_summed(c.results[0][:int(c.episode[0])]) for c in run.children]
         per_node = [settings] + [c.settings for c in run.children]
+        agents = dict(zip(labels, run.agents))
+        if fixed is not None:  # the root learned nothing: no agent of its own
+            del agents[labels[0]]
+            run.agents[0] = QAgent(self.game, settings)
+            mode = f"fixed:{fixed.name}"
         return TrainResult(run.rewards, run.turns, run.agents[0], settings, seed, channels, run.seconds, run.streams,
-                           traces[0], run.goals, mode=mode, agents=dict(zip(labels, run.agents)),
+                           traces[0], run.goals, mode=mode, agents=agents,
                            agent_settings=dict(zip(labels, per_node)), episodes=dict(zip(labels, run.episodes)),
                            traces=dict(zip(labels, traces)),
                            by_agent={label: np.diff(t.ends, prepend=0) for label, t in zip(labels, traces)},

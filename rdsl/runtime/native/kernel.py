@@ -546,7 +546,8 @@ class Kernel:
         params, outc = lay.params(), np.zeros(max(len(self.game.program.outcomes), 1))
         results = (start.rewards[first:], start.turns[first:], start.goals[first:], trace.ends, first)
         plan = (int(s.max_turns), float(s.alpha), float(s.alpha_decay), float(s.alpha_min), float(s.gamma),
-                float(s.epsilon), float(s.epsilon_decay), float(s.epsilon_min), trace.states, trace.codes, trace.used)
+                float(s.epsilon), float(s.epsilon_decay), float(s.epsilon_min), trace.states, trace.codes, trace.used,
+                -1)
         ep, chunk, stopped = first, 16, False
         began = time.perf_counter()
         support._STOP.ask = should_stop
@@ -596,7 +597,8 @@ class Kernel:
         aub, aus = _export_uniform(start.agent_rng)
         trace = _TraceBlocks(start, settings)
         plan = (int(s.max_turns), float(s.alpha), float(s.alpha_decay), float(s.alpha_min), float(s.gamma),
-                float(s.epsilon), float(s.epsilon_decay), float(s.epsilon_min), trace.states, trace.codes, trace.used)
+                float(s.epsilon), float(s.epsilon_decay), float(s.epsilon_min), trace.states, trace.codes, trace.used,
+                -1)
         table, scratch = _export_q(start.agent, lay.width), self.scratch()
         outc, out = np.zeros(max(len(self.game.program.outcomes), 1)), []
         for ep, values in enumerate(calls):

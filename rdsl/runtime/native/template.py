@@ -26,8 +26,8 @@ def dialogues(ep0, ep1, E, W, C, A, S, arng, aub, aus, O, ask, P, outc, invoked,
     """Dialogues ep0 .. ep1-1, learning: a chunk of a training run (`rdsl.runtime.train.train`), or one
     dialogue of a sub-game its parent invokes (ep1 = ep0 + 1, `invoked`). E is the dialogue's state, W the
     scratch arrays, C the routes, the form cache and which sub-games' `after` evidence counts, A the agent's
-    tables (hkeys, hrows, qval, qn), S the settings and the trace, O where each dialogue's reward, primitive
-    steps, goal and trace end go (at ep - O[4]).
+    tables (hkeys, hrows, qval, qn), S the settings, the trace and the baseline followed (-1: none), O where
+    each dialogue's reward, primitive steps, goal and trace end go (at ep - O[4]).
     P holds the parameters' values (Program.params: an enumeration's as its index in the domain, a number
     as itself), set after the variables' initial values and before `on start`. When invoked, the declared
     outcomes (Program.outcomes, in the same form) go into outc at the end, and the turns' rewards are also
@@ -43,7 +43,7 @@ def dialogues(ep0, ep1, E, W, C, A, S, arng, aub, aus, O, ask, P, outc, invoked,
     loc, perceived, confs, starts, counters, pend, gate, against_v, pconf, pdone, held = W
     route_node, route_value, fcache, after_on = C
     hkeys, hrows, qval, qn = A
-    max_turns, alpha0, alpha_decay, alpha_min, gamma, eps0, eps_decay, eps_min, ts, tc, tn = S
+    max_turns, alpha0, alpha_decay, alpha_min, gamma, eps0, eps_decay, eps_min, ts, tc, tn, scripted = S
     rewards, turns, goals, te, o0 = O
     #@CH_UNPACK
     where[3] = 1  # this game's dialogue runs (the driver names the deepest game still marked on an error)
@@ -119,7 +119,9 @@ while not done:
     # QAgent.choose, exploring
     n_allowed = AL_N[form]
     base = AL_START[form]
-    if n_allowed == 1:
+    if scripted >= 0:  # a baseline (design §2.8): it draws nothing (and the run's alpha is 0: it learns nothing)
+        #@BASELINE
+    elif n_allowed == 1:
         act = AL_ACTS[base]
     else:
         #@AGENT_UNIFORM
