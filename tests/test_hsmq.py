@@ -402,3 +402,36 @@ def test_a_stopped_run_resumes_to_the_same_bytes(tmp_path, mode):
     assert [d.state() for d in whole.streams] == [d.state() for d in resumed.streams]
     assert {k: v.ends.tolist() for k, v in whole.traces.items()} == {k: v.ends.tolist() for k, v in
                                                                        resumed.traces.items()}
+
+
+def test_a_person_answers_each_games_user_turn_through_the_hook(tmp_path):
+    """HierarchyEnv.user: the user's acts of each turn come from it (rdsl play), the invoking turn's after the
+    invoked dialogue."""
+    (tmp_path / "kid.rdl").write_text(KID)
+    (tmp_path / "top.rdl").write_text(TOP)
+    game = compile_file(tmp_path / "top.rdl")[0]
+    henv = HierarchyEnv(game, trace=True)
+    henv.reset(Draws(np.random.default_rng(0)))
+    asked = []
+
+    def person(node, env, act):
+        asked.append((node, env.game.system_acts[act], env.turns))
+        return [env.game.user_acts.index("No()")] if node == 1 else []
+
+    henv.user = person
+    gen, script = henv.session(), iter(["Play()", "Close()"])
+    ev = next(gen)
+    rewards = []
+    try:
+        while True:
+            act = None
+            if isinstance(ev, Decision):
+                act = sys_act(henv.nodes[ev.node].game, "Ask()" if ev.node else next(script))
+            elif isinstance(ev, Step) and ev.node == 1:
+                rewards.append(ev.reward)
+            ev = gen.send(act)
+    except StopIteration:
+        pass
+    assert asked == [(1, "Ask()", 0), (0, "Play()", 0), (0, "Close()", 1)]  # the child's turn before the root's
+    assert rewards == [-1.0]  # No(): whatever the simulated kid would have said
+    assert henv.envs[1].history[-1].said == [game.children[0].user_acts.index("No()")]

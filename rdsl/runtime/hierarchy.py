@@ -20,7 +20,7 @@ Every game draws from the one environment stream the session is reset with.
 from __future__ import annotations
 
 import math
-from collections.abc import Generator, Mapping
+from collections.abc import Callable, Generator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -134,6 +134,9 @@ class HierarchyEnv:
         # each game's discount, for the rewards of its sub-games' steps (its learner's γ)
         self.gammas = gammas if gammas is not None else [_gamma(n.game) for n in self.nodes]
         self.rng: Draws | None = None
+        # a person (rdsl play): user(node, env, act) gives the user's acts of that game's turn, at the moment the
+        # turn's user part runs (after an invoked dialogue), or None for the simulated user's
+        self.user: Callable[[int, DialogueEnv, int], list[int] | None] | None = None
 
     @property
     def root(self) -> DialogueEnv:
@@ -165,12 +168,14 @@ class HierarchyEnv:
             act = yield Decision(node, state, form)
             child = invokes[act]
             inv = None
+            user = self.user
             if child < 0:
-                nxt, r, done = env.step(act)
+                nxt, r, done = env.step(act, user(node, env, act) if user is not None else None)
                 reward, duration = r, 1
             else:
                 inv = yield from self._invoke(env, act, child, (self.gammas[node], *gammas))
-                nxt, r, done = env.finish(act, self._outcomes(child, inv))
+                said = user(node, env, act) if user is not None else None
+                nxt, r, done = env.finish(act, self._outcomes(child, inv), said)
                 reward, duration = r + inv.discs[0], 1 + inv.steps
             total += r
             for i, g in enumerate(gammas):
