@@ -435,8 +435,9 @@ class FlatSessionGymEnv(gymnasium.Env):
     (its turn reward, or ``masked_reward``), and at its limit the game ends with its next act (the root's
     episode is cut at once)."""
 
+    # a plain class attribute, as gymnasium.Env declares it (a ClassVar would clash with the base's declaration)
     metadata = {"render_modes": ["ansi"], "render_fps": 4}  # noqa: RUF012
-    action_space: spaces.Discrete
+    action_space: spaces.Discrete  # every game's system acts, each game's at its offset
 
     def __init__(self, game: str | os.PathLike | CompiledGame, channels: str | None = "joint",
                  max_turns: int | None = None, unbind: tuple[str, ...] | list[str] = (),
