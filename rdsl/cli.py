@@ -725,10 +725,8 @@ def cmd_experiment(args) -> int:
         print(X.table_text(results))
         turns = sum(int(data[1].sum()) for data in raw.values())
         used = min(jobs, len(seeds) * len(conditions))  # as the pool does
-        from rdsl.runtime.native import kernel_for
-
         # the kernel's learners run side by side as threads of this process, the interpreter's in processes
-        compiled = args.backend == "compiled" and kernel_for(game)[0] is not None  # the backend that ran
+        compiled = args.backend == "compiled" and X.kernel_runs(game) and not (game.children and X.FLAT in conditions)
         threads = used > 1 and compiled
         where = f"{used} thread{'s' if used > 1 else ''}" if threads else f"{used} process{'es' if used > 1 else ''}"
         print(f"{len(raw)} run{'s' if len(raw) != 1 else ''}, {turns:,} turns in {seconds:.1f} s on {where}, "

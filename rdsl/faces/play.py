@@ -385,8 +385,7 @@ class SessionPlayer(Player):
         self.out, self.json, self.total = out, args.json, 0.0
         self.read = lambda prompt: read(self.indent + prompt)  # the prompt at the game's depth
         self.ui = sys.stderr if self.json else out
-        for i, env in enumerate(self.session.envs):  # each game's user turn is the person's
-            setattr(env, "_respond", self._person(i))  # noqa: B010 (an instance's simulated user replaced)
+        self.session.user = self._person  # each game's user turn is the person's
         self.indent = ""
         self.focus(0)
 
@@ -402,11 +401,10 @@ class SessionPlayer(Player):
     def say(self, text: str = "") -> None:
         super().say(self.indent + text if text else text)
 
-    def _person(self, node: int) -> Callable[[int], list[int]]:
-        def answer(act: int) -> list[int]:
-            self.focus(node)
-            return self.ask()
-        return answer
+    def _person(self, node: int, env, act: int) -> list[int]:
+        """The user's acts of `node`'s turn: asked of the person, with that game's acts."""
+        self.focus(node)
+        return self.ask()
 
     def play(self) -> int:
         self.session.reset(self.env_rng)

@@ -74,9 +74,10 @@ def prepare_backend(game, backend: str, quiet: bool = False) -> None:
     game is being compiled (the first time only; the kernel is cached)."""
     if backend != "compiled":
         return
-    from rdsl.runtime.native import kernel_for
+    from rdsl.runtime.native import hierarchy_kernel_for, kernel_for
 
-    kernel, why = kernel_for(game)
+    # a game with sub-games: the kernel that trains the hierarchy (its flat agent runs on the interpreter)
+    kernel, why = hierarchy_kernel_for(game) if getattr(game, "children", ()) else kernel_for(game)
     if kernel is None:
         print(f"rdsl: note: {why}; running the interpreter", file=sys.stderr)
         return

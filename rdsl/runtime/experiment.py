@@ -259,12 +259,18 @@ def prepare(game: CompiledGame, backend: str) -> str | None:
     the cache). Returns why the interpreter runs instead, when it does."""
     if backend != "compiled":
         return None
-    from rdsl.runtime.native import kernel_for
-
-    kernel, why = kernel_for(game)
+    kernel, why = _kernel_of(game)
     if kernel is not None and not kernel.cached:
         kernel.warm()
     return why
+
+
+def _kernel_of(game: CompiledGame):
+    """(the kernel that trains the game, None) or (None, why the interpreter does): a hierarchy's kernel trains
+    its hsmq and fixed conditions (its flat agent runs on the interpreter)."""
+    from rdsl.runtime.native import hierarchy_kernel_for, kernel_for
+
+    return hierarchy_kernel_for(game) if game.children else kernel_for(game)
 
 
 def _preload_plotting() -> None:
@@ -303,7 +309,8 @@ def run_local(game: CompiledGame | list[CompiledGame], items: list[Item], jobs: 
             k, settings, condition, seed = _unpack(items[i])
             done(i, train_task(games[k], settings, condition, seed, backend))
         return [out[i] for i in range(len(items))]
-    if backend == "compiled" and all(_kernel_runs(g) for g in games):
+    flat = any(games[_unpack(it)[0]].children and it[1] == FLAT for it in items)  # the interpreter's, always
+    if backend == "compiled" and not flat and all(kernel_runs(g) for g in games):
         return _run_threads(games, items, jobs, order, done, out)
     with tempfile.TemporaryDirectory(dir=workdir) as tmp:
         dirs = []
@@ -374,10 +381,8 @@ class _Passes:
         return held, [i for i in rest if i not in held]
 
 
-def _kernel_runs(game: CompiledGame) -> bool:
-    from rdsl.runtime.native import kernel_for
-
-    return kernel_for(game)[0] is not None
+def kernel_runs(game: CompiledGame) -> bool:
+    return _kernel_of(game)[0] is not None
 
 
 def _run_threads(games: list[CompiledGame], items: list[Item], jobs: int, order: list[int], done,
