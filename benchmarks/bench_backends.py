@@ -275,7 +275,8 @@ def variant(length: int, folder: Path) -> Path:
     """The arm game with sequences of at most `length` movements."""
     text = ARM.read_text()
     text = re.sub(r"Movement\[\.\.7\]", f"Movement[..{length}]", text)
-    text = re.sub(r"const max_length = 7", f"const max_length = {length}", text)
+    text, n = re.subn(r"(param max_length: 3 \.\. 7 step 2 = )7", rf"\g<1>{length}", text)  # its default
+    assert n == 1, "the arm game's length parameter is not where the benchmark expects it"
     path = folder / f"arm_{length}.rdl"
     path.write_text(text)
     return path

@@ -131,8 +131,9 @@ def test_confidence_distributions_and_coherence_can_be_set(policies, capsys):
 
 
 def test_a_constant_may_be_set_where_it_leaves_the_states_alone():
-    base, _, _ = compile_file(ARM)
-    shorter, _, _ = compile_with(ARM, [("max_length", "5")])
+    arm_v1 = ROOT / "tests" / "fixtures" / "arm_imitation_v1.rdl"  # the arm game when its length was a constant
+    base, _, _ = compile_file(arm_v1)
+    shorter, _, _ = compile_with(arm_v1, [("max_length", "5")])
     assert shorter.structure_hash != base.structure_hash  # a constant is part of the game's structure
     assert same_states(base, shorter)  # ... but the sequence domain is written as 7: the states are the same
     assert not same_states(base, compile_file(QUIZ)[0])
@@ -173,7 +174,7 @@ def test_a_value_that_makes_the_game_wrong_names_the_line(capsys):
     code, err = usage_error(capsys, ARM, "--random", "--set", "channel.speech.error=1.5")
     assert code == 1
     assert "--set channel.speech.error=1.5 makes the game wrong" in err
-    assert "arm_imitation.rdl:218:" in err and "error 1.5" in err
+    assert "arm_imitation.rdl:236:" in err and "error 1.5" in err
 
 
 def test_a_policy_of_another_game_is_refused_with_its_file(policies, capsys):

@@ -338,7 +338,7 @@ def test_the_table(few, capsys):
     assert all(w in header for w in ("declared", "fitted", "95% interval", "n", "where"))
     row = next(line for line in lines if line.startswith("channel.speech.error "))
     assert "0.2" in row and f"{ARM}:" in row
-    assert "not fitted (left as declared):" in out and "const.max_length" in out
+    assert "not fitted (left as declared):" in out and "param.max_length" in out
 
 
 @pytest.mark.parametrize("path", GAMES, ids=lambda p: p.stem)

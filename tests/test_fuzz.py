@@ -183,7 +183,7 @@ PATHOLOGICAL = {
     "a tiny step": GAME + "\ndomain Fine = 0 .. 1 step 0." + "0" * 98 + "1\n",
     "a 99-digit choose weight": _with("0.95: say Confirm", "1" + "0" * 98 + ": say Confirm"),
     "a 99-digit CPT entry": _with("[0.04, 0.24, 0.24, 0.24, 0.24]", "[1" + "0" * 98 + ", 0.24, 0.24, 0.24, 0.24]"),
-    "a 99-digit slots": _with("slots max_length", "slots 1" + "0" * 98),
+    "a 99-digit slots": _with("    start if LastGesture", "    slots 1" + "0" * 98 + "\n    start if LastGesture"),
     "a 99-digit learning setting": _with("dialogues 10000", "dialogues 1" + "0" * 98),
     "a long name": GAME + "\nvar " + "v" * 100_000 + ": Points = 0\n",
     "a long string": _with('"Okay, my turn."', '"' + "x" * 100_000 + '"'),

@@ -13,7 +13,8 @@ from rdsl.compiler.parameters import ParameterError, find, literal, parameters, 
 from rdsl.syntax.parser import load_program
 
 ROOT = Path(__file__).resolve().parent.parent
-ARM = ROOT / "games" / "arm_imitation.rdl"
+# the arm game as it was before issue 13, when its length was a constant (games/arm_imitation.rdl has a parameter)
+ARM = ROOT / "tests" / "fixtures" / "arm_imitation_v1.rdl"
 
 
 def arm_params():
@@ -82,4 +83,4 @@ def test_compile_json_lists_the_numbers(capsys):
     names = [p["name"] for p in info["parameters"]]
     assert "channel.gesture.confidence.wrong" in names and info["structure_hash"]
     where = {p["name"]: p["where"] for p in info["parameters"]}
-    assert where["user.coherence"].endswith(f"{ARM.name}:189:15")
+    assert where["user.coherence"].endswith(f"{ARM.name}:194:15")

@@ -306,7 +306,8 @@ def test_bad_set_is_a_usage_error_naming_the_flag(tmp_path, flags, message):
 
 
 def test_a_constant_by_its_bare_name_is_its_full_name(tmp_path):
-    from runtime_helpers import ARM
+    from runtime_helpers import ROOT
 
-    p = rdsl("sweep", ARM, "--set", "max_length=5", "--set", "const.max_length=6", "--out", tmp_path)
+    arm_v1 = ROOT / "tests" / "fixtures" / "arm_imitation_v1.rdl"  # the arm game when its length was a constant
+    p = rdsl("sweep", arm_v1, "--set", "max_length=5", "--set", "const.max_length=6", "--out", tmp_path)
     assert p.returncode == 2 and "const.max_length is already in the grid" in p.stderr

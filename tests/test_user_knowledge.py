@@ -17,7 +17,9 @@ def test_a_users_variable_is_marked_as_the_users():
     assert owners == {"asked": "user"}
     arm = game("arm")
     assert {v.name: v.owner for v in arm.model.variables}["seq"] == "user"
-    assert {v.name for v in arm.model.variables if v.owner == "game"} == {"memory", "points", "user_gave_turn"}
+    assert {v.name: v.owner for v in arm.model.variables}["engagement"] == "user"  # a parameter of the user model
+    assert {v.name for v in arm.model.variables if v.owner == "game"} == {"max_length", "memory", "points",
+                                                                         "user_gave_turn"}
 
 
 @pytest.mark.parametrize("coherence", ["0", "0.5", "1"])

@@ -111,8 +111,8 @@ def rdsl(*args: str) -> subprocess.CompletedProcess:
 def test_the_command_line_refuses_a_max_turns_over_the_limit(command, tmp_path):
     r = rdsl(command[0], str(ARM), *command[1:], "--max-turns", "300000", "--out", str(tmp_path / "o"))
     assert r.returncode == 2, r.stderr
-    assert "error: max_turns 300,000: one dialogue may run up to 14,400,002 statements" in r.stderr
-    assert "max_turns may be at most 208,333 for this game" in r.stderr
+    assert "error: max_turns 300,000: one dialogue may run up to 14,700,002 statements" in r.stderr
+    assert "max_turns may be at most 204,081 for this game" in r.stderr
     assert "Traceback" not in r.stderr
     assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
 
