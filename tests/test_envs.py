@@ -462,3 +462,25 @@ def test_flat_mode_steps_are_every_games_turns():
     assert seen_child
     with pytest.raises(ValueError, match=r"act 4 is masked: the active game is f_root"):
         env.step(4)  # the child's first act, while the root decides
+
+
+def test_root_mode_with_a_policy_keeps_the_sub_games_greedy(tmp_path):
+    """policy=: each sub-game acts greedily with the hierarchy's values and learns nothing."""
+    from rdsl.cli import main
+    from rdsl.runtime.train import load_policies
+
+    assert main(["train", str(F_ROOT), "--dialogues", "200", "--seed", "2", "--out", str(tmp_path), "--json"]) == 0
+    env = DialogueGymEnv(F_ROOT, policy=tmp_path / "policy.npz")
+    learned = load_policies(tmp_path / "policy.npz", env.game)[0]["quick"].q
+    child = env.sub_agents.agents[1]
+    assert not env.sub_agents.learning and child.q == learned
+    obs, info = env.reset(seed=0)
+    played = 0
+    for _ in range(40):
+        obs, reward, terminated, truncated, info = env.step(0 if info["action_mask"][0] else 2)  # Play() or Close()
+        played += info["duration"] > 1
+        if terminated or truncated:
+            obs, info = env.reset()
+    assert played and child.q == learned  # nothing learned, in any of its invocations
+    with pytest.raises(ValueError, match="for a game with sub-games"):
+        DialogueGymEnv(ARM, policy=tmp_path / "policy.npz")
