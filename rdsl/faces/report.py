@@ -604,12 +604,16 @@ def _experiment_agents_table(conditions: dict) -> dict | None:
     """A hierarchy's experiment, per condition and agent: means over seeds of its learned states and of its turns
     and dialogues a session."""
     rows = [[c, label, f"{a['learned_states']:,.1f}", f"{a['turns_per_session']:.2f}",
-             f"{a['dialogues_per_session']:.2f}"]
+             f"{a['dialogues_per_session']:.2f}",
+             f"{a['reward_per_dialogue']:.2f}" if "reward_per_dialogue" in a else "—"]
             for c, r in conditions.items() for label, a in (r.get("agents") or {}).items()]
     if not rows:
         return None
-    return {"title": "The agents (means over seeds)", "numeric": [2, 3, 4], "rows": rows,
-            "head": ["condition", "agent", "states with values", "turns a session", "dialogues a session"]}
+    return {"title": "The agents (means over seeds)", "numeric": [2, 3, 4, 5], "rows": rows,
+            "head": ["condition", "agent", "states with values", "turns a session", "dialogues a session",
+                     "reward a dialogue"],
+            "note": "Reward a dialogue: the mean reward of one of the agent's dialogues over the whole run (a "
+                    "sub-game's dialogues are its invocations; the root's, the sessions)."}
 
 
 def build(folder: Path) -> Page:

@@ -183,9 +183,10 @@ def agent_facts(result) -> dict | None:
     if result.flat is not None:
         return {FLAT: {"learned_states": len(result.flat.q), "turns": int(result.turns.sum()),
                        "episodes": len(result.rewards)}}
-    agents, episodes = result.agents or {}, result.episodes or {}
+    agents, episodes, rewards = result.agents or {}, result.episodes or {}, result.agent_rewards or {}
     return {label: {"learned_states": len(agents[label].q) if label in agents else 0, "turns": int(turns.sum()),
-                    "episodes": int(episodes.get(label, 0))} for label, turns in (result.by_agent or {}).items()}
+                    "episodes": int(episodes.get(label, 0)), "reward": float(rewards.get(label, 0.0))}
+            for label, turns in (result.by_agent or {}).items()}
 
 
 def train_task(game: CompiledGame, settings: Settings, condition: str, seed: int,
@@ -622,6 +623,8 @@ def _agents_mean(facts: list[dict], dialogues: int) -> dict:
         out[label] = {"learned_states": float(np.mean([r["learned_states"] for r in rows])),
                       "turns_per_session": float(np.mean([r["turns"] for r in rows])) / max(1, dialogues),
                       "dialogues_per_session": float(np.mean([r["episodes"] for r in rows])) / max(1, dialogues)}
+        if all("reward" in r for r in rows):  # the mean reward of one of its dialogues over the whole run
+            out[label]["reward_per_dialogue"] = float(np.mean([r["reward"] / max(1, r["episodes"]) for r in rows]))
     return out
 
 
@@ -748,9 +751,11 @@ def table_text(results: dict) -> str:
     agents = [(c, label, a) for c, r in results["conditions"].items() for label, a in (r.get("agents") or {}).items()]
     if agents:
         lines += ["", f"{'agents':10} {'agent':12} {'learned states':>15} {'turns a session':>16} "
-                      f"{'dialogues a session':>20}"]
+                      f"{'dialogues a session':>20} {'reward a dialogue':>18}"]
         lines += [f"{c:10} {label:12} {a['learned_states']:15,.1f} {a['turns_per_session']:16.2f} "
-                  f"{a['dialogues_per_session']:20.2f}" for c, label, a in agents]
+                  f"{a['dialogues_per_session']:20.2f} "
+                  + (f"{a['reward_per_dialogue']:18.2f}" if "reward_per_dialogue" in a else "")
+                  for c, label, a in agents]
     if not results.get("complete", True):
         failed = results["failures"]
         lines.append(f"INCOMPLETE: {len(failed)} run{'s' if len(failed) != 1 else ''} failed "
