@@ -102,6 +102,7 @@ def test_an_error_in_a_child_names_the_child(tmp_path):
         load(game).train(settings, seed=0)
     assert str(compiled.value) == str(interp.value) and "division by zero" in str(compiled.value)
     assert compiled.value.span == interp.value.span
+    assert (compiled.value.dialogue, compiled.value.turn) == (interp.value.dialogue, interp.value.turn)
 
 
 def test_a_fixed_root_follows_its_baseline_as_the_interpreter_does(tmp_path):

@@ -34,6 +34,7 @@ from rdsl.runtime.native.kernel import (
     _import_uniform,
     _Start,
     _TraceBlocks,
+    _Typed,
 )
 
 
@@ -153,6 +154,7 @@ class HierarchyKernel(Kernel):
         params, outc = lay.params(), np.zeros(max(len(self.game.program.outcomes), 1))
         ch = tuple(c.context for c in children)
         n, ep, chunk, stopped = settings.dialogues, 0, 16, False
+        dialogues = _Typed(self.module.dialogues)
         began = time.perf_counter()
         support._STOP.ask = should_stop
         try:
@@ -160,7 +162,7 @@ class HierarchyKernel(Kernel):
                 t0 = time.perf_counter()
                 stop = min(n, ep + chunk)
                 try:
-                    reached, table, *_, tables = self.module.dialogues(
+                    reached, table, *_, tables = dialogues(
                         ep, stop, frame, scratch, routes, table, plan, agent_rng.rng, aub, aus, results,
                         should_stop is not None, params, outc, False, 0.0, ch)
                 except GameRuntimeError as e:
@@ -202,7 +204,9 @@ class HierarchyKernel(Kernel):
         """The error of the deepest game still marked as running (where[3]), with its own message."""
         for c in children:
             if c.frame[-1][3] == 1:
-                return c.kernel.error(code, c.frame)
+                e = c.kernel.error(code, c.frame)
+                e.dialogue = int(frame[-1][0]) + 1  # the session, as train_hierarchy numbers it
+                return e
         return self.error(code, frame)
 
     def train(self, settings: Settings, seed: int = 0, channels: str = "joint", progress=None, resume=None,

@@ -426,6 +426,26 @@ def _import(folder: Path, key: str, text: str, tables: bytes):
     return module
 
 
+class _Typed:
+    """A kernel function called many times in a run with arguments of the same types. numba's dispatcher types
+    every argument at every call (about 10 ms for a hierarchy's nested tuples of arrays, 30% of 10,000 sessions
+    of the companion game); this types them at the first call only, then calls the compiled entry point."""
+
+    def __init__(self, dispatcher):
+        self.dispatcher, self.entry = dispatcher, None
+        self.types: tuple | None = None
+
+    def __call__(self, *args):
+        if self.entry is not None:
+            return self.entry(*args)
+        result = self.dispatcher(*args)
+        self.types = tuple(self.dispatcher.typeof_pyval(a) for a in args)
+        compiled = self.dispatcher.overloads.get(self.types)
+        if compiled is not None:
+            self.entry = compiled.entry_point
+        return result
+
+
 class Kernel:
     def __init__(self, game: CompiledGame, layout: Layout, module):
         self.game, self.layout, self.module = game, layout, module
@@ -549,6 +569,7 @@ class Kernel:
                 float(s.epsilon), float(s.epsilon_decay), float(s.epsilon_min), trace.states, trace.codes, trace.used,
                 -1)
         ep, chunk, stopped = first, 16, False
+        dialogues = _Typed(self.module.dialogues)
         began = time.perf_counter()
         support._STOP.ask = should_stop
         try:
@@ -556,7 +577,7 @@ class Kernel:
                 t0 = time.perf_counter()
                 stop = min(n, ep + chunk)
                 try:
-                    reached, table, *_ = self.module.dialogues(
+                    reached, table, *_ = dialogues(
                         ep, stop, frame, scratch, routes, table, plan, start.agent_rng.rng, aub, aus, results,
                         should_stop is not None, params, outc, False, 0.0, ())
                 except GameRuntimeError as e:
