@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Generator, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 from rdsl.compiler.game import CompiledGame
 from rdsl.runtime.draws import Draws
@@ -81,23 +81,22 @@ class Invocation:
         return self.discs[0]
 
 
-@dataclass(slots=True)
-class Start:
+# The events are named tuples, made with tuple.__new__ in the driver: a turn makes two, and a dataclass's
+# __init__ would cost the interpreter a few percent of a turn.
+class Start(NamedTuple):
     node: int
     state: int
     form: int
     params: Mapping[str, Any] | None
 
 
-@dataclass(slots=True)
-class Decision:
+class Decision(NamedTuple):
     node: int
     state: int
     form: int
 
 
-@dataclass(slots=True)
-class Step:
+class Step(NamedTuple):
     node: int
     state: int
     form: int
@@ -112,12 +111,12 @@ class Step:
     record: TurnRecord | None  # the turn's record when the environment traces
 
 
-@dataclass(slots=True)
-class End:
+class End(NamedTuple):
     node: int
     invocation: Invocation
 
 
+_new = tuple.__new__
 Event = Start | Decision | Step | End
 
 
@@ -160,12 +159,12 @@ class HierarchyEnv:
         first), over which its Invocation's `discs` are taken."""
         env, invokes = self.envs[node], self.nodes[node].invokes
         state = env.reset(self.rng, params)
-        yield Start(node, state, env.form, params)
+        yield _new(Start, (node, state, env.form, params))
         total, k, discs = 0.0, 0, [0.0] * len(gammas)
         done = False
         while not done:
             form = env.form
-            act = yield Decision(node, state, form)
+            act = yield _new(Decision, (node, state, form))
             child = invokes[act]
             inv = None
             user = self.user
@@ -187,10 +186,10 @@ class HierarchyEnv:
                     discs[i] += math.pow(g, k) * inv.discs[i + 1]
                 k += inv.steps
             record = env.history[-1] if env.trace else None
-            yield Step(node, state, form, act, reward, nxt, env.form, done, duration, r, inv, record)
+            yield _new(Step, (node, state, form, act, reward, nxt, env.form, done, duration, r, inv, record))
             state = nxt
         result = Invocation(total, tuple(discs), k, env.turns, "limit" if env.truncated else "goal", env.outcomes())
-        yield End(node, result)
+        yield _new(End, (node, result))
         return result
 
     def _invoke(self, env: DialogueEnv, act: int, child: int,

@@ -244,6 +244,10 @@ def run_session(henv: HierarchyEnv, ctl, traces: _Traces | None = None) -> Invoc
     """One session of the driver answered by `ctl` (start, decide, step, end); its root's Invocation."""
     gen = henv.session()
     send, decide, step = gen.send, ctl.decide, ctl.step
+    if isinstance(ctl, Agents):  # the learners' own methods, without a layer of calls between
+        learners, rng = ctl.learners, ctl.rng
+        decide = lambda ev: learners[ev.node].choose(ev.state, ev.form, rng)  # noqa: E731 (the hot loop's)
+        step = lambda ev: learners[ev.node].observe(*ev[1:9])  # noqa: E731 (state … duration, as observe takes them)
     ev: Any = next(gen)
     try:
         while True:
