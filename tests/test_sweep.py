@@ -160,7 +160,7 @@ def test_experiment_reports_a_failed_task_and_keeps_the_others(tmp_path):
     assert set(doc["conditions"]) == {"joint", "hand"}
     assert all([x["seed"] for x in info["seeds"]] == [0, 1] for info in doc["conditions"].values())
     rows = (tmp_path / "results.csv").read_text().splitlines()
-    assert "voice,0,," in rows and "voice,1,," in rows
+    assert "voice,0,,," in rows and "voice,1,,," in rows  # no means and no learning speed
     assert [r.split(",")[0] for r in rows[1:]] == ["joint", "joint", "voice", "voice", "hand", "hand"]
 
 
