@@ -1686,7 +1686,10 @@ def fit(game: CompiledGame, program, paths: list[Path], jobs: int | None = None)
         if q.name in done:
             continue
         number = int(q.name.split(".")[2]) if q.name.startswith("user.choose.") else None
-        if q.kind == "constant":
+        if q.kind == "constant" and q.name.startswith("param."):
+            unfitted.append(Unfitted(q.name, q.text, q, "a parameter: its invoker sets it (the default applies to "
+                                     "the game alone), not one of the simulator's numbers"))
+        elif q.kind == "constant":
             unfitted.append(Unfitted(q.name, q.text, q, "a constant: part of the game's structure, not one of the "
                                      "simulator's numbers"))
         elif not q.literal:
