@@ -27,6 +27,8 @@ from rdsl.runtime.simulate import dialogue_log
 ROOT = Path(__file__).resolve().parent.parent
 ARM = ROOT / "games" / "arm_imitation.rdl"
 GAMES = sorted((ROOT / "games").glob("*.rdl"))
+# a root of a hierarchy (it declares a `subgame`) is not fitted: rdsl fit takes a single game
+GAMES = [p for p in GAMES if not any(line.startswith("subgame ") for line in p.read_text().splitlines())]
 TESTGAMES = Path(__file__).resolve().parent / "games"
 CHANGED = [("channel.speech.error", "0.35"), ("channel.gesture.confidence.right", "Beta(4, 3)"),
            ("user.coherence", "0.8")]

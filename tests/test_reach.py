@@ -132,6 +132,11 @@ def test_a_goal_of_several_terms_holds_if_one_may():
 
 @pytest.mark.parametrize("path", GAMES, ids=lambda p: p.name)
 def test_every_game_may_reach_its_goal(path):
-    m = check_program(load_program(path))[0]
+    if any(line.startswith("subgame ") for line in path.read_text().splitlines()):  # a root: with its sub-games
+        from rdsl.compiler.compile import compile_file
+
+        m = compile_file(path)[0].model
+    else:
+        m = check_program(load_program(path))[0]
     assert m.goal is not None
     assert goal_problem(m) is None
