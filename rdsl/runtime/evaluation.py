@@ -156,36 +156,14 @@ def run_sessions(game: CompiledGame, who: Contender, seed: int, sessions: int, m
 
 
 def policy_tables(path: Path, game: CompiledGame) -> tuple[dict[str, tuple[np.ndarray, np.ndarray]], dict]:
-    """A hierarchy's policy.npz (version 2): each learned agent's (states, q) by label, and its meta. Its root's
-    hash must be the game's (it covers every game of the tree), and each table must fit its game."""
+    """A hierarchy's policy.npz (version 2, `train.load_policies`, which checks every agent against its game):
+    each learned agent's (states, q) by label, and the file's meta."""
     from rdsl.runtime.hierarchy import tree
-    from rdsl.runtime.train import PolicyError
+    from rdsl.runtime.train import load_policies
 
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            meta = json.loads(str(z["meta"]))
-            members = {k: np.array(z[k]) for k in z.files if k != "meta"}
-    except FileNotFoundError:
-        raise PolicyError(f"{path}: no such policy file") from None
-    except Exception as e:
-        raise PolicyError(f"{path}: not a readable policy file ({type(e).__name__}: {e})") from None
-    if not isinstance(meta, dict) or meta.get("format") != "rdsl-policy" or meta.get("version") != 2:
-        raise PolicyError(f"{path}: not a policy of a game with sub-games (rdsl-policy version 2)")
-    if meta.get("source_hash") != game.source_hash:
-        raise PolicyError(f"{path}: trained on another text of {meta.get('game')!r} or of its sub-games "
-                          f"(its hash is not {game.name}'s): train it again")
-    tables = {}
-    for node in tree(game):
-        prefix = f"{node.path}." if node.path else ""
-        states, q = members.get(prefix + "states"), members.get(prefix + "q")
-        if states is None or q is None:
-            continue
-        bad = (states.ndim != 1 or q.ndim != 2 or len(states) != len(q) or q.shape[1] != node.game.mask.shape[1]
-               or (len(states) and (states.min() < 0 or states.max() >= node.game.relational_states)))
-        if bad:
-            raise PolicyError(f"{path}: the values of {node.label} do not fit its game")
-        tables[node.label] = (states.astype(np.int64), q.astype(np.float64))
-    return tables, meta
+    agents, meta = load_policies(path, game)
+    games = {n.label: n.game for n in tree(game)}
+    return {label: agent.table(games[label]) for label, agent in agents.items()}, meta
 
 
 # ------------------------------------------------------------------ analysis
