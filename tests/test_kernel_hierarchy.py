@@ -115,7 +115,8 @@ def test_a_fixed_root_follows_its_baseline_as_the_interpreter_does(tmp_path):
         "baseline careful {\n    Play() when h_child.turns == 0\n    Stay() when h_child.ended == goal\n}\n"
         "baseline other { Skip() }\nreward {")))
     game = compile_file(tmp_path / "h_root.rdl")[0]
-    kernel, why = hierarchy_kernel_for(game, "fixed")
+    assert hierarchy_kernel_for(game, "fixed")[0] is None  # a fixed run says which baseline it follows
+    kernel, why = hierarchy_kernel_for(game, "fixed", baseline=None)
     assert kernel is not None, why
     settings = Settings.from_game(game, dialogues=200)
     n_acts = game.mask.shape[1]  # Play, Skip, Close, Stay; forms r_open 0, r_played 1

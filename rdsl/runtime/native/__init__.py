@@ -22,11 +22,15 @@ def kernel_for(game):
     return hit
 
 
-def hierarchy_kernel_for(game, mode: str = "hsmq"):
+_NAMED = object()
+
+
+def hierarchy_kernel_for(game, mode: str = "hsmq", baseline: object = _NAMED):
     """For a game with sub-games: (HierarchyKernel, None), or (None, why the interpreter runs instead): numba
     is not importable, a game of the tree uses what only the interpreter runs, sub-games nest deeper than one
-    level, or `mode` is neither "hsmq" nor "fixed" (the flat agent runs on the interpreter)."""
-    if mode not in ("hsmq", "fixed"):
+    level, or `mode` is neither "hsmq" nor "fixed" (the flat agent runs on the interpreter). For "fixed", say
+    which baseline (`baseline`, None for the first), as HierarchyKernel.train must be told it too."""
+    if mode not in ("hsmq", "fixed") or (mode == "fixed" and baseline is _NAMED):
         return None, f"the compiled backend does not run the {mode!r} mode of a hierarchy"
     key = (id(game), game.source_hash + ":hierarchy")
     hit = _KERNELS.get(key)
