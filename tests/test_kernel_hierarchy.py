@@ -127,3 +127,25 @@ def test_a_fixed_root_follows_its_baseline_as_the_interpreter_does(tmp_path):
         assert a.mode == b.mode == f"fixed:{name or 'careful'}"
         _same(a, b, tmp_path / (name or "first"), game)
         assert set(b.traces["h_root"].codes.tolist()) == acts
+
+
+def test_train_runs_a_named_baseline_on_the_kernel(tmp_path, monkeypatch):
+    """`rdsl train --mode fixed --baseline NAME` on the compiled backend: train() hands the name to the kernel,
+    which follows that baseline (not the first), with the interpreter's bytes."""
+    import rdsl.runtime.hsmq as hsmq
+    from rdsl.runtime.train import train
+
+    (tmp_path / "h_child.rdl").write_text((ROOT / "tests" / "games" / "h_child.rdl").read_text())
+    (tmp_path / "h_root.rdl").write_text(H_ROOT.read_text().replace("reward {", (
+        "baseline careful { Play() }\nbaseline other { Skip() }\nreward {")))
+    game = compile_file(tmp_path / "h_root.rdl")[0]
+    settings = Settings.from_game(game, dialogues=100)
+    a = train(game, settings, seed=2, backend="interp", mode="fixed", baseline="other")
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("the interpreter ran a fixed root the kernel can run")
+
+    monkeypatch.setattr(hsmq, "train_hierarchy", refuse)
+    b = train(game, settings, seed=2, backend="compiled", mode="fixed", baseline="other")
+    assert a.mode == b.mode == "fixed:other"
+    _same(a, b, tmp_path, game)

@@ -172,10 +172,11 @@ def _train_hierarchy(game, settings, seed, channels, progress, resume, should_st
     if backend == "compiled" and resume is None:
         from rdsl.runtime.native import hierarchy_kernel_for
 
-        kernel, _ = hierarchy_kernel_for(game, mode)
+        kernel, _ = hierarchy_kernel_for(game, mode, baseline=baseline)
         if kernel is not None:
             try:
-                return kernel.train(settings, seed, channels, progress=progress, should_stop=should_stop, mode=mode)
+                return kernel.train(settings, seed, channels, progress=progress, should_stop=should_stop, mode=mode,
+                                    baseline=baseline)
             except GameRuntimeError as e:
                 e.seed = seed
                 raise
