@@ -5,9 +5,11 @@ games/arm_imitation.rdl, games/quiz.rdl and games/simon_says.rdl gain parameters
 companion game can invoke them. Alone, each parameter takes its default, and the effects it guards draw
 nothing new there. So each game must still be the game it was: tests/fixtures/*_v1.rdl keep their texts
 as they were before, and here the shipped game and its v1 text compile to the same state space and mask,
-and train (a fixed seed, every channel condition, both backends) to the same curve.csv, the same policy
-(its states and Q values) and the same end of both random streams. docs/results.md is computed from these
-games, so its numbers stand while this test passes.
+and train (a fixed seed, every channel condition) to the same curve.csv, the same policy (its states and Q
+values) and the same end of both random streams. docs/results.md is computed from these games, so its numbers
+stand while this test passes. The interpreter is enough here: tests/test_backends.py checks that each shipped
+game writes the interpreter's bytes on the compiled backend too, so the shipped game's compiled bytes are its
+v1 text's (the v1 texts' own kernels would cost about a minute of numba compilation on a cold cache).
 """
 
 from __future__ import annotations
@@ -21,14 +23,12 @@ import pytest
 from rdsl.compiler.compile import compile_file, compile_with
 from rdsl.runtime.agent import Settings
 from rdsl.runtime.experiment import default_conditions
-from rdsl.runtime.native import kernel_for
 from rdsl.runtime.train import train, write_outputs
 
 ROOT = Path(__file__).resolve().parent.parent
 GAMES = ("arm_imitation", "quiz", "simon_says")
 DIALOGUES = {"arm_imitation": 600, "quiz": 800, "simon_says": 800}
 SEED = 7
-BACKENDS = ("interp", "compiled")
 
 
 def _shipped(name: str) -> Path:
@@ -70,14 +70,10 @@ def test_the_shipped_game_has_the_state_space_of_v1(name):
     assert [b.slots for b in new.program.beliefs] == [b.slots for b in old.program.beliefs]
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("name", GAMES)
-def test_the_shipped_game_trains_to_the_bytes_of_v1(name, backend, tmp_path):
+def test_the_shipped_game_trains_to_the_bytes_of_v1(name, tmp_path):
     new, old = _pair(name)
-    if backend == "compiled":  # else the "compiled" runs would be the interpreter's, and prove nothing new
-        for game in (new, old):
-            kernel, why = kernel_for(game)
-            assert kernel is not None, why
+    backend = "interp"
     for condition in dict.fromkeys(default_conditions(old)):
         a, b = tmp_path / f"new-{condition}", tmp_path / f"v1-{condition}"
         ends_a = _trained(new, backend, condition, a, DIALOGUES[name])
