@@ -105,16 +105,21 @@ def test_an_error_in_a_child_names_the_child(tmp_path):
     assert (compiled.value.dialogue, compiled.value.turn) == (interp.value.dialogue, interp.value.turn)
 
 
+def _with_baselines(tmp_path: Path):
+    """h_root with two baselines, `careful` (the first) and `other`."""
+    (tmp_path / "h_child.rdl").write_text((ROOT / "tests" / "games" / "h_child.rdl").read_text())
+    (tmp_path / "h_root.rdl").write_text(H_ROOT.read_text().replace("reward {", (
+        "baseline careful {\n    Play() when h_child.turns == 0\n    Stay() when h_child.ended == goal\n}\n"
+        "baseline other { Skip() }\nreward {")))
+    return compile_file(tmp_path / "h_root.rdl")[0]
+
+
 def test_a_fixed_root_follows_its_baseline_as_the_interpreter_does(tmp_path):
     """Mode fixed: the root takes its baseline's acts (guards read lazily, patterns in act order, else the first
     allowed act), draws and learns nothing, while the child learns."""
     from rdsl.runtime.native import hierarchy_kernel_for
 
-    (tmp_path / "h_child.rdl").write_text((ROOT / "tests" / "games" / "h_child.rdl").read_text())
-    (tmp_path / "h_root.rdl").write_text(H_ROOT.read_text().replace("reward {", (
-        "baseline careful {\n    Play() when h_child.turns == 0\n    Stay() when h_child.ended == goal\n}\n"
-        "baseline other { Skip() }\nreward {")))
-    game = compile_file(tmp_path / "h_root.rdl")[0]
+    game = _with_baselines(tmp_path)
     assert hierarchy_kernel_for(game, "fixed")[0] is None  # a fixed run says which baseline it follows
     kernel, why = hierarchy_kernel_for(game, "fixed", baseline=None)
     assert kernel is not None, why
@@ -135,10 +140,7 @@ def test_train_runs_a_named_baseline_on_the_kernel(tmp_path, monkeypatch):
     import rdsl.runtime.hsmq as hsmq
     from rdsl.runtime.train import train
 
-    (tmp_path / "h_child.rdl").write_text((ROOT / "tests" / "games" / "h_child.rdl").read_text())
-    (tmp_path / "h_root.rdl").write_text(H_ROOT.read_text().replace("reward {", (
-        "baseline careful { Play() }\nbaseline other { Skip() }\nreward {")))
-    game = compile_file(tmp_path / "h_root.rdl")[0]
+    game = _with_baselines(tmp_path)  # the game of the test above: its kernel is cached
     settings = Settings.from_game(game, dialogues=100)
     a = train(game, settings, seed=2, backend="interp", mode="fixed", baseline="other")
 
