@@ -8,7 +8,8 @@ import io
 import json
 import time
 from array import array
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -111,12 +112,9 @@ def train(game: CompiledGame, settings: Settings, seed: int = 0, channels: str =
 
         kernel, _ = kernel_for(game)
         if kernel is not None:
-            try:
+            with _seeded(seed):
                 return kernel.train(settings, seed, channels, progress=progress, resume=resume,
                                     should_stop=should_stop)
-            except GameRuntimeError as e:
-                e.seed = seed
-                raise
     elif backend != "interp":
         raise ValueError(f"unknown backend {backend!r} (compiled or interp)")
     env = DialogueEnv(game, channels, max_turns=settings.max_turns, trace=False)
@@ -149,9 +147,16 @@ def train(game: CompiledGame, settings: Settings, seed: int = 0, channels: str =
                      np.frombuffer(t_ends, dtype=np.int64).copy(), t_start)
 
     start = time.perf_counter()
-    try:
+    with _seeded(seed):
         return _run(game, env, agent, settings, seed, channels, first, n, rewards, turns, goals, env_rng, agent_rng,
                     t_states, t_codes, t_ends, trace, progress, should_stop, start)
+
+
+@contextmanager
+def _seeded(seed: int) -> Iterator[None]:
+    """A run-time error of a training run (either backend) names the run's seed."""
+    try:
+        yield
     except GameRuntimeError as e:
         e.seed = seed
         raise
@@ -174,12 +179,9 @@ def _train_hierarchy(game, settings, seed, channels, progress, resume, should_st
 
         kernel, _ = hierarchy_kernel_for(game, mode, baseline=baseline)
         if kernel is not None:
-            try:
+            with _seeded(seed):
                 return kernel.train(settings, seed, channels, progress=progress, should_stop=should_stop, mode=mode,
                                     baseline=baseline)
-            except GameRuntimeError as e:
-                e.seed = seed
-                raise
     elif backend != "interp":
         raise ValueError(f"unknown backend {backend!r} (compiled or interp)")
     return train_hierarchy(game, settings, seed, channels, mode=mode, baseline=baseline, progress=progress,
